@@ -1,0 +1,649 @@
+//! The configuration model: one struct per TOML table.
+//!
+//! Every struct rejects unknown fields, so a typo (`rate_hzz`) is an error with its path instead
+//! of a silently ignored setting. Defaults are the values of `config/humanoid-33dof.toml`
+//! wherever a robot-independent default exists; the robot description itself has no default.
+
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The whole configuration of one robot deployment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub ipc: IpcConfig,
+    pub robot: RobotConfig,
+    #[serde(default)]
+    pub camera: CameraConfig,
+    #[serde(default)]
+    pub policy: PolicyConfig,
+    #[serde(default)]
+    pub executor: ExecutorConfig,
+    pub proprio: ProprioConfig,
+    #[serde(default)]
+    pub simrobot: SimRobotConfig,
+    #[serde(default)]
+    pub rt: RtConfig,
+}
+
+/// Shared-memory naming.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IpcConfig {
+    /// First component of every service and node name (`<prefix>/camera/stereo`). Two eatr
+    /// systems on one machine (or two parallel tests) must use different prefixes.
+    #[serde(default = "default_service_prefix")]
+    pub service_prefix: String,
+    /// Period of every role's health sample on `<prefix>/health/<role>`, in ms.
+    #[serde(default = "default_health_period_ms")]
+    pub health_period_ms: u64,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            service_prefix: default_service_prefix(),
+            health_period_ms: default_health_period_ms(),
+        }
+    }
+}
+
+fn default_service_prefix() -> String {
+    "eatr".into()
+}
+fn default_health_period_ms() -> u64 {
+    200
+}
+
+/// The robot: joints, body groups and the base-orientation part of the state vector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// Human-readable robot name, shown by `eatrctl status`.
+    pub name: String,
+    /// Body groups in the order the policy's body-segmented encoder reads them
+    /// (POLICY-SPEC: legs, arms, head, waist, pose).
+    pub groups: Vec<String>,
+    /// Actuator models referenced by `joints[].actuator`; they fix the MIT-mode scaling ranges.
+    pub actuator_models: Vec<ActuatorModel>,
+    /// Every actuated joint. The order of this list is the order of `q` in every eatr sample.
+    pub joints: Vec<JointConfig>,
+    /// Where the base-orientation quaternion sits in the state vector.
+    pub pose: PoseConfig,
+}
+
+/// Ranges of one actuator model, used for MIT-mode float <-> uint scaling (symmetric ranges).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuatorModel {
+    pub name: String,
+    /// Position range `[-pos_range_rad, +pos_range_rad]` encoded in 16 bits.
+    pub pos_range_rad: f64,
+    /// Velocity range `[-vel_range_rad_s, +vel_range_rad_s]` encoded in 12 bits.
+    pub vel_range_rad_s: f64,
+    /// Torque range `[-effort_range_nm, +effort_range_nm]` encoded in 12 bits.
+    pub effort_range_nm: f64,
+    /// Stiffness range `[0, kp_max_nm_per_rad]` encoded in 12 bits.
+    pub kp_max_nm_per_rad: f64,
+    /// Damping range `[0, kd_max_nm_s_per_rad]` encoded in 12 bits.
+    pub kd_max_nm_s_per_rad: f64,
+}
+
+/// One actuated joint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointConfig {
+    /// Unique name, e.g. `left_hip_pitch`.
+    pub name: String,
+    /// One of `robot.groups`.
+    pub group: String,
+    /// Index of this joint's position in the policy's state vector.
+    pub state_index: usize,
+    pub limits: JointLimits,
+    /// Name of the CAN bus (one of `proprio.buses[].name`).
+    pub bus: String,
+    /// CAN id of the actuator on its bus (1..=0x7FF, unique per bus).
+    pub motor_id: u16,
+    /// Name of one of `robot.actuator_models`.
+    pub actuator: String,
+    /// Nominal standing pose, in rad; the simulated robot starts near it.
+    pub home_rad: f64,
+    /// Position gain sent with every tracking command, in N·m/rad.
+    pub kp_nm_per_rad: f64,
+    /// Damping gain sent with every tracking command, in N·m·s/rad.
+    pub kd_nm_s_per_rad: f64,
+}
+
+/// Hard limits of one joint. Every command the executor sends lies inside them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLimits {
+    pub pos_min_rad: f64,
+    pub pos_max_rad: f64,
+    /// Maximum speed, in rad/s (both directions).
+    pub vel_rad_s: f64,
+    /// Maximum torque, in N·m (both directions).
+    pub effort_nm: f64,
+}
+
+/// Base orientation in the state vector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseConfig {
+    /// Group the quaternion belongs to (one of `robot.groups`).
+    pub group: String,
+    /// State-vector indices of the quaternion components w, x, y, z.
+    pub state_index_wxyz: [usize; 4],
+}
+
+/// Where stereo frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraSource {
+    /// The synthetic stereo scene of `eatr-drivers` (`--sim` selects it).
+    Sim,
+    /// A V4L2 stereo device.
+    V4l2,
+    /// Recorded frames.
+    Replay,
+}
+
+/// The head-mounted stereo camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    #[serde(default = "default_camera_source")]
+    pub source: CameraSource,
+    /// Width of one view, in pixels.
+    #[serde(default = "default_width")]
+    pub width_px: u32,
+    /// Height of one view, in pixels.
+    #[serde(default = "default_height")]
+    pub height_px: u32,
+    #[serde(default = "default_camera_rate")]
+    pub rate_hz: f64,
+    /// Distance between the two optical centres, in m.
+    #[serde(default = "default_baseline")]
+    pub baseline_m: f64,
+    /// Horizontal field of view of one view, in degrees.
+    #[serde(default = "default_hfov")]
+    pub hfov_deg: f64,
+    #[serde(default)]
+    pub sim: SimSceneConfig,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            source: default_camera_source(),
+            width_px: default_width(),
+            height_px: default_height(),
+            rate_hz: default_camera_rate(),
+            baseline_m: default_baseline(),
+            hfov_deg: default_hfov(),
+            sim: SimSceneConfig::default(),
+        }
+    }
+}
+
+fn default_camera_source() -> CameraSource {
+    CameraSource::V4l2
+}
+fn default_width() -> u32 {
+    320
+}
+fn default_height() -> u32 {
+    240
+}
+fn default_camera_rate() -> f64 {
+    30.0
+}
+fn default_baseline() -> f64 {
+    0.06
+}
+fn default_hfov() -> f64 {
+    90.0
+}
+
+/// The synthetic scene rendered by the `sim` camera source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSceneConfig {
+    /// Height of the camera rig above the floor, in m.
+    #[serde(default = "default_cam_height")]
+    pub camera_height_m: f64,
+    /// Downward pitch of the camera rig, in degrees.
+    #[serde(default = "default_cam_pitch")]
+    pub camera_pitch_deg: f64,
+    /// Bottle position on the floor (forward, left of the rig), in m.
+    #[serde(default = "default_bottle_xy")]
+    pub bottle_xy_m: [f64; 2],
+    /// Show an occluder (a hand-sized sphere) in front of the primary (left) camera only.
+    #[serde(default)]
+    pub occluder: bool,
+    /// Standard deviation of per-pixel sensor noise, in 8-bit intensity levels (0 = none).
+    #[serde(default = "default_noise")]
+    pub noise_std: f64,
+}
+
+impl Default for SimSceneConfig {
+    fn default() -> Self {
+        Self {
+            camera_height_m: default_cam_height(),
+            camera_pitch_deg: default_cam_pitch(),
+            bottle_xy_m: default_bottle_xy(),
+            occluder: false,
+            noise_std: default_noise(),
+        }
+    }
+}
+
+fn default_cam_height() -> f64 {
+    1.25
+}
+fn default_cam_pitch() -> f64 {
+    40.0
+}
+fn default_bottle_xy() -> [f64; 2] {
+    [0.9, 0.05]
+}
+fn default_noise() -> f64 {
+    2.0
+}
+
+/// Which policy the `policy` role runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyKind {
+    /// Chunks from a trajectory file or a generated reaching motion; no network.
+    Replay,
+    /// The EATR-Stereo network.
+    Model,
+}
+
+/// The policy role.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    #[serde(default = "default_policy_kind")]
+    pub kind: PolicyKind,
+    /// Inference rate, in Hz.
+    #[serde(default = "default_policy_rate")]
+    pub rate_hz: f64,
+    /// A frame older than this is stale and the policy does not infer on it, in ms.
+    #[serde(default = "default_camera_timeout")]
+    pub camera_timeout_ms: f64,
+    /// A state older than this is stale, in ms.
+    #[serde(default = "default_state_timeout")]
+    pub state_timeout_ms: f64,
+    /// Largest allowed capture-time difference between the frame and the state used, in ms.
+    #[serde(default = "default_max_skew")]
+    pub max_skew_ms: f64,
+    /// Instruction used until one arrives on `<prefix>/task/instruction`.
+    #[serde(default = "default_instruction")]
+    pub instruction: String,
+    #[serde(default)]
+    pub replay: ReplayConfig,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self {
+            kind: default_policy_kind(),
+            rate_hz: default_policy_rate(),
+            camera_timeout_ms: default_camera_timeout(),
+            state_timeout_ms: default_state_timeout(),
+            max_skew_ms: default_max_skew(),
+            instruction: default_instruction(),
+            replay: ReplayConfig::default(),
+        }
+    }
+}
+
+fn default_policy_kind() -> PolicyKind {
+    PolicyKind::Replay
+}
+fn default_policy_rate() -> f64 {
+    10.0
+}
+fn default_camera_timeout() -> f64 {
+    200.0
+}
+fn default_state_timeout() -> f64 {
+    50.0
+}
+fn default_max_skew() -> f64 {
+    100.0
+}
+fn default_instruction() -> String {
+    "search for the bottle and put it in the red basket".into()
+}
+
+/// Where a replay policy takes its motion from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReplaySource {
+    /// A smooth periodic reaching motion of both arms, started from the measured pose.
+    Reach,
+    /// `replay.file`: one row of joint targets per executor tick (CSV or JSON).
+    File,
+}
+
+/// The replay policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    #[serde(default = "default_replay_source")]
+    pub source: ReplaySource,
+    /// Trajectory file for `source = "file"`; relative paths are relative to the config file.
+    #[serde(default)]
+    pub file: Option<PathBuf>,
+    /// Start again from the first row after the last one (otherwise hold the last row).
+    #[serde(default = "default_true")]
+    pub loop_file: bool,
+    /// Period of one reach out and back, in s.
+    #[serde(default = "default_reach_period")]
+    pub reach_period_s: f64,
+    /// Peak shoulder/elbow excursion of the reach, in rad.
+    #[serde(default = "default_reach_amplitude")]
+    pub reach_amplitude_rad: f64,
+    /// Time over which the motion fades in from the measured pose, in s.
+    #[serde(default = "default_reach_ramp")]
+    pub ramp_in_s: f64,
+    /// Artificial delay between assembling an observation and publishing its chunk, in ms,
+    /// so the robot loop sees a model's latency.
+    #[serde(default)]
+    pub latency_ms: f64,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            source: default_replay_source(),
+            file: None,
+            loop_file: true,
+            reach_period_s: default_reach_period(),
+            reach_amplitude_rad: default_reach_amplitude(),
+            ramp_in_s: default_reach_ramp(),
+            latency_ms: 0.0,
+        }
+    }
+}
+
+fn default_replay_source() -> ReplaySource {
+    ReplaySource::Reach
+}
+fn default_true() -> bool {
+    true
+}
+fn default_reach_period() -> f64 {
+    8.0
+}
+fn default_reach_amplitude() -> f64 {
+    0.5
+}
+fn default_reach_ramp() -> f64 {
+    3.0
+}
+
+/// The executor: tick rate, chunk geometry, deadlines and safety margins.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExecutorConfig {
+    /// Control tick rate, in Hz.
+    #[serde(default = "default_exec_rate")]
+    pub rate_hz: f64,
+    /// Rate at which commands are sent (a multiple of `rate_hz`; upsampled along the
+    /// trajectory), in Hz.
+    #[serde(default = "default_exec_rate")]
+    pub command_rate_hz: f64,
+    /// Rows per policy chunk.
+    #[serde(default = "default_horizon")]
+    pub horizon: usize,
+    /// Ticks after the current one that a new chunk may not change.
+    #[serde(default = "default_commit")]
+    pub commit_ticks: usize,
+    /// Ticks over which a new chunk is blended in.
+    #[serde(default = "default_blend")]
+    pub blend_steps: usize,
+    /// Waypoints sampled for the blending B-spline.
+    #[serde(default = "default_waypoints")]
+    pub waypoints: usize,
+    /// Fewest ticks between two chunk transitions.
+    #[serde(default = "default_min_transition")]
+    pub min_ticks_between_transitions: usize,
+    /// No fresh chunk for this long: the executor drains the buffer, in ms.
+    #[serde(default = "default_chunk_deadline")]
+    pub chunk_deadline_ms: f64,
+    /// Proprioception older than this puts the robot in SAFE, in ms.
+    #[serde(default = "default_proprio_timeout")]
+    pub proprio_timeout_ms: f64,
+    /// Commands stay this far inside the position limits, in rad.
+    #[serde(default = "default_margin")]
+    pub limit_margin_rad: f64,
+    /// Optional acceleration limit for every joint, in rad/s².
+    #[serde(default)]
+    pub accel_limit_rad_s2: Option<f64>,
+    /// Damping gain of the SAFE command (zero stiffness), in N·m·s/rad.
+    #[serde(default = "default_safe_kd")]
+    pub safe_damping_nm_s_per_rad: f64,
+    /// Duration of the ramp from the measured pose when motion starts, in s.
+    #[serde(default = "default_startup_ramp")]
+    pub startup_ramp_s: f64,
+}
+
+impl Default for ExecutorConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: default_exec_rate(),
+            command_rate_hz: default_exec_rate(),
+            horizon: default_horizon(),
+            commit_ticks: default_commit(),
+            blend_steps: default_blend(),
+            waypoints: default_waypoints(),
+            min_ticks_between_transitions: default_min_transition(),
+            chunk_deadline_ms: default_chunk_deadline(),
+            proprio_timeout_ms: default_proprio_timeout(),
+            limit_margin_rad: default_margin(),
+            accel_limit_rad_s2: None,
+            safe_damping_nm_s_per_rad: default_safe_kd(),
+            startup_ramp_s: default_startup_ramp(),
+        }
+    }
+}
+
+fn default_exec_rate() -> f64 {
+    10.0
+}
+fn default_horizon() -> usize {
+    30
+}
+fn default_commit() -> usize {
+    1
+}
+fn default_blend() -> usize {
+    8
+}
+fn default_waypoints() -> usize {
+    8
+}
+fn default_min_transition() -> usize {
+    1
+}
+fn default_chunk_deadline() -> f64 {
+    350.0
+}
+fn default_proprio_timeout() -> f64 {
+    50.0
+}
+fn default_margin() -> f64 {
+    0.02
+}
+fn default_safe_kd() -> f64 {
+    2.0
+}
+fn default_startup_ramp() -> f64 {
+    2.0
+}
+
+/// How frames reach a bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BusTransport {
+    /// Kernel SocketCAN on `interface`.
+    Socketcan,
+    /// eatr's shared-memory simulation transport (`--sim` selects it).
+    Sim,
+}
+
+/// One CAN bus.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BusConfig {
+    /// Name joints refer to (`robot.joints[].bus`).
+    pub name: String,
+    /// Kernel interface, e.g. `can0`.
+    pub interface: String,
+    #[serde(default = "default_bitrate")]
+    pub bitrate_bps: u32,
+    #[serde(default = "default_transport")]
+    pub transport: BusTransport,
+}
+
+fn default_bitrate() -> u32 {
+    1_000_000
+}
+fn default_transport() -> BusTransport {
+    BusTransport::Socketcan
+}
+
+/// The proprioception role (CAN bridge).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProprioConfig {
+    /// Command/reply cycles per second on every bus, in Hz.
+    #[serde(default = "default_bus_rate")]
+    pub bus_rate_hz: f64,
+    /// A joint whose last reply is older than this is invalid, in ms.
+    #[serde(default = "default_joint_timeout")]
+    pub joint_timeout_ms: f64,
+    /// Rate of the IMU's unsolicited quaternion frames, in Hz.
+    #[serde(default = "default_imu_rate")]
+    pub imu_rate_hz: f64,
+    /// Bus the IMU is on.
+    pub imu_bus: String,
+    /// CAN id of the IMU's frames.
+    #[serde(default = "default_imu_id")]
+    pub imu_id: u16,
+    /// CAN id actuators reply on.
+    #[serde(default)]
+    pub feedback_id: u16,
+    /// Highest acceptable estimated bus load, in percent of the bit rate.
+    #[serde(default = "default_max_load")]
+    pub max_bus_load_pct: f64,
+    pub buses: Vec<BusConfig>,
+}
+
+fn default_bus_rate() -> f64 {
+    200.0
+}
+fn default_joint_timeout() -> f64 {
+    20.0
+}
+fn default_imu_rate() -> f64 {
+    200.0
+}
+fn default_imu_id() -> u16 {
+    0x7F0
+}
+fn default_max_load() -> f64 {
+    80.0
+}
+
+/// The simulated robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimRobotConfig {
+    /// Integration rate of the joint dynamics, in Hz.
+    #[serde(default = "default_physics_rate")]
+    pub physics_rate_hz: f64,
+    /// Time constant of each joint's first-order tracking at nominal gains, in s.
+    #[serde(default = "default_time_constant")]
+    pub time_constant_s: f64,
+    /// The simulated robot starts at `home_rad` plus a random offset up to this, in rad.
+    #[serde(default = "default_initial_offset")]
+    pub initial_offset_rad: f64,
+    /// Amplitude of the base's roll/pitch sway seen by the IMU, in degrees.
+    #[serde(default = "default_sway_amp")]
+    pub sway_amplitude_deg: f64,
+    /// Period of the sway, in s.
+    #[serde(default = "default_sway_period")]
+    pub sway_period_s: f64,
+    /// Seed of the initial offsets.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+impl Default for SimRobotConfig {
+    fn default() -> Self {
+        Self {
+            physics_rate_hz: default_physics_rate(),
+            time_constant_s: default_time_constant(),
+            initial_offset_rad: default_initial_offset(),
+            sway_amplitude_deg: default_sway_amp(),
+            sway_period_s: default_sway_period(),
+            seed: default_seed(),
+        }
+    }
+}
+
+fn default_physics_rate() -> f64 {
+    400.0
+}
+fn default_time_constant() -> f64 {
+    0.06
+}
+fn default_initial_offset() -> f64 {
+    0.05
+}
+fn default_sway_amp() -> f64 {
+    1.0
+}
+fn default_sway_period() -> f64 {
+    4.0
+}
+fn default_seed() -> u64 {
+    7
+}
+
+/// Real-time settings of every role.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RtConfig {
+    #[serde(default)]
+    pub capture: RtRoleConfig,
+    #[serde(default)]
+    pub proprio: RtRoleConfig,
+    #[serde(default)]
+    pub policy: RtRoleConfig,
+    #[serde(default)]
+    pub executor: RtRoleConfig,
+    #[serde(default)]
+    pub simrobot: RtRoleConfig,
+}
+
+/// Real-time settings of one role.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct RtRoleConfig {
+    /// Lock all current and future memory (`mlockall`) so page faults never stall the loop.
+    #[serde(default)]
+    pub lock_memory: bool,
+    /// SCHED_FIFO priority (1..=99) of the role's main loop; absent = normal scheduling.
+    #[serde(default)]
+    pub fifo_priority: Option<i32>,
+    /// CPUs the role may run on; empty = all.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+}

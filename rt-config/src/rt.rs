@@ -1,0 +1,118 @@
+//! Real-time process setup: memory locking, SCHED_FIFO priority and CPU affinity.
+//!
+//! Each step that the process lacks the privilege for (no `CAP_IPC_LOCK`/`LimitMEMLOCK`, no
+//! `CAP_SYS_NICE`/`LimitRTPRIO`, a CPU the machine does not have) produces a warning that says
+//! what to grant, and setup goes on: a workstation simulation must run without privileges, and
+//! a robot that cannot get real-time scheduling should say so loudly rather than refuse to move
+//! to a safe state.
+
+use crate::model::RtRoleConfig;
+use std::io;
+
+/// What real-time setup achieved.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtReport {
+    pub memory_locked: bool,
+    pub fifo_priority: Option<i32>,
+    pub cpus: Vec<usize>,
+    /// One line per step that could not be done, each saying how to fix it.
+    pub warnings: Vec<String>,
+}
+
+/// Locks memory (process-wide) and sets the calling thread's scheduling and affinity as
+/// `settings` asks. Warnings are logged and returned; nothing here fails.
+pub fn setup_current_thread(role: &str, settings: &RtRoleConfig) -> RtReport {
+    let mut report = RtReport::default();
+
+    if settings.lock_memory {
+        // SAFETY: mlockall takes flags only and has no memory-safety preconditions.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            report.memory_locked = true;
+        } else {
+            report.warnings.push(format!(
+                "{role}: could not lock memory (mlockall: {}); page faults may delay the loop. \
+                 Run with LimitMEMLOCK=infinity or CAP_IPC_LOCK",
+                io::Error::last_os_error()
+            ));
+        }
+    }
+
+    if let Some(priority) = settings.fifo_priority {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: `param` is a valid sched_param; pid 0 means the calling thread.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            report.fifo_priority = Some(priority);
+        } else {
+            report.warnings.push(format!(
+                "{role}: could not set SCHED_FIFO priority {priority} ({}); running with normal \
+                 scheduling, so deadlines may be missed under load. Run with LimitRTPRIO={priority} \
+                 or CAP_SYS_NICE",
+                io::Error::last_os_error()
+            ));
+        }
+    }
+
+    if !settings.cpus.is_empty() {
+        let online = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
+        let (usable, missing): (Vec<usize>, Vec<usize>) =
+            settings.cpus.iter().partition(|&&cpu| cpu < online);
+        if !missing.is_empty() {
+            report.warnings.push(format!(
+                "{role}: CPUs {missing:?} do not exist on this machine ({online} online); ignoring them"
+            ));
+        }
+        if !usable.is_empty() {
+            // SAFETY: cpu_set_t is plain data; zeroed is the empty set.
+            let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+            for &cpu in &usable {
+                // SAFETY: cpu < online <= CPU_SETSIZE was checked above.
+                unsafe { libc::CPU_SET(cpu, &mut set) };
+            }
+            // SAFETY: `set` is a valid cpu_set_t of the size passed; pid 0 = calling thread.
+            let rc =
+                unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+            if rc == 0 {
+                report.cpus = usable;
+            } else {
+                report.warnings.push(format!(
+                    "{role}: could not pin to CPUs {usable:?} ({}); running on any CPU",
+                    io::Error::last_os_error()
+                ));
+            }
+        }
+    }
+
+    for warning in &report.warnings {
+        tracing::warn!("{warning}");
+    }
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_cpus_warn_and_setup_goes_on() {
+        let settings = RtRoleConfig {
+            lock_memory: false,
+            fifo_priority: None,
+            cpus: vec![0, 4096],
+        };
+        let report = setup_current_thread("test", &settings);
+        assert!(report.warnings.iter().any(|w| w.contains("[4096]")));
+        assert_eq!(report.cpus, vec![0]);
+    }
+
+    #[test]
+    fn nothing_requested_changes_nothing() {
+        let report = setup_current_thread("test", &RtRoleConfig::default());
+        assert_eq!(report, RtReport::default());
+    }
+}

@@ -1,0 +1,224 @@
+use super::*;
+use proptest::prelude::*;
+
+fn builtin() -> Config {
+    Config::load(None).expect("built-in config must be valid")
+}
+
+fn problems_of(text: &str) -> Vec<String> {
+    match Config::from_toml_str(text, "test.toml") {
+        Err(ConfigError::Invalid { problems, .. }) => {
+            problems.iter().map(ToString::to_string).collect()
+        }
+        other => panic!("expected validation problems, got {other:?}"),
+    }
+}
+
+#[test]
+fn builtin_describes_the_33_dof_humanoid() {
+    let config = builtin();
+    assert_eq!(config.robot.dof(), 33);
+    assert_eq!(config.robot.state_dim(), 37);
+    let groups = config.robot.body_groups();
+    let names: Vec<&str> = groups.iter().map(|g| g.name.as_str()).collect();
+    assert_eq!(names, ["legs", "arms", "head", "waist", "pose"]);
+    let expected: [Vec<usize>; 5] = [
+        (0..12).collect(),
+        (12..28).collect(),
+        vec![28, 29],
+        vec![30, 31, 32],
+        vec![33, 34, 35, 36],
+    ];
+    for (group, indices) in groups.iter().zip(expected) {
+        assert_eq!(group.state_indices, indices, "group {}", group.name);
+    }
+    assert_eq!(config.executor.horizon, 30);
+    assert_eq!(config.executor.blend_steps, 8);
+    assert_eq!(config.executor.waypoints, 8);
+    assert_eq!(config.executor.commit_ticks, 1);
+    assert_eq!(config.executor.rate_hz, 10.0);
+    assert_eq!(config.camera.width_px, 320);
+    assert_eq!(config.camera.height_px, 240);
+    assert!(!config.is_simulation());
+}
+
+#[test]
+fn use_simulation_switches_every_source() {
+    let mut config = builtin();
+    config.use_simulation();
+    assert!(config.is_simulation());
+    assert_eq!(config.camera.source, CameraSource::Sim);
+}
+
+#[test]
+fn negative_velocity_limit_names_the_field() {
+    let mut config = builtin();
+    config.robot.joints[4].limits.vel_rad_s = -1.0;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    assert_eq!(
+        problems,
+        ["robot.joints[4].limits.vel_rad_s: must be finite and > 0, got -1"]
+    );
+}
+
+#[test]
+fn nan_limit_from_toml_is_rejected() {
+    let text = BUILTIN_CONFIG.replacen("pos_max_rad = 2.4", "pos_max_rad = nan", 1);
+    let problems = problems_of(&text);
+    assert!(
+        problems
+            .iter()
+            .any(|p| p == "robot.joints[0].limits.pos_max_rad: must be finite, got NaN"),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn every_problem_is_listed_not_just_the_first() {
+    let mut config = builtin();
+    config.robot.joints[1].limits.pos_min_rad = 3.0;
+    config.robot.joints[2].name = config.robot.joints[0].name.clone();
+    config.executor.rate_hz = 0.0;
+    config.proprio.buses[2].bitrate_bps = 0;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    let expect = [
+        "robot.joints[1].limits.pos_min_rad: must be < pos_max_rad",
+        "robot.joints[2].name: duplicate joint name",
+        "executor.rate_hz: must be finite and > 0, got 0",
+        "proprio.buses[2].bitrate_bps: must be in 1..=1000000",
+    ];
+    for e in expect {
+        assert!(problems.iter().any(|p| p.starts_with(e)), "missing {e:?} in {problems:?}");
+    }
+}
+
+#[test]
+fn unknown_field_is_a_parse_error_with_its_path() {
+    let text = BUILTIN_CONFIG.replacen("commit_ticks = 1", "commit_tick = 1", 1);
+    match Config::from_toml_str(&text, "x.toml") {
+        Err(ConfigError::Parse {
+            field,
+            message,
+            line,
+            ..
+        }) => {
+            assert_eq!(field, "executor.commit_tick");
+            assert!(message.contains("unknown field `commit_tick`"), "{message}");
+            let expected_line = text
+                .lines()
+                .position(|l| l.starts_with("commit_tick "))
+                .unwrap()
+                + 1;
+            assert_eq!(line, expected_line);
+        }
+        other => panic!("expected a parse error, got {other:?}"),
+    }
+}
+
+#[test]
+fn unknown_field_inside_a_joint_names_the_joint() {
+    let text = BUILTIN_CONFIG.replacen("home_rad = 0.6", "home_rad = 0.6\nhome_deg = 3", 1);
+    let err = Config::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+    assert!(err.contains("robot.joints[3]"), "{err}");
+    assert!(err.contains("home_deg"), "{err}");
+}
+
+#[test]
+fn wrong_type_names_the_field() {
+    let text = BUILTIN_CONFIG.replacen("horizon = 30", "horizon = \"thirty\"", 1);
+    let err = Config::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+    assert!(err.contains("executor.horizon"), "{err}");
+}
+
+#[test]
+fn malformed_toml_gives_line_and_column() {
+    let text = "[robot\nname = 1";
+    match Config::from_toml_str(text, "broken.toml") {
+        Err(e @ ConfigError::Parse { line: 1, .. }) => {
+            assert!(e.to_string().starts_with("broken.toml:1:"), "{e}");
+        }
+        other => panic!("expected a parse error on line 1, got {other:?}"),
+    }
+}
+
+#[test]
+fn missing_file_names_the_path() {
+    let err = Config::load(Some(Path::new("/nonexistent/eatr.toml"))).unwrap_err();
+    assert!(matches!(err, ConfigError::Read { .. }));
+    assert!(err.to_string().contains("/nonexistent/eatr.toml"), "{err}");
+}
+
+#[test]
+fn overloaded_bus_is_rejected() {
+    let mut config = builtin();
+    config.proprio.bus_rate_hz = 1000.0;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.starts_with("proprio.buses[0]: bus \"can0\" would be loaded")),
+        "{problems:?}"
+    );
+    let loads = busload::estimate(&builtin());
+    assert!(loads.iter().all(|l| l.load_pct < 80.0), "{loads:?}");
+}
+
+#[test]
+fn state_index_collisions_are_found() {
+    let mut config = builtin();
+    config.robot.joints[5].state_index = 3;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    assert!(
+        problems.iter().any(|p| p
+            == "robot.joints[5].state_index: state index 3 is already used by robot.joints[3]"),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn duplicate_motor_id_on_one_bus_is_found() {
+    let mut config = builtin();
+    config.robot.joints[1].motor_id = config.robot.joints[0].motor_id;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    assert!(
+        problems.iter().any(|p| p.starts_with("robot.joints[1].motor_id: motor id 1 is already used on bus \"can0\"")),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn relative_trajectory_file_resolves_next_to_the_config() {
+    let dir = std::env::temp_dir().join(format!("eatr-config-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = BUILTIN_CONFIG.replacen(
+        "source = \"reach\"",
+        "source = \"file\"\nfile = \"motion.csv\"",
+        1,
+    );
+    let path = dir.join("robot.toml");
+    std::fs::write(&path, text).unwrap();
+    let config = Config::load(Some(&path)).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert_eq!(config.policy.replay.file, Some(dir.join("motion.csv")));
+}
+
+proptest! {
+    // Any joint's limit or rate set to a non-positive or non-finite value is reported at
+    // exactly that joint's field path.
+    #[test]
+    fn bad_joint_numbers_are_reported_at_their_path(
+        joint in 0usize..33,
+        field in 0usize..2,
+        value in prop_oneof![Just(f64::NAN), Just(f64::INFINITY), Just(0.0), -1e6..0.0f64],
+    ) {
+        let mut config = builtin();
+        let name = ["vel_rad_s", "effort_nm"][field];
+        match field {
+            0 => config.robot.joints[joint].limits.vel_rad_s = value,
+            _ => config.robot.joints[joint].limits.effort_nm = value,
+        }
+        let path = format!("robot.joints[{joint}].limits.{name}: must be finite and > 0");
+        let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+        prop_assert!(problems.iter().any(|p| p.starts_with(&path)), "{:?}", problems);
+    }
+}
