@@ -35,6 +35,10 @@ pub struct IpcConfig {
     /// systems on one machine (or two parallel tests) must use different prefixes.
     #[serde(default = "default_service_prefix")]
     pub service_prefix: String,
+    /// Prefix of iceoryx2's files in `/dev/shm` (iceoryx2's default is `iox2_`). Give a
+    /// second system on the same machine its own prefix too.
+    #[serde(default = "default_iceoryx2_prefix")]
+    pub iceoryx2_prefix: String,
     /// Period of every role's health sample on `<prefix>/health/<role>`, in ms.
     #[serde(default = "default_health_period_ms")]
     pub health_period_ms: u64,
@@ -44,6 +48,7 @@ impl Default for IpcConfig {
     fn default() -> Self {
         Self {
             service_prefix: default_service_prefix(),
+            iceoryx2_prefix: default_iceoryx2_prefix(),
             health_period_ms: default_health_period_ms(),
         }
     }
@@ -51,6 +56,9 @@ impl Default for IpcConfig {
 
 fn default_service_prefix() -> String {
     "eatr".into()
+}
+fn default_iceoryx2_prefix() -> String {
+    "iox2_".into()
 }
 fn default_health_period_ms() -> u64 {
     200

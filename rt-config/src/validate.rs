@@ -109,6 +109,21 @@ fn validate_ipc(ipc: &IpcConfig, p: &mut Problems) {
             ),
         );
     }
+    let iox_ok = !ipc.iceoryx2_prefix.is_empty()
+        && ipc.iceoryx2_prefix.len() <= 32
+        && ipc
+            .iceoryx2_prefix
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if !iox_ok {
+        p.push(
+            "ipc.iceoryx2_prefix",
+            format!(
+                "must be 1..=32 characters of [A-Za-z0-9_-], got {:?}",
+                ipc.iceoryx2_prefix
+            ),
+        );
+    }
     if ipc.health_period_ms == 0 || ipc.health_period_ms > 10_000 {
         p.push(
             "ipc.health_period_ms",

@@ -1,0 +1,530 @@
+//! Connecting to eatr services over iceoryx2: one node per role, typed publishers and
+//! subscribers whose settings come from [`crate::services`], and a schema-version check at
+//! connect time.
+//!
+//! ```
+//! use eatr_shm_schema::ipc::{Ipc, IpcOptions};
+//! use eatr_shm_schema::services::ExecutorStateTopic;
+//! use eatr_shm_schema::Role;
+//!
+//! let options = IpcOptions::isolated_for_test("doc-ipc");
+//! let ipc = Ipc::new(&options, Role::Executor).unwrap();
+//! let mut publisher = ipc.publisher::<ExecutorStateTopic>().unwrap();
+//! let mut subscriber = ipc.subscriber::<ExecutorStateTopic>().unwrap();
+//! publisher.send_with(1_000, |state| state.tick = 42).unwrap();
+//! let state = subscriber.latest().unwrap().expect("one sample");
+//! assert_eq!(state.tick, 42);
+//! assert_eq!(state.header.seq, 1);
+//! ```
+
+use iceoryx2::config::Config as Iox2Config;
+use iceoryx2::port::publisher::Publisher as Iox2Publisher;
+use iceoryx2::port::subscriber::Subscriber as Iox2Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use std::fmt;
+
+use crate::services::{node_name, Qos, Topic};
+use crate::{Role, SampleHeader, ZeroValid, SCHEMA_VERSION};
+
+/// Service attribute holding the schema version the service was created with.
+pub const SCHEMA_VERSION_ATTRIBUTE: &str = "eatr.schema_version";
+
+/// `CLOCK_MONOTONIC` now, in ns: the time base of every eatr timestamp.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Where an eatr system lives in shared memory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IpcOptions {
+    /// First component of every service name (`<prefix>/camera/stereo`).
+    pub service_prefix: String,
+    /// Prefix of iceoryx2's files in `/dev/shm` and its root path (iceoryx2 default `iox2_`).
+    pub iceoryx2_prefix: String,
+}
+
+impl IpcOptions {
+    /// Options with eatr's defaults for `service_prefix`.
+    pub fn new(service_prefix: &str, iceoryx2_prefix: &str) -> Self {
+        Self {
+            service_prefix: service_prefix.to_string(),
+            iceoryx2_prefix: iceoryx2_prefix.to_string(),
+        }
+    }
+
+    /// Options no other test or system uses: service and file prefixes carry `tag` and the
+    /// process id, so parallel tests never see each other's samples or files.
+    pub fn isolated_for_test(tag: &str) -> Self {
+        let unique = format!("{tag}-{}", std::process::id());
+        Self {
+            iceoryx2_prefix: format!("eatrt{}_", std::process::id()),
+            service_prefix: unique,
+        }
+    }
+
+    /// The iceoryx2 configuration for these options.
+    pub fn iceoryx2_config(&self) -> Result<Iox2Config, NodeCreateError> {
+        let mut config = Iox2Config::default();
+        config.global.prefix = FileName::new(self.iceoryx2_prefix.as_bytes()).map_err(|_| {
+            NodeCreateError::InvalidName(format!(
+                "iceoryx2 prefix {:?} is not a valid file name",
+                self.iceoryx2_prefix
+            ))
+        })?;
+        Ok(config)
+    }
+}
+
+/// Why a role's node could not be created.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeCreateError {
+    #[error("invalid name: {0}")]
+    InvalidName(String),
+    #[error("cannot create iceoryx2 node {name}: {reason} (is /dev/shm writable and /tmp/iceoryx2 owned by this user?)")]
+    Iceoryx2 { name: String, reason: String },
+}
+
+/// Why a publisher or subscriber could not be connected to its service.
+#[derive(Debug, thiserror::Error)]
+pub struct ConnectError {
+    pub service: String,
+    pub kind: ConnectErrorKind,
+}
+
+/// What went wrong connecting to a service.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ConnectErrorKind {
+    /// The service exists with another eatr schema version.
+    SchemaMismatch { found: Option<String> },
+    /// The service exists with another payload type or layout.
+    IncompatibleTypes,
+    /// The service exists with other QoS settings.
+    IncompatibleQos(String),
+    /// The service is full (too many publishers, subscribers or nodes).
+    Full(String),
+    /// The service name is not valid.
+    InvalidName,
+    /// Any other iceoryx2 failure.
+    Iceoryx2(String),
+}
+
+impl fmt::Display for ConnectError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let service = &self.service;
+        match &self.kind {
+            ConnectErrorKind::SchemaMismatch { found } => write!(
+                f,
+                "service {service} was created by an eatr build with schema_version {}, this binary speaks {SCHEMA_VERSION}: \
+                 every eatr process must come from one build; stop the other eatr processes and start them all from the same build",
+                found.as_deref().unwrap_or("<none>")
+            ),
+            ConnectErrorKind::IncompatibleTypes => write!(
+                f,
+                "service {service} carries another payload type or layout than this binary expects: \
+                 every eatr process must come from one build; stop the other eatr processes and start them all from the same build"
+            ),
+            ConnectErrorKind::IncompatibleQos(what) => write!(
+                f,
+                "service {service} exists with other settings ({what}): another eatr build or tool created it; stop it and retry"
+            ),
+            ConnectErrorKind::Full(what) => write!(
+                f,
+                "service {service} is full ({what}): too many eatr processes are attached; is a second instance running?"
+            ),
+            ConnectErrorKind::InvalidName => write!(f, "{service:?} is not a valid iceoryx2 service name"),
+            ConnectErrorKind::Iceoryx2(reason) => write!(f, "cannot connect to service {service}: {reason}"),
+        }
+    }
+}
+
+/// Why a sample could not be sent.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot send on {service}: {reason}")]
+pub struct SendError {
+    pub service: String,
+    pub reason: String,
+}
+
+/// Why samples could not be received.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot receive on {service}: {reason}")]
+pub struct ReceiveError {
+    pub service: String,
+    pub reason: String,
+}
+
+/// One role's connection to shared memory: an iceoryx2 node named `<prefix>.<role>`.
+pub struct Ipc {
+    node: Node<ipc::Service>,
+    options: IpcOptions,
+    config: Iox2Config,
+}
+
+impl fmt::Debug for Ipc {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Ipc")
+            .field("node", &self.node.name())
+            .field("options", &self.options)
+            .finish()
+    }
+}
+
+impl Ipc {
+    /// Creates the node of `role`. Signal handling stays with the caller (iceoryx2 installs no
+    /// handler), so roles decide themselves what SIGINT and SIGTERM do.
+    pub fn new(options: &IpcOptions, role: Role) -> Result<Self, NodeCreateError> {
+        Self::with_node_name(options, &node_name(&options.service_prefix, role))
+    }
+
+    /// Creates a node with an explicit name (tools, benchmarks).
+    pub fn with_node_name(options: &IpcOptions, name: &str) -> Result<Self, NodeCreateError> {
+        let config = options.iceoryx2_config()?;
+        let node_name: NodeName = name
+            .try_into()
+            .map_err(|_| NodeCreateError::InvalidName(format!("node name {name:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| NodeCreateError::Iceoryx2 {
+                name: name.to_string(),
+                reason: format!("{e:?}"),
+            })?;
+        Ok(Self {
+            node,
+            options: options.clone(),
+            config,
+        })
+    }
+
+    pub fn options(&self) -> &IpcOptions {
+        &self.options
+    }
+
+    /// The iceoryx2 configuration the node uses.
+    pub fn iceoryx2_config(&self) -> &Iox2Config {
+        &self.config
+    }
+
+    /// The underlying node, for request-response and discovery.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// A publisher of topic `T`.
+    pub fn publisher<T: Topic>(&self) -> Result<Publisher<T::Payload>, ConnectError> {
+        self.publisher_on(&T::service_name(&self.options.service_prefix), T::QOS)
+    }
+
+    /// A subscriber of topic `T`.
+    pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<T::Payload>, ConnectError> {
+        self.subscriber_on(&T::service_name(&self.options.service_prefix), T::QOS)
+    }
+
+    /// A publisher on an explicitly named service (health services are named per role).
+    pub fn publisher_on<P>(&self, service: &str, qos: Qos) -> Result<Publisher<P>, ConnectError>
+    where
+        P: fmt::Debug + ZeroCopySend + ZeroValid + 'static,
+    {
+        let factory = self.open::<P>(service, qos)?;
+        let port = factory
+            .publisher_builder()
+            .create()
+            .map_err(|e| connect_error(service, format!("{e:?}")))?;
+        Ok(Publisher {
+            port,
+            service: service.to_string(),
+            next_seq: 1,
+            send_failures: 0,
+            _factory: factory,
+        })
+    }
+
+    /// A subscriber on an explicitly named service.
+    pub fn subscriber_on<P>(&self, service: &str, qos: Qos) -> Result<Subscriber<P>, ConnectError>
+    where
+        P: fmt::Debug + ZeroCopySend + 'static,
+    {
+        let factory = self.open::<P>(service, qos)?;
+        let port = factory
+            .subscriber_builder()
+            .create()
+            .map_err(|e| connect_error(service, format!("{e:?}")))?;
+        Ok(Subscriber {
+            port,
+            service: service.to_string(),
+            foreign_schema: 0,
+            _factory: factory,
+        })
+    }
+
+    fn open<P>(
+        &self,
+        service: &str,
+        qos: Qos,
+    ) -> Result<PortFactory<ipc::Service, P, ()>, ConnectError>
+    where
+        P: fmt::Debug + ZeroCopySend + 'static,
+    {
+        let name: ServiceName = service.try_into().map_err(|_| ConnectError {
+            service: service.to_string(),
+            kind: ConnectErrorKind::InvalidName,
+        })?;
+        let key = schema_key();
+        let verifier = AttributeVerifier::new()
+            .require(&key, &schema_value())
+            .map_err(|e| connect_error(service, format!("{e:?}")))?;
+        let result = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<P>()
+            .enable_safe_overflow(qos.safe_overflow)
+            .history_size(qos.history_size)
+            .subscriber_max_buffer_size(qos.subscriber_buffer)
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .max_nodes(qos.max_nodes)
+            .open_or_create_with_attributes(&verifier);
+        result.map_err(|e| {
+            let kind = match e {
+                PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) => {
+                    open_error_kind(open, || self.schema_version_of(&name))
+                }
+                other => ConnectErrorKind::Iceoryx2(format!("{other:?}")),
+            };
+            ConnectError {
+                service: service.to_string(),
+                kind,
+            }
+        })
+    }
+
+    /// The schema version an existing service was created with.
+    fn schema_version_of(&self, name: &ServiceName) -> Option<String> {
+        let details =
+            ipc::Service::details(name, &self.config, MessagingPattern::PublishSubscribe).ok()??;
+        let value = details
+            .static_details
+            .attributes()
+            .key_value(&schema_key(), 0)?
+            .to_string();
+        Some(value)
+    }
+}
+
+fn schema_key() -> AttributeKey {
+    SCHEMA_VERSION_ATTRIBUTE
+        .try_into()
+        .expect("attribute key is a valid fixed string")
+}
+
+fn schema_value() -> AttributeValue {
+    SCHEMA_VERSION
+        .to_string()
+        .as_str()
+        .try_into()
+        .expect("a u32 fits an attribute value")
+}
+
+fn connect_error(service: &str, reason: String) -> ConnectError {
+    ConnectError {
+        service: service.to_string(),
+        kind: ConnectErrorKind::Iceoryx2(reason),
+    }
+}
+
+fn open_error_kind(
+    error: PublishSubscribeOpenError,
+    found_schema: impl FnOnce() -> Option<String>,
+) -> ConnectErrorKind {
+    use PublishSubscribeOpenError as E;
+    match error {
+        E::IncompatibleAttributes => ConnectErrorKind::SchemaMismatch {
+            found: found_schema(),
+        },
+        E::IncompatibleTypes | E::IncompatibleMessagingPattern => {
+            ConnectErrorKind::IncompatibleTypes
+        }
+        E::DoesNotSupportRequestedMinBufferSize
+        | E::DoesNotSupportRequestedMinHistorySize
+        | E::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+        | E::DoesNotSupportRequestedAmountOfPublishers
+        | E::DoesNotSupportRequestedAmountOfSubscribers
+        | E::DoesNotSupportRequestedAmountOfNodes
+        | E::IncompatibleOverflowBehavior => ConnectErrorKind::IncompatibleQos(format!("{error:?}")),
+        E::ExceedsMaxNumberOfNodes => ConnectErrorKind::Full(format!("{error:?}")),
+        other => ConnectErrorKind::Iceoryx2(format!("{other:?}")),
+    }
+}
+
+/// A typed publisher that stamps every sample's [`SampleHeader`] and counts failed sends.
+pub struct Publisher<P: fmt::Debug + ZeroCopySend + 'static> {
+    port: Iox2Publisher<ipc::Service, P, ()>,
+    service: String,
+    next_seq: u64,
+    send_failures: u64,
+    // Keeps the service open as long as the port lives.
+    _factory: PortFactory<ipc::Service, P, ()>,
+}
+
+/// Payloads whose first field is a [`SampleHeader`].
+pub trait HasHeader {
+    fn header(&self) -> &SampleHeader;
+    fn header_mut(&mut self) -> &mut SampleHeader;
+}
+
+macro_rules! has_header {
+    ($($ty:ty),+) => {$(
+        impl HasHeader for $ty {
+            fn header(&self) -> &SampleHeader { &self.header }
+            fn header_mut(&mut self) -> &mut SampleHeader { &mut self.header }
+        }
+    )+};
+}
+
+has_header!(
+    crate::StereoFrame,
+    crate::ProprioState,
+    crate::ActionChunk,
+    crate::JointCommand,
+    crate::ExecutorState,
+    crate::TaskInstruction,
+    crate::ControlRequest,
+    crate::ControlResponse,
+    crate::HealthReport,
+    crate::SimRobotState
+);
+
+impl<P> Publisher<P>
+where
+    P: fmt::Debug + ZeroCopySend + ZeroValid + HasHeader + 'static,
+{
+    /// Loans a sample, zeroes it in place, stamps the header (`seq`, `t_ns`, schema version),
+    /// lets `fill` write the payload and sends it. Returns the sequence number sent.
+    ///
+    /// The sample is built in shared memory: nothing of the payload's size touches the stack.
+    pub fn send_with(&mut self, t_ns: u64, fill: impl FnOnce(&mut P)) -> Result<u64, SendError> {
+        let seq = self.next_seq;
+        let result = (|| {
+            let mut sample = self.port.loan_uninit().map_err(|e| format!("loan: {e:?}"))?;
+            let payload = P::zero_in_place(sample.payload_mut());
+            *payload.header_mut() = SampleHeader::new(seq, t_ns);
+            fill(payload);
+            // The header is the writer's: `fill` may not fake another schema or sequence.
+            *payload.header_mut() = SampleHeader::new(seq, payload.header().t_ns);
+            // SAFETY: zero_in_place initialised every byte of the payload.
+            let sample = unsafe { sample.assume_init() };
+            sample.send().map_err(|e| format!("send: {e:?}"))
+        })();
+        match result {
+            Ok(_) => {
+                self.next_seq += 1;
+                Ok(seq)
+            }
+            Err(reason) => {
+                self.send_failures += 1;
+                Err(SendError {
+                    service: self.service.clone(),
+                    reason,
+                })
+            }
+        }
+    }
+
+    /// Sequence number of the next sample.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+
+    /// Sends that failed since the publisher was created.
+    pub fn send_failures(&self) -> u64 {
+        self.send_failures
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// A typed subscriber that drops (and counts) samples of another schema version.
+pub struct Subscriber<P: fmt::Debug + ZeroCopySend + 'static> {
+    port: Iox2Subscriber<ipc::Service, P, ()>,
+    service: String,
+    foreign_schema: u64,
+    _factory: PortFactory<ipc::Service, P, ()>,
+}
+
+impl<P> Subscriber<P>
+where
+    P: fmt::Debug + ZeroCopySend + HasHeader + 'static,
+{
+    /// Calls `visit` for every waiting sample, oldest first, without copying it out of shared
+    /// memory. Returns how many were visited.
+    pub fn for_each(&mut self, mut visit: impl FnMut(&P)) -> Result<usize, ReceiveError> {
+        let mut visited = 0;
+        loop {
+            let sample = self.port.receive().map_err(|e| ReceiveError {
+                service: self.service.clone(),
+                reason: format!("{e:?}"),
+            })?;
+            let Some(sample) = sample else {
+                return Ok(visited);
+            };
+            if !sample.payload().header().is_current() {
+                self.foreign_schema += 1;
+                continue;
+            }
+            visit(sample.payload());
+            visited += 1;
+        }
+    }
+
+    /// Calls `visit` with the newest waiting sample in place (no copy), consuming older ones.
+    pub fn with_latest<R>(&mut self, visit: impl FnOnce(&P) -> R) -> Result<Option<R>, ReceiveError> {
+        let mut newest = None;
+        loop {
+            let sample = self.port.receive().map_err(|e| ReceiveError {
+                service: self.service.clone(),
+                reason: format!("{e:?}"),
+            })?;
+            match sample {
+                Some(sample) if sample.payload().header().is_current() => newest = Some(sample),
+                Some(_) => self.foreign_schema += 1,
+                None => break,
+            }
+        }
+        Ok(newest.map(|sample| visit(sample.payload())))
+    }
+
+    /// Samples dropped because their writer spoke another schema version.
+    pub fn foreign_schema_samples(&self) -> u64 {
+        self.foreign_schema
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+impl<P> Subscriber<P>
+where
+    P: fmt::Debug + ZeroCopySend + HasHeader + Copy + 'static,
+{
+    /// The newest waiting sample, copied out (older waiting samples are consumed too).
+    /// For small payloads; large ones are read in place with [`Self::with_latest`].
+    pub fn latest(&mut self) -> Result<Option<P>, ReceiveError> {
+        self.with_latest(|p| *p)
+    }
+}
