@@ -1,1 +1,7 @@
+//! eatr's policies, free of IPC. The `policy` role of `eatr-daemon` stamps their output with
+//! executor ticks and publishes it.
+//!
+//! - [`replay`]: chunks from a trajectory file or a generated reaching motion, for running the
+//!   robot loop without a model.
 
+pub mod replay;
