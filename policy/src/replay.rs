@@ -23,7 +23,7 @@
 //! let file = Trajectory::from_csv(&csv, &config.robot).unwrap();
 //! assert_eq!(file.rows(), 1);
 //! let mut replay = Replay::from_config(&config).unwrap();
-//! let measured = vec![0.0; 33];
+//! let measured: Vec<f64> = config.robot.joints.iter().map(|j| j.home_rad).collect();
 //! let mut chunk = vec![0.0; 30 * 33];
 //! replay.chunk(100, 1, &measured, &mut chunk);
 //! assert_eq!(&chunk[..33], &measured[..]);   // row 0 is the measured pose: no jump
