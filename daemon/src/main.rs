@@ -1,1 +1,181 @@
-fn main(){}
+//! `eatrd`: run one role of eatr, or all of them (`up`), or check a config.
+
+use clap::{Parser, Subcommand};
+use eatr_daemon::roles;
+use eatr_daemon::runtime::{init_logging, load_config, RoleContext, RoleError, StopFlag};
+use eatr_daemon::supervisor::{self, UpOptions, UpOutcome};
+use eatr_rt_config::{Config, ConfigError, BUILTIN_CONFIG_NAME};
+use eatr_shm_schema::Role;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "eatrd", version, about = "eatr real-time control stack: roles and supervisor")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(clap::Args, Clone)]
+struct RoleArgs {
+    /// Config file (default: the built-in config/humanoid-33dof.toml).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Simulate the hardware: synthetic camera scene, shared-memory CAN transport.
+    #[arg(long)]
+    sim: bool,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Check a config file (default: the built-in one); exit 1 when it has problems.
+    CheckConfig {
+        #[arg(value_name = "FILE")]
+        file: Option<PathBuf>,
+    },
+    /// Start every role, supervise them, stop all on SIGINT/SIGTERM or after --duration.
+    Up {
+        #[command(flatten)]
+        args: RoleArgs,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "S")]
+        duration: Option<f64>,
+    },
+    /// Stereo capture.
+    Capture(RoleArgs),
+    /// Proprioception bridge.
+    Proprio(RoleArgs),
+    /// Policy inference.
+    Policy(RoleArgs),
+    /// The 10 Hz executor.
+    Executor(RoleArgs),
+    /// The simulated robot.
+    Simrobot(RoleArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Cmd::CheckConfig { file } => check_config(file),
+        Cmd::Up { args, duration } => run_up(args, duration),
+        Cmd::Capture(args) => run_role(Role::Capture, args),
+        Cmd::Proprio(args) => run_role(Role::Proprio, args),
+        Cmd::Policy(args) => run_role(Role::Policy, args),
+        Cmd::Executor(args) => run_role(Role::Executor, args),
+        Cmd::Simrobot(args) => run_role(Role::Simrobot, args),
+    }
+}
+
+fn check_config(file: Option<PathBuf>) -> ExitCode {
+    let origin = file
+        .as_ref()
+        .map_or(BUILTIN_CONFIG_NAME.to_string(), |p| p.display().to_string());
+    match Config::load(file.as_deref()) {
+        Ok(config) => {
+            println!(
+                "{origin}: ok ({} joints, {}-D state, {} buses)",
+                config.robot.dof(),
+                config.robot.state_dim(),
+                config.proprio.buses.len()
+            );
+            for load in eatr_rt_config::busload::estimate(&config) {
+                println!(
+                    "  bus {}: {} joints{}, estimated load {:.1}%",
+                    load.bus,
+                    load.joints,
+                    if load.carries_imu { " + IMU" } else { "" },
+                    load.load_pct
+                );
+            }
+            ExitCode::SUCCESS
+        }
+        Err(ConfigError::Invalid { origin, problems }) => {
+            eprintln!("{origin}: {} problem(s)", problems.len());
+            for problem in problems {
+                eprintln!("  {problem}");
+            }
+            ExitCode::from(1)
+        }
+        Err(e) => {
+            eprintln!("{e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn load(args: &RoleArgs) -> Result<Config, ExitCode> {
+    load_config(args.config.as_deref(), args.sim).map_err(|e| {
+        eprintln!("eatrd: {e}");
+        ExitCode::from(2)
+    })
+}
+
+fn run_up(args: RoleArgs, duration: Option<f64>) -> ExitCode {
+    init_logging("up");
+    let config = match load(&args) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    if let Some(d) = duration {
+        if !(d.is_finite() && d > 0.0) {
+            eprintln!("eatrd up: --duration must be a positive number of seconds, got {d}");
+            return ExitCode::from(2);
+        }
+    }
+    if !config.is_simulation() {
+        eprintln!(
+            "eatrd up: the config uses hardware sources (camera.source, proprio.buses[].transport) \
+             that this build cannot drive yet; run `eatrd up --sim`"
+        );
+        return ExitCode::from(2);
+    }
+    let stop = match StopFlag::from_signals() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("eatrd up: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let options = UpOptions {
+        config_path: args.config,
+        sim: args.sim,
+        duration_s: duration,
+        ready_timeout: Duration::from_secs(20),
+    };
+    match supervisor::up(&config, &options, &stop) {
+        UpOutcome::Stopped => ExitCode::SUCCESS,
+        UpOutcome::RoleFailed(reason) => {
+            tracing::error!("up: {reason}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run_role(role: Role, args: RoleArgs) -> ExitCode {
+    init_logging(role.as_str());
+    let config = match load(&args) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let result = StopFlag::from_signals()
+        .and_then(|stop| RoleContext::new(role, config, stop))
+        .and_then(|ctx| match role {
+            Role::Capture => roles::capture::run(ctx),
+            Role::Proprio => roles::proprio::run(ctx),
+            Role::Policy => roles::policy::run(ctx),
+            Role::Executor => roles::executor::run(ctx),
+            Role::Simrobot => roles::simrobot::run(ctx),
+            Role::Supervisor => Err(RoleError::Setup("use `eatrd up`".into())),
+        });
+    match result {
+        Ok(()) => {
+            tracing::info!(role = %role, "stopped");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!(role = %role, "{e}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -1,0 +1,162 @@
+//! `executor`: the 10 Hz loop. Each tick, in order: **read** the newest chunk and
+//! proprioception; **update** the pure [`ExecutorCore`]; **write** the command to
+//! `<prefix>/executor/command` and the tick, epoch and mode to `<prefix>/executor/state`.
+//! The schedule is absolute (`clock_nanosleep`, `TIMER_ABSTIME`); late wake-ups are counted as
+//! overruns with their missed ticks, which are skipped.
+
+use eatr_shm_schema::ipc::monotonic_ns;
+use eatr_shm_schema::services::{
+    ActionChunkTopic, ExecutorStateTopic, JointCommandTopic, ProprioStateTopic,
+};
+use eatr_shm_schema::{ActionChunk, Mode, ProprioState, RoleState, ZeroValid};
+
+use crate::executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
+use crate::runtime::{RoleContext, RoleError};
+use crate::timing::{LatencyStats, PeriodicTimer};
+
+/// Warnings about late wake-ups are throttled to one per this many ns.
+const OVERRUN_WARNING_INTERVAL_NS: u64 = 5_000_000_000;
+
+pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
+    ctx.apply_rt();
+    let config = &ctx.config;
+    let dof = config.robot.dof();
+    let mut core = ExecutorCore::new(config);
+    let mut chunks = ctx.ipc.subscriber::<ActionChunkTopic>()?;
+    let mut proprio_in = ctx.ipc.subscriber::<ProprioStateTopic>()?;
+    let mut commands = ctx.ipc.publisher::<JointCommandTopic>()?;
+    let mut state_out = ctx.ipc.publisher::<ExecutorStateTopic>()?;
+    let mut health = ctx.health()?;
+
+    let mut timer = PeriodicTimer::new(config.executor.rate_hz);
+    let period_ns = timer.schedule().period_ns();
+    let mut jitter = LatencyStats::default();
+    let mut proprio: Box<ProprioState> = ProprioState::zeroed_box();
+    let mut have_proprio = false;
+    let mut chunk: Box<ActionChunk> = ActionChunk::zeroed_box();
+    let mut q_measured = vec![0f32; dof];
+    let mut last_chunk_seq = 0u64;
+    let mut last_mode = core.mode();
+    let mut last_overrun_warning_ns = 0u64;
+    let mut send_failures = 0u64;
+    tracing::info!(rate_hz = config.executor.rate_hz, dof, "executor: started");
+
+    while !ctx.stop.is_raised() {
+        let wake = timer.wait();
+        // Ticks follow the schedule: a skipped period is a skipped tick.
+        let tick = wake.cycle;
+        let now = monotonic_ns();
+        jitter.record_ns(wake.lateness_ns);
+        health.loop_iteration();
+        if wake.missed > 0 && now - last_overrun_warning_ns > OVERRUN_WARNING_INTERVAL_NS {
+            last_overrun_warning_ns = now;
+            tracing::warn!(
+                tick,
+                missed = wake.missed,
+                overruns = timer.schedule().overruns(),
+                "executor: overrun, skipped ticks"
+            );
+        }
+
+        // Read.
+        if let Ok(Some(state)) = proprio_in.latest() {
+            *proprio = state;
+            have_proprio = true;
+        }
+        let mut new_chunk = false;
+        let _ = chunks.for_each(|c| {
+            *chunk = *c;
+            new_chunk = true;
+        });
+
+        // Update.
+        if have_proprio {
+            for (dst, src) in q_measured.iter_mut().zip(&proprio.q_rad[..dof]) {
+                *dst = *src;
+            }
+        }
+        let input = have_proprio.then(|| ProprioInput {
+            t_ns: proprio.header.t_ns,
+            all_valid: proprio.all_valid() && proprio.n_joints as usize == dof,
+            q_rad: &q_measured,
+        });
+        if new_chunk {
+            match core.on_chunk(tick, now, &chunk) {
+                Ok(()) => last_chunk_seq = chunk.header.seq,
+                Err(ChunkRejected::NotAccepting(_)) => {}
+                Err(reason) => tracing::debug!(tick, %reason, "executor: chunk dropped"),
+            }
+        }
+        let out = core.step(tick, now, input);
+        let mode = out.mode;
+
+        // Write.
+        let epoch = out.epoch;
+        let scheduled = wake.scheduled_ns;
+        let sent = commands.send_with(scheduled, |cmd| {
+            cmd.tick = tick;
+            cmd.epoch = epoch;
+            cmd.mode = mode.into();
+            cmd.n_joints = dof as u32;
+            for j in 0..dof {
+                cmd.q_target_rad[j] = out.q_target_rad[j] as f32;
+                cmd.dq_ff_rad_s[j] = out.dq_ff_rad_s[j] as f32;
+                cmd.kp_nm_per_rad[j] = out.kp_nm_per_rad[j] as f32;
+                cmd.kd_nm_s_per_rad[j] = out.kd_nm_s_per_rad[j] as f32;
+            }
+        });
+        match sent {
+            Ok(_) => health.output(monotonic_ns()),
+            Err(e) => {
+                send_failures += 1;
+                tracing::error!("executor: {e}");
+            }
+        }
+        let depth = out.buffer_depth_ticks as u32;
+        let obs_tick = out.last_chunk_obs_tick;
+        let _ = state_out.send_with(scheduled, |s| {
+            s.tick = tick;
+            s.tick_period_ns = period_ns;
+            s.epoch = epoch;
+            s.mode = mode.into();
+            s.buffer_depth_ticks = depth;
+            s.last_chunk_obs_tick = obs_tick;
+            s.last_chunk_seq = last_chunk_seq;
+        });
+        if mode != last_mode {
+            tracing::info!(tick, from = %last_mode, to = %mode, "executor: mode change");
+            last_mode = mode;
+        }
+
+        timer.finished();
+        let schedule = timer.schedule();
+        let counters = core.counters();
+        let role_state = match mode {
+            Mode::Running | Mode::Starting => RoleState::Ok,
+            _ => RoleState::Degraded,
+        };
+        health.maybe_publish(monotonic_ns(), role_state, |h| {
+            h.mode = mode.into();
+            h.tick = tick;
+            h.epoch = epoch;
+            h.overruns = schedule.overruns();
+            h.missed_ticks = schedule.missed_total();
+            h.deadline_misses = counters.deadline_misses;
+            h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
+            h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
+            h.jitter_us_max = jitter.max_us() as f32;
+            h.push_counter("buffer_depth_ticks", u64::from(depth));
+            h.push_counter("chunks_accepted", counters.chunks_accepted);
+            h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);
+            h.push_counter("chunks_invalid", counters.chunks_invalid);
+            h.push_counter("chunks_too_late", counters.chunks_too_late);
+            h.push_counter("rows_skipped", counters.rows_skipped);
+            h.push_counter("clamps_position", counters.clamps_position);
+            h.push_counter("clamps_velocity", counters.clamps_velocity);
+            h.push_counter("mode_changes", counters.mode_changes);
+            h.push_counter("command_send_failures", send_failures);
+        });
+    }
+    health.publish_stopping();
+    Ok(())
+}
