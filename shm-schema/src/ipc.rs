@@ -15,6 +15,10 @@
 //! let state = subscriber.latest().unwrap().expect("one sample");
 //! assert_eq!(state.tick, 42);
 //! assert_eq!(state.header.seq, 1);
+//! drop((publisher, subscriber, ipc));
+//! // Nothing of the domain is left in /dev/shm once every port and node is gone.
+//! eatr_shm_schema::ipc::cleanup_domain(&options).unwrap();
+//! assert!(eatr_shm_schema::ipc::shm_entries(&options).is_empty());
 //! ```
 
 use iceoryx2::config::Config as Iox2Config;
@@ -66,10 +70,14 @@ impl IpcOptions {
     /// Options no other test or system uses: service and file prefixes carry `tag` and the
     /// process id, so parallel tests never see each other's samples or files.
     pub fn isolated_for_test(tag: &str) -> Self {
-        let unique = format!("{tag}-{}", std::process::id());
+        let pid = std::process::id();
+        // FNV-1a of the tag keeps the file prefix short and distinct per test.
+        let tag_hash = tag
+            .bytes()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3));
         Self {
-            iceoryx2_prefix: format!("eatrt{}_", std::process::id()),
-            service_prefix: unique,
+            iceoryx2_prefix: format!("eatrt{pid}x{:08x}_", tag_hash as u32),
+            service_prefix: format!("{tag}-{pid}"),
         }
     }
 
@@ -189,7 +197,20 @@ impl Ipc {
 
     /// Creates a node with an explicit name (tools, benchmarks).
     pub fn with_node_name(options: &IpcOptions, name: &str) -> Result<Self, NodeCreateError> {
-        let config = options.iceoryx2_config()?;
+        Self::create(options, name, options.iceoryx2_config()?)
+    }
+
+    /// A node for observing tools (`eatrctl status`): it never removes the resources of dead
+    /// nodes, so looking at a system does not change it.
+    pub fn observer(options: &IpcOptions, name: &str) -> Result<Self, NodeCreateError> {
+        let mut config = options.iceoryx2_config()?;
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
+        config.global.service.cleanup_dead_nodes_on_open = false;
+        Self::create(options, name, config)
+    }
+
+    fn create(options: &IpcOptions, name: &str, config: Iox2Config) -> Result<Self, NodeCreateError> {
         let node_name: NodeName = name
             .try_into()
             .map_err(|_| NodeCreateError::InvalidName(format!("node name {name:?}")))?;
@@ -621,4 +642,76 @@ pub fn shm_entries(options: &IpcOptions) -> Vec<String> {
         .collect();
     names.sort();
     names
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::services::{ExecutorStateTopic, Topic};
+    use crate::ExecutorState;
+
+    #[test]
+    fn a_service_of_another_schema_version_is_refused_with_both_versions() {
+        let options = IpcOptions::isolated_for_test("schema-mismatch");
+        {
+            let config = options.iceoryx2_config().unwrap();
+            let node = NodeBuilder::new()
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .config(&config)
+                .create::<ipc::Service>()
+                .unwrap();
+            let name = ExecutorStateTopic::service_name(&options.service_prefix);
+            let qos = ExecutorStateTopic::QOS;
+            let _foreign = node
+                .service_builder(&name.as_str().try_into().unwrap())
+                .publish_subscribe::<ExecutorState>()
+                .enable_safe_overflow(qos.safe_overflow)
+                .history_size(qos.history_size)
+                .subscriber_max_buffer_size(qos.subscriber_buffer)
+                .max_publishers(qos.max_publishers)
+                .max_subscribers(qos.max_subscribers)
+                .max_nodes(qos.max_nodes)
+                .create_with_attributes(
+                    &AttributeSpecifier::new()
+                        .define(&schema_key(), &"999".try_into().unwrap())
+                        .unwrap(),
+                )
+                .unwrap();
+            let ipc = Ipc::new(&options, crate::Role::Executor).unwrap();
+            let err = match ipc.subscriber::<ExecutorStateTopic>() {
+                Err(e) => e,
+                Ok(_) => panic!("a foreign schema must be refused"),
+            };
+            assert_eq!(
+                err.kind,
+                ConnectErrorKind::SchemaMismatch {
+                    found: Some("999".into())
+                }
+            );
+            let message = err.to_string();
+            assert!(message.contains("schema_version 999"), "{message}");
+            assert!(message.contains(&format!("speaks {SCHEMA_VERSION}")), "{message}");
+        }
+        cleanup_domain(&options).unwrap();
+    }
+
+    #[test]
+    fn samples_of_a_foreign_schema_are_dropped_and_counted() {
+        let options = IpcOptions::isolated_for_test("foreign-sample");
+        {
+            let ipc = Ipc::new(&options, crate::Role::Executor).unwrap();
+            let mut publisher = ipc.publisher::<ExecutorStateTopic>().unwrap();
+            let mut subscriber = ipc.subscriber::<ExecutorStateTopic>().unwrap();
+            // A writer that bypasses the header stamping, as a foreign build would.
+            let mut sample = publisher.port.loan_uninit().unwrap();
+            let payload = ExecutorState::zero_in_place(sample.payload_mut());
+            payload.header.schema_version = SCHEMA_VERSION + 1;
+            unsafe { sample.assume_init() }.send().unwrap();
+            publisher.send_with(5, |s| s.tick = 7).unwrap();
+            let latest = subscriber.latest().unwrap().unwrap();
+            assert_eq!(latest.tick, 7);
+            assert_eq!(subscriber.foreign_schema_samples(), 1);
+        }
+        cleanup_domain(&options).unwrap();
+    }
 }

@@ -1,1 +1,174 @@
+//! Helpers of eatr's multi-process tests: an isolated system per test (its own service and
+//! iceoryx2 prefixes, so parallel tests never meet), the built binaries, and polling with a
+//! deadline on observable state.
 
+use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, shm_entries, IpcOptions};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// Path of a binary of this workspace built by the same `cargo test` run (they sit next to
+/// the `deps/` directory of the test executable).
+pub fn bin_path(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: run the tests with `cargo test --workspace --release`, which builds every binary",
+        path.display()
+    );
+    path
+}
+
+/// Polls `probe` every 20 ms until it returns `Some` or `timeout` passes.
+pub fn wait_for<T>(timeout: Duration, mut probe: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(value) = probe() {
+            return Some(value);
+        }
+        if Instant::now() > deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+static NEXT_ID: AtomicU32 = AtomicU32::new(0);
+
+/// An eatr system of its own: a temporary directory with a config whose prefixes no other test
+/// uses. Dropping it kills what it started and removes its shared memory.
+pub struct TestSystem {
+    pub dir: PathBuf,
+    pub config_path: PathBuf,
+    pub options: IpcOptions,
+    children: Vec<Child>,
+}
+
+impl TestSystem {
+    /// A system on the built-in config with unique prefixes; `edit` may change the TOML text.
+    pub fn new(tag: &str, edit: impl FnOnce(String) -> String) -> Self {
+        let id = NEXT_ID.fetch_add(1, Ordering::Relaxed);
+        let pid = std::process::id();
+        let service_prefix = format!("eatrtest-{tag}-{pid}-{id}");
+        let iceoryx2_prefix = format!("eatrt{pid}x{id}_");
+        let dir = std::env::temp_dir().join(&service_prefix);
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let text = eatr_rt_config::BUILTIN_CONFIG
+            .replacen(
+                "service_prefix = \"eatr\"",
+                &format!("service_prefix = \"{service_prefix}\""),
+                1,
+            )
+            .replacen(
+                "iceoryx2_prefix = \"iox2_\"",
+                &format!("iceoryx2_prefix = \"{iceoryx2_prefix}\""),
+                1,
+            );
+        let config_path = dir.join("eatr.toml");
+        std::fs::write(&config_path, edit(text)).expect("write config");
+        Self {
+            dir,
+            config_path,
+            options: IpcOptions::new(&service_prefix, &iceoryx2_prefix),
+            children: Vec::new(),
+        }
+    }
+
+    /// Starts `eatrd ARGS --config <this system's config>` with output captured.
+    pub fn spawn_eatrd(&mut self, args: &[&str]) -> &mut Child {
+        let child = Command::new(bin_path("eatrd"))
+            .args(args)
+            .arg("--config")
+            .arg(&self.config_path)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start eatrd");
+        self.children.push(child);
+        self.children.last_mut().expect("pushed")
+    }
+
+    /// Takes the child started last out of the system's care.
+    pub fn take_child(&mut self) -> Child {
+        self.children.pop().expect("a child")
+    }
+
+    /// Runs `eatrctl ARGS --config <config>`.
+    pub fn eatrctl(&self, args: &[&str]) -> Output {
+        Command::new(bin_path("eatrctl"))
+            .args(args)
+            .arg("--config")
+            .arg(&self.config_path)
+            .output()
+            .expect("run eatrctl")
+    }
+
+    /// `eatrctl status --json`, parsed, with its exit code.
+    pub fn status(&self) -> (i32, serde_json::Value) {
+        let out = self.eatrctl(&["status", "--json"]);
+        let json = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+            panic!(
+                "status output is not JSON ({e}): {}",
+                String::from_utf8_lossy(&out.stdout)
+            )
+        });
+        (out.status.code().unwrap_or(-1), json)
+    }
+
+    /// Live iceoryx2 nodes of this system.
+    pub fn alive_nodes(&self) -> Vec<String> {
+        list_nodes(&self.options)
+            .expect("list nodes")
+            .into_iter()
+            .filter(|n| n.alive)
+            .map(|n| n.name)
+            .collect()
+    }
+
+    /// This system's entries in /dev/shm.
+    pub fn shm_entries(&self) -> Vec<String> {
+        shm_entries(&self.options)
+    }
+
+    /// Files of this system's prefix under iceoryx2's root path.
+    pub fn root_files(&self) -> Vec<PathBuf> {
+        fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+            if let Ok(entries) = std::fs::read_dir(dir) {
+                for e in entries.flatten() {
+                    let path = e.path();
+                    if path.is_dir() {
+                        walk(&path, prefix, out);
+                    } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                        out.push(path);
+                    }
+                }
+            }
+        }
+        let mut out = Vec::new();
+        walk(Path::new("/tmp/iceoryx2"), &self.options.iceoryx2_prefix, &mut out);
+        out
+    }
+}
+
+impl Drop for TestSystem {
+    fn drop(&mut self) {
+        for child in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        let _ = cleanup_domain(&self.options);
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Whether a process with `pid` exists (zombies of our own children included until reaped).
+pub fn process_exists(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks for existence and permission.
+    unsafe { libc::kill(pid, 0) == 0 }
+}

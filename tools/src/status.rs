@@ -1,0 +1,220 @@
+//! `eatrctl status`: what runs, from iceoryx2 node liveness and each role's health sample.
+//!
+//! Exit codes: 0 every role runs and reports; 1 degraded (a role is missing, dead or silent);
+//! 2 bad arguments or config; 3 no eatr process runs.
+
+use eatr_rt_config::Config;
+use eatr_shm_schema::ipc::{list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo};
+use eatr_shm_schema::services::{health_service_name, node_name, HEALTH_QOS};
+use eatr_shm_schema::{HealthReport, Mode, Role, RoleState};
+use serde_json::{json, Map, Value};
+use std::time::Duration;
+
+/// Roles a running system must have.
+pub const REQUIRED_ROLES: [Role; 4] = [Role::Capture, Role::Proprio, Role::Policy, Role::Executor];
+
+/// The outcome of a status query.
+pub struct Status {
+    pub json: Value,
+    pub exit_code: u8,
+}
+
+/// Queries the system of `config`, waiting up to `timeout` for health samples.
+pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
+    let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
+    let prefix = &config.ipc.service_prefix;
+    let nodes = list_nodes(&options).map_err(|e| e.to_string())?;
+    let node_of = |role: Role| -> Option<&NodeInfo> {
+        let name = node_name(prefix, role);
+        // A restarted role may leave a dead node beside its live one: prefer the live one.
+        nodes
+            .iter()
+            .filter(|n| n.name == name)
+            .max_by_key(|n| n.alive)
+    };
+    let shown_roles: Vec<Role> = REQUIRED_ROLES
+        .iter()
+        .copied()
+        .chain([Role::Simrobot].into_iter().filter(|&r| node_of(r).is_some()))
+        .collect();
+    let any_alive = nodes
+        .iter()
+        .any(|n| n.alive && n.name.starts_with(&format!("{prefix}.")));
+
+    let mut reports: Vec<Option<HealthReport>> = vec![None; shown_roles.len()];
+    if any_alive {
+        let ipc = Ipc::observer(&options, &format!("{prefix}.eatrctl-{}", std::process::id()))
+            .map_err(|e| e.to_string())?;
+        let mut subscribers = Vec::new();
+        for &role in &shown_roles {
+            let alive = node_of(role).is_some_and(|n| n.alive);
+            subscribers.push(if alive {
+                Some(
+                    ipc.subscriber_on::<HealthReport>(&health_service_name(prefix, role), HEALTH_QOS)
+                        .map_err(|e| e.to_string())?,
+                )
+            } else {
+                None
+            });
+        }
+        let deadline = monotonic_ns() + timeout.as_nanos() as u64;
+        loop {
+            for (report, subscriber) in reports.iter_mut().zip(subscribers.iter_mut()) {
+                if let Some(sub) = subscriber {
+                    if let Ok(Some(h)) = sub.latest() {
+                        *report = Some(h);
+                    }
+                }
+            }
+            let waiting = reports
+                .iter()
+                .zip(&subscribers)
+                .any(|(r, s)| s.is_some() && r.is_none());
+            if !waiting || monotonic_ns() > deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    let now = monotonic_ns();
+    let mut roles = Map::new();
+    let mut healthy = 0;
+    for (&role, report) in shown_roles.iter().zip(&reports) {
+        let node = node_of(role);
+        let alive = node.is_some_and(|n| n.alive);
+        let mut entry = Map::new();
+        entry.insert("alive".into(), json!(alive));
+        entry.insert(
+            "pid".into(),
+            report
+                .map(|h| json!(h.pid))
+                .or_else(|| node.and_then(|n| n.pid).map(|p| json!(p)))
+                .unwrap_or(Value::Null),
+        );
+        match report {
+            None => {
+                entry.insert("state".into(), json!(if alive { "silent" } else { "absent" }));
+                for key in ["rate_hz", "last_sample_age_ms"] {
+                    entry.insert(key.into(), Value::Null);
+                }
+            }
+            Some(h) => {
+                let state = h.state().map_or("unknown", RoleState::as_str);
+                if alive && matches!(h.state(), Ok(RoleState::Ok | RoleState::Degraded)) {
+                    healthy += usize::from(REQUIRED_ROLES.contains(&role));
+                }
+                entry.insert("state".into(), json!(state));
+                entry.insert("rate_hz".into(), json!(round(h.output_rate_hz, 2)));
+                entry.insert(
+                    "last_sample_age_ms".into(),
+                    if h.last_output_t_ns == 0 {
+                        Value::Null
+                    } else {
+                        json!(round(now.saturating_sub(h.last_output_t_ns) as f64 / 1e6, 1))
+                    },
+                );
+                entry.insert("health_age_ms".into(), json!(round(now.saturating_sub(h.header.t_ns) as f64 / 1e6, 1)));
+                entry.insert("loop_count".into(), json!(h.loop_count));
+                entry.insert("outputs".into(), json!(h.output_count));
+                entry.insert("overruns".into(), json!(h.overruns));
+                entry.insert("missed_ticks".into(), json!(h.missed_ticks));
+                entry.insert("deadline_misses".into(), json!(h.deadline_misses));
+                entry.insert("jitter_us_p50".into(), json!(round(f64::from(h.jitter_us_p50), 1)));
+                entry.insert("jitter_us_p99".into(), json!(round(f64::from(h.jitter_us_p99), 1)));
+                entry.insert("jitter_us_max".into(), json!(round(f64::from(h.jitter_us_max), 1)));
+                if role == Role::Executor {
+                    entry.insert("tick".into(), json!(h.tick));
+                    entry.insert("epoch".into(), json!(h.epoch));
+                    entry.insert("mode".into(), json!(Mode::try_from(h.mode).map_or("unknown", Mode::as_str)));
+                }
+                if role == Role::Policy {
+                    entry.insert("chunks".into(), json!(h.counter("chunks").unwrap_or(0)));
+                    entry.insert("latency_ms_p50".into(), json!(round(f64::from(h.latency_ms_p50), 3)));
+                    entry.insert("latency_ms_p99".into(), json!(round(f64::from(h.latency_ms_p99), 3)));
+                }
+                let counters: Map<String, Value> =
+                    h.counters().map(|(k, v)| (k.to_string(), json!(v))).collect();
+                entry.insert("counters".into(), Value::Object(counters));
+            }
+        }
+        roles.insert(role.as_str().into(), Value::Object(entry));
+    }
+
+    let (state, exit_code) = if !any_alive {
+        ("stopped", 3)
+    } else if healthy == REQUIRED_ROLES.len() {
+        ("running", 0)
+    } else {
+        ("degraded", 1)
+    };
+    let json = json!({
+        "state": state,
+        "service_prefix": prefix,
+        "robot": config.robot.name,
+        "roles": roles,
+    });
+    Ok(Status { json, exit_code })
+}
+
+fn round(value: f64, digits: i32) -> f64 {
+    let scale = 10f64.powi(digits);
+    (value * scale).round() / scale
+}
+
+/// The human view: one line per role.
+pub fn render_table(json: &Value) -> String {
+    let mut out = format!(
+        "eatr {}  prefix={}  robot={}\n",
+        json["state"].as_str().unwrap_or("?").to_uppercase(),
+        json["service_prefix"].as_str().unwrap_or("?"),
+        json["robot"].as_str().unwrap_or("?"),
+    );
+    out.push_str(&format!(
+        "{:<9} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
+        "ROLE", "ALIVE", "PID", "STATE", "RATE_HZ", "AGE_MS", "DETAILS"
+    ));
+    let text = |v: &Value| match v {
+        Value::Null => "-".to_string(),
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    };
+    if let Some(roles) = json["roles"].as_object() {
+        for (name, r) in roles {
+            let details = match name.as_str() {
+                "executor" if !r["tick"].is_null() => format!(
+                    "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us",
+                    text(&r["mode"]),
+                    text(&r["tick"]),
+                    text(&r["epoch"]),
+                    text(&r["overruns"]),
+                    text(&r["deadline_misses"]),
+                    text(&r["jitter_us_p99"])
+                ),
+                "policy" if !r["chunks"].is_null() => format!(
+                    "chunks={} latency p50={}ms p99={}ms",
+                    text(&r["chunks"]),
+                    text(&r["latency_ms_p50"]),
+                    text(&r["latency_ms_p99"])
+                ),
+                _ if !r["overruns"].is_null() => format!(
+                    "overruns={} jitter_p99={}us",
+                    text(&r["overruns"]),
+                    text(&r["jitter_us_p99"])
+                ),
+                _ => String::new(),
+            };
+            out.push_str(&format!(
+                "{:<9} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
+                name,
+                if r["alive"].as_bool() == Some(true) { "yes" } else { "no" },
+                text(&r["pid"]),
+                text(&r["state"]),
+                text(&r["rate_hz"]),
+                text(&r["last_sample_age_ms"]),
+                details
+            ));
+        }
+    }
+    out
+}
