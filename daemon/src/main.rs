@@ -11,7 +11,11 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "eatrd", version, about = "eatr real-time control stack: roles and supervisor")]
+#[command(
+    name = "eatrd",
+    version,
+    about = "eatr real-time control stack: roles and supervisor"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,

@@ -2,7 +2,9 @@
 //! real-time settings and its iceoryx2 node; and the health sample every role publishes.
 
 use eatr_rt_config::{Config, ConfigError};
-use eatr_shm_schema::ipc::{monotonic_ns, ConnectError, Ipc, IpcOptions, NodeCreateError, Publisher};
+use eatr_shm_schema::ipc::{
+    monotonic_ns, ConnectError, Ipc, IpcOptions, NodeCreateError, Publisher,
+};
 use eatr_shm_schema::services::{health_service_name, HEALTH_QOS};
 use eatr_shm_schema::{HealthReport, Role, RoleState};
 use std::path::Path;

@@ -80,7 +80,10 @@ impl Trajectory {
             source,
         })?;
         let origin = path.display().to_string();
-        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"))
+        {
             Self::from_json_named(&text, robot, &origin)
         } else {
             Self::from_csv_named(&text, robot, &origin)
@@ -95,7 +98,11 @@ impl Trajectory {
         Self::from_json_named(text, robot, "<json>")
     }
 
-    fn from_csv_named(text: &str, robot: &RobotConfig, origin: &str) -> Result<Self, TrajectoryError> {
+    fn from_csv_named(
+        text: &str,
+        robot: &RobotConfig,
+        origin: &str,
+    ) -> Result<Self, TrajectoryError> {
         let err = |line: usize, message: String| TrajectoryError::Csv {
             origin: origin.to_string(),
             line,
@@ -117,10 +124,16 @@ impl Trajectory {
             let mut values = Vec::with_capacity(cells.len());
             for (col, cell) in cells.iter().enumerate() {
                 let value: f64 = cell.parse().map_err(|_| {
-                    err(number, format!("column {}: {cell:?} is not a number", col + 1))
+                    err(
+                        number,
+                        format!("column {}: {cell:?} is not a number", col + 1),
+                    )
                 })?;
                 if !value.is_finite() {
-                    return Err(err(number, format!("column {}: {value} is not finite", col + 1)));
+                    return Err(err(
+                        number,
+                        format!("column {}: {value} is not finite", col + 1),
+                    ));
                 }
                 values.push(value);
             }
@@ -131,7 +144,11 @@ impl Trajectory {
         builder.finish(origin)
     }
 
-    fn from_json_named(text: &str, robot: &RobotConfig, origin: &str) -> Result<Self, TrajectoryError> {
+    fn from_json_named(
+        text: &str,
+        robot: &RobotConfig,
+        origin: &str,
+    ) -> Result<Self, TrajectoryError> {
         #[derive(serde::Deserialize)]
         #[serde(untagged)]
         enum Doc {
@@ -212,7 +229,10 @@ impl<'a> RowBuilder<'a> {
         let row = &mut self.values_rad[start..];
         match columns {
             None if values.len() != dof => {
-                return Err(format!("{} values, the robot has {dof} joints", values.len()))
+                return Err(format!(
+                    "{} values, the robot has {dof} joints",
+                    values.len()
+                ))
             }
             None => row.copy_from_slice(values),
             Some(columns) if columns.len() != values.len() => {
@@ -342,7 +362,11 @@ impl Replay {
             self.anchor = Some((obs_tick, epoch, measured_rad[..self.dof].to_vec()));
         }
         let (anchor_tick, _, start) = self.anchor.as_ref().expect("anchored above");
-        for (k, row) in out.chunks_exact_mut(self.dof).take(self.horizon).enumerate() {
+        for (k, row) in out
+            .chunks_exact_mut(self.dof)
+            .take(self.horizon)
+            .enumerate()
+        {
             let since_anchor = (obs_tick + k as u64).saturating_sub(*anchor_tick);
             self.source_row(since_anchor, row);
             let x = (since_anchor as f64 / self.ramp_ticks).min(1.0);
@@ -446,7 +470,7 @@ mod tests {
         replay.chunk(0, 1, &measured, &mut out);
         replay.chunk(40, 1, &measured, &mut out);
         let (shoulder, _) = config.robot.joint("left_shoulder_pitch").unwrap();
-        let excursion = out[(0) * 33 + shoulder] - measured[shoulder];
+        let excursion = out[shoulder] - measured[shoulder];
         assert!((excursion + 0.5).abs() < 1e-9, "{excursion}");
     }
 
@@ -455,7 +479,9 @@ mod tests {
         let robot = config().robot;
         let mut names: Vec<&str> = robot.joints.iter().map(|j| j.name.as_str()).collect();
         names.reverse();
-        let values: Vec<String> = (0..33).map(|i| format!("{}", 0.001 * (32 - i) as f64)).collect();
+        let values: Vec<String> = (0..33)
+            .map(|i| format!("{}", 0.001 * (32 - i) as f64))
+            .collect();
         let csv = format!("# reversed\n{}\n{}\n", names.join(","), values.join(","));
         let t = Trajectory::from_csv(&csv, &robot).unwrap();
         for j in 0..33 {
@@ -468,13 +494,23 @@ mod tests {
         let robot = config().robot;
         let row = vec!["0.0"; 33].join(",");
         let err = Trajectory::from_csv(&format!("{row}\n0.0,abc\n"), &robot).unwrap_err();
-        assert_eq!(err.to_string(), "<csv>:2: column 2: \"abc\" is not a number");
+        assert_eq!(
+            err.to_string(),
+            "<csv>:2: column 2: \"abc\" is not a number"
+        );
         let err = Trajectory::from_csv("0.0,0.0\n", &robot).unwrap_err();
-        assert_eq!(err.to_string(), "<csv>:1: 2 values, the robot has 33 joints");
+        assert_eq!(
+            err.to_string(),
+            "<csv>:1: 2 values, the robot has 33 joints"
+        );
         let mut far = vec!["0.0"; 33];
         far[3] = "9.0";
         let err = Trajectory::from_csv(&far.join(","), &robot).unwrap_err();
-        assert!(err.to_string().contains("left_knee = 9 rad is outside its limits"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("left_knee = 9 rad is outside its limits"),
+            "{err}"
+        );
         let err = Trajectory::from_json("{\"rows\": []}", &robot).unwrap_err();
         assert!(matches!(err, TrajectoryError::Empty { .. }));
         let err = Trajectory::from_json("{\"rows\": 3}", &robot).unwrap_err();

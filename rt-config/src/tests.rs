@@ -88,7 +88,10 @@ fn every_problem_is_listed_not_just_the_first() {
         "proprio.buses[2].bitrate_bps: must be in 1..=1000000",
     ];
     for e in expect {
-        assert!(problems.iter().any(|p| p.starts_with(e)), "missing {e:?} in {problems:?}");
+        assert!(
+            problems.iter().any(|p| p.starts_with(e)),
+            "missing {e:?} in {problems:?}"
+        );
     }
 }
 
@@ -118,7 +121,9 @@ fn unknown_field_is_a_parse_error_with_its_path() {
 #[test]
 fn unknown_field_inside_a_joint_names_the_joint() {
     let text = BUILTIN_CONFIG.replacen("home_rad = 0.6", "home_rad = 0.6\nhome_deg = 3", 1);
-    let err = Config::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+    let err = Config::from_toml_str(&text, "x.toml")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("robot.joints[3]"), "{err}");
     assert!(err.contains("home_deg"), "{err}");
 }
@@ -126,7 +131,9 @@ fn unknown_field_inside_a_joint_names_the_joint() {
 #[test]
 fn wrong_type_names_the_field() {
     let text = BUILTIN_CONFIG.replacen("horizon = 30", "horizon = \"thirty\"", 1);
-    let err = Config::from_toml_str(&text, "x.toml").unwrap_err().to_string();
+    let err = Config::from_toml_str(&text, "x.toml")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("executor.horizon"), "{err}");
 }
 
@@ -181,7 +188,8 @@ fn duplicate_motor_id_on_one_bus_is_found() {
     config.robot.joints[1].motor_id = config.robot.joints[0].motor_id;
     let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
     assert!(
-        problems.iter().any(|p| p.starts_with("robot.joints[1].motor_id: motor id 1 is already used on bus \"can0\"")),
+        problems.iter().any(|p| p
+            .starts_with("robot.joints[1].motor_id: motor id 1 is already used on bus \"can0\"")),
         "{problems:?}"
     );
 }

@@ -274,7 +274,10 @@ fn validate_robot(config: &Config, p: &mut Problems) {
         if !bus_names.contains(joint.bus.as_str()) {
             p.push(
                 format!("{path}.bus"),
-                format!("unknown bus {:?}; proprio.buses has no such name", joint.bus),
+                format!(
+                    "unknown bus {:?}; proprio.buses has no such name",
+                    joint.bus
+                ),
             );
         }
         if joint.motor_id == 0 || joint.motor_id > 0x7FF {
@@ -293,8 +296,7 @@ fn validate_robot(config: &Config, p: &mut Problems) {
                     config.proprio.feedback_id
                 ),
             );
-        } else if joint.bus == config.proprio.imu_bus && joint.motor_id == config.proprio.imu_id
-        {
+        } else if joint.bus == config.proprio.imu_bus && joint.motor_id == config.proprio.imu_id {
             p.push(
                 format!("{path}.motor_id"),
                 format!(
@@ -394,7 +396,9 @@ fn validate_robot(config: &Config, p: &mut Problems) {
     if state_dim > MAX_STATE {
         p.push(
             "robot.joints",
-            format!("state vector of {state_dim} exceeds the schema capacity MAX_STATE = {MAX_STATE}"),
+            format!(
+                "state vector of {state_dim} exceeds the schema capacity MAX_STATE = {MAX_STATE}"
+            ),
         );
     }
 
@@ -419,12 +423,13 @@ fn claim_state_index(
     if index >= state_dim {
         p.push(
             path,
-            format!(
-                "must be < {state_dim} (joints + 4 quaternion components), got {index}"
-            ),
+            format!("must be < {state_dim} (joints + 4 quaternion components), got {index}"),
         );
     } else if let Some(previous) = owner.get(&index) {
-        p.push(path, format!("state index {index} is already used by {previous}"));
+        p.push(
+            path,
+            format!("state index {index} is already used by {previous}"),
+        );
     } else {
         owner.insert(index, path.trim_end_matches(".state_index").to_string());
     }
@@ -434,13 +439,19 @@ fn validate_camera(camera: &CameraConfig, p: &mut Problems) {
     if camera.width_px == 0 || camera.width_px > MAX_VIEW_WIDTH_PX {
         p.push(
             "camera.width_px",
-            format!("must be in 1..={MAX_VIEW_WIDTH_PX}, got {}", camera.width_px),
+            format!(
+                "must be in 1..={MAX_VIEW_WIDTH_PX}, got {}",
+                camera.width_px
+            ),
         );
     }
     if camera.height_px == 0 || camera.height_px > MAX_VIEW_HEIGHT_PX {
         p.push(
             "camera.height_px",
-            format!("must be in 1..={MAX_VIEW_HEIGHT_PX}, got {}", camera.height_px),
+            format!(
+                "must be in 1..={MAX_VIEW_HEIGHT_PX}, got {}",
+                camera.height_px
+            ),
         );
     }
     p.positive("camera.rate_hz", camera.rate_hz);
@@ -486,7 +497,10 @@ fn validate_policy(policy: &PolicyConfig, p: &mut Problems) {
         );
     }
     p.positive("policy.replay.reach_period_s", replay.reach_period_s);
-    p.non_negative("policy.replay.reach_amplitude_rad", replay.reach_amplitude_rad);
+    p.non_negative(
+        "policy.replay.reach_amplitude_rad",
+        replay.reach_amplitude_rad,
+    );
     p.positive("policy.replay.ramp_in_s", replay.ramp_in_s);
     p.non_negative("policy.replay.latency_ms", replay.latency_ms);
 }
@@ -565,7 +579,10 @@ fn validate_proprio(config: &Config, p: &mut Problems) {
     if proprio.feedback_id > 0x7FF {
         p.push(
             "proprio.feedback_id",
-            format!("must be a standard CAN id <= 0x7FF, got {}", proprio.feedback_id),
+            format!(
+                "must be a standard CAN id <= 0x7FF, got {}",
+                proprio.feedback_id
+            ),
         );
     }
     if proprio.imu_id == 0 || proprio.imu_id > 0x7FF || proprio.imu_id == proprio.feedback_id {
@@ -595,7 +612,10 @@ fn validate_proprio(config: &Config, p: &mut Problems) {
         let path = format!("proprio.buses[{i}]");
         p.name(format!("{path}.name"), &bus.name);
         if !names.insert(bus.name.as_str()) {
-            p.push(format!("{path}.name"), format!("duplicate bus {:?}", bus.name));
+            p.push(
+                format!("{path}.name"),
+                format!("duplicate bus {:?}", bus.name),
+            );
         }
         if bus.interface.is_empty() || bus.interface.len() > 15 {
             p.push(
@@ -625,7 +645,10 @@ fn validate_proprio(config: &Config, p: &mut Problems) {
     if !names.contains(proprio.imu_bus.as_str()) {
         p.push(
             "proprio.imu_bus",
-            format!("unknown bus {:?}; proprio.buses has no such name", proprio.imu_bus),
+            format!(
+                "unknown bus {:?}; proprio.buses has no such name",
+                proprio.imu_bus
+            ),
         );
     }
     if proprio.bus_rate_hz.is_finite() && proprio.imu_rate_hz.is_finite() {

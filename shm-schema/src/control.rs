@@ -3,7 +3,9 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::{read_text, write_text, ControlKind, SampleHeader, UnknownWireValue, MAX_INSTRUCTION_BYTES};
+use crate::{
+    read_text, write_text, ControlKind, SampleHeader, UnknownWireValue, MAX_INSTRUCTION_BYTES,
+};
 
 /// Longest response message, in bytes.
 pub const MAX_CONTROL_MESSAGE_BYTES: usize = 128;

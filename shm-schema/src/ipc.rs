@@ -72,9 +72,9 @@ impl IpcOptions {
     pub fn isolated_for_test(tag: &str) -> Self {
         let pid = std::process::id();
         // FNV-1a of the tag keeps the file prefix short and distinct per test.
-        let tag_hash = tag
-            .bytes()
-            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3));
+        let tag_hash = tag.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+        });
         Self {
             iceoryx2_prefix: format!("eatrt{pid}x{:08x}_", tag_hash as u32),
             service_prefix: format!("{tag}-{pid}"),
@@ -210,7 +210,11 @@ impl Ipc {
         Self::create(options, name, config)
     }
 
-    fn create(options: &IpcOptions, name: &str, config: Iox2Config) -> Result<Self, NodeCreateError> {
+    fn create(
+        options: &IpcOptions,
+        name: &str,
+        config: Iox2Config,
+    ) -> Result<Self, NodeCreateError> {
         let node_name: NodeName = name
             .try_into()
             .map_err(|_| NodeCreateError::InvalidName(format!("node name {name:?}")))?;
@@ -334,8 +338,8 @@ impl Ipc {
 
     /// The schema version an existing service was created with.
     fn schema_version_of(&self, name: &ServiceName) -> Option<String> {
-        let details =
-            ipc::Service::details(name, &self.config, MessagingPattern::PublishSubscribe).ok()??;
+        let details = ipc::Service::details(name, &self.config, MessagingPattern::PublishSubscribe)
+            .ok()??;
         let value = details
             .static_details
             .attributes()
@@ -384,7 +388,9 @@ fn open_error_kind(
         | E::DoesNotSupportRequestedAmountOfPublishers
         | E::DoesNotSupportRequestedAmountOfSubscribers
         | E::DoesNotSupportRequestedAmountOfNodes
-        | E::IncompatibleOverflowBehavior => ConnectErrorKind::IncompatibleQos(format!("{error:?}")),
+        | E::IncompatibleOverflowBehavior => {
+            ConnectErrorKind::IncompatibleQos(format!("{error:?}"))
+        }
         E::ExceedsMaxNumberOfNodes => ConnectErrorKind::Full(format!("{error:?}")),
         other => ConnectErrorKind::Iceoryx2(format!("{other:?}")),
     }
@@ -439,7 +445,10 @@ where
     pub fn send_with(&mut self, t_ns: u64, fill: impl FnOnce(&mut P)) -> Result<u64, SendError> {
         let seq = self.next_seq;
         let result = (|| {
-            let mut sample = self.port.loan_uninit().map_err(|e| format!("loan: {e:?}"))?;
+            let mut sample = self
+                .port
+                .loan_uninit()
+                .map_err(|e| format!("loan: {e:?}"))?;
             let payload = P::zero_in_place(sample.payload_mut());
             *payload.header_mut() = SampleHeader::new(seq, t_ns);
             fill(payload);
@@ -513,7 +522,10 @@ where
     }
 
     /// Calls `visit` with the newest waiting sample in place (no copy), consuming older ones.
-    pub fn with_latest<R>(&mut self, visit: impl FnOnce(&P) -> R) -> Result<Option<R>, ReceiveError> {
+    pub fn with_latest<R>(
+        &mut self,
+        visit: impl FnOnce(&P) -> R,
+    ) -> Result<Option<R>, ReceiveError> {
         let mut newest = None;
         loop {
             let sample = self.port.receive().map_err(|e| ReceiveError {
@@ -690,7 +702,10 @@ mod tests {
             );
             let message = err.to_string();
             assert!(message.contains("schema_version 999"), "{message}");
-            assert!(message.contains(&format!("speaks {SCHEMA_VERSION}")), "{message}");
+            assert!(
+                message.contains(&format!("speaks {SCHEMA_VERSION}")),
+                "{message}"
+            );
         }
         cleanup_domain(&options).unwrap();
     }

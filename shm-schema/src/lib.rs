@@ -110,14 +110,26 @@ macro_rules! assert_layout {
 // A layout change must be deliberate: these fail to compile until the numbers (and
 // SCHEMA_VERSION) are updated.
 assert_layout!(StereoFrame, 24 + 16 + 24 + 2 * MAX_VIEW_BYTES, 8);
-assert_layout!(ProprioState, 24 + 16 + 4 * 4 * MAX_DOF + 16 + 8 + MAX_BUSES * 48, 8);
-assert_layout!(ActionChunk, 24 + 40 + 16 + 32 + 4 * MAX_DOF * MAX_HORIZON, 8);
+assert_layout!(
+    ProprioState,
+    24 + 16 + 4 * 4 * MAX_DOF + 16 + 8 + MAX_BUSES * 48,
+    8
+);
+assert_layout!(
+    ActionChunk,
+    24 + 40 + 16 + 32 + 4 * MAX_DOF * MAX_HORIZON,
+    8
+);
 assert_layout!(JointCommand, 24 + 8 + 16 + 4 * 4 * MAX_DOF, 8);
 assert_layout!(ExecutorState, 24 + 32 + 16, 8);
 assert_layout!(TaskInstruction, 24 + 16 + MAX_INSTRUCTION_BYTES, 8);
 assert_layout!(ControlRequest, 24 + 16 + MAX_INSTRUCTION_BYTES, 8);
 assert_layout!(ControlResponse, 24 + 16 + MAX_CONTROL_MESSAGE_BYTES, 8);
-assert_layout!(HealthReport, 24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + MAX_COUNTERS * 48, 8);
+assert_layout!(
+    HealthReport,
+    24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + MAX_COUNTERS * 48,
+    8
+);
 assert_layout!(SimRobotState, 24 + 16 + 3 * 4 * MAX_DOF + 16, 8);
 const _: () = assert!(std::mem::size_of::<BusCounters>() == 48);
 const _: () = assert!(std::mem::size_of::<Counter>() == COUNTER_NAME_BYTES + 8);

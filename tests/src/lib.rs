@@ -94,6 +94,12 @@ impl TestSystem {
         self.children.last_mut().expect("pushed")
     }
 
+    /// Starts `eatrd ARGS --config <config>` and hands the child to the caller.
+    pub fn take_child_of(&mut self, args: &[&str]) -> Child {
+        self.spawn_eatrd(args);
+        self.take_child()
+    }
+
     /// Takes the child started last out of the system's care.
     pub fn take_child(&mut self) -> Child {
         self.children.pop().expect("a child")
@@ -151,7 +157,11 @@ impl TestSystem {
             }
         }
         let mut out = Vec::new();
-        walk(Path::new("/tmp/iceoryx2"), &self.options.iceoryx2_prefix, &mut out);
+        walk(
+            Path::new("/tmp/iceoryx2"),
+            &self.options.iceoryx2_prefix,
+            &mut out,
+        );
         out
     }
 }

@@ -12,7 +12,9 @@ const HEADER_BYTES: usize = std::mem::size_of::<SampleHeader>();
 
 fn bytes_of<P>(value: &P) -> &[u8] {
     // SAFETY: every payload is plain data without padding (layout asserted in the schema).
-    unsafe { std::slice::from_raw_parts((value as *const P).cast::<u8>(), std::mem::size_of::<P>()) }
+    unsafe {
+        std::slice::from_raw_parts((value as *const P).cast::<u8>(), std::mem::size_of::<P>())
+    }
 }
 
 fn pattern(i: usize, seed: u8) -> u8 {
@@ -25,7 +27,8 @@ where
 {
     let options = IpcOptions::isolated_for_test(&format!("rt-{}", type_name.to_lowercase()));
     {
-        let ipc = Ipc::with_node_name(&options, &format!("{}.test", options.service_prefix)).unwrap();
+        let ipc =
+            Ipc::with_node_name(&options, &format!("{}.test", options.service_prefix)).unwrap();
         let prefix = &options.service_prefix;
         let mut publisher = ipc
             .publisher_on::<P>(&format!("{prefix}/roundtrip/{type_name}"), Qos::LATEST)
@@ -43,7 +46,10 @@ where
         let fill = |payload: &mut P| {
             // SAFETY: P is plain data; every byte pattern of its fields is a valid value.
             let bytes = unsafe {
-                std::slice::from_raw_parts_mut((payload as *mut P).cast::<u8>(), std::mem::size_of::<P>())
+                std::slice::from_raw_parts_mut(
+                    (payload as *mut P).cast::<u8>(),
+                    std::mem::size_of::<P>(),
+                )
             };
             for (i, b) in bytes.iter_mut().enumerate().skip(HEADER_BYTES) {
                 *b = pattern(i, seed);
@@ -67,7 +73,8 @@ where
         });
         drop(peer.stdin.take());
         let status = peer.wait().unwrap();
-        let (matches, header) = echoed.unwrap_or_else(|| panic!("{type_name}: no echo within 20 s"));
+        let (matches, header) =
+            echoed.unwrap_or_else(|| panic!("{type_name}: no echo within 20 s"));
         assert!(matches, "{type_name}: payload bytes changed on the way");
         assert_eq!(header.schema_version, SCHEMA_VERSION);
         assert_eq!(header.t_ns, t_ns, "{type_name}: t_ns changed");

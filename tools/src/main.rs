@@ -48,7 +48,10 @@ fn main() -> ExitCode {
             match status::query(&config, Duration::from_millis(timeout_ms)) {
                 Ok(status) => {
                     if json {
-                        println!("{}", serde_json::to_string_pretty(&status.json).expect("json"));
+                        println!(
+                            "{}",
+                            serde_json::to_string_pretty(&status.json).expect("json")
+                        );
                     } else {
                         print!("{}", status::render_table(&status.json));
                         if status.exit_code == 3 {

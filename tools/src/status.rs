@@ -35,7 +35,11 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
     let shown_roles: Vec<Role> = REQUIRED_ROLES
         .iter()
         .copied()
-        .chain([Role::Simrobot].into_iter().filter(|&r| node_of(r).is_some()))
+        .chain(
+            [Role::Simrobot]
+                .into_iter()
+                .filter(|&r| node_of(r).is_some()),
+        )
         .collect();
     let any_alive = nodes
         .iter()
@@ -43,15 +47,21 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
 
     let mut reports: Vec<Option<HealthReport>> = vec![None; shown_roles.len()];
     if any_alive {
-        let ipc = Ipc::observer(&options, &format!("{prefix}.eatrctl-{}", std::process::id()))
-            .map_err(|e| e.to_string())?;
+        let ipc = Ipc::observer(
+            &options,
+            &format!("{prefix}.eatrctl-{}", std::process::id()),
+        )
+        .map_err(|e| e.to_string())?;
         let mut subscribers = Vec::new();
         for &role in &shown_roles {
             let alive = node_of(role).is_some_and(|n| n.alive);
             subscribers.push(if alive {
                 Some(
-                    ipc.subscriber_on::<HealthReport>(&health_service_name(prefix, role), HEALTH_QOS)
-                        .map_err(|e| e.to_string())?,
+                    ipc.subscriber_on::<HealthReport>(
+                        &health_service_name(prefix, role),
+                        HEALTH_QOS,
+                    )
+                    .map_err(|e| e.to_string())?,
                 )
             } else {
                 None
@@ -94,7 +104,10 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
         );
         match report {
             None => {
-                entry.insert("state".into(), json!(if alive { "silent" } else { "absent" }));
+                entry.insert(
+                    "state".into(),
+                    json!(if alive { "silent" } else { "absent" }),
+                );
                 for key in ["rate_hz", "last_sample_age_ms"] {
                     entry.insert(key.into(), Value::Null);
                 }
@@ -111,30 +124,56 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
                     if h.last_output_t_ns == 0 {
                         Value::Null
                     } else {
-                        json!(round(now.saturating_sub(h.last_output_t_ns) as f64 / 1e6, 1))
+                        json!(round(
+                            now.saturating_sub(h.last_output_t_ns) as f64 / 1e6,
+                            1
+                        ))
                     },
                 );
-                entry.insert("health_age_ms".into(), json!(round(now.saturating_sub(h.header.t_ns) as f64 / 1e6, 1)));
+                entry.insert(
+                    "health_age_ms".into(),
+                    json!(round(now.saturating_sub(h.header.t_ns) as f64 / 1e6, 1)),
+                );
                 entry.insert("loop_count".into(), json!(h.loop_count));
                 entry.insert("outputs".into(), json!(h.output_count));
                 entry.insert("overruns".into(), json!(h.overruns));
                 entry.insert("missed_ticks".into(), json!(h.missed_ticks));
                 entry.insert("deadline_misses".into(), json!(h.deadline_misses));
-                entry.insert("jitter_us_p50".into(), json!(round(f64::from(h.jitter_us_p50), 1)));
-                entry.insert("jitter_us_p99".into(), json!(round(f64::from(h.jitter_us_p99), 1)));
-                entry.insert("jitter_us_max".into(), json!(round(f64::from(h.jitter_us_max), 1)));
+                entry.insert(
+                    "jitter_us_p50".into(),
+                    json!(round(f64::from(h.jitter_us_p50), 1)),
+                );
+                entry.insert(
+                    "jitter_us_p99".into(),
+                    json!(round(f64::from(h.jitter_us_p99), 1)),
+                );
+                entry.insert(
+                    "jitter_us_max".into(),
+                    json!(round(f64::from(h.jitter_us_max), 1)),
+                );
                 if role == Role::Executor {
                     entry.insert("tick".into(), json!(h.tick));
                     entry.insert("epoch".into(), json!(h.epoch));
-                    entry.insert("mode".into(), json!(Mode::try_from(h.mode).map_or("unknown", Mode::as_str)));
+                    entry.insert(
+                        "mode".into(),
+                        json!(Mode::try_from(h.mode).map_or("unknown", Mode::as_str)),
+                    );
                 }
                 if role == Role::Policy {
                     entry.insert("chunks".into(), json!(h.counter("chunks").unwrap_or(0)));
-                    entry.insert("latency_ms_p50".into(), json!(round(f64::from(h.latency_ms_p50), 3)));
-                    entry.insert("latency_ms_p99".into(), json!(round(f64::from(h.latency_ms_p99), 3)));
+                    entry.insert(
+                        "latency_ms_p50".into(),
+                        json!(round(f64::from(h.latency_ms_p50), 3)),
+                    );
+                    entry.insert(
+                        "latency_ms_p99".into(),
+                        json!(round(f64::from(h.latency_ms_p99), 3)),
+                    );
                 }
-                let counters: Map<String, Value> =
-                    h.counters().map(|(k, v)| (k.to_string(), json!(v))).collect();
+                let counters: Map<String, Value> = h
+                    .counters()
+                    .map(|(k, v)| (k.to_string(), json!(v)))
+                    .collect();
                 entry.insert("counters".into(), Value::Object(counters));
             }
         }
@@ -207,7 +246,11 @@ pub fn render_table(json: &Value) -> String {
             out.push_str(&format!(
                 "{:<9} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
                 name,
-                if r["alive"].as_bool() == Some(true) { "yes" } else { "no" },
+                if r["alive"].as_bool() == Some(true) {
+                    "yes"
+                } else {
+                    "no"
+                },
                 text(&r["pid"]),
                 text(&r["state"]),
                 text(&r["rate_hz"]),

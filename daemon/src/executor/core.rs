@@ -136,7 +136,11 @@ impl ExecutorCore {
             proprio_timeout_ns: (exec.proprio_timeout_ms * 1e6) as u64,
             min_rad: robot.command_min_rad(exec.limit_margin_rad).collect(),
             max_rad: robot.command_max_rad(exec.limit_margin_rad).collect(),
-            max_step_rad: robot.joints.iter().map(|j| j.limits.vel_rad_s * dt_s).collect(),
+            max_step_rad: robot
+                .joints
+                .iter()
+                .map(|j| j.limits.vel_rad_s * dt_s)
+                .collect(),
             kp_nm_per_rad: robot.joints.iter().map(|j| j.kp_nm_per_rad).collect(),
             kd_nm_s_per_rad: robot.joints.iter().map(|j| j.kd_nm_s_per_rad).collect(),
             safe_kd_nm_s_per_rad: exec.safe_damping_nm_s_per_rad,
@@ -317,9 +321,8 @@ impl ExecutorCore {
 
     /// Computes the command for tick `tick` at `now_ns`.
     pub fn step(&mut self, tick: u64, now_ns: u64, proprio: Option<ProprioInput>) -> &TickOutput {
-        let fresh = proprio.filter(|p| {
-            p.all_valid && now_ns.saturating_sub(p.t_ns) <= self.proprio_timeout_ns
-        });
+        let fresh = proprio
+            .filter(|p| p.all_valid && now_ns.saturating_sub(p.t_ns) <= self.proprio_timeout_ns);
 
         match (self.mode, fresh) {
             (Mode::Estop, _) => {}
@@ -408,11 +411,20 @@ mod tests {
     fn setup() -> (Config, ExecutorCore, Vec<f32>) {
         let config = Config::load(None).unwrap();
         let core = ExecutorCore::new(&config);
-        let q = config.robot.joints.iter().map(|j| j.home_rad as f32).collect();
+        let q = config
+            .robot
+            .joints
+            .iter()
+            .map(|j| j.home_rad as f32)
+            .collect();
         (config, core, q)
     }
 
-    fn chunk(core: &ExecutorCore, obs_tick: u64, value: impl Fn(u64, usize) -> f32) -> Box<ActionChunk> {
+    fn chunk(
+        core: &ExecutorCore,
+        obs_tick: u64,
+        value: impl Fn(u64, usize) -> f32,
+    ) -> Box<ActionChunk> {
         let mut c = ActionChunk::zeroed_box();
         c.obs_tick = obs_tick;
         c.epoch = core.epoch();
@@ -458,7 +470,10 @@ mod tests {
         core.step(0, 0, p(&q, 0));
         let mut c = chunk(&core, 0, |_, j| q[j]);
         c.epoch += 1;
-        assert!(matches!(core.on_chunk(0, 0, &c), Err(ChunkRejected::StaleEpoch { .. })));
+        assert!(matches!(
+            core.on_chunk(0, 0, &c),
+            Err(ChunkRejected::StaleEpoch { .. })
+        ));
         let mut c = chunk(&core, 0, |_, j| q[j]);
         c.targets_rad[3][5] = f32::NAN;
         assert_eq!(
@@ -466,10 +481,17 @@ mod tests {
             Err(ChunkRejected::NotFinite { row: 3, joint: 5 })
         );
         let c = chunk(&core, 0, |_, j| q[j]);
-        assert!(matches!(core.on_chunk(40, 0, &c), Err(ChunkRejected::TooLate { .. })));
+        assert!(matches!(
+            core.on_chunk(40, 0, &c),
+            Err(ChunkRejected::TooLate { .. })
+        ));
         let counters = core.counters();
         assert_eq!(
-            (counters.chunks_stale_epoch, counters.chunks_invalid, counters.chunks_too_late),
+            (
+                counters.chunks_stale_epoch,
+                counters.chunks_invalid,
+                counters.chunks_too_late
+            ),
             (1, 1, 1)
         );
     }
@@ -495,7 +517,12 @@ mod tests {
         }
         assert_eq!(tick, 30);
         assert_eq!(core.mode(), Mode::Hold);
-        core.on_chunk(tick + 1, (tick + 1) * TICK_NS, &chunk(&core, tick, |_, j| q[j])).unwrap();
+        core.on_chunk(
+            tick + 1,
+            (tick + 1) * TICK_NS,
+            &chunk(&core, tick, |_, j| q[j]),
+        )
+        .unwrap();
         assert_eq!(core.mode(), Mode::Running);
     }
 
@@ -503,7 +530,8 @@ mod tests {
     fn stale_proprio_damps_and_recovery_re_anchors() {
         let (_, mut core, q) = setup();
         core.step(0, 0, p(&q, 0));
-        core.on_chunk(0, 0, &chunk(&core, 0, |_, j| q[j] + 0.05)).unwrap();
+        core.on_chunk(0, 0, &chunk(&core, 0, |_, j| q[j] + 0.05))
+            .unwrap();
         core.step(1, TICK_NS, p(&q, 1));
         let epoch = core.epoch();
         let out = core.step(2, 2 * TICK_NS, p(&q, 1)); // state from tick 1: 100 ms old
@@ -520,8 +548,12 @@ mod tests {
     fn commands_never_leave_the_limits_or_step_faster_than_the_velocity_limit() {
         let (config, mut core, q) = setup();
         core.step(0, 0, p(&q, 0));
-        core.on_chunk(0, 0, &chunk(&core, 0, |tick, _| if tick % 2 == 0 { 50.0 } else { -50.0 }))
-            .unwrap();
+        core.on_chunk(
+            0,
+            0,
+            &chunk(&core, 0, |tick, _| if tick % 2 == 0 { 50.0 } else { -50.0 }),
+        )
+        .unwrap();
         let mut previous: Vec<f64> = q.iter().map(|&v| f64::from(v)).collect();
         for tick in 1..29 {
             let out = core.step(tick, tick * TICK_NS, p(&q, tick)).clone();
@@ -529,7 +561,11 @@ mod tests {
                 let target = out.q_target_rad[j];
                 assert!(target >= joint.limits.pos_min_rad && target <= joint.limits.pos_max_rad);
                 let step = (target - previous[j]).abs();
-                assert!(step <= joint.limits.vel_rad_s * 0.1 + 1e-9, "{} step {step}", joint.name);
+                assert!(
+                    step <= joint.limits.vel_rad_s * 0.1 + 1e-9,
+                    "{} step {step}",
+                    joint.name
+                );
                 previous[j] = target;
             }
         }

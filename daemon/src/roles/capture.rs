@@ -28,7 +28,12 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut render_time = LatencyStats::default();
     let mut send_failures = 0u64;
     let (width, height) = (camera.width_px, camera.height_px);
-    tracing::info!(width, height, rate_hz = camera.rate_hz, "capture: synthetic stereo scene");
+    tracing::info!(
+        width,
+        height,
+        rate_hz = camera.rate_hz,
+        "capture: synthetic stereo scene"
+    );
 
     while !ctx.stop.is_raised() {
         let wake = timer.wait();
@@ -36,7 +41,9 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         health.loop_iteration();
         let capture_ns = monotonic_ns();
         let sent = publisher.send_with(capture_ns, |frame| {
-            frame.set_size(width, height).expect("validated against the capacity");
+            frame
+                .set_size(width, height)
+                .expect("validated against the capacity");
             let (left, right) = frame.views_mut();
             scene.render(left, right);
             frame.left_t_ns = capture_ns;

@@ -10,8 +10,7 @@ use eatr_policy::replay::Replay;
 use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::{
-    ActionChunkTopic, ExecutorStateTopic, ProprioStateTopic, StereoFrameTopic,
-    TaskInstructionTopic,
+    ActionChunkTopic, ExecutorStateTopic, ProprioStateTopic, StereoFrameTopic, TaskInstructionTopic,
 };
 use eatr_shm_schema::{write_text, ExecutorState, ProprioState, RoleState, ZeroValid};
 
@@ -60,8 +59,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 .into(),
         ));
     }
-    let mut replay = Replay::from_config(config)
-        .map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
+    let mut replay =
+        Replay::from_config(config).map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
     ctx.apply_rt();
     let dof = config.robot.dof();
     let horizon = replay.horizon();
@@ -192,7 +191,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
 
 fn health_chunks<P>(publisher: &eatr_shm_schema::ipc::Publisher<P>) -> u64
 where
-    P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + ZeroValid + eatr_shm_schema::ipc::HasHeader,
+    P: std::fmt::Debug
+        + iceoryx2::prelude::ZeroCopySend
+        + ZeroValid
+        + eatr_shm_schema::ipc::HasHeader,
 {
     publisher.next_seq() - 1
 }

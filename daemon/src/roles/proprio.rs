@@ -55,7 +55,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut frames_tx = 0u64;
     let mut frames_rx = 0u64;
     let mut reply_timeouts = 0u64;
-    tracing::info!(dof, rate_hz = config.proprio.bus_rate_hz, "proprio: simulation transport");
+    tracing::info!(
+        dof,
+        rate_hz = config.proprio.bus_rate_hz,
+        "proprio: simulation transport"
+    );
 
     while !ctx.stop.is_raised() {
         let wake = timer.wait();
@@ -144,7 +148,12 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             state.imu_valid = u32::from(imu_age_ns <= joint_timeout_ns);
             all_valid &= state.imu_valid == 1;
             // One simulated bus per configured bus; replies are counted on the first.
-            for (b, counters) in state.buses.iter_mut().take(config.proprio.buses.len()).enumerate() {
+            for (b, counters) in state
+                .buses
+                .iter_mut()
+                .take(config.proprio.buses.len())
+                .enumerate()
+            {
                 if b == 0 {
                     counters.frames_tx = frames_tx;
                     counters.frames_rx = frames_rx;

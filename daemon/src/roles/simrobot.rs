@@ -25,7 +25,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut have_command = false;
     let mut commands_received = 0u64;
     let mut bad_commands = 0u64;
-    tracing::info!(dof, rate_hz = sim.physics_rate_hz, "simrobot: simulated actuators and IMU");
+    tracing::info!(
+        dof,
+        rate_hz = sim.physics_rate_hz,
+        "simrobot: simulated actuators and IMU"
+    );
 
     while !ctx.stop.is_raised() {
         let wake = timer.wait();
@@ -58,7 +62,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         let quat = robot.base_quat_wxyz();
         let sent = publisher.send_with(now, |state| {
             state.n_joints = dof as u32;
-            state.set_alive_mask(if dof == 64 { u64::MAX } else { (1u64 << dof) - 1 });
+            state.set_alive_mask(if dof == 64 {
+                u64::MAX
+            } else {
+                (1u64 << dof) - 1
+            });
             for j in 0..dof {
                 let (q, dq, tau) = robot.joint(j);
                 state.q_rad[j] = q as f32;

@@ -278,10 +278,16 @@ impl SimStereoScene {
 
     fn render_view(&mut self, camera: &Camera, out: &mut [u8]) {
         let n = self.view_bytes();
-        assert!(out.len() >= n, "view buffer of {} bytes, need {n}", out.len());
+        assert!(
+            out.len() >= n,
+            "view buffer of {} bytes, need {n}",
+            out.len()
+        );
         let bottle_rect = self.rect_of(
             camera,
-            self.bottle.base.sub(Vec3::new(self.bottle.radius_m, self.bottle.radius_m, 0.0)),
+            self.bottle
+                .base
+                .sub(Vec3::new(self.bottle.radius_m, self.bottle.radius_m, 0.0)),
             self.bottle.base.add(Vec3::new(
                 self.bottle.radius_m,
                 self.bottle.radius_m,
@@ -454,9 +460,27 @@ fn hit_block(block: &Block, origin: Vec3, dir: Vec3, light: Vec3) -> Option<(f64
     let mut t_far = f64::INFINITY;
     let mut normal = Vec3::new(0.0, 0.0, 1.0);
     let axes = [
-        (origin.x, dir.x, block.min.x, block.max.x, Vec3::new(1.0, 0.0, 0.0)),
-        (origin.y, dir.y, block.min.y, block.max.y, Vec3::new(0.0, 1.0, 0.0)),
-        (origin.z, dir.z, block.min.z, block.max.z, Vec3::new(0.0, 0.0, 1.0)),
+        (
+            origin.x,
+            dir.x,
+            block.min.x,
+            block.max.x,
+            Vec3::new(1.0, 0.0, 0.0),
+        ),
+        (
+            origin.y,
+            dir.y,
+            block.min.y,
+            block.max.y,
+            Vec3::new(0.0, 1.0, 0.0),
+        ),
+        (
+            origin.z,
+            dir.z,
+            block.min.z,
+            block.max.z,
+            Vec3::new(0.0, 0.0, 1.0),
+        ),
     ];
     for (o, d, lo, hi, axis) in axes {
         if d.abs() < 1e-12 {
@@ -540,7 +564,10 @@ mod tests {
         let width = config.width_px as usize;
         let (n_left, u_left) = bottle_pixels(&left, width);
         let (n_right, u_right) = bottle_pixels(&right, width);
-        assert!(n_left > 50 && n_right > 50, "bottle visible: {n_left} {n_right}");
+        assert!(
+            n_left > 50 && n_right > 50,
+            "bottle visible: {n_left} {n_right}"
+        );
         let expected = scene.bottle_disparity_px();
         assert!(expected > 5.0, "disparity {expected}");
         let measured = u_left - u_right;
@@ -559,7 +586,10 @@ mod tests {
         let (n_right, _) = bottle_pixels(&right, width);
         let (n_clear, _) = bottle_pixels(&right_clear, width);
         assert_eq!(n_left, 0, "bottle must be hidden in the primary view");
-        assert!(n_right * 2 > n_clear, "auxiliary keeps most of the bottle: {n_right}/{n_clear}");
+        assert!(
+            n_right * 2 > n_clear,
+            "auxiliary keeps most of the bottle: {n_right}/{n_clear}"
+        );
     }
 
     #[test]
@@ -586,8 +616,12 @@ mod tests {
         scene.render(&mut a, &mut r);
         scene.render(&mut b, &mut r);
         assert_ne!(a, b);
-        let mean_abs_diff =
-            a.iter().zip(&b).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>() / n as f64;
+        let mean_abs_diff = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| (*x as f64 - *y as f64).abs())
+            .sum::<f64>()
+            / n as f64;
         assert!(mean_abs_diff < 4.0, "{mean_abs_diff}");
     }
 }

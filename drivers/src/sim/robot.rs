@@ -226,7 +226,10 @@ mod tests {
             robot.step(0.0025, |_| Some(damp));
         }
         assert!(robot.joint(0).1.abs() < 1e-6);
-        assert_eq!(robot.joint(0).2.abs() < 1e-4, true);
+        assert!(
+            robot.joint(0).2.abs() < 1e-4,
+            "torque decays with the velocity"
+        );
     }
 
     #[test]

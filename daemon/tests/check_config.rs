@@ -1,0 +1,97 @@
+//! `eatrd check-config`: prints every problem with its field path and exits non-zero.
+
+use std::process::Command;
+
+fn check(text: Option<&str>) -> (i32, String, String) {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_eatrd"));
+    command.arg("check-config");
+    let dir =
+        std::env::temp_dir().join(format!("eatrd-check-{}-{}", std::process::id(), rand_id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    if let Some(text) = text {
+        let path = dir.join("robot.toml");
+        std::fs::write(&path, text).unwrap();
+        command.arg(&path);
+    }
+    let out = command.output().unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn rand_id() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}
+
+#[test]
+fn the_builtin_config_is_ok() {
+    let (code, stdout, _) = check(None);
+    assert_eq!(code, 0);
+    assert!(
+        stdout.contains("ok (33 joints, 37-D state, 4 buses)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("bus can0: 9 joints"), "{stdout}");
+}
+
+#[test]
+fn every_problem_is_listed_with_its_path() {
+    let text = eatr_rt_config_text()
+        .replacen("vel_rad_s = 12.0", "vel_rad_s = -1.0", 1)
+        .replacen("rate_hz = 10.0", "rate_hz = 0.0", 1);
+    let (code, _, stderr) = check(Some(&text));
+    assert_eq!(code, 1);
+    assert!(stderr.contains("2 problem(s)"), "{stderr}");
+    assert!(
+        stderr.contains("robot.joints[0].limits.vel_rad_s: must be finite and > 0, got -1"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("policy.rate_hz: must be finite and > 0, got 0"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn unknown_fields_and_malformed_toml_are_errors() {
+    let (code, _, stderr) = check(Some(&eatr_rt_config_text().replacen(
+        "[camera]",
+        "[camera]\nfps = 3",
+        1,
+    )));
+    assert_eq!(code, 1);
+    assert!(
+        stderr.contains("camera.fps") && stderr.contains("unknown field"),
+        "{stderr}"
+    );
+    let (code, _, stderr) = check(Some("robot = ["));
+    assert_eq!(code, 1);
+    assert!(stderr.contains("robot.toml:1:"), "{stderr}");
+}
+
+#[test]
+fn a_missing_file_is_an_error() {
+    let out = Command::new(env!("CARGO_BIN_EXE_eatrd"))
+        .args(["check-config", "/nonexistent/robot.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("cannot read config file /nonexistent/robot.toml"),
+        "{stderr}"
+    );
+}
+
+fn eatr_rt_config_text() -> String {
+    std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/humanoid-33dof.toml"
+    ))
+    .unwrap()
+}
