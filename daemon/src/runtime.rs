@@ -140,10 +140,14 @@ pub struct HealthReporter {
     loop_count: u64,
     output_count: u64,
     last_output_ns: u64,
-    window_start_ns: u64,
-    window_outputs: u64,
+    /// `(t_ns, output_count)` at the last reports, oldest first: the rate is measured over
+    /// this window (about 2 s), so a 10 Hz output is not quantised by a 200 ms period.
+    rate_window: std::collections::VecDeque<(u64, u64)>,
     rate_hz: f64,
 }
+
+/// Reports kept for the output-rate window.
+const RATE_WINDOW_REPORTS: usize = 11;
 
 impl HealthReporter {
     fn new(ctx: &RoleContext) -> Result<Self, RoleError> {
@@ -160,8 +164,7 @@ impl HealthReporter {
             loop_count: 0,
             output_count: 0,
             last_output_ns: 0,
-            window_start_ns: now,
-            window_outputs: 0,
+            rate_window: std::collections::VecDeque::with_capacity(RATE_WINDOW_REPORTS + 1),
             rate_hz: 0.0,
         })
     }
@@ -174,7 +177,6 @@ impl HealthReporter {
     /// Counts one main output sent at `t_ns`.
     pub fn output(&mut self, t_ns: u64) {
         self.output_count += 1;
-        self.window_outputs += 1;
         self.last_output_ns = t_ns;
     }
 
@@ -194,12 +196,17 @@ impl HealthReporter {
             return false;
         }
         self.next_due_ns = now_ns + self.period_ns;
-        let window_s = (now_ns - self.window_start_ns) as f64 / 1e9;
-        if window_s > 0.0 && self.loop_count > 0 {
-            self.rate_hz = self.window_outputs as f64 / window_s;
+        self.rate_window.push_back((now_ns, self.output_count));
+        if self.rate_window.len() > RATE_WINDOW_REPORTS {
+            self.rate_window.pop_front();
         }
-        self.window_start_ns = now_ns;
-        self.window_outputs = 0;
+        if let (Some(&(t0, n0)), Some(&(t1, n1))) =
+            (self.rate_window.front(), self.rate_window.back())
+        {
+            if t1 > t0 {
+                self.rate_hz = (n1 - n0) as f64 / ((t1 - t0) as f64 / 1e9);
+            }
+        }
         let (role, pid, started, loops, outputs, last, rate) = (
             self.role,
             self.pid,

@@ -7,7 +7,9 @@ use crate::SCHEMA_VERSION;
 /// First field of every payload: schema version, sequence number and timestamp.
 ///
 /// iceoryx2 puts no timestamp in its own sample header, so eatr carries one here.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+/// `Default` is all zero (an invalid schema version): iceoryx2 initialises user headers with it
+/// before eatr stamps them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("eatr::SampleHeader")]
 pub struct SampleHeader {
