@@ -439,6 +439,14 @@ pub struct ExecutorConfig {
     /// Duration of the ramp from the measured pose when motion starts, in s.
     #[serde(default = "default_startup_ramp")]
     pub startup_ramp_s: f64,
+    /// When the buffer runs out (HOLD), time to bring a joint moving at its velocity limit to
+    /// rest, in s (the acceleration limit is used instead where configured).
+    #[serde(default = "default_hold_stop")]
+    pub hold_stop_s: f64,
+    /// A measured joint speed above this multiple of the joint's velocity limit trips the
+    /// executor into SAFE until an explicit resume.
+    #[serde(default = "default_trip_factor")]
+    pub trip_velocity_factor: f64,
 }
 
 impl Default for ExecutorConfig {
@@ -457,6 +465,8 @@ impl Default for ExecutorConfig {
             accel_limit_rad_s2: None,
             safe_damping_nm_s_per_rad: default_safe_kd(),
             startup_ramp_s: default_startup_ramp(),
+            hold_stop_s: default_hold_stop(),
+            trip_velocity_factor: default_trip_factor(),
         }
     }
 }
@@ -493,6 +503,12 @@ fn default_safe_kd() -> f64 {
 }
 fn default_startup_ramp() -> f64 {
     2.0
+}
+fn default_hold_stop() -> f64 {
+    0.5
+}
+fn default_trip_factor() -> f64 {
+    1.5
 }
 
 /// How frames reach a bus.

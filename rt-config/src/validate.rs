@@ -568,6 +568,16 @@ fn validate_executor(executor: &ExecutorConfig, p: &mut Problems) {
         executor.safe_damping_nm_s_per_rad,
     );
     p.positive("executor.startup_ramp_s", executor.startup_ramp_s);
+    p.positive("executor.hold_stop_s", executor.hold_stop_s);
+    if !(executor.trip_velocity_factor.is_finite() && executor.trip_velocity_factor >= 1.0) {
+        p.push(
+            "executor.trip_velocity_factor",
+            format!(
+                "must be finite and >= 1 (a multiple of each joint's velocity limit), got {}",
+                executor.trip_velocity_factor
+            ),
+        );
+    }
 }
 
 fn validate_proprio(config: &Config, p: &mut Problems) {

@@ -5,7 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::{read_name, write_text, Role, RoleState, SampleHeader, UnknownWireValue};
 
 /// Named counters a health sample can carry.
-pub const MAX_COUNTERS: usize = 48;
+pub const MAX_COUNTERS: usize = 128;
 /// Bytes of a counter name.
 pub const COUNTER_NAME_BYTES: usize = 40;
 

@@ -588,7 +588,11 @@ impl Ipc {
     }
 
     /// A subscriber of byte messages.
-    pub fn bytes_subscriber(&self, service: &str, qos: Qos) -> Result<BytesSubscriber, ConnectError> {
+    pub fn bytes_subscriber(
+        &self,
+        service: &str,
+        qos: Qos,
+    ) -> Result<BytesSubscriber, ConnectError> {
         let factory = self.open_bytes(service, qos)?;
         let port = factory
             .subscriber_builder()
@@ -648,7 +652,11 @@ pub struct BytesPublisher {
 impl BytesPublisher {
     /// Copies `bytes` into a loaned sample and sends it; `t_ns` is called first, before the
     /// loan and the copy, and stamped into the header.
-    pub fn send_copy_from(&mut self, bytes: &[u8], t_ns: impl FnOnce() -> u64) -> Result<u64, SendError> {
+    pub fn send_copy_from(
+        &mut self,
+        bytes: &[u8],
+        t_ns: impl FnOnce() -> u64,
+    ) -> Result<u64, SendError> {
         let error = |reason: String| SendError {
             service: self.service.clone(),
             reason,
@@ -721,7 +729,10 @@ pub struct BytesSubscriber {
 impl BytesSubscriber {
     /// Calls `visit(header, bytes)` for the next waiting message in place; `Ok(false)` when
     /// none waits. Messages of another schema version are skipped.
-    pub fn receive_with(&mut self, visit: impl FnOnce(&SampleHeader, &[u8])) -> Result<bool, ReceiveError> {
+    pub fn receive_with(
+        &mut self,
+        visit: impl FnOnce(&SampleHeader, &[u8]),
+    ) -> Result<bool, ReceiveError> {
         loop {
             let sample = self.port.receive().map_err(|e| ReceiveError {
                 service: self.service.clone(),

@@ -48,7 +48,11 @@ fn pin_to_cpu(cpu: usize) {
 }
 
 fn interval_ns(size: usize) -> u64 {
-    if size > 1_000_000 { 6_000_000 } else { 2_000_000 }
+    if size > 1_000_000 {
+        6_000_000
+    } else {
+        2_000_000
+    }
 }
 
 fn sleep_until(deadline_ns: u64) {
@@ -57,7 +61,14 @@ fn sleep_until(deadline_ns: u64) {
         tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
     };
     // SAFETY: valid timespec, absolute time, no remainder needed.
-    unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    };
 }
 
 /// Reads one byte of every 4 KiB page, and the last byte.
@@ -68,7 +79,11 @@ fn touch_pages(bytes: &[u8]) -> u64 {
 }
 
 fn touch(bytes: &[u8], all: bool) -> u64 {
-    if all { touch_all(bytes) } else { touch_pages(bytes) }
+    if all {
+        touch_all(bytes)
+    } else {
+        touch_pages(bytes)
+    }
 }
 
 /// Reads every byte (so all the data reaches this core).
@@ -108,7 +123,10 @@ fn summary(h: &Histogram<u64>) -> String {
 }
 
 fn parse_summary(line: &str) -> Result {
-    let v: Vec<f64> = line.split_whitespace().map(|x| x.parse().unwrap()).collect();
+    let v: Vec<f64> = line
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
     Result {
         p50_us: v[0] / 1000.0,
         p99_us: v[1] / 1000.0,
@@ -219,17 +237,28 @@ fn produce(bytes: &mut [u8], seq: u64) {
 }
 
 fn mode(all: bool) -> &'static str {
-    if all { "all" } else { "page" }
+    if all {
+        "all"
+    } else {
+        "page"
+    }
 }
 
 fn bench_iceoryx2(size: usize, all: bool) -> Result {
     let options = IpcOptions::isolated_for_test(&format!("bench-ipc-{size}"));
     let result = {
-        let ipc = Ipc::with_node_name(&options, &format!("{}.sender", options.service_prefix)).unwrap();
+        let ipc =
+            Ipc::with_node_name(&options, &format!("{}.sender", options.service_prefix)).unwrap();
         let mut publisher = ipc
             .bytes_publisher(&format!("{}/bench", options.service_prefix), size, QOS)
             .unwrap();
-        let (child, out) = spawn_receiver(&["iceoryx2", &options.service_prefix, &options.iceoryx2_prefix, &size.to_string(), mode(all)]);
+        let (child, out) = spawn_receiver(&[
+            "iceoryx2",
+            &options.service_prefix,
+            &options.iceoryx2_prefix,
+            &size.to_string(),
+            mode(all),
+        ]);
         let mut next = monotonic_ns() + 50_000_000;
         for seq in 0..WARMUP + COUNT {
             sleep_until(next);
@@ -249,7 +278,12 @@ fn bench_socket(size: usize, spin: bool, all: bool) -> Result {
     let _ = std::fs::remove_file(&path);
     let listener = UnixListener::bind(&path).unwrap();
     let path_text = path.display().to_string();
-    let (child, out) = spawn_receiver(&[if spin { "uds-spin" } else { "uds-block" }, &path_text, &size.to_string(), mode(all)]);
+    let (child, out) = spawn_receiver(&[
+        if spin { "uds-spin" } else { "uds-block" },
+        &path_text,
+        &size.to_string(),
+        mode(all),
+    ]);
     let (mut stream, _) = listener.accept().unwrap();
     let mut data = vec![0u8; UDS_HEADER + size];
     let mut next = monotonic_ns() + 50_000_000;
@@ -270,7 +304,11 @@ fn bench_socket(size: usize, spin: bool, all: bool) -> Result {
 fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
         .unwrap_or_else(|| "unknown CPU".into());
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -283,9 +321,18 @@ fn main() {
     if let Some(pos) = args.iter().position(|a| a == "--receiver") {
         let rest = &args[pos + 1..];
         match rest[0].as_str() {
-            "iceoryx2" => receive_iceoryx2(&rest[1], &rest[2], rest[3].parse().unwrap(), rest[4] == "all"),
-            "uds-spin" => receive_socket(&rest[1], rest[2].parse().unwrap(), true, rest[3] == "all"),
-            "uds-block" => receive_socket(&rest[1], rest[2].parse().unwrap(), false, rest[3] == "all"),
+            "iceoryx2" => receive_iceoryx2(
+                &rest[1],
+                &rest[2],
+                rest[3].parse().unwrap(),
+                rest[4] == "all",
+            ),
+            "uds-spin" => {
+                receive_socket(&rest[1], rest[2].parse().unwrap(), true, rest[3] == "all")
+            }
+            "uds-block" => {
+                receive_socket(&rest[1], rest[2].parse().unwrap(), false, rest[3] == "all")
+            }
             other => panic!("unknown receiver {other}"),
         }
         return;
@@ -306,12 +353,25 @@ fn main() {
             let block = bench_socket(size, false, all);
             for (name, r, ratio) in [
                 ("eatr shm (iceoryx2), spin", shm, String::new()),
-                ("Unix socket, spin", spin, format!("{:.1}x", spin.p99_us / shm.p99_us)),
-                ("Unix socket, blocking read", block, format!("{:.1}x", block.p99_us / shm.p99_us)),
+                (
+                    "Unix socket, spin",
+                    spin,
+                    format!("{:.1}x", spin.p99_us / shm.p99_us),
+                ),
+                (
+                    "Unix socket, blocking read",
+                    block,
+                    format!("{:.1}x", block.p99_us / shm.p99_us),
+                ),
             ] {
                 println!(
                     "| {size} | {} | {name} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {ratio} |",
-                    mode(all), r.p50_us, r.p99_us, r.p999_us, r.max_us, r.received
+                    mode(all),
+                    r.p50_us,
+                    r.p99_us,
+                    r.p999_us,
+                    r.max_us,
+                    r.received
                 );
             }
         }

@@ -1,10 +1,21 @@
-//! The executor's pure core: the tick-indexed trajectory buffer, chunk acceptance and the mode
-//! machine. No I/O and no clock reads: the shell passes ticks and times in, so every rule is
-//! testable on a simulated clock.
+//! The executor's pure core: the tick-indexed trajectory, chunk transitions, the safety chain
+//! and the mode machine. No I/O and no clock reads: the shell passes ticks and times in, so
+//! every rule is testable on a simulated clock.
 //!
-//! Chunk transitions here switch plainly to the new chunk from `now + commit_ticks` on; every
-//! command still passes the position clamp and the per-tick velocity clamp, so a switch can
-//! never step a joint faster than its limit.
+//! Modes (DESIGN §5):
+//! - `STARTING`: no motion yet. Before the first fresh proprioception the command is damping
+//!   only (there is no pose to hold); then the measured pose is held. The first chunk starts
+//!   `RUNNING`, through a transition from the held pose and a startup ramp.
+//! - `RUNNING`: following the trajectory built from fresh chunks.
+//! - `DRAINING`: no fresh chunk within `chunk_deadline_ms`: following the buffered suffix.
+//! - `HOLD`: the buffer ran out: the last target, with the velocity ramped to zero.
+//! - `SAFE`: proprioception stale (recovers by itself when it is fresh again) or a safety trip
+//!   (measured speed above `trip_velocity_factor` x the limit; latched until `resume`):
+//!   damping command (zero stiffness).
+//! - `ESTOP`: operator e-stop, damping until `resume`.
+//!
+//! Every way out of SAFE and ESTOP re-anchors to the measured pose and starts a new epoch, so a
+//! stale target is never followed.
 //!
 //! ```
 //! use eatr_daemon::executor::core::{ExecutorCore, ProprioInput};
@@ -12,17 +23,23 @@
 //! let config = eatr_rt_config::Config::load(None).unwrap();
 //! let mut core = ExecutorCore::new(&config);
 //! let q: Vec<f32> = config.robot.joints.iter().map(|j| j.home_rad as f32).collect();
-//! let proprio = ProprioInput { t_ns: 0, all_valid: true, q_rad: &q };
+//! let dq = vec![0f32; 33];
+//! let proprio = ProprioInput { t_ns: 0, all_valid: true, q_rad: &q, dq_rad_s: &dq };
 //! assert_eq!(core.step(0, 0, Some(proprio)).mode, Mode::Starting);
 //! let mut chunk = ActionChunk::zeroed_box();
 //! chunk.horizon = 30; chunk.dof = 33; chunk.epoch = core.epoch();
 //! for row in chunk.targets_rad.iter_mut().take(30) { row[..33].copy_from_slice(&q); }
-//! core.on_chunk(0, 0, &chunk).unwrap();
-//! assert_eq!(core.step(1, 100_000_000, Some(ProprioInput { t_ns: 100_000_000, ..proprio })).mode, Mode::Running);
+//! core.on_chunk(1, 0, &chunk).unwrap();
+//! let later = ProprioInput { t_ns: 100_000_000, ..proprio };
+//! assert_eq!(core.step(1, 100_000_000, Some(later)).mode, Mode::Running);
 //! ```
 
 use eatr_rt_config::Config;
-use eatr_shm_schema::{ActionChunk, Mode, MAX_HORIZON};
+use eatr_shm_schema::{ActionChunk, Mode, MAX_DOF, MAX_HORIZON};
+
+use super::safety::{ClampCounters, SafetyChain};
+use super::stitch::{StitchGeometry, StitchReject, Stitcher};
+use super::trajectory::{Trajectory, HISTORY_TICKS};
 
 /// What the shell knows of the measured state this tick.
 #[derive(Debug, Clone, Copy)]
@@ -33,6 +50,8 @@ pub struct ProprioInput<'a> {
     pub all_valid: bool,
     /// Joint positions, rad.
     pub q_rad: &'a [f32],
+    /// Joint velocities, rad/s.
+    pub dq_rad_s: &'a [f32],
 }
 
 /// Why a chunk was not taken.
@@ -46,12 +65,10 @@ pub enum ChunkRejected {
     BadHorizon(u32),
     #[error("chunk row {row}, joint {joint} is not finite")]
     NotFinite { row: usize, joint: usize },
-    #[error("chunk for tick {obs_tick} with {rows} rows ends before tick {first_open}")]
-    TooLate {
-        obs_tick: u64,
-        rows: usize,
-        first_open: u64,
-    },
+    #[error("{0}")]
+    Stitch(#[from] StitchReject),
+    #[error("a transition happened at tick {last}; the next may come at tick {next}")]
+    TooSoon { last: u64, next: u64 },
     #[error("in mode {0}, chunks are not taken")]
     NotAccepting(Mode),
 }
@@ -63,15 +80,15 @@ pub struct CoreCounters {
     pub chunks_stale_epoch: u64,
     pub chunks_invalid: u64,
     pub chunks_too_late: u64,
-    /// Rows dropped from accepted chunks because their ticks had passed.
+    pub chunks_too_soon: u64,
+    /// Rows dropped from accepted chunks because their ticks had passed or were committed.
     pub rows_skipped: u64,
     pub deadline_misses: u64,
-    pub clamps_position: u64,
-    pub clamps_velocity: u64,
+    pub safety_trips: u64,
     pub mode_changes: u64,
 }
 
-/// The command of one tick.
+/// The command of one tick (or one upsampled step between ticks).
 #[derive(Debug, Clone)]
 pub struct TickOutput {
     pub mode: Mode,
@@ -79,12 +96,32 @@ pub struct TickOutput {
     pub dq_ff_rad_s: Vec<f64>,
     pub kp_nm_per_rad: Vec<f64>,
     pub kd_nm_s_per_rad: Vec<f64>,
-    /// Ticks of trajectory buffered from this tick on.
+    /// Ticks of planned trajectory from this tick on.
     pub buffer_depth_ticks: usize,
     /// Epoch after this tick.
     pub epoch: u32,
     /// `obs_tick` of the chunk taken last.
     pub last_chunk_obs_tick: u64,
+}
+
+/// What a successful transition did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Transition {
+    /// First tick the chunk changed (`now + commit_ticks`).
+    pub blend_start_tick: u64,
+    /// First tick taken from the chunk unchanged (unless clamped).
+    pub blend_end_tick: u64,
+    /// Clamps the safety chain made on the new trajectory.
+    pub clamps: u64,
+}
+
+/// Why `resume` was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ResumeRefused {
+    #[error("no fresh, valid proprioception to anchor to")]
+    NoFreshState,
+    #[error("nothing to resume from in mode {0}")]
+    NotStopped(Mode),
 }
 
 /// The executor's state.
@@ -96,23 +133,34 @@ pub struct ExecutorCore {
     min_ticks_between_transitions: u64,
     chunk_deadline_ns: u64,
     proprio_timeout_ns: u64,
-    min_rad: Vec<f64>,
-    max_rad: Vec<f64>,
-    max_step_rad: Vec<f64>,
+    ramp_ticks: f64,
     kp_nm_per_rad: Vec<f64>,
     kd_nm_s_per_rad: Vec<f64>,
     safe_kd_nm_s_per_rad: f64,
+    /// Step change per tick that brings a joint to rest in HOLD, rad/tick².
+    hold_decel_rad: Vec<f64>,
+    trip_speed_rad_s: Vec<f64>,
+    substeps: u32,
+
+    stitcher: Stitcher,
+    safety: SafetyChain,
+    plan: Trajectory,
+    chunk_rows: Vec<f64>,
+    stitched: Vec<f64>,
 
     mode: Mode,
     epoch: u32,
-    /// Trajectory rows for ticks `buffer_start..buffer_start + buffer_rows`.
-    buffer_start: u64,
-    buffer_rows: usize,
-    buffer: Vec<f64>,
-    scratch: Vec<f64>,
-    /// Last target sent (the reference of the velocity clamp); valid once `anchored`.
-    last_sent: Vec<f64>,
     anchored: bool,
+    anchor: Vec<f64>,
+    /// Tick the current startup ramp began at.
+    ramp_start_tick: Option<u64>,
+    latched_trip: bool,
+    measured_rad: Vec<f64>,
+    measured_fresh: bool,
+    /// Last commanded target and when it was sent, in sub-ticks.
+    last_sent: Vec<f64>,
+    last_sent_subtick: Option<u64>,
+    tick: u64,
     last_chunk_ns: Option<u64>,
     last_transition_tick: Option<u64>,
     last_chunk_obs_tick: u64,
@@ -126,7 +174,17 @@ impl ExecutorCore {
         let exec = &config.executor;
         let dof = robot.dof();
         let dt_s = 1.0 / exec.rate_hz;
-        let capacity = 2 * MAX_HORIZON * dof;
+        let hold_decel_rad = robot
+            .joints
+            .iter()
+            .map(|j| {
+                let accel = exec
+                    .accel_limit_rad_s2
+                    .unwrap_or(j.limits.vel_rad_s / exec.hold_stop_s);
+                accel * dt_s * dt_s
+            })
+            .collect();
+        let zeros = vec![0.0; dof];
         Self {
             dof,
             dt_s,
@@ -134,34 +192,47 @@ impl ExecutorCore {
             min_ticks_between_transitions: exec.min_ticks_between_transitions as u64,
             chunk_deadline_ns: (exec.chunk_deadline_ms * 1e6) as u64,
             proprio_timeout_ns: (exec.proprio_timeout_ms * 1e6) as u64,
-            min_rad: robot.command_min_rad(exec.limit_margin_rad).collect(),
-            max_rad: robot.command_max_rad(exec.limit_margin_rad).collect(),
-            max_step_rad: robot
-                .joints
-                .iter()
-                .map(|j| j.limits.vel_rad_s * dt_s)
-                .collect(),
+            ramp_ticks: (exec.startup_ramp_s / dt_s).max(1.0),
             kp_nm_per_rad: robot.joints.iter().map(|j| j.kp_nm_per_rad).collect(),
             kd_nm_s_per_rad: robot.joints.iter().map(|j| j.kd_nm_s_per_rad).collect(),
             safe_kd_nm_s_per_rad: exec.safe_damping_nm_s_per_rad,
+            hold_decel_rad,
+            trip_speed_rad_s: robot
+                .joints
+                .iter()
+                .map(|j| j.limits.vel_rad_s * exec.trip_velocity_factor)
+                .collect(),
+            substeps: (exec.command_rate_hz / exec.rate_hz).round().max(1.0) as u32,
+            stitcher: Stitcher::new(StitchGeometry {
+                commit_ticks: exec.commit_ticks,
+                blend_steps: exec.blend_steps,
+                waypoints: exec.waypoints,
+            }),
+            safety: SafetyChain::from_config(config),
+            plan: Trajectory::new(dof),
+            chunk_rows: vec![0.0; MAX_HORIZON * MAX_DOF],
+            stitched: vec![0.0; (MAX_HORIZON + 1) * MAX_DOF],
             mode: Mode::Starting,
             epoch: 1,
-            buffer_start: 0,
-            buffer_rows: 0,
-            buffer: vec![0.0; capacity],
-            scratch: vec![0.0; capacity],
-            last_sent: vec![0.0; dof],
             anchored: false,
+            anchor: zeros.clone(),
+            ramp_start_tick: None,
+            latched_trip: false,
+            measured_rad: zeros.clone(),
+            measured_fresh: false,
+            last_sent: zeros.clone(),
+            last_sent_subtick: None,
+            tick: 0,
             last_chunk_ns: None,
             last_transition_tick: None,
             last_chunk_obs_tick: 0,
             counters: CoreCounters::default(),
             output: TickOutput {
                 mode: Mode::Starting,
-                q_target_rad: vec![0.0; dof],
-                dq_ff_rad_s: vec![0.0; dof],
-                kp_nm_per_rad: vec![0.0; dof],
-                kd_nm_s_per_rad: vec![0.0; dof],
+                q_target_rad: zeros.clone(),
+                dq_ff_rad_s: zeros.clone(),
+                kp_nm_per_rad: zeros.clone(),
+                kd_nm_s_per_rad: zeros,
                 buffer_depth_ticks: 0,
                 epoch: 1,
                 last_chunk_obs_tick: 0,
@@ -181,8 +252,18 @@ impl ExecutorCore {
         self.counters
     }
 
-    pub fn last_chunk_obs_tick(&self) -> u64 {
-        self.last_chunk_obs_tick
+    pub fn clamps(&self) -> &ClampCounters {
+        self.safety.counters()
+    }
+
+    /// Commands per tick (`command_rate_hz / rate_hz`).
+    pub fn substeps(&self) -> u32 {
+        self.substeps
+    }
+
+    /// The planned target of `tick`, if planned.
+    pub fn planned(&self, tick: u64) -> Option<&[f64]> {
+        self.plan.row(tick)
     }
 
     /// Offers a chunk at tick `now_tick` (the tick whose command is computed next).
@@ -191,29 +272,39 @@ impl ExecutorCore {
         now_tick: u64,
         now_ns: u64,
         chunk: &ActionChunk,
-    ) -> Result<(), ChunkRejected> {
-        let result = self.check_chunk(now_tick, chunk);
-        match result {
+    ) -> Result<Transition, ChunkRejected> {
+        let result = self.try_chunk(now_tick, chunk);
+        match &result {
             Err(ChunkRejected::StaleEpoch { .. }) => self.counters.chunks_stale_epoch += 1,
-            Err(ChunkRejected::TooLate { .. }) => self.counters.chunks_too_late += 1,
+            Err(ChunkRejected::Stitch(StitchReject::TooLate { .. })) => {
+                self.counters.chunks_too_late += 1
+            }
+            Err(ChunkRejected::TooSoon { .. }) => self.counters.chunks_too_soon += 1,
             Err(ChunkRejected::NotAccepting(_)) => {}
             Err(_) => self.counters.chunks_invalid += 1,
-            Ok(first_open) => {
-                self.take_chunk(now_tick, first_open, chunk);
+            Ok(_) => {
                 self.last_chunk_ns = Some(now_ns);
                 self.last_transition_tick = Some(now_tick);
                 self.last_chunk_obs_tick = chunk.obs_tick;
                 self.counters.chunks_accepted += 1;
-                if matches!(self.mode, Mode::Draining | Mode::Hold) {
-                    self.set_mode(Mode::Running);
+                match self.mode {
+                    Mode::Starting => {
+                        self.ramp_start_tick = Some(now_tick);
+                        self.set_mode(Mode::Running);
+                    }
+                    Mode::Draining | Mode::Hold => self.set_mode(Mode::Running),
+                    _ => {}
                 }
             }
         }
-        result.map(|_| ())
+        result
     }
 
-    /// The first tick the chunk may change, after the checks.
-    fn check_chunk(&self, now_tick: u64, chunk: &ActionChunk) -> Result<u64, ChunkRejected> {
+    fn try_chunk(
+        &mut self,
+        now_tick: u64,
+        chunk: &ActionChunk,
+    ) -> Result<Transition, ChunkRejected> {
         if matches!(self.mode, Mode::Safe | Mode::Estop) || !self.anchored {
             return Err(ChunkRejected::NotAccepting(self.mode));
         }
@@ -233,67 +324,82 @@ impl ExecutorCore {
             return Err(ChunkRejected::BadHorizon(chunk.horizon));
         }
         let rows = chunk.rows();
-        for row in 0..rows {
-            if let Some(joint) = chunk.row(row).iter().position(|v| !v.is_finite()) {
-                return Err(ChunkRejected::NotFinite { row, joint });
+        let dof = self.dof;
+        for k in 0..rows {
+            for (j, v) in chunk.row(k).iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(ChunkRejected::NotFinite { row: k, joint: j });
+                }
+                self.chunk_rows[k * dof + j] = f64::from(*v);
             }
         }
         if let Some(last) = self.last_transition_tick {
-            if now_tick < last + self.min_ticks_between_transitions {
-                // Too soon after the last transition: counts as too late for this window.
-                return Err(ChunkRejected::TooLate {
-                    obs_tick: chunk.obs_tick,
-                    rows,
-                    first_open: last + self.min_ticks_between_transitions,
-                });
+            let next = last + self.min_ticks_between_transitions;
+            if now_tick < next {
+                return Err(ChunkRejected::TooSoon { last, next });
             }
         }
-        let first_open = now_tick + self.commit_ticks;
-        if chunk.obs_tick + rows as u64 <= first_open {
-            return Err(ChunkRejected::TooLate {
-                obs_tick: chunk.obs_tick,
-                rows,
-                first_open,
-            });
-        }
-        Ok(first_open)
+        let s = now_tick + self.commit_ticks;
+        // The committed prefix must be planned up to s - 1: extend it by the current mode's
+        // rule (hold, or decelerate) where the plan ends earlier.
+        self.extend_plan_to(s - 1);
+        let prev1 = self.plan.row(s - 1).expect("extended").to_vec_fixed();
+        let prev2 = self.plan.row(s - 2).map_or(prev1, |r| r.to_vec_fixed());
+        let written = self.stitcher.stitch(
+            s,
+            &prev2[..dof],
+            &prev1[..dof],
+            chunk.obs_tick,
+            &self.chunk_rows[..rows * dof],
+            rows,
+            dof,
+            &mut self.stitched,
+        )?;
+        let clamps = self.safety.apply(
+            &prev2[..dof],
+            &prev1[..dof],
+            &mut self.stitched[..written * dof],
+            dof,
+        );
+        self.counters.rows_skipped += s.saturating_sub(chunk.obs_tick);
+        self.plan
+            .drop_before(now_tick.saturating_sub(HISTORY_TICKS));
+        self.plan.replace_from(s, &self.stitched[..written * dof]);
+        Ok(Transition {
+            blend_start_tick: s,
+            blend_end_tick: s + self.stitcher.geometry().blend_steps as u64,
+            clamps,
+        })
     }
 
-    /// Keeps the committed rows `[now_tick, first_open)` and takes the chunk's rows from
-    /// `first_open` on. Rows for ticks before `first_open` are dropped: exactly the ticks that
-    /// have elapsed since the observation plus the committed ones, never more.
-    fn take_chunk(&mut self, now_tick: u64, first_open: u64, chunk: &ActionChunk) {
+    /// Appends planned rows up to `tick` (inclusive): the last row held, with its velocity
+    /// ramped to zero.
+    fn extend_plan_to(&mut self, tick: u64) {
         let dof = self.dof;
-        let mut rows = 0usize;
-        // Committed prefix (and any gap before the chunk's first row): buffered rows, or the
-        // last target where nothing is buffered.
-        let chunk_first = first_open.max(chunk.obs_tick);
-        for tick in now_tick..chunk_first {
-            let source = self.buffered_row(tick);
-            let dst = &mut self.scratch[rows * dof..(rows + 1) * dof];
-            match source {
-                Some(offset) => dst.copy_from_slice(&self.buffer[offset..offset + dof]),
-                None => dst.copy_from_slice(&self.last_sent),
+        while self.plan.end_tick() <= tick {
+            let end = self.plan.end_tick();
+            let mut row = [0.0; MAX_DOF];
+            match (
+                end.checked_sub(1).and_then(|t| self.plan.row(t)),
+                end.checked_sub(2).and_then(|t| self.plan.row(t)),
+            ) {
+                (Some(last), previous) => {
+                    for j in 0..dof {
+                        let velocity = previous.map_or(0.0, |p| last[j] - p[j]);
+                        let slowed = (velocity.abs() - self.hold_decel_rad[j])
+                            .max(0.0)
+                            .copysign(velocity);
+                        row[j] = self.safety.clamp_position(j, last[j] + slowed);
+                    }
+                }
+                (None, _) => row[..dof].copy_from_slice(&self.anchor),
             }
-            rows += 1;
-        }
-        let skip = (chunk_first - chunk.obs_tick) as usize;
-        self.counters.rows_skipped += skip as u64;
-        for k in skip..chunk.rows() {
-            let dst = &mut self.scratch[rows * dof..(rows + 1) * dof];
-            for (d, s) in dst.iter_mut().zip(chunk.row(k)) {
-                *d = f64::from(*s);
+            if self.plan.is_empty() {
+                self.plan.reset(tick, &row[..dof]);
+            } else {
+                self.plan.push(&row[..dof]);
             }
-            rows += 1;
         }
-        std::mem::swap(&mut self.buffer, &mut self.scratch);
-        self.buffer_start = now_tick;
-        self.buffer_rows = rows;
-    }
-
-    fn buffered_row(&self, tick: u64) -> Option<usize> {
-        let index = tick.checked_sub(self.buffer_start)? as usize;
-        (index < self.buffer_rows).then_some(index * self.dof)
     }
 
     fn set_mode(&mut self, mode: Mode) {
@@ -303,13 +409,19 @@ impl ExecutorCore {
         }
     }
 
-    /// Re-anchors at the measured pose: the buffer is dropped and the robot holds where it is.
-    fn anchor(&mut self, q_rad: &[f32]) {
+    /// Re-anchors at the measured pose at `tick`: the plan becomes "hold here", a new epoch
+    /// begins, and the next chunk starts with a ramp.
+    fn anchor_at(&mut self, tick: u64) {
         for j in 0..self.dof {
-            self.last_sent[j] = f64::from(q_rad[j]).clamp(self.min_rad[j], self.max_rad[j]);
+            self.anchor[j] =
+                self.measured_rad[j].clamp(self.safety.min_rad()[j], self.safety.max_rad()[j]);
         }
-        self.buffer_rows = 0;
+        let anchor = self.anchor.to_vec_fixed();
+        self.plan.reset(tick, &anchor[..self.dof]);
+        self.last_sent.copy_from_slice(&self.anchor);
+        self.last_sent_subtick = None;
         self.anchored = true;
+        self.ramp_start_tick = None;
         self.last_chunk_ns = None;
         self.last_transition_tick = None;
     }
@@ -319,28 +431,73 @@ impl ExecutorCore {
         self.epoch = self.epoch.wrapping_add(1).max(1);
     }
 
-    /// Computes the command for tick `tick` at `now_ns`.
-    pub fn step(&mut self, tick: u64, now_ns: u64, proprio: Option<ProprioInput>) -> &TickOutput {
-        let fresh = proprio
-            .filter(|p| p.all_valid && now_ns.saturating_sub(p.t_ns) <= self.proprio_timeout_ns);
+    /// Operator e-stop: damping from now on until [`Self::resume`].
+    pub fn estop(&mut self) {
+        self.set_mode(Mode::Estop);
+        self.bump_epoch();
+        self.plan.clear();
+    }
 
-        match (self.mode, fresh) {
+    /// Leaves ESTOP or a latched SAFE: anchors at the measured pose (which must be fresh),
+    /// starts a new epoch and waits for a chunk in STARTING.
+    pub fn resume(&mut self) -> Result<(), ResumeRefused> {
+        if !matches!(self.mode, Mode::Estop | Mode::Safe) {
+            return Err(ResumeRefused::NotStopped(self.mode));
+        }
+        if !self.measured_fresh {
+            return Err(ResumeRefused::NoFreshState);
+        }
+        self.latched_trip = false;
+        self.anchor_at(self.tick);
+        self.bump_epoch();
+        self.set_mode(Mode::Starting);
+        Ok(())
+    }
+
+    /// Computes the command for tick `tick` at `now_ns` (the first command of the tick when
+    /// upsampling).
+    pub fn step(&mut self, tick: u64, now_ns: u64, proprio: Option<ProprioInput>) -> &TickOutput {
+        self.tick = tick;
+        let fresh = proprio.filter(|p| {
+            p.all_valid
+                && p.q_rad.len() >= self.dof
+                && now_ns.saturating_sub(p.t_ns) <= self.proprio_timeout_ns
+        });
+        self.measured_fresh = fresh.is_some();
+        if let Some(p) = fresh {
+            for j in 0..self.dof {
+                self.measured_rad[j] = f64::from(p.q_rad[j]);
+            }
+            let tripped = (0..self.dof.min(p.dq_rad_s.len()))
+                .any(|j| f64::from(p.dq_rad_s[j]).abs() > self.trip_speed_rad_s[j]);
+            if tripped && !matches!(self.mode, Mode::Estop) && !self.latched_trip {
+                self.latched_trip = true;
+                self.counters.safety_trips += 1;
+                self.bump_epoch();
+                self.plan.clear();
+                self.set_mode(Mode::Safe);
+            }
+        }
+
+        match (self.mode, fresh.is_some()) {
             (Mode::Estop, _) => {}
-            (Mode::Safe, Some(p)) => {
-                // Proprioception is back: resume from where the robot is, never a stale target.
-                self.anchor(p.q_rad);
+            (Mode::Safe, true) if !self.latched_trip => {
+                // Proprioception is back: resume from where the robot is.
+                self.anchor_at(tick);
                 self.bump_epoch();
                 self.set_mode(Mode::Starting);
             }
-            (Mode::Starting, Some(p)) if !self.anchored => self.anchor(p.q_rad),
-            (Mode::Starting, None) if !self.anchored => {}
-            (_, None) => self.set_mode(Mode::Safe),
+            (Mode::Safe, _) => {}
+            (Mode::Starting, true) if !self.anchored => self.anchor_at(tick),
+            (Mode::Starting, false) if !self.anchored => {}
+            (_, false) => {
+                self.bump_epoch();
+                self.plan.clear();
+                self.set_mode(Mode::Safe);
+            }
             _ => {}
         }
 
-        if self.mode == Mode::Starting && self.buffered_row(tick).is_some() {
-            self.set_mode(Mode::Running);
-        }
         if self.mode == Mode::Running
             && self
                 .last_chunk_ns
@@ -349,227 +506,118 @@ impl ExecutorCore {
             self.counters.deadline_misses += 1;
             self.set_mode(Mode::Draining);
         }
-        if matches!(self.mode, Mode::Running | Mode::Draining) && self.buffered_row(tick).is_none()
-        {
+        if matches!(self.mode, Mode::Running | Mode::Draining) && self.plan.row(tick).is_none() {
             self.set_mode(Mode::Hold);
         }
+        if matches!(self.mode, Mode::Starting | Mode::Hold) && self.anchored {
+            self.extend_plan_to(tick);
+        }
+        self.plan.drop_before(tick.saturating_sub(HISTORY_TICKS));
+        self.emit(0);
+        &self.output
+    }
 
-        let damping = matches!(self.mode, Mode::Safe | Mode::Estop) || !self.anchored;
+    /// The command `sub` of `substeps()` steps after the current tick, sampled between the
+    /// planned rows (a Catmull-Rom curve through them, exact at the ticks).
+    pub fn substep(&mut self, sub: u32) -> &TickOutput {
+        self.emit(sub.min(self.substeps.saturating_sub(1)));
+        &self.output
+    }
+
+    fn emit(&mut self, sub: u32) {
         let dof = self.dof;
-        let row = self.buffered_row(tick);
+        let tick = self.tick;
+        let frac = f64::from(sub) / f64::from(self.substeps);
+        let subtick = tick * u64::from(self.substeps) + u64::from(sub);
+        let damping = matches!(self.mode, Mode::Safe | Mode::Estop) || !self.anchored;
+        let elapsed = self
+            .last_sent_subtick
+            .map_or(1.0, |last| subtick.saturating_sub(last).max(1) as f64)
+            / f64::from(self.substeps);
+        let ramp = self.ramp_start_tick.map(|start| {
+            let x = ((tick as f64 + frac - start as f64) / self.ramp_ticks).clamp(0.0, 1.0);
+            x * x * (3.0 - 2.0 * x)
+        });
+        if ramp == Some(1.0) {
+            self.ramp_start_tick = None;
+        }
         for j in 0..dof {
-            let wanted = match (self.mode, row) {
-                (Mode::Running | Mode::Draining, Some(offset)) => self.buffer[offset + j],
-                _ => self.last_sent[j],
-            };
-            let mut target = wanted;
-            if target < self.min_rad[j] || target > self.max_rad[j] {
-                target = target.clamp(self.min_rad[j], self.max_rad[j]);
-                self.counters.clamps_position += 1;
-            }
-            if self.anchored {
-                let step = target - self.last_sent[j];
-                if step.abs() > self.max_step_rad[j] {
-                    target = self.last_sent[j] + step.signum() * self.max_step_rad[j];
-                    self.counters.clamps_velocity += 1;
-                }
-            }
-            let out = &mut self.output;
-            out.dq_ff_rad_s[j] = if damping || self.mode == Mode::Hold {
-                0.0
-            } else {
-                (target - self.last_sent[j]) / self.dt_s
-            };
-            out.q_target_rad[j] = target;
             if damping {
-                out.kp_nm_per_rad[j] = 0.0;
-                out.kd_nm_s_per_rad[j] = self.safe_kd_nm_s_per_rad;
-            } else {
-                out.kp_nm_per_rad[j] = self.kp_nm_per_rad[j];
-                out.kd_nm_s_per_rad[j] = self.kd_nm_s_per_rad[j];
-                self.last_sent[j] = target;
+                // Damping only: the target is where the robot is, in case a controller uses it.
+                self.output.q_target_rad[j] = self.measured_rad[j];
+                self.output.dq_ff_rad_s[j] = 0.0;
+                self.output.kp_nm_per_rad[j] = 0.0;
+                self.output.kd_nm_s_per_rad[j] = self.safe_kd_nm_s_per_rad;
+                continue;
             }
+            let row = |t: u64| self.plan.row(t).map(|r| r[j]);
+            let p1 = row(tick).unwrap_or(self.last_sent[j]);
+            let mut target = if sub == 0 {
+                p1
+            } else {
+                let p0 = tick.checked_sub(1).and_then(row).unwrap_or(p1);
+                let p2 = row(tick + 1).unwrap_or(p1);
+                let p3 = row(tick + 2).unwrap_or(p2);
+                catmull_rom(p0, p1, p2, p3, frac)
+            };
+            if let Some(w) = ramp {
+                target = self.anchor[j] + w * (target - self.anchor[j]);
+            }
+            // Last line of defence: whatever the plan says, a command stays inside the limits
+            // and never steps faster than the velocity limit.
+            target = self.safety.clamp_position(j, target);
+            if self.last_sent_subtick.is_some() {
+                target = self
+                    .safety
+                    .clamp_step(j, self.last_sent[j], target, elapsed);
+            }
+            let moving = matches!(self.mode, Mode::Running | Mode::Draining | Mode::Hold);
+            self.output.dq_ff_rad_s[j] = if moving && self.last_sent_subtick.is_some() {
+                (target - self.last_sent[j]) / (elapsed * self.dt_s)
+            } else {
+                0.0
+            };
+            self.output.q_target_rad[j] = target;
+            self.output.kp_nm_per_rad[j] = self.kp_nm_per_rad[j];
+            self.output.kd_nm_s_per_rad[j] = self.kd_nm_s_per_rad[j];
+            self.last_sent[j] = target;
+        }
+        if !damping {
+            self.last_sent_subtick = Some(subtick);
         }
         self.output.mode = self.mode;
         self.output.epoch = self.epoch;
         self.output.last_chunk_obs_tick = self.last_chunk_obs_tick;
-        self.output.buffer_depth_ticks = match row {
-            Some(offset) => self.buffer_rows - offset / dof,
-            None => 0,
+        self.output.buffer_depth_ticks = if matches!(self.mode, Mode::Running | Mode::Draining) {
+            self.plan.end_tick().saturating_sub(tick) as usize
+        } else {
+            0
         };
-        &self.output
+    }
+}
+
+/// Catmull-Rom interpolation between `p1` (f = 0) and `p2` (f = 1).
+fn catmull_rom(p0: f64, p1: f64, p2: f64, p3: f64, f: f64) -> f64 {
+    let f2 = f * f;
+    let f3 = f2 * f;
+    0.5 * (2.0 * p1
+        + (p2 - p0) * f
+        + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * f2
+        + (3.0 * p1 - p0 - 3.0 * p2 + p3) * f3)
+}
+
+/// A row copied into a fixed array (no allocation).
+trait ToFixed {
+    fn to_vec_fixed(&self) -> [f64; MAX_DOF];
+}
+
+impl ToFixed for [f64] {
+    fn to_vec_fixed(&self) -> [f64; MAX_DOF] {
+        let mut out = [0.0; MAX_DOF];
+        out[..self.len()].copy_from_slice(self);
+        out
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use eatr_shm_schema::ZeroValid;
-
-    const TICK_NS: u64 = 100_000_000;
-
-    fn setup() -> (Config, ExecutorCore, Vec<f32>) {
-        let config = Config::load(None).unwrap();
-        let core = ExecutorCore::new(&config);
-        let q = config
-            .robot
-            .joints
-            .iter()
-            .map(|j| j.home_rad as f32)
-            .collect();
-        (config, core, q)
-    }
-
-    fn chunk(
-        core: &ExecutorCore,
-        obs_tick: u64,
-        value: impl Fn(u64, usize) -> f32,
-    ) -> Box<ActionChunk> {
-        let mut c = ActionChunk::zeroed_box();
-        c.obs_tick = obs_tick;
-        c.epoch = core.epoch();
-        c.horizon = 30;
-        c.dof = 33;
-        for k in 0..30 {
-            for j in 0..33 {
-                c.targets_rad[k][j] = value(obs_tick + k as u64, j);
-            }
-        }
-        c
-    }
-
-    fn p(q: &[f32], tick: u64) -> Option<ProprioInput<'_>> {
-        Some(ProprioInput {
-            t_ns: tick * TICK_NS,
-            all_valid: true,
-            q_rad: q,
-        })
-    }
-
-    #[test]
-    fn starting_holds_the_measured_pose_then_follows_the_chunk_by_tick() {
-        let (_, mut core, q) = setup();
-        let out = core.step(10, 10 * TICK_NS, p(&q, 10));
-        assert_eq!(out.mode, Mode::Starting);
-        assert_eq!(out.q_target_rad[0], f64::from(q[0]));
-        // A chunk observed at tick 8 arrives at tick 11: rows for ticks 8..=11 are dropped
-        // (3 elapsed + 1 committed), row 4 targets tick 12.
-        let c = chunk(&core, 8, |tick, j| q[j] + 0.001 * tick as f32);
-        core.on_chunk(11, 11 * TICK_NS, &c).unwrap();
-        assert_eq!(core.counters().rows_skipped, 4);
-        let out = core.step(11, 11 * TICK_NS, p(&q, 11));
-        assert_eq!(out.q_target_rad[0], f64::from(q[0]), "tick 11 is committed");
-        let out = core.step(12, 12 * TICK_NS, p(&q, 12));
-        assert_eq!(out.mode, Mode::Running);
-        assert!((out.q_target_rad[0] - f64::from(q[0] + 0.012)).abs() < 1e-6);
-    }
-
-    #[test]
-    fn stale_epochs_and_bad_chunks_are_counted_and_dropped() {
-        let (_, mut core, q) = setup();
-        core.step(0, 0, p(&q, 0));
-        let mut c = chunk(&core, 0, |_, j| q[j]);
-        c.epoch += 1;
-        assert!(matches!(
-            core.on_chunk(0, 0, &c),
-            Err(ChunkRejected::StaleEpoch { .. })
-        ));
-        let mut c = chunk(&core, 0, |_, j| q[j]);
-        c.targets_rad[3][5] = f32::NAN;
-        assert_eq!(
-            core.on_chunk(0, 0, &c),
-            Err(ChunkRejected::NotFinite { row: 3, joint: 5 })
-        );
-        let c = chunk(&core, 0, |_, j| q[j]);
-        assert!(matches!(
-            core.on_chunk(40, 0, &c),
-            Err(ChunkRejected::TooLate { .. })
-        ));
-        let counters = core.counters();
-        assert_eq!(
-            (
-                counters.chunks_stale_epoch,
-                counters.chunks_invalid,
-                counters.chunks_too_late
-            ),
-            (1, 1, 1)
-        );
-    }
-
-    #[test]
-    fn deadline_drains_then_holds_then_resumes() {
-        let (_, mut core, q) = setup();
-        core.step(0, 0, p(&q, 0));
-        core.on_chunk(0, 0, &chunk(&core, 0, |_, j| q[j])).unwrap();
-        assert_eq!(core.step(1, TICK_NS, p(&q, 1)).mode, Mode::Running);
-        // No new chunk: past the 350 ms deadline the executor drains the buffer...
-        let mut tick = 2;
-        while core.step(tick, tick * TICK_NS, p(&q, tick)).mode == Mode::Running {
-            tick += 1;
-        }
-        assert_eq!(core.mode(), Mode::Draining);
-        // The chunk came at 0 ms; tick 4 (400 ms) is the first past the 350 ms deadline.
-        assert_eq!(tick, 4);
-        assert_eq!(core.counters().deadline_misses, 1);
-        // ...until it runs out at tick 30, then holds the last target.
-        while core.step(tick, tick * TICK_NS, p(&q, tick)).mode == Mode::Draining {
-            tick += 1;
-        }
-        assert_eq!(tick, 30);
-        assert_eq!(core.mode(), Mode::Hold);
-        core.on_chunk(
-            tick + 1,
-            (tick + 1) * TICK_NS,
-            &chunk(&core, tick, |_, j| q[j]),
-        )
-        .unwrap();
-        assert_eq!(core.mode(), Mode::Running);
-    }
-
-    #[test]
-    fn stale_proprio_damps_and_recovery_re_anchors() {
-        let (_, mut core, q) = setup();
-        core.step(0, 0, p(&q, 0));
-        core.on_chunk(0, 0, &chunk(&core, 0, |_, j| q[j] + 0.05))
-            .unwrap();
-        core.step(1, TICK_NS, p(&q, 1));
-        let epoch = core.epoch();
-        let out = core.step(2, 2 * TICK_NS, p(&q, 1)); // state from tick 1: 100 ms old
-        assert_eq!(out.mode, Mode::Safe);
-        assert!(out.kp_nm_per_rad.iter().all(|&kp| kp == 0.0));
-        let moved: Vec<f32> = q.iter().map(|v| v + 0.01).collect();
-        let out = core.step(3, 3 * TICK_NS, p(&moved, 3));
-        assert_eq!(out.mode, Mode::Starting);
-        assert_eq!(out.q_target_rad[0], f64::from(moved[0]));
-        assert_eq!(core.epoch(), epoch + 1, "a resume starts a new epoch");
-    }
-
-    #[test]
-    fn commands_never_leave_the_limits_or_step_faster_than_the_velocity_limit() {
-        let (config, mut core, q) = setup();
-        core.step(0, 0, p(&q, 0));
-        core.on_chunk(
-            0,
-            0,
-            &chunk(&core, 0, |tick, _| if tick % 2 == 0 { 50.0 } else { -50.0 }),
-        )
-        .unwrap();
-        let mut previous: Vec<f64> = q.iter().map(|&v| f64::from(v)).collect();
-        for tick in 1..29 {
-            let out = core.step(tick, tick * TICK_NS, p(&q, tick)).clone();
-            for (j, joint) in config.robot.joints.iter().enumerate() {
-                let target = out.q_target_rad[j];
-                assert!(target >= joint.limits.pos_min_rad && target <= joint.limits.pos_max_rad);
-                let step = (target - previous[j]).abs();
-                assert!(
-                    step <= joint.limits.vel_rad_s * 0.1 + 1e-9,
-                    "{} step {step}",
-                    joint.name
-                );
-                previous[j] = target;
-            }
-        }
-        assert!(core.counters().clamps_velocity > 0);
-        assert!(core.counters().clamps_position > 0);
-    }
-}
+mod tests;

@@ -1,3 +1,7 @@
-//! The executor: a pure [`core`] and the real-time shell in [`crate::roles::executor`].
+//! The executor: pure parts ([`stitch`], [`safety`], [`trajectory`], [`core`]) and the
+//! real-time shell in [`crate::roles::executor`].
 
 pub mod core;
+pub mod safety;
+pub mod stitch;
+pub mod trajectory;

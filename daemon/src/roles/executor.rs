@@ -11,6 +11,7 @@ use eatr_shm_schema::services::{
 use eatr_shm_schema::{ActionChunk, Mode, ProprioState, RoleState, ZeroValid};
 
 use crate::executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
+use crate::executor::safety::ClampKind;
 use crate::runtime::{RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
 
@@ -21,30 +22,40 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     ctx.apply_rt();
     let config = &ctx.config;
     let dof = config.robot.dof();
+    let joint_names: Vec<String> = config.robot.joints.iter().map(|j| j.name.clone()).collect();
     let mut core = ExecutorCore::new(config);
+    let substeps = u64::from(core.substeps());
     let mut chunks = ctx.ipc.subscriber::<ActionChunkTopic>()?;
     let mut proprio_in = ctx.ipc.subscriber::<ProprioStateTopic>()?;
     let mut commands = ctx.ipc.publisher::<JointCommandTopic>()?;
     let mut state_out = ctx.ipc.publisher::<ExecutorStateTopic>()?;
     let mut health = ctx.health()?;
 
-    let mut timer = PeriodicTimer::new(config.executor.rate_hz);
-    let period_ns = timer.schedule().period_ns();
+    let mut timer = PeriodicTimer::new(config.executor.command_rate_hz);
+    let tick_period_ns = timer.schedule().period_ns() * substeps;
     let mut jitter = LatencyStats::default();
     let mut proprio: Box<ProprioState> = ProprioState::zeroed_box();
     let mut have_proprio = false;
     let mut chunk: Box<ActionChunk> = ActionChunk::zeroed_box();
     let mut q_measured = vec![0f32; dof];
+    let mut dq_measured = vec![0f32; dof];
     let mut last_chunk_seq = 0u64;
     let mut last_mode = core.mode();
+    let mut last_stepped_tick: Option<u64> = None;
     let mut last_overrun_warning_ns = 0u64;
     let mut send_failures = 0u64;
-    tracing::info!(rate_hz = config.executor.rate_hz, dof, "executor: started");
+    tracing::info!(
+        rate_hz = config.executor.rate_hz,
+        command_rate_hz = config.executor.command_rate_hz,
+        dof,
+        "executor: started"
+    );
 
     while !ctx.stop.is_raised() {
         let wake = timer.wait();
         // Ticks follow the schedule: a skipped period is a skipped tick.
-        let tick = wake.cycle;
+        let tick = wake.cycle / substeps;
+        let sub = (wake.cycle % substeps) as u32;
         let now = monotonic_ns();
         jitter.record_ns(wake.lateness_ns);
         health.loop_iteration();
@@ -58,43 +69,62 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             );
         }
 
-        // Read.
-        if let Ok(Some(state)) = proprio_in.latest() {
-            *proprio = state;
-            have_proprio = true;
-        }
-        let mut new_chunk = false;
-        let _ = chunks.for_each(|c| {
-            *chunk = *c;
-            new_chunk = true;
-        });
-
-        // Update.
-        if have_proprio {
-            for (dst, src) in q_measured.iter_mut().zip(&proprio.q_rad[..dof]) {
-                *dst = *src;
+        let out = if last_stepped_tick != Some(tick) {
+            // A new tick. Read.
+            if let Ok(Some(state)) = proprio_in.latest() {
+                *proprio = state;
+                have_proprio = true;
             }
-        }
-        let input = have_proprio.then(|| ProprioInput {
-            t_ns: proprio.header.t_ns,
-            all_valid: proprio.all_valid() && proprio.n_joints as usize == dof,
-            q_rad: &q_measured,
-        });
-        if new_chunk {
-            match core.on_chunk(tick, now, &chunk) {
-                Ok(()) => last_chunk_seq = chunk.header.seq,
-                Err(ChunkRejected::NotAccepting(_)) => {}
-                Err(reason) => tracing::debug!(tick, %reason, "executor: chunk dropped"),
+            let mut new_chunk = false;
+            let _ = chunks.for_each(|c| {
+                *chunk = *c;
+                new_chunk = true;
+            });
+            if have_proprio {
+                q_measured.copy_from_slice(&proprio.q_rad[..dof]);
+                dq_measured.copy_from_slice(&proprio.dq_rad_s[..dof]);
             }
-        }
-        let out = core.step(tick, now, input);
+            let input = have_proprio.then(|| ProprioInput {
+                t_ns: proprio.header.t_ns,
+                all_valid: proprio.all_valid() && proprio.n_joints as usize == dof,
+                q_rad: &q_measured,
+                dq_rad_s: &dq_measured,
+            });
+            // Update.
+            if new_chunk {
+                match core.on_chunk(tick, now, &chunk) {
+                    Ok(transition) => {
+                        last_chunk_seq = chunk.header.seq;
+                        if transition.clamps > 0 {
+                            tracing::debug!(
+                                tick,
+                                clamps = transition.clamps,
+                                "executor: chunk clamped"
+                            );
+                        }
+                    }
+                    Err(ChunkRejected::NotAccepting(_)) => {}
+                    Err(reason) => tracing::debug!(tick, %reason, "executor: chunk dropped"),
+                }
+            }
+            last_stepped_tick = Some(tick);
+            let out = core.step(tick, now, input);
+            if sub == 0 {
+                out
+            } else {
+                core.substep(sub)
+            }
+        } else {
+            core.substep(sub)
+        };
         let mode = out.mode;
+        let epoch = out.epoch;
 
         // Write.
-        let epoch = out.epoch;
         let scheduled = wake.scheduled_ns;
         let sent = commands.send_with(scheduled, |cmd| {
             cmd.tick = tick;
+            cmd.sub_tick = sub;
             cmd.epoch = epoch;
             cmd.mode = mode.into();
             cmd.n_joints = dof as u32;
@@ -114,15 +144,17 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         }
         let depth = out.buffer_depth_ticks as u32;
         let obs_tick = out.last_chunk_obs_tick;
-        let _ = state_out.send_with(scheduled, |s| {
-            s.tick = tick;
-            s.tick_period_ns = period_ns;
-            s.epoch = epoch;
-            s.mode = mode.into();
-            s.buffer_depth_ticks = depth;
-            s.last_chunk_obs_tick = obs_tick;
-            s.last_chunk_seq = last_chunk_seq;
-        });
+        if sub == 0 {
+            let _ = state_out.send_with(scheduled, |s| {
+                s.tick = tick;
+                s.tick_period_ns = tick_period_ns;
+                s.epoch = epoch;
+                s.mode = mode.into();
+                s.buffer_depth_ticks = depth;
+                s.last_chunk_obs_tick = obs_tick;
+                s.last_chunk_seq = last_chunk_seq;
+            });
+        }
         if mode != last_mode {
             tracing::info!(tick, from = %last_mode, to = %mode, "executor: mode change");
             last_mode = mode;
@@ -131,6 +163,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         timer.finished();
         let schedule = timer.schedule();
         let counters = core.counters();
+        let clamps = core.clamps();
         let role_state = match mode {
             Mode::Running | Mode::Starting => RoleState::Ok,
             _ => RoleState::Degraded,
@@ -150,11 +183,23 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);
             h.push_counter("chunks_invalid", counters.chunks_invalid);
             h.push_counter("chunks_too_late", counters.chunks_too_late);
+            h.push_counter("chunks_too_soon", counters.chunks_too_soon);
             h.push_counter("rows_skipped", counters.rows_skipped);
-            h.push_counter("clamps_position", counters.clamps_position);
-            h.push_counter("clamps_velocity", counters.clamps_velocity);
+            h.push_counter("safety_trips", counters.safety_trips);
             h.push_counter("mode_changes", counters.mode_changes);
             h.push_counter("command_send_failures", send_failures);
+            for kind in ClampKind::ALL {
+                h.push_counter(&format!("clamps_{}", kind.short()), clamps.total(kind));
+            }
+            // Per joint and kind, where a clamp happened.
+            for kind in ClampKind::ALL {
+                for (j, name) in joint_names.iter().enumerate() {
+                    let n = clamps.count(j, kind);
+                    if n > 0 {
+                        h.push_counter(&format!("clamp_{}.{name}", kind.short()), n);
+                    }
+                }
+            }
         });
     }
     health.publish_stopping();
