@@ -4,16 +4,24 @@
 use eatr_daemon::executor::core::{ExecutorCore, ProprioInput};
 use eatr_shm_schema::{ActionChunk, Mode, ZeroValid};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
 
-static COUNTING: AtomicBool = AtomicBool::new(false);
+thread_local! {
+    // Only the test's own thread counts: the test harness allocates on its threads too.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+fn counting() -> bool {
+    COUNTING.try_with(Cell::get).unwrap_or(false)
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counting() {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.alloc(layout) }
@@ -24,7 +32,7 @@ unsafe impl GlobalAlloc for Counting {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counting() {
             ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -40,7 +48,12 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
     config.executor.command_rate_hz = 50.0;
     config.executor.accel_limit_rad_s2 = Some(40.0);
     let mut core = ExecutorCore::new(&config);
-    let q: Vec<f32> = config.robot.joints.iter().map(|j| j.home_rad as f32).collect();
+    let q: Vec<f32> = config
+        .robot
+        .joints
+        .iter()
+        .map(|j| j.home_rad as f32)
+        .collect();
     let dq = vec![0f32; q.len()];
     let mut chunk = ActionChunk::zeroed_box();
     chunk.horizon = 30;
@@ -74,7 +87,7 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
     // Warm up: anchoring, the first transition, reaching steady state.
     run(&mut core, 0..50, &mut chunk);
     assert_eq!(core.mode(), Mode::Running);
-    COUNTING.store(true, Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
     run(&mut core, 50..550, &mut chunk);
     // Draining and holding too: no chunks for a while.
     for tick in 550..600 {
@@ -86,8 +99,12 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
         };
         core.step(tick, tick * tick_ns, Some(proprio));
     }
-    COUNTING.store(false, Ordering::Relaxed);
+    COUNTING.with(|c| c.set(false));
     assert_eq!(core.mode(), Mode::Hold);
     assert!(core.counters().chunks_accepted > 200);
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed), 0, "allocations during 550 ticks");
+    assert_eq!(
+        ALLOCATIONS.load(Ordering::Relaxed),
+        0,
+        "allocations during 550 ticks"
+    );
 }

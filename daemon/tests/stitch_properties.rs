@@ -31,7 +31,12 @@ fn smooth() -> impl Strategy<Value = Smooth> {
         [0.01f64..0.15, 0.1f64..0.4],
         [0.0f64..6.3, 0.0f64..6.3],
     )
-        .prop_map(|(offset, amp, freq, phase)| Smooth { offset, amp, freq, phase })
+        .prop_map(|(offset, amp, freq, phase)| Smooth {
+            offset,
+            amp,
+            freq,
+            phase,
+        })
 }
 
 #[derive(Debug, Clone)]
@@ -57,16 +62,27 @@ fn setup() -> impl Strategy<Value = Setup> {
         4usize..12,
         2u64..6,
     )
-        .prop_map(|(committed, chunk, now_tick, delay_ticks, commit_ticks, blend_steps, waypoints, committed_history)| Setup {
-            committed,
-            chunk,
-            now_tick,
-            delay_ticks,
-            commit_ticks,
-            blend_steps,
-            waypoints,
-            committed_history,
-        })
+        .prop_map(
+            |(
+                committed,
+                chunk,
+                now_tick,
+                delay_ticks,
+                commit_ticks,
+                blend_steps,
+                waypoints,
+                committed_history,
+            )| Setup {
+                committed,
+                chunk,
+                now_tick,
+                delay_ticks,
+                commit_ticks,
+                blend_steps,
+                waypoints,
+                committed_history,
+            },
+        )
 }
 
 fn case(setup: &Setup, limits: Option<CaseLimits>) -> StitchCase {
@@ -85,7 +101,9 @@ fn case(setup: &Setup, limits: Option<CaseLimits>) -> StitchCase {
             .map(|t| setup.committed.iter().map(|s| s.at(t)).collect())
             .collect(),
         chunk_obs_tick: obs,
-        chunk: (obs..obs + 30).map(|t| setup.chunk.iter().map(|s| s.at(t)).collect()).collect(),
+        chunk: (obs..obs + 30)
+            .map(|t| setup.chunk.iter().map(|s| s.at(t)).collect())
+            .collect(),
         limits,
     }
 }
@@ -200,10 +218,18 @@ fn an_unusable_chunk_leaves_the_committed_trajectory_unchanged() {
     nan.chunk[4][1] = f64::NAN;
     let mut wide = base.clone();
     wide.chunk[2].push(0.0);
-    for (case, reason) in [(late, "before the end of the blending window"), (nan, "row 4, joint 1 is not finite"), (wide, "chunk row 2 has 3 joints")] {
+    for (case, reason) in [
+        (late, "before the end of the blending window"),
+        (nan, "row 4, joint 1 is not finite"),
+        (wide, "chunk row 2 has 3 joints"),
+    ] {
         let out = case.run().unwrap();
         assert!(!out.accepted);
-        assert!(out.reason.as_deref().unwrap().contains(reason), "{:?}", out.reason);
+        assert!(
+            out.reason.as_deref().unwrap().contains(reason),
+            "{:?}",
+            out.reason
+        );
         assert_eq!(out.trajectory, case.committed);
         assert_eq!(out.clamps, 0);
     }

@@ -363,6 +363,10 @@ pub struct ReplayConfig {
     /// so the robot loop sees a model's latency.
     #[serde(default)]
     pub latency_ms: f64,
+    /// CPU time burnt per inference, in ms, so the robot loop can be tested next to a busy
+    /// policy process (0 = none).
+    #[serde(default)]
+    pub compute_ms: f64,
 }
 
 impl Default for ReplayConfig {
@@ -375,6 +379,7 @@ impl Default for ReplayConfig {
             reach_amplitude_rad: default_reach_amplitude(),
             ramp_in_s: default_reach_ramp(),
             latency_ms: 0.0,
+            compute_ms: 0.0,
         }
     }
 }

@@ -503,6 +503,7 @@ fn validate_policy(policy: &PolicyConfig, p: &mut Problems) {
     );
     p.positive("policy.replay.ramp_in_s", replay.ramp_in_s);
     p.non_negative("policy.replay.latency_ms", replay.latency_ms);
+    p.non_negative("policy.replay.compute_ms", replay.compute_ms);
 }
 
 fn validate_executor(executor: &ExecutorConfig, p: &mut Problems) {

@@ -65,8 +65,8 @@ pub struct HealthReport {
     /// Main-output latency, in ms (policy: observation to chunk ready).
     pub latency_ms_p50: f32,
     pub latency_ms_p99: f32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Wake-up lateness, 99.9th percentile, in µs.
+    pub jitter_us_p999: f32,
     pub counters: [Counter; MAX_COUNTERS],
 }
 

@@ -168,9 +168,17 @@ impl TestSystem {
 
 impl Drop for TestSystem {
     fn drop(&mut self) {
+        // SIGTERM first, so roles release their shared memory themselves; SIGKILL stragglers.
+        for child in &self.children {
+            // SAFETY: signalling our own child.
+            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        }
         for child in &mut self.children {
-            let _ = child.kill();
-            let _ = child.wait();
+            let exited = wait_for(Duration::from_secs(5), || child.try_wait().ok().flatten());
+            if exited.is_none() {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
         }
         let _ = cleanup_domain(&self.options);
         let _ = std::fs::remove_dir_all(&self.dir);

@@ -1,6 +1,7 @@
 //! `eatrctl`: status and control of a running eatr system.
 
 mod status;
+mod stitch;
 
 use clap::{Parser, Subcommand};
 use eatr_rt_config::Config;
@@ -31,11 +32,33 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Run the executor's transition code on a JSON case and print the result as JSON.
+    ///
+    /// Exit code 0: computed (see "accepted"); 2: unreadable or malformed input.
+    Stitch {
+        /// The case (`-` for standard input).
+        #[arg(long, value_name = "F.json")]
+        input: PathBuf,
+        /// Also draw the transition as SVG.
+        #[arg(long, value_name = "OUT.svg")]
+        plot: Option<PathBuf>,
+        /// Joints to plot (indices, comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "0")]
+        joints: Vec<usize>,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    if let Cmd::Stitch {
+        input,
+        plot,
+        joints,
+    } = &cli.command
+    {
+        return run_stitch(input, plot.as_deref(), joints);
+    }
     let config = match Config::load(cli.config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
@@ -44,6 +67,7 @@ fn main() -> ExitCode {
         }
     };
     match cli.command {
+        Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::Status { json, timeout_ms } => {
             match status::query(&config, Duration::from_millis(timeout_ms)) {
                 Ok(status) => {
@@ -70,4 +94,36 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+fn run_stitch(
+    input: &std::path::Path,
+    plot: Option<&std::path::Path>,
+    joints: &[usize],
+) -> ExitCode {
+    let case = match stitch::read_case(input) {
+        Ok(case) => case,
+        Err(e) => {
+            eprintln!("eatrctl stitch: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let outcome = match case.run() {
+        Ok(outcome) => outcome,
+        Err(e) => {
+            eprintln!("eatrctl stitch: {}: {e}", input.display());
+            return ExitCode::from(2);
+        }
+    };
+    println!(
+        "{}",
+        serde_json::to_string(&outcome).expect("outcome serialises")
+    );
+    if let Some(out) = plot {
+        if let Err(e) = stitch::plot(&case, &outcome, joints, out) {
+            eprintln!("eatrctl stitch: {e}");
+            return ExitCode::from(2);
+        }
+    }
+    ExitCode::SUCCESS
 }

@@ -87,7 +87,10 @@ impl StitchCase {
     /// Checks the parts that make the case computable at all.
     fn validate(&self) -> Result<usize, CaseError> {
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(case_error("dt", format!("must be finite and > 0, got {}", self.dt)));
+            return Err(case_error(
+                "dt",
+                format!("must be finite and > 0, got {}", self.dt),
+            ));
         }
         if self.commit_ticks == 0 {
             return Err(case_error("commit_ticks", "must be >= 1"));
@@ -96,7 +99,10 @@ impl StitchCase {
             return Err(case_error("blend_steps", "must be >= 1"));
         }
         if self.waypoints < 2 {
-            return Err(case_error("waypoints", format!("must be >= 2, got {}", self.waypoints)));
+            return Err(case_error(
+                "waypoints",
+                format!("must be >= 2, got {}", self.waypoints),
+            ));
         }
         let dof = self
             .committed
@@ -104,20 +110,33 @@ impl StitchCase {
             .map(Vec::len)
             .ok_or_else(|| case_error("committed", "needs at least one row"))?;
         if dof == 0 || dof > eatr_shm_schema::MAX_DOF {
-            return Err(case_error("committed[0]", format!("must have 1..=64 joints, got {dof}")));
+            return Err(case_error(
+                "committed[0]",
+                format!("must have 1..=64 joints, got {dof}"),
+            ));
         }
         for (i, row) in self.committed.iter().enumerate() {
             if row.len() != dof {
-                return Err(case_error(format!("committed[{i}]"), format!("has {} values, committed[0] has {dof}", row.len())));
+                return Err(case_error(
+                    format!("committed[{i}]"),
+                    format!("has {} values, committed[0] has {dof}", row.len()),
+                ));
             }
             if let Some(j) = row.iter().position(|v| !v.is_finite()) {
                 return Err(case_error(format!("committed[{i}][{j}]"), "is not finite"));
             }
         }
         if let Some(limits) = &self.limits {
-            for (name, values) in [("pos_min", &limits.pos_min), ("pos_max", &limits.pos_max), ("vel_max", &limits.vel_max)] {
+            for (name, values) in [
+                ("pos_min", &limits.pos_min),
+                ("pos_max", &limits.pos_max),
+                ("vel_max", &limits.vel_max),
+            ] {
                 if values.len() != dof {
-                    return Err(case_error(format!("limits.{name}"), format!("has {} values, the trajectory {dof} joints", values.len())));
+                    return Err(case_error(
+                        format!("limits.{name}"),
+                        format!("has {} values, the trajectory {dof} joints", values.len()),
+                    ));
                 }
                 if let Some(j) = values.iter().position(|v| !v.is_finite()) {
                     return Err(case_error(format!("limits.{name}[{j}]"), "is not finite"));
@@ -125,7 +144,10 @@ impl StitchCase {
             }
             for j in 0..dof {
                 if limits.pos_min[j] + limits.margin >= limits.pos_max[j] - limits.margin {
-                    return Err(case_error(format!("limits.pos_min[{j}]"), "must be below pos_max minus twice the margin"));
+                    return Err(case_error(
+                        format!("limits.pos_min[{j}]"),
+                        "must be below pos_max minus twice the margin",
+                    ));
                 }
                 if limits.vel_max[j] <= 0.0 {
                     return Err(case_error(format!("limits.vel_max[{j}]"), "must be > 0"));
@@ -156,7 +178,10 @@ impl StitchCase {
             clamps: 0,
         };
         if let Some((i, row)) = self.chunk.iter().enumerate().find(|(_, r)| r.len() != dof) {
-            return Ok(refuse(format!("chunk row {i} has {} joints, the trajectory {dof}", row.len())));
+            return Ok(refuse(format!(
+                "chunk row {i} has {} joints, the trajectory {dof}",
+                row.len()
+            )));
         }
         if self.chunk.is_empty() {
             return Ok(refuse("the chunk has no rows".into()));
@@ -167,14 +192,15 @@ impl StitchCase {
             }
         }
         let committed_end = self.committed_start_tick + self.committed.len() as u64;
-        if s - 1 < self.committed_start_tick || s - 1 >= committed_end {
+        if s - 1 < self.committed_start_tick || s > committed_end {
             return Ok(refuse(format!(
                 "the committed trajectory covers ticks {}..{committed_end}, it must contain the seam tick {}",
                 self.committed_start_tick,
                 s - 1
             )));
         }
-        let committed_row = |tick: u64| &self.committed[(tick - self.committed_start_tick) as usize];
+        let committed_row =
+            |tick: u64| &self.committed[(tick - self.committed_start_tick) as usize];
         let prev1 = committed_row(s - 1).clone();
         let prev2 = if s >= 2 && s - 2 >= self.committed_start_tick {
             committed_row(s - 2).clone()
@@ -188,16 +214,33 @@ impl StitchCase {
         });
         let flat: Vec<f64> = self.chunk.iter().flatten().copied().collect();
         let mut out = vec![0.0; (self.chunk.len() + self.blend_steps + 1) * dof];
-        let rows = match stitcher.stitch(s, &prev2, &prev1, self.chunk_obs_tick, &flat, self.chunk.len(), dof, &mut out) {
+        let rows = match stitcher.stitch(
+            s,
+            &prev2,
+            &prev1,
+            self.chunk_obs_tick,
+            &flat,
+            self.chunk.len(),
+            dof,
+            &mut out,
+        ) {
             Ok(rows) => rows,
             Err(reason) => return Ok(refuse(reason.to_string())),
         };
         let mut clamps = 0;
         if let Some(limits) = &self.limits {
-            let mut chain = SafetyChain::new(&limits.pos_min, &limits.pos_max, &limits.vel_max, limits.margin, limits.acc_max, self.dt);
+            let mut chain = SafetyChain::new(
+                &limits.pos_min,
+                &limits.pos_max,
+                &limits.vel_max,
+                limits.margin,
+                limits.acc_max,
+                self.dt,
+            );
             clamps = chain.apply(&prev2, &prev1, &mut out[..rows * dof], dof);
         }
-        let mut trajectory: Vec<Vec<f64>> = self.committed[..(s - self.committed_start_tick) as usize].to_vec();
+        let mut trajectory: Vec<Vec<f64>> =
+            self.committed[..(s - self.committed_start_tick) as usize].to_vec();
         trajectory.extend(out[..rows * dof].chunks_exact(dof).map(<[f64]>::to_vec));
         Ok(StitchOutcome {
             accepted: true,

@@ -62,10 +62,10 @@ pub enum StitchReject {
 #[derive(Debug, Clone)]
 pub struct Stitcher {
     geometry: StitchGeometry,
-    /// `blend_steps x (blend_steps + 5)`: end velocity from a central difference.
-    central: DMatrix<f64>,
-    /// `blend_steps x (blend_steps + 4)`: end velocity from a backward difference.
-    backward: DMatrix<f64>,
+    /// `blend_steps x (blend_steps + 5)`, row-major: end velocity from a central difference.
+    central: Vec<f64>,
+    /// `blend_steps x (blend_steps + 4)`, row-major: end velocity from a backward difference.
+    backward: Vec<f64>,
 }
 
 impl Stitcher {
@@ -78,13 +78,13 @@ impl Stitcher {
         let b = geometry.blend_steps;
         let matrix = |central: bool| {
             let inputs = if central { b + 5 } else { b + 4 };
-            let mut m = DMatrix::zeros(b, inputs);
+            let mut m = vec![0.0; b * inputs];
             for j in 0..inputs {
                 let mut x = vec![0.0; inputs];
                 x[j] = 1.0;
                 let column = window_reference(&geometry, &x, central);
                 for (k, v) in column.iter().enumerate() {
-                    m[(k, j)] = *v;
+                    m[k * inputs + j] = *v;
                 }
             }
             m
@@ -143,25 +143,33 @@ impl Stitcher {
             });
         }
         let central = last_tick > window_end;
-        let m = if central {
-            &self.central
+        let (m, inputs) = if central {
+            (&self.central, self.geometry.blend_steps + 5)
         } else {
-            &self.backward
+            (&self.backward, self.geometry.blend_steps + 4)
         };
-        // Chunk value at a tick; before the first row (obs_tick == s), the first row holds.
-        let at = |tick: u64, joint: usize| -> f64 {
-            let k = tick.saturating_sub(obs_tick) as usize;
-            chunk[k * dof + joint]
-        };
-        let first_chunk_tick = s - 1;
-        for joint in 0..dof {
-            for k in 0..self.geometry.blend_steps {
-                let row = m.row(k);
-                let mut value = row[0] * committed_prev2[joint] + row[1] * committed_prev1[joint];
-                for (i, coefficient) in row.iter().skip(2).enumerate() {
-                    value += coefficient * at(first_chunk_tick + i as u64, joint);
+        // Input i as a row over joints: c(s-2), c(s-1), then the chunk at ticks s-1, s, ...
+        // (before the chunk's first row, when obs_tick == s, its first row holds).
+        let input_row = |i: usize| -> &[f64] {
+            match i {
+                0 => &committed_prev2[..dof],
+                1 => &committed_prev1[..dof],
+                _ => {
+                    let tick = s - 1 + (i - 2) as u64;
+                    let k = tick.saturating_sub(obs_tick) as usize;
+                    &chunk[k * dof..(k + 1) * dof]
                 }
-                out[k * dof + joint] = value;
+            }
+        };
+        // Window row k = sum over inputs of coefficient x input row: a few saxpys over the
+        // joints, which the compiler vectorises.
+        for k in 0..self.geometry.blend_steps {
+            let window_row = &mut out[k * dof..(k + 1) * dof];
+            window_row.fill(0.0);
+            for (i, &coefficient) in m[k * inputs..(k + 1) * inputs].iter().enumerate() {
+                for (o, x) in window_row.iter_mut().zip(input_row(i)) {
+                    *o += coefficient * x;
+                }
             }
         }
         // The suffix: chunk rows from the window end on, unchanged.

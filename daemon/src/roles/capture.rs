@@ -68,6 +68,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.missed_ticks = schedule.missed_total();
             h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
             h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
+            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
             h.jitter_us_max = jitter.max_us() as f32;
             h.latency_ms_p50 = (render_time.quantile_us(0.5) / 1000.0) as f32;
             h.latency_ms_p99 = (render_time.quantile_us(0.99) / 1000.0) as f32;

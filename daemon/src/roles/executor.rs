@@ -177,6 +177,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.deadline_misses = counters.deadline_misses;
             h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
             h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
+            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
             h.jitter_us_max = jitter.max_us() as f32;
             h.push_counter("buffer_depth_ticks", u64::from(depth));
             h.push_counter("chunks_accepted", counters.chunks_accepted);

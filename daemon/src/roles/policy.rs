@@ -68,6 +68,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let state_timeout_ns = (config.policy.state_timeout_ms * 1e6) as u64;
     let max_skew_ns = (config.policy.max_skew_ms * 1e6) as u64;
     let latency_ns = (config.policy.replay.latency_ms * 1e6) as u64;
+    let compute_ns = (config.policy.replay.compute_ms * 1e6) as u64;
 
     let mut frames = ctx.ipc.subscriber::<StereoFrameTopic>()?;
     let mut proprio_in = ctx.ipc.subscriber::<ProprioStateTopic>()?;
@@ -128,6 +129,9 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                     *m = f64::from(*q);
                 }
                 replay.chunk(obs_tick, exec.epoch, &measured, &mut targets);
+                if compute_ns > 0 {
+                    burn_cpu(t_obs + compute_ns);
+                }
                 if latency_ns > 0 {
                     sleep_until_ns(t_obs + latency_ns);
                 }
@@ -187,6 +191,19 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     }
     health.publish_stopping();
     Ok(())
+}
+
+/// Keeps the CPU busy until `until_ns`, the way a model's inference would.
+fn burn_cpu(until_ns: u64) {
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    while monotonic_ns() < until_ns {
+        for _ in 0..1000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+        }
+        std::hint::black_box(x);
+    }
 }
 
 fn health_chunks<P>(publisher: &eatr_shm_schema::ipc::Publisher<P>) -> u64

@@ -178,6 +178,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.missed_ticks = schedule.missed_total();
             h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
             h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
+            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
             h.jitter_us_max = jitter.max_us() as f32;
             h.push_counter("commands_received", commands_received);
             h.push_counter("commands_wrong_dof", commands_wrong_dof);

@@ -1,0 +1,176 @@
+//! `eatrctl stitch`: runs the executor's own transition code on a JSON case, prints the result
+//! as JSON, and optionally plots it.
+//!
+//! Exit codes: 0 computed (whether or not the chunk was accepted); 2 unreadable or malformed
+//! input (the message names the field).
+
+use eatr_daemon::executor::case::{StitchCase, StitchOutcome};
+use plotters::prelude::*;
+use std::io::Read;
+use std::path::Path;
+
+/// A plotted line: name, points, colour, stroke width.
+type Series<'a> = (&'a str, &'a Vec<(f64, f64)>, RGBColor, u32);
+
+/// Reads a case from `path` (`-` = stdin).
+pub fn read_case(path: &Path) -> Result<StitchCase, String> {
+    let mut text = String::new();
+    let origin = path.display().to_string();
+    if origin == "-" {
+        std::io::stdin()
+            .read_to_string(&mut text)
+            .map_err(|e| format!("cannot read standard input: {e}"))?;
+    } else {
+        text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {origin}: {e}"))?;
+    }
+    let mut deserializer = serde_json::Deserializer::from_str(&text);
+    serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {
+        let field = e.path().to_string();
+        let inner = e.into_inner();
+        format!(
+            "{origin}:{}:{}: {}: {}",
+            inner.line(),
+            inner.column(),
+            if field == "." {
+                "<top level>".to_string()
+            } else {
+                field
+            },
+            inner
+        )
+    })
+}
+
+/// Draws, per joint, the committed trajectory, the raw chunk, a naive switch and the stitched
+/// result around the boundary, with the blending window shaded.
+pub fn plot(
+    case: &StitchCase,
+    outcome: &StitchOutcome,
+    joints: &[usize],
+    out: &Path,
+) -> Result<(), String> {
+    let dof = case.committed[0].len();
+    if let Some(&bad) = joints.iter().find(|&&j| j >= dof) {
+        return Err(format!(
+            "--joints: joint {bad} does not exist (the case has {dof} joints)"
+        ));
+    }
+    let height = 320 * joints.len() as u32;
+    let root = SVGBackend::new(out, (900, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let panels = root.split_evenly((joints.len(), 1));
+    let s = outcome.blend_start_tick;
+    let e = outcome.blend_end_tick;
+    let committed_end = case.committed_start_tick + case.committed.len() as u64;
+    let chunk_end = case.chunk_obs_tick + case.chunk.len() as u64;
+    let x0 = case.committed_start_tick.min(case.chunk_obs_tick) as f64;
+    let x1 = (e + 10).min(chunk_end.max(committed_end)) as f64;
+    for (panel, &joint) in panels.iter().zip(joints) {
+        let committed: Vec<(f64, f64)> = case
+            .committed
+            .iter()
+            .enumerate()
+            .map(|(i, r)| ((case.committed_start_tick + i as u64) as f64, r[joint]))
+            .collect();
+        let chunk: Vec<(f64, f64)> = case
+            .chunk
+            .iter()
+            .enumerate()
+            .map(|(i, r)| ((case.chunk_obs_tick + i as u64) as f64, r[joint]))
+            .collect();
+        let mut naive: Vec<(f64, f64)> = committed
+            .iter()
+            .copied()
+            .filter(|(t, _)| *t < s as f64)
+            .collect();
+        naive.extend(chunk.iter().copied().filter(|(t, _)| *t >= s as f64));
+        let stitched: Vec<(f64, f64)> = outcome
+            .trajectory
+            .iter()
+            .enumerate()
+            .map(|(i, r)| ((outcome.start_tick + i as u64) as f64, r[joint]))
+            .collect();
+        let in_view = |p: &&(f64, f64)| p.0 >= x0 && p.0 <= x1;
+        let values = committed
+            .iter()
+            .chain(&chunk)
+            .chain(&stitched)
+            .filter(in_view)
+            .map(|p| p.1);
+        let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+        let pad = ((hi - lo) * 0.1).max(1e-3);
+        let mut chart = ChartBuilder::on(panel)
+            .caption(
+                format!(
+                    "joint {joint}: transition at tick {} (window {s}..{e}){}",
+                    case.now_tick,
+                    if outcome.accepted {
+                        String::new()
+                    } else {
+                        format!(" — refused: {}", outcome.reason.as_deref().unwrap_or(""))
+                    }
+                ),
+                ("sans-serif", 18),
+            )
+            .margin(12)
+            .x_label_area_size(36)
+            .y_label_area_size(64)
+            .build_cartesian_2d(x0..x1, (lo - pad)..(hi + pad))
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("tick")
+            .y_desc("position (rad)")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{:.2}", if y.abs() < 5e-4 { 0.0 } else { *y }))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let shade = RGBColor(255, 236, 179);
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(s as f64, lo - pad), (e as f64, hi + pad)],
+                shade.filled(),
+            )))
+            .map_err(|e| e.to_string())?
+            .label("blending window")
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], shade.filled()));
+        let series: [Series; 4] = [
+            ("committed", &committed, RGBColor(40, 40, 40), 2),
+            ("raw chunk", &chunk, RGBColor(90, 140, 230), 1),
+            ("naive switch", &naive, RGBColor(220, 60, 50), 1),
+            ("stitched", &stitched, RGBColor(20, 150, 70), 3),
+        ];
+        for (name, points, colour, width) in series {
+            let style = ShapeStyle::from(&colour).stroke_width(width);
+            chart
+                .draw_series(LineSeries::new(
+                    points.iter().copied().filter(|p| in_view(&p)),
+                    style,
+                ))
+                .map_err(|e| e.to_string())?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .filter(in_view)
+                        .map(|&(x, y)| Circle::new((x, y), 2, colour.filled())),
+                )
+                .map_err(|e| e.to_string())?;
+        }
+        chart
+            .configure_series_labels()
+            .border_style(BLACK.mix(0.3))
+            .background_style(WHITE.mix(0.9))
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()
+            .map_err(|e| e.to_string())?;
+    }
+    root.present()
+        .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
+    Ok(())
+}
