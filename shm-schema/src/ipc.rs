@@ -349,6 +349,13 @@ impl Ipc {
     }
 }
 
+/// The attribute verifier every eatr service is opened with (its schema version).
+pub(crate) fn schema_verifier() -> AttributeVerifier {
+    AttributeVerifier::new()
+        .require(&schema_key(), &schema_value())
+        .expect("one attribute fits")
+}
+
 fn schema_key() -> AttributeKey {
     SCHEMA_VERSION_ATTRIBUTE
         .try_into()

@@ -23,6 +23,7 @@ mod camera;
 mod chunk;
 mod command;
 mod control;
+pub mod control_port;
 mod enums;
 mod executor_state;
 mod header;

@@ -1,10 +1,12 @@
 //! `eatrctl`: status and control of a running eatr system.
 
+mod control;
 mod status;
 mod stitch;
 
 use clap::{Parser, Subcommand};
 use eatr_rt_config::Config;
+use eatr_shm_schema::ControlKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -29,6 +31,30 @@ enum Cmd {
         #[arg(long)]
         json: bool,
         /// How long to wait for health samples, in ms.
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
+    /// E-stop: damp every joint now, until `resume`.
+    ///
+    /// Exit code 0: done; 1: refused; 3: no executor running; 4: no answer in time.
+    Estop {
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
+    /// Leave ESTOP (or a safety trip): re-anchor at the measured pose in a new epoch.
+    Resume {
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
+    /// Drop the planned trajectory and hold the measured pose in a new epoch.
+    Reset {
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
+    /// Set the instruction the policy follows (starts a new epoch).
+    Instruct {
+        /// The instruction, e.g. "put the bottle in the blue basket" (at most 256 bytes).
+        text: String,
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
@@ -68,6 +94,40 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
+        Cmd::Estop { timeout_ms } => ExitCode::from(control::request(
+            &config,
+            ControlKind::Estop,
+            "",
+            Duration::from_millis(timeout_ms),
+        )),
+        Cmd::Resume { timeout_ms } => ExitCode::from(control::request(
+            &config,
+            ControlKind::Resume,
+            "",
+            Duration::from_millis(timeout_ms),
+        )),
+        Cmd::Reset { timeout_ms } => ExitCode::from(control::request(
+            &config,
+            ControlKind::Reset,
+            "",
+            Duration::from_millis(timeout_ms),
+        )),
+        Cmd::Instruct { text, timeout_ms } => {
+            if text.len() > eatr_shm_schema::MAX_INSTRUCTION_BYTES {
+                eprintln!(
+                    "eatrctl instruct: the instruction has {} bytes, at most {} fit",
+                    text.len(),
+                    eatr_shm_schema::MAX_INSTRUCTION_BYTES
+                );
+                return ExitCode::from(2);
+            }
+            ExitCode::from(control::request(
+                &config,
+                ControlKind::SetInstruction,
+                &text,
+                Duration::from_millis(timeout_ms),
+            ))
+        }
         Cmd::Status { json, timeout_ms } => {
             match status::query(&config, Duration::from_millis(timeout_ms)) {
                 Ok(status) => {

@@ -148,6 +148,10 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
                     json!(round(f64::from(h.jitter_us_p99), 1)),
                 );
                 entry.insert(
+                    "jitter_us_p999".into(),
+                    json!(round(f64::from(h.jitter_us_p999), 1)),
+                );
+                entry.insert(
                     "jitter_us_max".into(),
                     json!(round(f64::from(h.jitter_us_max), 1)),
                 );
@@ -222,13 +226,16 @@ pub fn render_table(json: &Value) -> String {
         for (name, r) in roles {
             let details = match name.as_str() {
                 "executor" if !r["tick"].is_null() => format!(
-                    "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us",
+                    "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{}",
                     text(&r["mode"]),
                     text(&r["tick"]),
                     text(&r["epoch"]),
                     text(&r["overruns"]),
                     text(&r["deadline_misses"]),
-                    text(&r["jitter_us_p99"])
+                    text(&r["jitter_us_p99"]),
+                    text(&r["counters"]["clamps_pos"]),
+                    text(&r["counters"]["clamps_vel"]),
+                    text(&r["counters"]["clamps_acc"])
                 ),
                 "policy" if !r["chunks"].is_null() => format!(
                     "chunks={} latency p50={}ms p99={}ms",

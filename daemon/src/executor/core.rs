@@ -122,6 +122,8 @@ pub enum ResumeRefused {
     NoFreshState,
     #[error("nothing to resume from in mode {0}")]
     NotStopped(Mode),
+    #[error("in mode {0}: resume first")]
+    Latched(Mode),
 }
 
 /// The executor's state.
@@ -448,6 +450,22 @@ impl ExecutorCore {
             return Err(ResumeRefused::NoFreshState);
         }
         self.latched_trip = false;
+        self.anchor_at(self.tick);
+        self.bump_epoch();
+        self.set_mode(Mode::Starting);
+        Ok(())
+    }
+
+    /// Drops the planned trajectory and holds the measured pose (which must be fresh) in a
+    /// new epoch, waiting for a chunk in STARTING. Refused in ESTOP and after a trip: those
+    /// need [`Self::resume`].
+    pub fn reset(&mut self) -> Result<(), ResumeRefused> {
+        if self.mode == Mode::Estop || self.latched_trip {
+            return Err(ResumeRefused::Latched(self.mode));
+        }
+        if !self.measured_fresh {
+            return Err(ResumeRefused::NoFreshState);
+        }
         self.anchor_at(self.tick);
         self.bump_epoch();
         self.set_mode(Mode::Starting);

@@ -4,11 +4,17 @@
 //! The schedule is absolute (`clock_nanosleep`, `TIMER_ABSTIME`); late wake-ups are counted as
 //! overruns with their missed ticks, which are skipped.
 
+use eatr_shm_schema::control_port::{ControlAnswer, ControlServer};
 use eatr_shm_schema::ipc::monotonic_ns;
+use eatr_shm_schema::ipc::Publisher;
 use eatr_shm_schema::services::{
     ActionChunkTopic, ExecutorStateTopic, JointCommandTopic, ProprioStateTopic,
+    TaskInstructionTopic,
 };
-use eatr_shm_schema::{ActionChunk, Mode, ProprioState, RoleState, ZeroValid};
+use eatr_shm_schema::{
+    ActionChunk, ControlKind, ControlRequest, Mode, ProprioState, RoleState, TaskInstruction,
+    ZeroValid,
+};
 
 use crate::executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
 use crate::executor::safety::ClampKind;
@@ -30,6 +36,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut commands = ctx.ipc.publisher::<JointCommandTopic>()?;
     let mut state_out = ctx.ipc.publisher::<ExecutorStateTopic>()?;
     let mut health = ctx.health()?;
+    let mut control = ControlServer::new(&ctx.ipc)?;
+    let mut instructions = ctx.ipc.publisher::<TaskInstructionTopic>()?;
+    let mut instruction_id = 0u32;
+    let mut control_requests = 0u64;
 
     let mut timer = PeriodicTimer::new(config.executor.command_rate_hz);
     let tick_period_ns = timer.schedule().period_ns() * substeps;
@@ -67,6 +77,21 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 overruns = timer.schedule().overruns(),
                 "executor: overrun, skipped ticks"
             );
+        }
+
+        // Operator requests take effect in this very cycle.
+        let served = control.serve(|request| {
+            handle_control(
+                &mut core,
+                request,
+                &mut instructions,
+                &mut instruction_id,
+                now,
+            )
+        });
+        match served {
+            Ok(n) => control_requests += n as u64,
+            Err(e) => tracing::warn!("executor: {e}"),
         }
 
         let out = if last_stepped_tick != Some(tick) {
@@ -189,6 +214,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.push_counter("safety_trips", counters.safety_trips);
             h.push_counter("mode_changes", counters.mode_changes);
             h.push_counter("command_send_failures", send_failures);
+            h.push_counter("control_requests", control_requests);
+            h.push_counter("instruction_id", u64::from(instruction_id));
             for kind in ClampKind::ALL {
                 h.push_counter(&format!("clamps_{}", kind.short()), clamps.total(kind));
             }
@@ -205,4 +232,64 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     }
     health.publish_stopping();
     Ok(())
+}
+
+/// Applies one operator request to the core and says what happened.
+fn handle_control(
+    core: &mut ExecutorCore,
+    request: &ControlRequest,
+    instructions: &mut Publisher<TaskInstruction>,
+    instruction_id: &mut u32,
+    now_ns: u64,
+) -> ControlAnswer {
+    let (accepted, message) = match request.kind() {
+        Err(e) => (false, format!("refused: {e}")),
+        Ok(ControlKind::Estop) => {
+            core.estop();
+            (true, "e-stop engaged: damping until resume".to_string())
+        }
+        Ok(ControlKind::Resume) => match core.resume() {
+            Ok(()) => (
+                true,
+                "resumed: holding the measured pose, waiting for a chunk".to_string(),
+            ),
+            Err(e) => (false, format!("refused: {e}")),
+        },
+        Ok(ControlKind::Reset) => match core.reset() {
+            Ok(()) => (
+                true,
+                "reset: holding the measured pose, waiting for a chunk".to_string(),
+            ),
+            Err(e) => (false, format!("refused: {e}")),
+        },
+        Ok(ControlKind::SetInstruction) => match request.text() {
+            None => (
+                false,
+                "refused: the instruction is not valid UTF-8".to_string(),
+            ),
+            Some(text) if text.trim().is_empty() => {
+                (false, "refused: the instruction is empty".to_string())
+            }
+            Some(text) => {
+                core.bump_epoch();
+                *instruction_id += 1;
+                let (id, epoch) = (*instruction_id, core.epoch());
+                match instructions.send_with(now_ns, |i| {
+                    i.epoch = epoch;
+                    i.id = id;
+                    i.set_text(text);
+                }) {
+                    Ok(_) => (true, format!("instruction {id} set: {text:?}")),
+                    Err(e) => (false, format!("refused: {e}")),
+                }
+            }
+        },
+    };
+    tracing::info!(pid = request.requester_pid, accepted, "control: {message}");
+    ControlAnswer {
+        accepted,
+        epoch: core.epoch(),
+        mode: core.mode(),
+        message,
+    }
 }
