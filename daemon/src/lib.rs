@@ -7,6 +7,7 @@
 
 pub mod executor;
 pub mod roles;
+pub mod rt_log;
 pub mod runtime;
 pub mod supervisor;
 pub mod timing;

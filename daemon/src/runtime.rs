@@ -164,7 +164,12 @@ impl HealthReporter {
             loop_count: 0,
             output_count: 0,
             last_output_ns: 0,
-            rate_window: std::collections::VecDeque::with_capacity(RATE_WINDOW_REPORTS + 1),
+            // The start is the first point of the window, so the first report has a rate.
+            rate_window: {
+                let mut window = std::collections::VecDeque::with_capacity(RATE_WINDOW_REPORTS + 1);
+                window.push_back((now, 0));
+                window
+            },
             rate_hz: 0.0,
         })
     }

@@ -3,6 +3,9 @@
 //! `<prefix>/executor/command` and the tick, epoch and mode to `<prefix>/executor/state`.
 //! The schedule is absolute (`clock_nanosleep`, `TIMER_ABSTIME`); late wake-ups are counted as
 //! overruns with their missed ticks, which are skipped.
+//!
+//! The loop neither allocates per tick nor logs synchronously: records leave through
+//! [`RtLog`], counter names are built once. Operator requests (rare) build their answer text.
 
 use eatr_shm_schema::control_port::{ControlAnswer, ControlServer};
 use eatr_shm_schema::ipc::monotonic_ns;
@@ -18,17 +21,39 @@ use eatr_shm_schema::{
 
 use crate::executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
 use crate::executor::safety::ClampKind;
+use crate::rt_log::{RtEvent, RtLog};
 use crate::runtime::{RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
+use std::sync::Arc;
 
 /// Warnings about late wake-ups are throttled to one per this many ns.
 const OVERRUN_WARNING_INTERVAL_NS: u64 = 5_000_000_000;
 
+/// Log records the loop can queue before the log thread catches up.
+const LOG_QUEUE_CAPACITY: usize = 256;
+
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
+    let log = Arc::new(RtLog::new(LOG_QUEUE_CAPACITY));
+    let log_thread = log.spawn_writer("executor", ctx.stop.clone());
     ctx.apply_rt();
     let config = &ctx.config;
     let dof = config.robot.dof();
-    let joint_names: Vec<String> = config.robot.joints.iter().map(|j| j.name.clone()).collect();
+    // Counter names, built once: `clamps_<kind>` and `clamp_<kind>.<joint>`.
+    let clamp_total_names: Vec<String> = ClampKind::ALL
+        .iter()
+        .map(|k| format!("clamps_{}", k.short()))
+        .collect();
+    let clamp_joint_names: Vec<Vec<String>> = ClampKind::ALL
+        .iter()
+        .map(|k| {
+            config
+                .robot
+                .joints
+                .iter()
+                .map(|j| format!("clamp_{}.{}", k.short(), j.name))
+                .collect()
+        })
+        .collect();
     let mut core = ExecutorCore::new(config);
     let substeps = u64::from(core.substeps());
     let mut chunks = ctx.ipc.subscriber::<ActionChunkTopic>()?;
@@ -71,12 +96,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         health.loop_iteration();
         if wake.missed > 0 && now - last_overrun_warning_ns > OVERRUN_WARNING_INTERVAL_NS {
             last_overrun_warning_ns = now;
-            tracing::warn!(
+            log.push(RtEvent::Overrun {
                 tick,
-                missed = wake.missed,
-                overruns = timer.schedule().overruns(),
-                "executor: overrun, skipped ticks"
-            );
+                missed: wake.missed,
+                overruns: timer.schedule().overruns(),
+            });
         }
 
         // Operator requests take effect in this very cycle.
@@ -87,11 +111,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 &mut instructions,
                 &mut instruction_id,
                 now,
+                &log,
             )
         });
-        match served {
-            Ok(n) => control_requests += n as u64,
-            Err(e) => tracing::warn!("executor: {e}"),
+        if let Ok(n) = served {
+            control_requests += n as u64;
         }
 
         let out = if last_stepped_tick != Some(tick) {
@@ -121,15 +145,14 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                     Ok(transition) => {
                         last_chunk_seq = chunk.header.seq;
                         if transition.clamps > 0 {
-                            tracing::debug!(
+                            log.push(RtEvent::ChunkClamped {
                                 tick,
-                                clamps = transition.clamps,
-                                "executor: chunk clamped"
-                            );
+                                clamps: transition.clamps,
+                            });
                         }
                     }
                     Err(ChunkRejected::NotAccepting(_)) => {}
-                    Err(reason) => tracing::debug!(tick, %reason, "executor: chunk dropped"),
+                    Err(reason) => log.push(RtEvent::ChunkDropped { tick, reason }),
                 }
             }
             last_stepped_tick = Some(tick);
@@ -162,9 +185,9 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         });
         match sent {
             Ok(_) => health.output(monotonic_ns()),
-            Err(e) => {
+            Err(_) => {
                 send_failures += 1;
-                tracing::error!("executor: {e}");
+                log.push(RtEvent::CommandSendFailed { tick });
             }
         }
         let depth = out.buffer_depth_ticks as u32;
@@ -181,7 +204,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             });
         }
         if mode != last_mode {
-            tracing::info!(tick, from = %last_mode, to = %mode, "executor: mode change");
+            log.push(RtEvent::ModeChange {
+                tick,
+                from: last_mode,
+                to: mode,
+            });
             last_mode = mode;
         }
 
@@ -216,21 +243,23 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.push_counter("command_send_failures", send_failures);
             h.push_counter("control_requests", control_requests);
             h.push_counter("instruction_id", u64::from(instruction_id));
-            for kind in ClampKind::ALL {
-                h.push_counter(&format!("clamps_{}", kind.short()), clamps.total(kind));
+            h.push_counter("log_records_dropped", log.dropped());
+            for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
+                h.push_counter(&clamp_total_names[k], clamps.total(kind));
             }
             // Per joint and kind, where a clamp happened.
-            for kind in ClampKind::ALL {
-                for (j, name) in joint_names.iter().enumerate() {
+            for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
+                for (j, name) in clamp_joint_names[k].iter().enumerate() {
                     let n = clamps.count(j, kind);
                     if n > 0 {
-                        h.push_counter(&format!("clamp_{}.{name}", kind.short()), n);
+                        h.push_counter(name, n);
                     }
                 }
             }
         });
     }
     health.publish_stopping();
+    let _ = log_thread.join();
     Ok(())
 }
 
@@ -241,6 +270,7 @@ fn handle_control(
     instructions: &mut Publisher<TaskInstruction>,
     instruction_id: &mut u32,
     now_ns: u64,
+    log: &RtLog,
 ) -> ControlAnswer {
     let (accepted, message) = match request.kind() {
         Err(e) => (false, format!("refused: {e}")),
@@ -285,7 +315,13 @@ fn handle_control(
             }
         },
     };
-    tracing::info!(pid = request.requester_pid, accepted, "control: {message}");
+    log.push(RtEvent::Control {
+        kind: request.kind().ok(),
+        accepted,
+        epoch: core.epoch(),
+        mode: core.mode(),
+        pid: request.requester_pid,
+    });
     ControlAnswer {
         accepted,
         epoch: core.epoch(),
