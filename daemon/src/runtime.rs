@@ -7,6 +7,8 @@ use eatr_shm_schema::ipc::{
 };
 use eatr_shm_schema::services::{health_service_name, HEALTH_QOS};
 use eatr_shm_schema::{HealthReport, Role, RoleState};
+
+use crate::timing::{LatencyStats, Schedule};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -243,4 +245,21 @@ impl HealthReporter {
         self.next_due_ns = 0;
         self.maybe_publish(monotonic_ns(), RoleState::Stopping, |_| {});
     }
+}
+
+/// Fills the loop-timing fields of a health report: overruns and missed periods of the
+/// loop's schedule, and the percentiles of its wake-up lateness.
+pub fn report_loop_timing(h: &mut HealthReport, schedule: &Schedule, lateness: &LatencyStats) {
+    h.overruns = schedule.overruns();
+    h.missed_ticks = schedule.missed_total();
+    h.jitter_us_p50 = lateness.quantile_us(0.5) as f32;
+    h.jitter_us_p99 = lateness.quantile_us(0.99) as f32;
+    h.jitter_us_p999 = lateness.quantile_us(0.999) as f32;
+    h.jitter_us_max = lateness.max_us() as f32;
+}
+
+/// Fills the main-output latency fields of a health report, in ms.
+pub fn report_latency(h: &mut HealthReport, latency: &LatencyStats) {
+    h.latency_ms_p50 = (latency.quantile_us(0.5) / 1000.0) as f32;
+    h.latency_ms_p99 = (latency.quantile_us(0.99) / 1000.0) as f32;
 }

@@ -303,37 +303,32 @@ impl Ipc {
     where
         P: fmt::Debug + ZeroCopySend + 'static,
     {
-        let name: ServiceName = service.try_into().map_err(|_| ConnectError {
-            service: service.to_string(),
-            kind: ConnectErrorKind::InvalidName,
-        })?;
-        let key = schema_key();
-        let verifier = AttributeVerifier::new()
-            .require(&key, &schema_value())
-            .map_err(|e| connect_error(service, format!("{e:?}")))?;
-        let result = self
-            .node
-            .service_builder(&name)
-            .publish_subscribe::<P>()
-            .enable_safe_overflow(qos.safe_overflow)
-            .history_size(qos.history_size)
-            .subscriber_max_buffer_size(qos.subscriber_buffer)
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .max_nodes(qos.max_nodes)
-            .open_or_create_with_attributes(&verifier);
-        result.map_err(|e| {
-            let kind = match e {
-                PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) => {
-                    open_error_kind(open, || self.schema_version_of(&name))
-                }
-                other => ConnectErrorKind::Iceoryx2(format!("{other:?}")),
-            };
-            ConnectError {
-                service: service.to_string(),
-                kind,
+        let name = valid_service_name(service)?;
+        with_qos(
+            self.node.service_builder(&name).publish_subscribe::<P>(),
+            qos,
+        )
+        .open_or_create_with_attributes(&schema_verifier())
+        .map_err(|e| self.open_failed(service, &name, e))
+    }
+
+    /// The error of a failed open-or-create, with the found schema version on a mismatch.
+    fn open_failed(
+        &self,
+        service: &str,
+        name: &ServiceName,
+        error: PublishSubscribeOpenOrCreateError,
+    ) -> ConnectError {
+        let kind = match error {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) => {
+                open_error_kind(open, || self.schema_version_of(name))
             }
-        })
+            other => ConnectErrorKind::Iceoryx2(format!("{other:?}")),
+        };
+        ConnectError {
+            service: service.to_string(),
+            kind,
+        }
     }
 
     /// The schema version an existing service was created with.
@@ -347,6 +342,31 @@ impl Ipc {
             .to_string();
         Some(value)
     }
+}
+
+fn valid_service_name(service: &str) -> Result<ServiceName, ConnectError> {
+    service.try_into().map_err(|_| ConnectError {
+        service: service.to_string(),
+        kind: ConnectErrorKind::InvalidName,
+    })
+}
+
+/// Applies eatr's QoS to a publish-subscribe service builder.
+fn with_qos<P, H>(
+    builder: iceoryx2::service::builder::publish_subscribe::Builder<P, H, ipc::Service>,
+    qos: Qos,
+) -> iceoryx2::service::builder::publish_subscribe::Builder<P, H, ipc::Service>
+where
+    P: fmt::Debug + iceoryx2::prelude::IceoryxSend + ?Sized,
+    H: fmt::Debug + ZeroCopySend,
+{
+    builder
+        .enable_safe_overflow(qos.safe_overflow)
+        .history_size(qos.history_size)
+        .subscriber_max_buffer_size(qos.subscriber_buffer)
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes)
 }
 
 /// The attribute verifier every eatr service is opened with (its schema version).
@@ -617,33 +637,15 @@ impl Ipc {
         service: &str,
         qos: Qos,
     ) -> Result<PortFactory<ipc::Service, [u8], SampleHeader>, ConnectError> {
-        let name: ServiceName = service.try_into().map_err(|_| ConnectError {
-            service: service.to_string(),
-            kind: ConnectErrorKind::InvalidName,
-        })?;
-        let verifier = AttributeVerifier::new()
-            .require(&schema_key(), &schema_value())
-            .map_err(|e| connect_error(service, format!("{e:?}")))?;
-        self.node
+        let name = valid_service_name(service)?;
+        let builder = self
+            .node
             .service_builder(&name)
             .publish_subscribe::<[u8]>()
-            .user_header::<SampleHeader>()
-            .enable_safe_overflow(qos.safe_overflow)
-            .history_size(qos.history_size)
-            .subscriber_max_buffer_size(qos.subscriber_buffer)
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .max_nodes(qos.max_nodes)
-            .open_or_create_with_attributes(&verifier)
-            .map_err(|e| ConnectError {
-                service: service.to_string(),
-                kind: match e {
-                    PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) => {
-                        open_error_kind(open, || self.schema_version_of(&name))
-                    }
-                    other => ConnectErrorKind::Iceoryx2(format!("{other:?}")),
-                },
-            })
+            .user_header::<SampleHeader>();
+        with_qos(builder, qos)
+            .open_or_create_with_attributes(&schema_verifier())
+            .map_err(|e| self.open_failed(service, &name, e))
     }
 }
 

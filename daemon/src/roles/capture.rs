@@ -7,7 +7,7 @@ use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::StereoFrameTopic;
 use eatr_shm_schema::RoleState;
 
-use crate::runtime::{RoleContext, RoleError};
+use crate::runtime::{report_latency, report_loop_timing, RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
@@ -64,14 +64,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         timer.finished();
         let schedule = timer.schedule();
         health.maybe_publish(done, RoleState::Ok, |h| {
-            h.overruns = schedule.overruns();
-            h.missed_ticks = schedule.missed_total();
-            h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
-            h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
-            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
-            h.jitter_us_max = jitter.max_us() as f32;
-            h.latency_ms_p50 = (render_time.quantile_us(0.5) / 1000.0) as f32;
-            h.latency_ms_p99 = (render_time.quantile_us(0.99) / 1000.0) as f32;
+            report_loop_timing(h, schedule, &jitter);
+            report_latency(h, &render_time);
             h.push_counter("frames_sent", publisher.next_seq() - 1);
             h.push_counter("send_failures", send_failures);
         });

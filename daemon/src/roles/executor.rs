@@ -22,7 +22,7 @@ use eatr_shm_schema::{
 use crate::executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
 use crate::executor::safety::ClampKind;
 use crate::rt_log::{RtEvent, RtLog};
-use crate::runtime::{RoleContext, RoleError};
+use crate::runtime::{report_loop_timing, RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
 use std::sync::Arc;
 
@@ -224,13 +224,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.mode = mode.into();
             h.tick = tick;
             h.epoch = epoch;
-            h.overruns = schedule.overruns();
-            h.missed_ticks = schedule.missed_total();
+            report_loop_timing(h, schedule, &jitter);
             h.deadline_misses = counters.deadline_misses;
-            h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
-            h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
-            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
-            h.jitter_us_max = jitter.max_us() as f32;
             h.push_counter("buffer_depth_ticks", u64::from(depth));
             h.push_counter("chunks_accepted", counters.chunks_accepted);
             h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);

@@ -14,7 +14,7 @@ use eatr_shm_schema::services::{
 };
 use eatr_shm_schema::{write_text, ExecutorState, ProprioState, RoleState, ZeroValid};
 
-use crate::runtime::{RoleContext, RoleError};
+use crate::runtime::{report_latency, report_loop_timing, RoleContext, RoleError};
 use crate::timing::{sleep_until_ns, LatencyStats, PeriodicTimer};
 
 /// Why an observation was refused.
@@ -78,6 +78,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut health = ctx.health()?;
     let mut timer = PeriodicTimer::new(config.policy.rate_hz);
     let mut latency = LatencyStats::default();
+    let mut jitter = LatencyStats::default();
 
     let mut frame_meta: Option<(u64, u64)> = None; // (seq, capture t_ns)
     let mut proprio: Box<ProprioState> = ProprioState::zeroed_box();
@@ -92,7 +93,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     tracing::info!(kind = %model_id, rate_hz = config.policy.rate_hz, "policy: started");
 
     while !ctx.stop.is_raised() {
-        timer.wait();
+        let wake = timer.wait();
+        jitter.record_ns(wake.lateness_ns);
         health.loop_iteration();
         let t_obs = monotonic_ns();
 
@@ -177,11 +179,9 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             RoleState::Degraded
         };
         health.maybe_publish(monotonic_ns(), state, |h| {
-            h.overruns = schedule.overruns();
-            h.missed_ticks = schedule.missed_total();
+            report_loop_timing(h, schedule, &jitter);
+            report_latency(h, &latency);
             h.deadline_misses = deadline_misses;
-            h.latency_ms_p50 = (latency.quantile_us(0.5) / 1000.0) as f32;
-            h.latency_ms_p99 = (latency.quantile_us(0.99) / 1000.0) as f32;
             h.epoch = executor.map_or(0, |e| e.epoch);
             h.push_counter("chunks", health_chunks(&chunks_out));
             for reason in Refusal::ALL {

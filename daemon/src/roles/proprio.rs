@@ -13,7 +13,7 @@ use eatr_shm_schema::services::{
 };
 use eatr_shm_schema::{JointCommand, Mode, RoleState, SimRobotState, ZeroValid, MAX_DOF};
 
-use crate::runtime::{RoleContext, RoleError};
+use crate::runtime::{report_loop_timing, RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
@@ -174,12 +174,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             RoleState::Degraded
         };
         health.maybe_publish(now, role_state, |h| {
-            h.overruns = schedule.overruns();
-            h.missed_ticks = schedule.missed_total();
-            h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
-            h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
-            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
-            h.jitter_us_max = jitter.max_us() as f32;
+            report_loop_timing(h, schedule, &jitter);
             h.push_counter("commands_received", commands_received);
             h.push_counter("commands_wrong_dof", commands_wrong_dof);
             h.push_counter("states_wrong_dof", states_wrong_dof);

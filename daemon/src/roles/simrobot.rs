@@ -7,7 +7,7 @@ use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::{SimRobotCommandTopic, SimRobotStateTopic};
 use eatr_shm_schema::{JointCommand, RoleState, ZeroValid};
 
-use crate::runtime::{RoleContext, RoleError};
+use crate::runtime::{report_loop_timing, RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
@@ -84,12 +84,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         timer.finished();
         let schedule = timer.schedule();
         health.maybe_publish(now, RoleState::Ok, |h| {
-            h.overruns = schedule.overruns();
-            h.missed_ticks = schedule.missed_total();
-            h.jitter_us_p50 = jitter.quantile_us(0.5) as f32;
-            h.jitter_us_p99 = jitter.quantile_us(0.99) as f32;
-            h.jitter_us_p999 = jitter.quantile_us(0.999) as f32;
-            h.jitter_us_max = jitter.max_us() as f32;
+            report_loop_timing(h, schedule, &jitter);
             h.push_counter("commands_received", commands_received);
             h.push_counter("commands_wrong_dof", bad_commands);
         });
