@@ -1,5 +1,6 @@
 //! `eatrctl`: status and control of a running eatr system.
 
+mod can_decode;
 mod control;
 mod status;
 mod stitch;
@@ -58,6 +59,18 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Decode a `candump -L` log (FILE or `-`) into one JSON object per frame.
+    ///
+    /// Exit code 0: read to the end (undecodable lines are `"kind": "error"` objects); 2: the
+    /// file, the config or --iface is bad.
+    CanDecode {
+        /// Log file, or `-` for standard input.
+        #[arg(default_value = "-")]
+        file: PathBuf,
+        /// Map log interface names to configured buses, e.g. `vcan0=can0,vcan1=can1`.
+        #[arg(long, value_name = "IFACE=BUS,...")]
+        iface: Option<String>,
+    },
     /// Run the executor's transition code on a JSON case and print the result as JSON.
     ///
     /// Exit code 0: computed (see "accepted"); 2: unreadable or malformed input.
@@ -94,6 +107,7 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
+        Cmd::CanDecode { file, iface } => run_can_decode(&config, &file, iface.as_deref()),
         Cmd::Estop { timeout_ms } => ExitCode::from(control::request(
             &config,
             ControlKind::Estop,
@@ -183,6 +197,43 @@ fn run_stitch(
         if let Err(e) = stitch::plot(&case, &outcome, joints, out) {
             eprintln!("eatrctl stitch: {e}");
             return ExitCode::from(2);
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) -> ExitCode {
+    use std::io::{BufRead, Write};
+    let decoder = match can_decode::parse_overrides(iface.unwrap_or(""))
+        .and_then(|overrides| can_decode::Decoder::new(config, &overrides))
+    {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("eatrctl can-decode: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let reader: Box<dyn BufRead> = if file.as_os_str() == "-" {
+        Box::new(std::io::stdin().lock())
+    } else {
+        match std::fs::File::open(file) {
+            Ok(f) => Box::new(std::io::BufReader::new(f)),
+            Err(e) => {
+                eprintln!("eatrctl can-decode: cannot read {}: {e}", file.display());
+                return ExitCode::from(2);
+            }
+        }
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for (i, line) in reader.lines().enumerate() {
+        let decoded = match line {
+            Ok(line) if line.trim().is_empty() => continue,
+            Ok(line) => decoder.line(i + 1, &line),
+            Err(e) => serde_json::json!({"kind": "error", "line": i + 1, "error": e.to_string()}),
+        };
+        if writeln!(out, "{decoded}").is_err() {
+            break;
         }
     }
     ExitCode::SUCCESS

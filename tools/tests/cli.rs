@@ -183,3 +183,123 @@ fn stitch_names_the_field_of_malformed_input() {
         "{stderr}"
     );
 }
+
+#[test]
+fn can_decode_turns_a_candump_log_into_json_and_goes_on_after_errors() {
+    use eatr_drivers::can::{ActuatorRanges, ImuFrame, MitCommand, MitReply, SpecialFrame};
+    let large = ActuatorRanges {
+        pos_rad: 12.5,
+        vel_rad_s: 30.0,
+        effort_nm: 150.0,
+        kp_max: 500.0,
+        kd_max: 10.0,
+    };
+    let hex = |bytes: &[u8]| bytes.iter().map(|b| format!("{b:02X}")).collect::<String>();
+    let cmd = MitCommand {
+        q_rad: -0.3,
+        dq_rad_s: 1.0,
+        kp: 150.0,
+        kd: 3.0,
+        tau_nm: 0.0,
+    };
+    let reply = MitReply {
+        motor_id: 1,
+        q_rad: -0.29,
+        dq_rad_s: 0.5,
+        tau_nm: 2.0,
+    };
+    let imu = ImuFrame {
+        quat_wxyz: [1.0, 0.0, 0.0, 0.0],
+    };
+    let log = [
+        // left_hip_pitch: can0, motor 1, actuator qdd-large.
+        format!("(1700000000.000100) can0 001#{}", hex(&cmd.encode(&large))),
+        format!(
+            "(1700000000.000200) can0 000#{}",
+            hex(&reply.encode(&large))
+        ),
+        // The IMU is on can1 with id 0x7F0; the log calls the interface vcan1.
+        format!("(1700000000.000300) vcan1 7F0#{}", hex(&imu.encode())),
+        format!(
+            "(1700000000.000400) can0 001#{}",
+            hex(&SpecialFrame::Enter.encode())
+        ),
+        "(1700000000.000500) can0 05A#0102".to_string(),
+        "garbage".to_string(),
+        format!("(1700000000.000600) can0 001#{}", hex(&cmd.encode(&large))),
+    ]
+    .join("\n");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        .args(["can-decode", "--iface", "vcan1=can1", "-"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    use std::io::Write;
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(log.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(0));
+    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 7);
+    let c = &lines[0];
+    assert_eq!(
+        (
+            c["kind"].as_str(),
+            c["joint"].as_str(),
+            c["bus"].as_str(),
+            c["id"].as_u64()
+        ),
+        (
+            Some("joint_command"),
+            Some("left_hip_pitch"),
+            Some("can0"),
+            Some(1)
+        )
+    );
+    assert!(
+        (c["q"].as_f64().unwrap() + 0.3).abs() < 2e-4
+            && (c["kp"].as_f64().unwrap() - 150.0).abs() < 0.07
+    );
+    assert_eq!(c["t"].as_f64(), Some(1700000000.0001));
+    let r = &lines[1];
+    assert_eq!(
+        (r["kind"].as_str(), r["joint"].as_str()),
+        (Some("joint_reply"), Some("left_hip_pitch"))
+    );
+    assert!((r["tau"].as_f64().unwrap() - 2.0).abs() < 0.04);
+    assert_eq!(lines[2]["kind"], "imu");
+    assert_eq!(lines[2]["quat"][0], 1.0);
+    assert_eq!(
+        (lines[3]["kind"].as_str(), lines[3]["op"].as_str()),
+        (Some("special"), Some("enter"))
+    );
+    assert_eq!(
+        (lines[4]["kind"].as_str(), lines[4]["line"].as_u64()),
+        (Some("error"), Some(5))
+    );
+    assert!(
+        lines[4]["error"]
+            .as_str()
+            .unwrap()
+            .contains("0x5a on bus can0"),
+        "{}",
+        lines[4]
+    );
+    assert_eq!(
+        (lines[5]["kind"].as_str(), lines[5]["line"].as_u64()),
+        (Some("error"), Some(6))
+    );
+    assert_eq!(
+        lines[6]["kind"], "joint_command",
+        "decoding goes on after errors"
+    );
+}
