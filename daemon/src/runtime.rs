@@ -65,15 +65,6 @@ impl StopFlag {
         Ok(Self(flag))
     }
 
-    /// A flag only `raise` sets (tests, embedding).
-    pub fn manual() -> Self {
-        Self(Arc::new(AtomicBool::new(false)))
-    }
-
-    pub fn raise(&self) {
-        self.0.store(true, Ordering::Relaxed);
-    }
-
     pub fn is_raised(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }
@@ -185,10 +176,6 @@ impl HealthReporter {
     pub fn output(&mut self, t_ns: u64) {
         self.output_count += 1;
         self.last_output_ns = t_ns;
-    }
-
-    pub fn output_count(&self) -> u64 {
-        self.output_count
     }
 
     /// Publishes a report if one is due; `fill` adds the role's own fields and counters.

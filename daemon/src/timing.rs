@@ -163,10 +163,6 @@ impl LatencyStats {
         self.histogram.saturating_record((ns / 1000).max(1));
     }
 
-    pub fn count(&self) -> u64 {
-        self.histogram.len()
-    }
-
     /// The `q`-quantile (0..=1), in µs; 0 when empty.
     pub fn quantile_us(&self, q: f64) -> f64 {
         if self.histogram.is_empty() {

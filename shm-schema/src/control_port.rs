@@ -10,7 +10,10 @@ use iceoryx2::service::port_factory::request_response::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 use std::time::{Duration, Instant};
 
-use crate::ipc::{monotonic_ns, ConnectError, ConnectErrorKind, Ipc, ReceiveError};
+use crate::ipc::{
+    connect_error, monotonic_ns, schema_verifier, valid_service_name, ConnectError, Ipc,
+    ReceiveError,
+};
 use crate::services::control_service_name;
 use crate::{ControlKind, ControlRequest, ControlResponse, Mode, SampleHeader, ZeroValid};
 
@@ -40,10 +43,7 @@ pub enum ControlError {
 
 fn open(ipc: &Ipc) -> Result<Factory, ConnectError> {
     let service = control_service_name(&ipc.options().service_prefix);
-    let name: ServiceName = service.as_str().try_into().map_err(|_| ConnectError {
-        service: service.clone(),
-        kind: ConnectErrorKind::InvalidName,
-    })?;
+    let name = valid_service_name(&service)?;
     ipc.node()
         .service_builder(&name)
         .request_response::<ControlRequest, ControlResponse>()
@@ -52,11 +52,8 @@ fn open(ipc: &Ipc) -> Result<Factory, ConnectError> {
         .max_nodes(16)
         .max_active_requests_per_client(2)
         .max_response_buffer_size(2)
-        .open_or_create_with_attributes(&crate::ipc::schema_verifier())
-        .map_err(|e| ConnectError {
-            service,
-            kind: ConnectErrorKind::Iceoryx2(format!("{e:?}")),
-        })
+        .open_or_create_with_attributes(&schema_verifier())
+        .map_err(|e| connect_error(&service, format!("{e:?}")))
 }
 
 /// The executor's side.
@@ -73,10 +70,7 @@ impl ControlServer {
         let port = factory
             .server_builder()
             .create()
-            .map_err(|e| ConnectError {
-                service: service.clone(),
-                kind: ConnectErrorKind::Iceoryx2(format!("{e:?}")),
-            })?;
+            .map_err(|e| connect_error(&service, format!("{e:?}")))?;
         Ok(Self {
             port,
             service,
@@ -139,10 +133,7 @@ impl ControlClient {
         let port = factory
             .client_builder()
             .create()
-            .map_err(|e| ConnectError {
-                service: service.clone(),
-                kind: ConnectErrorKind::Iceoryx2(format!("{e:?}")),
-            })?;
+            .map_err(|e| connect_error(&service, format!("{e:?}")))?;
         Ok(Self {
             port,
             factory,

@@ -344,7 +344,7 @@ impl Ipc {
     }
 }
 
-fn valid_service_name(service: &str) -> Result<ServiceName, ConnectError> {
+pub(crate) fn valid_service_name(service: &str) -> Result<ServiceName, ConnectError> {
     service.try_into().map_err(|_| ConnectError {
         service: service.to_string(),
         kind: ConnectErrorKind::InvalidName,
@@ -390,7 +390,7 @@ fn schema_value() -> AttributeValue {
         .expect("a u32 fits an attribute value")
 }
 
-fn connect_error(service: &str, reason: String) -> ConnectError {
+pub(crate) fn connect_error(service: &str, reason: String) -> ConnectError {
     ConnectError {
         service: service.to_string(),
         kind: ConnectErrorKind::Iceoryx2(reason),
@@ -656,39 +656,6 @@ pub struct BytesPublisher {
     max_len: usize,
     next_seq: u64,
     _factory: PortFactory<ipc::Service, [u8], SampleHeader>,
-}
-
-impl BytesPublisher {
-    /// Copies `bytes` into a loaned sample and sends it; `t_ns` is called first, before the
-    /// loan and the copy, and stamped into the header.
-    pub fn send_copy_from(
-        &mut self,
-        bytes: &[u8],
-        t_ns: impl FnOnce() -> u64,
-    ) -> Result<u64, SendError> {
-        let error = |reason: String| SendError {
-            service: self.service.clone(),
-            reason,
-        };
-        if bytes.len() > self.max_len {
-            return Err(error(format!(
-                "{} bytes exceed the publisher's maximum of {}",
-                bytes.len(),
-                self.max_len
-            )));
-        }
-        let seq = self.next_seq;
-        let t_ns = t_ns();
-        let sample = self
-            .port
-            .loan_slice_uninit(bytes.len())
-            .map_err(|e| error(format!("loan: {e:?}")))?;
-        let mut sample = sample.write_from_slice(bytes);
-        *sample.user_header_mut() = SampleHeader::new(seq, t_ns);
-        sample.send().map_err(|e| error(format!("send: {e:?}")))?;
-        self.next_seq += 1;
-        Ok(seq)
-    }
 }
 
 impl BytesPublisher {

@@ -183,7 +183,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             report_latency(h, &latency);
             h.deadline_misses = deadline_misses;
             h.epoch = executor.map_or(0, |e| e.epoch);
-            h.push_counter("chunks", health_chunks(&chunks_out));
+            h.push_counter("chunks", chunks_out.next_seq() - 1);
             for reason in Refusal::ALL {
                 h.push_counter(reason.counter(), refusals[reason as usize]);
             }
@@ -204,16 +204,6 @@ fn burn_cpu(until_ns: u64) {
         }
         std::hint::black_box(x);
     }
-}
-
-fn health_chunks<P>(publisher: &eatr_shm_schema::ipc::Publisher<P>) -> u64
-where
-    P: std::fmt::Debug
-        + iceoryx2::prelude::ZeroCopySend
-        + ZeroValid
-        + eatr_shm_schema::ipc::HasHeader,
-{
-    publisher.next_seq() - 1
 }
 
 fn check_inputs(
