@@ -45,6 +45,10 @@ enum Cmd {
         /// Stop after this many seconds.
         #[arg(long, value_name = "S")]
         duration: Option<f64>,
+        /// Also start the simulated robot on the configured (SocketCAN) buses: a bench with
+        /// vcan interfaces and no actuators. Never on a robot: it answers for the motors.
+        #[arg(long)]
+        sim_robot: bool,
     },
     /// Stereo capture.
     Capture(RoleArgs),
@@ -62,7 +66,11 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Cmd::CheckConfig { file } => check_config(file),
-        Cmd::Up { args, duration } => run_up(args, duration),
+        Cmd::Up {
+            args,
+            duration,
+            sim_robot,
+        } => run_up(args, duration, sim_robot),
         Cmd::Capture(args) => run_role(Role::Capture, args),
         Cmd::Proprio(args) => run_role(Role::Proprio, args),
         Cmd::Policy(args) => run_role(Role::Policy, args),
@@ -115,7 +123,7 @@ fn load(args: &RoleArgs) -> Result<Config, ExitCode> {
     })
 }
 
-fn run_up(args: RoleArgs, duration: Option<f64>) -> ExitCode {
+fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
     init_logging("up");
     let config = match load(&args) {
         Ok(c) => c,
@@ -127,10 +135,11 @@ fn run_up(args: RoleArgs, duration: Option<f64>) -> ExitCode {
             return ExitCode::from(2);
         }
     }
-    if !config.is_simulation() {
+    if config.camera.source != eatr_rt_config::CameraSource::Sim {
         eprintln!(
-            "eatrd up: the config uses hardware sources (camera.source, proprio.buses[].transport) \
-             that this build cannot drive yet; run `eatrd up --sim`"
+            "eatrd up: camera.source = {:?} is not supported by this build yet; set \
+             camera.source = \"sim\" in the config, or run `eatrd up --sim`",
+            config.camera.source
         );
         return ExitCode::from(2);
     }
@@ -144,6 +153,7 @@ fn run_up(args: RoleArgs, duration: Option<f64>) -> ExitCode {
     let options = UpOptions {
         config_path: args.config,
         sim: args.sim,
+        sim_robot,
         duration_s: duration,
         ready_timeout: Duration::from_secs(20),
     };

@@ -65,6 +65,11 @@ impl StopFlag {
         Ok(Self(flag))
     }
 
+    /// Asks every loop holding this flag to stop (a failed start of a sibling thread).
+    pub fn raise(&self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+
     pub fn is_raised(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }

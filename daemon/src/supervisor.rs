@@ -20,6 +20,8 @@ use crate::runtime::{ipc_options, StopFlag};
 pub struct UpOptions {
     pub config_path: Option<PathBuf>,
     pub sim: bool,
+    /// Start the simulated robot even though the buses are hardware (a vcan bench).
+    pub sim_robot: bool,
     pub duration_s: Option<f64>,
     /// Longest wait for a role's first health sample.
     pub ready_timeout: Duration,
@@ -38,10 +40,16 @@ struct Running {
     health: Subscriber<HealthReport>,
 }
 
-/// The roles of a config in start order.
-pub fn start_order(config: &Config) -> Vec<Role> {
+/// The roles of a config in start order: the simulated robot first when every bus is
+/// simulated or `sim_robot` asks for it on hardware buses.
+pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
     let mut roles = Vec::new();
-    if config.is_simulation() {
+    let buses_simulated = config
+        .proprio
+        .buses
+        .iter()
+        .all(|b| b.transport == eatr_rt_config::BusTransport::Sim);
+    if buses_simulated || sim_robot {
         roles.push(Role::Simrobot);
     }
     roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Policy]);
@@ -86,7 +94,7 @@ fn start_and_watch(
         Ok(exe) => exe,
         Err(e) => return UpOutcome::RoleFailed(format!("cannot find the eatrd binary: {e}")),
     };
-    for role in start_order(config) {
+    for role in start_order(config, options.sim_robot) {
         if stop.is_raised() {
             return UpOutcome::Stopped;
         }

@@ -557,6 +557,17 @@ pub struct ProprioConfig {
     /// A joint whose last reply is older than this is invalid, in ms.
     #[serde(default = "default_joint_timeout")]
     pub joint_timeout_ms: f64,
+    /// How long after sending a cycle's commands the bridge waits for that cycle's replies
+    /// before it publishes the state without the missing ones, in ms (less than a cycle).
+    #[serde(default = "default_reply_window")]
+    pub reply_window_ms: f64,
+    /// An executor command older than this is stale: the bridge sends the damping hold
+    /// instead (the executor died or hangs), in ms.
+    #[serde(default = "default_command_timeout")]
+    pub command_timeout_ms: f64,
+    /// After a bus-off or a dead interface, the bridge tries the bus again this often, in ms.
+    #[serde(default = "default_bus_retry")]
+    pub bus_retry_ms: f64,
     /// Rate of the IMU's unsolicited quaternion frames, in Hz.
     #[serde(default = "default_imu_rate")]
     pub imu_rate_hz: f64,
@@ -580,11 +591,20 @@ fn default_bus_rate() -> f64 {
 fn default_joint_timeout() -> f64 {
     20.0
 }
+fn default_reply_window() -> f64 {
+    2.0
+}
+fn default_command_timeout() -> f64 {
+    300.0
+}
+fn default_bus_retry() -> f64 {
+    500.0
+}
 fn default_imu_rate() -> f64 {
     200.0
 }
 fn default_imu_id() -> u16 {
-    0x7F0
+    0x07A
 }
 fn default_max_load() -> f64 {
     80.0

@@ -280,11 +280,11 @@ fn validate_robot(config: &Config, p: &mut Problems) {
                 ),
             );
         }
-        if joint.motor_id == 0 || joint.motor_id > 0x7FF {
+        if joint.motor_id == 0 || joint.motor_id > 0xFF {
             p.push(
                 format!("{path}.motor_id"),
                 format!(
-                    "must be a standard CAN id in 1..=0x7FF, got {}",
+                    "must be in 1..=255 (a CAN id, and the one byte a reply names its motor with), got {}",
                     joint.motor_id
                 ),
             );
@@ -585,6 +585,29 @@ fn validate_proprio(config: &Config, p: &mut Problems) {
     let proprio = &config.proprio;
     p.positive("proprio.bus_rate_hz", proprio.bus_rate_hz);
     p.positive("proprio.joint_timeout_ms", proprio.joint_timeout_ms);
+    p.positive("proprio.reply_window_ms", proprio.reply_window_ms);
+    p.positive("proprio.command_timeout_ms", proprio.command_timeout_ms);
+    p.positive("proprio.bus_retry_ms", proprio.bus_retry_ms);
+    let command_period_ms = 1000.0 / config.executor.command_rate_hz;
+    if proprio.command_timeout_ms.is_finite() && proprio.command_timeout_ms <= command_period_ms {
+        p.push(
+            "proprio.command_timeout_ms",
+            format!(
+                "must be longer than the executor's command period ({command_period_ms:.1} ms), got {}",
+                proprio.command_timeout_ms
+            ),
+        );
+    }
+    let cycle_ms = 1000.0 / proprio.bus_rate_hz;
+    if proprio.reply_window_ms.is_finite() && proprio.reply_window_ms >= cycle_ms {
+        p.push(
+            "proprio.reply_window_ms",
+            format!(
+                "must be shorter than one bus cycle ({cycle_ms:.2} ms at {} Hz), got {}",
+                proprio.bus_rate_hz, proprio.reply_window_ms
+            ),
+        );
+    }
     p.positive("proprio.imu_rate_hz", proprio.imu_rate_hz);
     p.positive("proprio.max_bus_load_pct", proprio.max_bus_load_pct);
     if proprio.feedback_id > 0x7FF {

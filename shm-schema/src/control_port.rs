@@ -1,4 +1,5 @@
-//! The request-response ports of `<prefix>/control`: the executor serves, tools call.
+//! Request-response ports of `<prefix>/control` (the executor serves, tools call) and of the
+//! other control-style services that share its payloads (`<prefix>/sim/robot/faults`).
 //!
 //! iceoryx2 drops a request sent while no server exists, so [`ControlClient::request`] first
 //! waits for the executor's server to be connected and reports `NoServer` otherwise.
@@ -31,9 +32,9 @@ pub struct ControlAnswer {
 /// Why a control request got no answer.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ControlError {
-    #[error("no executor serves {0}: is the executor running with this config?")]
+    #[error("nothing serves {0}: is the role that serves it (the executor for eatr/control, simrobot for sim/robot/faults) running with this config?")]
     NoServer(String),
-    #[error("the executor did not answer within {0:?}")]
+    #[error("no answer within {0:?}")]
     Timeout(Duration),
     #[error("cannot send the request: {0}")]
     Send(String),
@@ -41,9 +42,8 @@ pub enum ControlError {
     Receive(String),
 }
 
-fn open(ipc: &Ipc) -> Result<Factory, ConnectError> {
-    let service = control_service_name(&ipc.options().service_prefix);
-    let name = valid_service_name(&service)?;
+fn open(ipc: &Ipc, service: &str) -> Result<Factory, ConnectError> {
+    let name = valid_service_name(service)?;
     ipc.node()
         .service_builder(&name)
         .request_response::<ControlRequest, ControlResponse>()
@@ -53,7 +53,7 @@ fn open(ipc: &Ipc) -> Result<Factory, ConnectError> {
         .max_active_requests_per_client(2)
         .max_response_buffer_size(2)
         .open_or_create_with_attributes(&schema_verifier())
-        .map_err(|e| connect_error(&service, format!("{e:?}")))
+        .map_err(|e| connect_error(service, format!("{e:?}")))
 }
 
 /// The executor's side.
@@ -64,9 +64,15 @@ pub struct ControlServer {
 }
 
 impl ControlServer {
+    /// The server of `<prefix>/control`.
     pub fn new(ipc: &Ipc) -> Result<Self, ConnectError> {
-        let factory = open(ipc)?;
-        let service = control_service_name(&ipc.options().service_prefix);
+        Self::on_service(ipc, &control_service_name(&ipc.options().service_prefix))
+    }
+
+    /// A server on another control-style service.
+    pub fn on_service(ipc: &Ipc, service: &str) -> Result<Self, ConnectError> {
+        let factory = open(ipc, service)?;
+        let service = service.to_string();
         let port = factory
             .server_builder()
             .create()
@@ -127,9 +133,15 @@ pub struct ControlClient {
 }
 
 impl ControlClient {
+    /// A client of `<prefix>/control`.
     pub fn new(ipc: &Ipc) -> Result<Self, ConnectError> {
-        let factory = open(ipc)?;
-        let service = control_service_name(&ipc.options().service_prefix);
+        Self::on_service(ipc, &control_service_name(&ipc.options().service_prefix))
+    }
+
+    /// A client of another control-style service.
+    pub fn on_service(ipc: &Ipc, service: &str) -> Result<Self, ConnectError> {
+        let factory = open(ipc, service)?;
+        let service = service.to_string();
         let port = factory
             .client_builder()
             .create()

@@ -111,6 +111,9 @@ wire_enum! {
         Reset = 3 => "reset",
         /// Set the instruction text (bumps the epoch).
         SetInstruction = 4 => "set_instruction",
+        /// Simulation only, served by simrobot on `sim/robot/faults`: the text is a fault
+        /// spec (`drop=P corrupt=P dead=JOINT alive=JOINT bus_off=BUS:MS clear`).
+        SimFault = 5 => "sim_fault",
     }
 }
 

@@ -458,7 +458,7 @@ has_header!(
     crate::ControlRequest,
     crate::ControlResponse,
     crate::HealthReport,
-    crate::SimRobotState
+    crate::SimCanBatch
 );
 
 impl<P> Publisher<P>

@@ -25,6 +25,7 @@ mod command;
 mod control;
 pub mod control_port;
 mod enums;
+pub mod event;
 mod executor_state;
 mod header;
 mod health;
@@ -95,7 +96,7 @@ unsafe impl ZeroValid for TaskInstruction {}
 unsafe impl ZeroValid for ControlRequest {}
 unsafe impl ZeroValid for ControlResponse {}
 unsafe impl ZeroValid for HealthReport {}
-unsafe impl ZeroValid for SimRobotState {}
+unsafe impl ZeroValid for SimCanBatch {}
 
 macro_rules! assert_layout {
     ($ty:ty, $size:expr, $align:expr) => {
@@ -131,6 +132,6 @@ assert_layout!(
     24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + MAX_COUNTERS * 48,
     8
 );
-assert_layout!(SimRobotState, 24 + 16 + 3 * 4 * MAX_DOF + 16, 8);
+assert_layout!(SimCanBatch, 24 + 16 + 16 * MAX_SIM_CAN_BATCH, 8);
 const _: () = assert!(std::mem::size_of::<BusCounters>() == 48);
 const _: () = assert!(std::mem::size_of::<Counter>() == COUNTER_NAME_BYTES + 8);

@@ -109,14 +109,31 @@ topic!(
     /// `task/instruction`: eatrctl or task sequencer → policy.
     TaskInstructionTopic, TaskInstruction, "task/instruction", Qos::LATEST
 );
-topic!(
-    /// `sim/robot/command`: proprio → simrobot (simulation only). Buffered.
-    SimRobotCommandTopic, JointCommand, "sim/robot/command", Qos::BUFFERED
-);
-topic!(
-    /// `sim/robot/state`: simrobot → proprio (simulation only). Latest wins.
-    SimRobotStateTopic, SimRobotState, "sim/robot/state", Qos::LATEST
-);
+/// `sim/can/<bus>`: one simulated CAN bus (simulation only). Deep buffer: a bus loses no
+/// frame a reader keeps up with; an overflow drops the oldest batch like a full receive queue.
+pub const SIM_CAN_QOS: Qos = Qos {
+    history_size: 0,
+    subscriber_buffer: 256,
+    safe_overflow: true,
+    max_publishers: 8,
+    max_subscribers: 8,
+    max_nodes: 16,
+};
+
+/// Name of the simulated bus `bus` (the config's bus name, e.g. `can0`).
+pub fn sim_can_service_name(prefix: &str, bus: &str) -> String {
+    format!("{prefix}/sim/can/{bus}")
+}
+
+/// Name of the event service that wakes the readers of simulated bus `bus`.
+pub fn sim_can_wake_service_name(prefix: &str, bus: &str) -> String {
+    format!("{prefix}/sim/can/{bus}/wake")
+}
+
+/// Name of the simulated robot's request-response fault-injection service.
+pub fn sim_fault_service_name(prefix: &str) -> String {
+    format!("{prefix}/sim/robot/faults")
+}
 
 /// `health/<role>`: each role → eatrctl, supervisor. One service per role, latest wins.
 pub const HEALTH_QOS: Qos = Qos::LATEST;

@@ -1,42 +1,51 @@
-//! `eatr/sim/robot/*`: the simulated robot's side of the wire (simulation only).
+//! `eatr/sim/can/<bus>`: a simulated CAN bus in shared memory (simulation only).
 //!
-//! Commands travel from the proprio role to the simulated robot as [`crate::JointCommand`] on
-//! `eatr/sim/robot/command`; the robot's physical state comes back as [`SimRobotState`].
+//! Every participant of a bus (the proprio bridge, the simulated actuators and IMU, tools)
+//! publishes the frames it puts on the bus as a [`SimCanBatch`] and subscribes to the bus: like
+//! a vcan interface, every reader sees every frame (`sender` names the port that sent it, for
+//! diagnosis). After each batch the sender notifies `eatr/sim/can/<bus>/wake` so readers block
+//! instead of polling. Frames keep the Linux `can_frame` encoding (flags in `can_id`), so the
+//! codec path is the same as on SocketCAN.
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::{SampleHeader, MAX_DOF};
+use crate::SampleHeader;
 
-/// What the simulated actuators and IMU measure.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+/// Most frames in one batch.
+pub const MAX_SIM_CAN_BATCH: usize = 64;
+
+/// One classic CAN frame as Linux's `struct can_frame` carries it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("eatr::SimRobotState")]
-pub struct SimRobotState {
-    /// `t_ns` is the simulation time of the state (`CLOCK_MONOTONIC`).
-    pub header: SampleHeader,
-    pub n_joints: u32,
-    /// Bit i set: actuator i replied in this step (a dead simulated motor clears it).
-    pub alive_mask_lo: u32,
-    pub alive_mask_hi: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
-    /// Joint positions, in rad.
-    pub q_rad: [f32; MAX_DOF],
-    /// Joint velocities, in rad/s.
-    pub dq_rad_s: [f32; MAX_DOF],
-    /// Joint torques, in N·m.
-    pub tau_nm: [f32; MAX_DOF],
-    /// Base orientation w, x, y, z.
-    pub base_quat_wxyz: [f32; 4],
+#[type_name("eatr::SimCanFrame")]
+pub struct SimCanFrame {
+    /// Identifier with the Linux flags: bit 31 extended, bit 30 remote, bit 29 error frame.
+    pub can_id: u32,
+    /// Data bytes used (DLC), 0..=8.
+    pub len: u8,
+    pub reserved: [u8; 3],
+    pub data: [u8; 8],
 }
 
-impl SimRobotState {
-    pub fn alive_mask(&self) -> u64 {
-        u64::from(self.alive_mask_lo) | (u64::from(self.alive_mask_hi) << 32)
-    }
+/// Frames one participant put on a simulated bus, in bus order.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("eatr::SimCanBatch")]
+pub struct SimCanBatch {
+    /// `t_ns` is when the frames went on the bus.
+    pub header: SampleHeader,
+    /// Unique id of the sending port (process id in the high 32 bits).
+    pub sender: u64,
+    /// Frames used in `frames`.
+    pub n_frames: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    pub frames: [SimCanFrame; MAX_SIM_CAN_BATCH],
+}
 
-    pub fn set_alive_mask(&mut self, mask: u64) {
-        self.alive_mask_lo = mask as u32;
-        self.alive_mask_hi = (mask >> 32) as u32;
+impl SimCanBatch {
+    /// The frames in use.
+    pub fn frames(&self) -> &[SimCanFrame] {
+        &self.frames[..(self.n_frames as usize).min(MAX_SIM_CAN_BATCH)]
     }
 }

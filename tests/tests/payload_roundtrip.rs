@@ -131,6 +131,6 @@ fn health_report() {
 }
 
 #[test]
-fn sim_robot_state() {
-    round_trip::<SimRobotState>("SimRobotState", 10);
+fn sim_can_batch() {
+    round_trip::<SimCanBatch>("SimCanBatch", 10);
 }

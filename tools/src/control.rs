@@ -1,8 +1,9 @@
 //! `eatrctl estop | resume | reset | instruct TEXT`: requests to the executor over
-//! `<prefix>/control`, each acknowledged.
+//! `<prefix>/control`, each acknowledged; `eatrctl sim-fault` the same way to the simulated
+//! robot over `<prefix>/sim/robot/faults`.
 //!
-//! Exit codes: 0 done; 1 refused by the executor (the reason is printed); 2 bad arguments or
-//! config; 3 no executor is running; 4 no answer within the timeout.
+//! Exit codes: 0 done; 1 refused (the reason is printed); 2 bad arguments or config; 3 nothing
+//! serves the request (no executor, or no simulated robot); 4 no answer within the timeout.
 
 use eatr_rt_config::Config;
 use eatr_shm_schema::control_port::{ControlClient, ControlError};
@@ -10,7 +11,65 @@ use eatr_shm_schema::ipc::{Ipc, IpcOptions};
 use eatr_shm_schema::{ControlKind, Mode};
 use std::time::Duration;
 
+/// Sends `kind` with `text` to the executor's `<prefix>/control`.
 pub fn request(config: &Config, kind: ControlKind, text: &str, timeout: Duration) -> u8 {
+    request_on(config, None, kind, text, timeout)
+}
+
+/// The fault spec of `eatrctl sim-fault`'s options (see
+/// `eatr_drivers::can::apply_fault_spec`).
+pub struct FaultOptions {
+    pub clear: bool,
+    pub drop: Option<f64>,
+    pub corrupt: Option<f64>,
+    pub dead: Vec<String>,
+    pub alive: Vec<String>,
+    pub bus_off: Vec<String>,
+}
+
+impl FaultOptions {
+    pub fn spec(&self) -> String {
+        let mut words = Vec::new();
+        if self.clear {
+            words.push("clear".to_string());
+        }
+        if let Some(p) = self.drop {
+            words.push(format!("drop={p}"));
+        }
+        if let Some(p) = self.corrupt {
+            words.push(format!("corrupt={p}"));
+        }
+        words.extend(self.dead.iter().map(|j| format!("dead={j}")));
+        words.extend(self.alive.iter().map(|j| format!("alive={j}")));
+        words.extend(self.bus_off.iter().map(|b| format!("bus_off={b}")));
+        words.join(" ")
+    }
+}
+
+/// Sends a fault spec to the simulated robot.
+pub fn sim_fault(config: &Config, faults: &FaultOptions, timeout: Duration) -> u8 {
+    let spec = faults.spec();
+    if spec.is_empty() {
+        eprintln!("eatrctl sim-fault: nothing to do; give --clear, --drop, --corrupt, --dead, --alive or --bus-off");
+        return 2;
+    }
+    let service = eatr_shm_schema::services::sim_fault_service_name(&config.ipc.service_prefix);
+    request_on(
+        config,
+        Some(&service),
+        ControlKind::SimFault,
+        &spec,
+        timeout,
+    )
+}
+
+fn request_on(
+    config: &Config,
+    service: Option<&str>,
+    kind: ControlKind,
+    text: &str,
+    timeout: Duration,
+) -> u8 {
     let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
     let name = format!(
         "{}.eatrctl-{}",
@@ -20,7 +79,11 @@ pub fn request(config: &Config, kind: ControlKind, text: &str, timeout: Duration
     let result = Ipc::observer(&options, &name)
         .map_err(|e| e.to_string())
         .and_then(|ipc| {
-            let mut client = ControlClient::new(&ipc).map_err(|e| e.to_string())?;
+            let mut client = match service {
+                None => ControlClient::new(&ipc),
+                Some(service) => ControlClient::on_service(&ipc, service),
+            }
+            .map_err(|e| e.to_string())?;
             Ok(client.request(kind, text, timeout))
         });
     match result {
@@ -28,10 +91,8 @@ pub fn request(config: &Config, kind: ControlKind, text: &str, timeout: Duration
             eprintln!("eatrctl {kind}: {e}");
             2
         }
-        Ok(Err(ControlError::NoServer(service))) => {
-            eprintln!(
-                "eatrctl {kind}: no executor serves {service}; is eatr running with this config?"
-            );
+        Ok(Err(e @ ControlError::NoServer(_))) => {
+            eprintln!("eatrctl {kind}: {e}");
             3
         }
         Ok(Err(e @ ControlError::Timeout(_))) => {

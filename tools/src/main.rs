@@ -59,6 +59,32 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// Inject faults into the simulated robot (simulation and vcan benches only). Options apply
+    /// in the order clear, drop, corrupt, dead, alive, bus-off; faults not named stay as they were.
+    ///
+    /// Exit code 0: applied; 1: refused (e.g. unknown joint); 3: no simulated robot runs.
+    SimFault {
+        /// Clear every fault first.
+        #[arg(long)]
+        clear: bool,
+        /// Probability that a motor does not answer a frame, 0..1.
+        #[arg(long, value_name = "P")]
+        drop: Option<f64>,
+        /// Probability that an answer is corrupted (wrong length or motor id), 0..1.
+        #[arg(long, value_name = "P")]
+        corrupt: Option<f64>,
+        /// Kill the motor of this joint (no answers, no torque); repeatable.
+        #[arg(long, value_name = "JOINT")]
+        dead: Vec<String>,
+        /// Revive the motor of this joint; repeatable.
+        #[arg(long, value_name = "JOINT")]
+        alive: Vec<String>,
+        /// Take a bus off for some milliseconds, then restart it, e.g. `can1:2000`; repeatable.
+        #[arg(long, value_name = "BUS:MS")]
+        bus_off: Vec<String>,
+        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        timeout_ms: u64,
+    },
     /// Decode a `candump -L` log (FILE or `-`) into one JSON object per frame.
     ///
     /// Exit code 0: read to the end (undecodable lines are `"kind": "error"` objects); 2: the
@@ -108,6 +134,26 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::CanDecode { file, iface } => run_can_decode(&config, &file, iface.as_deref()),
+        Cmd::SimFault {
+            clear,
+            drop,
+            corrupt,
+            dead,
+            alive,
+            bus_off,
+            timeout_ms,
+        } => ExitCode::from(control::sim_fault(
+            &config,
+            &control::FaultOptions {
+                clear,
+                drop,
+                corrupt,
+                dead,
+                alive,
+                bus_off,
+            },
+            Duration::from_millis(timeout_ms),
+        )),
         Cmd::Estop { timeout_ms } => ExitCode::from(control::request(
             &config,
             ControlKind::Estop,

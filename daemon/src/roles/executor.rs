@@ -287,6 +287,11 @@ fn handle_control(
             ),
             Err(e) => (false, format!("refused: {e}")),
         },
+        Ok(ControlKind::SimFault) => (
+            false,
+            "refused: fault injection goes to the simulated robot (eatr/sim/robot/faults)"
+                .to_string(),
+        ),
         Ok(ControlKind::SetInstruction) => match request.text() {
             None => (
                 false,

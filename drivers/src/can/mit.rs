@@ -123,6 +123,17 @@ pub struct MitCommand {
 }
 
 impl MitCommand {
+    /// How many fields lie outside the ranges (or are NaN) and will be saturated by
+    /// [`MitCommand::encode`]; the bridge counts them so a clipped command is never silent.
+    pub fn out_of_range_fields(&self, r: &ActuatorRanges) -> u32 {
+        let outside = |value: f64, min: f64, max: f64| u32::from(!(min..=max).contains(&value));
+        outside(self.q_rad, -r.pos_rad, r.pos_rad)
+            + outside(self.dq_rad_s, -r.vel_rad_s, r.vel_rad_s)
+            + outside(self.kp, 0.0, r.kp_max)
+            + outside(self.kd, 0.0, r.kd_max)
+            + outside(self.tau_nm, -r.effort_nm, r.effort_nm)
+    }
+
     pub fn encode(&self, r: &ActuatorRanges) -> [u8; 8] {
         let p = float_to_uint(self.q_rad, -r.pos_rad, r.pos_rad, 16);
         let v = float_to_uint(self.dq_rad_s, -r.vel_rad_s, r.vel_rad_s, 12);
@@ -333,6 +344,42 @@ mod tests {
         let frame = max.encode(&LARGE);
         assert_eq!(SpecialFrame::decode(&frame), None);
         assert_eq!(frame[7], 0xFB);
+    }
+
+    #[test]
+    fn out_of_range_inputs_saturate_are_counted_and_never_wrap() {
+        // Exactly at the range edges: in range, extreme codes.
+        let edge = MitCommand {
+            q_rad: 12.5,
+            dq_rad_s: -30.0,
+            kp: 500.0,
+            kd: 0.0,
+            tau_nm: 150.0,
+        };
+        assert_eq!(edge.out_of_range_fields(&LARGE), 0);
+        assert_eq!(
+            edge.encode(&LARGE),
+            [0xFF, 0xFF, 0x00, 0x0F, 0xFF, 0x00, 0x0F, 0xFF]
+        );
+        // 13 rad would wrap to a small code with a modulo packing; it must pin at 0xFFFF.
+        let beyond = MitCommand {
+            q_rad: 13.0,
+            dq_rad_s: -31.0,
+            kp: -1.0,
+            kd: 11.0,
+            tau_nm: f64::NAN,
+        };
+        assert_eq!(beyond.out_of_range_fields(&LARGE), 5);
+        assert_eq!(
+            beyond.encode(&LARGE),
+            [0xFF, 0xFF, 0x00, 0x00, 0x00, 0xFF, 0xF0, 0x00]
+        );
+        let back = MitCommand::decode(&beyond.encode(&LARGE), &LARGE).unwrap();
+        assert_eq!(back.q_rad, 12.5);
+        assert_eq!(back.dq_rad_s, -30.0);
+        assert_eq!(back.kp, 0.0);
+        assert_eq!(back.kd, 10.0);
+        assert_eq!(back.tau_nm, -150.0, "NaN torque maps to the range minimum");
     }
 
     #[test]

@@ -1,6 +1,36 @@
-//! CAN: the MIT-mode actuator codec and the IMU frame, pure and free of I/O (the transports
-//! and the bridge build on it).
+//! CAN (DESIGN §6): the MIT-mode codec and the IMU frame ([`mit`]), frames in Linux's encoding
+//! ([`frame`]), one transport interface ([`transport`]) with two implementations — kernel
+//! SocketCAN ([`socketcan`]) and the shared-memory simulation bus ([`sim_bus`]) — the bridge's
+//! logic ([`bridge`]) and the simulated actuators ([`sim_actuators`]). Codec, bridge and
+//! actuator logic are pure; only the two transports do I/O.
 
+pub mod bridge;
+pub mod frame;
 pub mod mit;
+pub mod sim_actuators;
+pub mod sim_bus;
+pub mod socketcan;
+pub mod transport;
 
+pub use bridge::{BusLayout, BusMonitor, BusState, CanLayout, Decoded, StateAssembler};
+pub use frame::{BusError, BusItem, CanFrame, Received};
 pub use mit::{ActuatorRanges, DecodeError, ImuFrame, MitCommand, MitReply, SpecialFrame};
+pub use sim_actuators::{apply_fault_spec, FaultSettings, SimActuators};
+pub use sim_bus::SimCanBus;
+pub use socketcan::SocketCanBus;
+pub use transport::{CanBus, CanRx, CanTx, OpenError, RxError, RxFilter, TxError};
+
+/// The transport of bus `index` of `config` (simulation or SocketCAN, as configured).
+pub fn open_bus(
+    config: &eatr_rt_config::Config,
+    ipc: &eatr_shm_schema::ipc::IpcOptions,
+    index: usize,
+) -> Box<dyn CanBus> {
+    let bus = &config.proprio.buses[index];
+    match bus.transport {
+        eatr_rt_config::BusTransport::Sim => Box::new(SimCanBus::new(ipc, &bus.name)),
+        eatr_rt_config::BusTransport::Socketcan => {
+            Box::new(SocketCanBus::new(&bus.name, &bus.interface))
+        }
+    }
+}

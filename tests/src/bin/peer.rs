@@ -69,7 +69,7 @@ fn main() {
         "ControlRequest" => echo::<ControlRequest>(&ipc, type_name, &done),
         "ControlResponse" => echo::<ControlResponse>(&ipc, type_name, &done),
         "HealthReport" => echo::<HealthReport>(&ipc, type_name, &done),
-        "SimRobotState" => echo::<SimRobotState>(&ipc, type_name, &done),
+        "SimCanBatch" => echo::<SimCanBatch>(&ipc, type_name, &done),
         other => {
             eprintln!("unknown type {other}");
             std::process::exit(2);
