@@ -36,7 +36,11 @@ fn the_builtin_config_is_ok() {
         stdout.contains("ok (33 joints, 37-D state, 4 buses)"),
         "{stdout}"
     );
-    assert!(stdout.contains("bus can0: 9 joints"), "{stdout}");
+    assert!(
+        stdout.contains("bus can0: 12 joints, estimated load 60.0%"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("bus can3: 5 joints + IMU"), "{stdout}");
 }
 
 #[test]

@@ -170,6 +170,8 @@ p9="trans=virtio,version=9p2000.L,msize=512000"
 H=/host
 # hil_rootcache comes from the kernel command line (unknown k=v params become init's env)
 mount -t 9p -o "$p9,cache=${hil_rootcache:-loose},ro" hostroot $H || fatal "mounting the host root (9p tag hostroot) failed"
+# un-submounted view of the host root, to re-expose host paths under /tmp or /run below
+mkdir -p /orig && mount --bind $H /orig || fatal "bind mount of $H"
 mount -t proc proc $H/proc || fatal "mount $H/proc"
 mount -t sysfs sysfs $H/sys || fatal "mount $H/sys"
 mount -t devtmpfs devtmpfs $H/dev || fatal "mount $H/dev"
@@ -184,6 +186,11 @@ mkdir -p $S
 mount -t 9p -o "$p9" hilshare $S || fatal "mounting the results share (9p tag hilshare) failed"
 C=$S/ctl
 [ -f $C/cmd.sh ] || fatal "no $C/cmd.sh in the share"
+# host dirs (repo, cwd) that live under /tmp, /run or /dev/shm would be hidden by the tmpfs mounts
+while read -r d; do
+    [ -n "$d" ] || continue
+    mkdir -p "$H$d" && mount --bind "/orig$d" "$H$d" || fatal "cannot re-expose host dir $d"
+done <$C/binds
 while read -r ko args; do
     [ -n "$ko" ] || continue
     # shellcheck disable=SC2086
@@ -279,6 +286,13 @@ trap cleanup EXIT
         printf '%s %s\n' "$name" "${modparam[$(modname "$ko")]:-}"
     done
 } >"$share/ctl/insmod.list"
+: >"$share/ctl/binds"
+for d in "$repo" "$cwd"; do
+    case "$d" in
+        /tmp/*|/run/*|/dev/shm/*) printf '%s\n' "$d" >>"$share/ctl/binds" ;;
+        /tmp|/run|/dev/shm|/dev/*|/proc/*|/sys/*) die "'$d' cannot be used from inside the VM (hidden by the guest's own mounts)" ;;
+    esac
+done
 if [ "$has_vcan" = 1 ]; then echo "$nvcan" >"$share/ctl/vcan"; else echo 0 >"$share/ctl/vcan"; fi
 
 envs=(
@@ -313,7 +327,7 @@ qemu=(
 log "booting kernel $kver (accel=$accel smp=$smp mem=${mem}M timeout=${timeout_s}s modules: $modules)"
 t_boot=$(date +%s.%N)
 set +e
-timeout -k 10 "$timeout_s" "${qemu[@]}" </dev/null 2>&1 | tee "$console"
+timeout -k 10 "$timeout_s" "${qemu[@]}" </dev/null 2>&1 | tee -p "$console"
 qrc=${PIPESTATUS[0]}
 set -e
 t_done=$(date +%s.%N)
@@ -338,8 +352,13 @@ if [ "$qrc" = 124 ] || [ "$qrc" = 137 ]; then
     exit 124
 fi
 if [ ! -f "$share/ctl/rc" ]; then
-    log "VM FAILED: no exit code from the guest (qemu exit $qrc). Last console lines:"
-    tail -n 25 "$console" | sed 's/^/    | /' >&2
+    log "VM FAILED: no exit code from the guest (qemu exit $qrc)."
+    if grep -qE 'hil-init: FATAL|Kernel panic|^qemu-system' "$console"; then
+        log "errors on the console:"
+        grep -E 'hil-init: FATAL|Kernel panic|^qemu-system' "$console" | sed 's/^/    | /' >&2
+    fi
+    log "last console lines:"
+    tail -n 15 "$console" | sed 's/^/    | /' >&2
     if [ -f "$share/ctl/t_start" ]; then
         log "the command started but the guest died before it returned (kernel panic / OOM?); try --mem or -v"
     else

@@ -2,16 +2,23 @@
 //! iceoryx2 prefixes, so parallel tests never meet), the built binaries, and polling with a
 //! deadline on observable state.
 
+pub mod can_scenario;
+
 use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, shm_entries, IpcOptions};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-/// Path of a binary of this workspace built by the same `cargo test` run (they sit next to
-/// the `deps/` directory of the test executable).
+/// Path of a binary of this workspace built by the same `cargo test` run: next to the
+/// calling binary (a binary of this package), or next to the `deps/` directory of a test
+/// executable.
 pub fn bin_path(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
+    let beside = exe.parent().map(|d| d.join(name));
+    if let Some(path) = beside.filter(|p| p.exists()) {
+        return path;
+    }
     let dir = exe
         .parent()
         .and_then(Path::parent)

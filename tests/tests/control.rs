@@ -93,5 +93,11 @@ fn control_without_an_executor_says_so() {
     let sys = TestSystem::new("control-none", |t| t);
     let out = sys.eatrctl(&["estop", "--timeout-ms", "200"]);
     assert_eq!(out.status.code(), Some(3));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("no executor serves"));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        stderr.contains("nothing serves")
+            && stderr.contains("/control")
+            && stderr.contains("executor"),
+        "{stderr}"
+    );
 }

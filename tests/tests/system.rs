@@ -138,11 +138,18 @@ fn a_bad_config_gives_an_error_naming_the_field_and_starts_nothing() {
         ),
         (
             "negative",
-            |t| t.replacen("effort_nm = 120.0", "effort_nm = -5.0", 1),
+            |t| t.replacen("effort_nm = 54.0", "effort_nm = -5.0", 1),
             "robot.joints[0].limits.effort_nm: must be finite and > 0, got -5",
         ),
     ];
     for (tag, edit, expected) in cases {
+        // An edit that no longer matches the config would start a healthy system.
+        let builtin = eatr_rt_config::BUILTIN_CONFIG.to_string();
+        assert_ne!(
+            edit(builtin.clone()),
+            builtin,
+            "{tag}: the edit changes nothing"
+        );
         let mut sys = TestSystem::new(tag, edit);
         let child = sys.take_child_of(&["up", "--sim"]);
         let out = child.wait_with_output().unwrap();

@@ -124,7 +124,14 @@ impl Decoder {
             return Ok(json!({"t": t, "bus": bus, "id": id, "kind": "imu", "quat": imu.quat_wxyz}));
         }
         let (joint, ranges) = self.joints.get(&(bus.clone(), id)).ok_or_else(|| {
-            format!("CAN id {id:#x} on bus {bus} is no joint, IMU or feedback id of the config")
+            if id == self.feedback_id {
+                format!(
+                    "a reply on the feedback id {id:#x} needs 6 data bytes, this one has {}",
+                    data.len()
+                )
+            } else {
+                format!("CAN id {id:#x} on bus {bus} is no joint, IMU or feedback id of the config")
+            }
         })?;
         if let Some(special) = SpecialFrame::decode(&data) {
             return Ok(

@@ -187,12 +187,13 @@ fn stitch_names_the_field_of_malformed_input() {
 #[test]
 fn can_decode_turns_a_candump_log_into_json_and_goes_on_after_errors() {
     use eatr_drivers::can::{ActuatorRanges, ImuFrame, MitCommand, MitReply, SpecialFrame};
+    // The `leg` actuator model of the default config.
     let large = ActuatorRanges {
         pos_rad: 12.5,
-        vel_rad_s: 30.0,
-        effort_nm: 150.0,
+        vel_rad_s: 45.0,
+        effort_nm: 54.0,
         kp_max: 500.0,
-        kd_max: 10.0,
+        kd_max: 5.0,
     };
     let hex = |bytes: &[u8]| bytes.iter().map(|b| format!("{b:02X}")).collect::<String>();
     let cmd = MitCommand {
@@ -212,14 +213,14 @@ fn can_decode_turns_a_candump_log_into_json_and_goes_on_after_errors() {
         quat_wxyz: [1.0, 0.0, 0.0, 0.0],
     };
     let log = [
-        // left_hip_pitch: can0, motor 1, actuator qdd-large.
+        // left_hip_pitch: can0, motor 1, actuator `leg`.
         format!("(1700000000.000100) can0 001#{}", hex(&cmd.encode(&large))),
         format!(
             "(1700000000.000200) can0 000#{}",
             hex(&reply.encode(&large))
         ),
-        // The IMU is on can1 with id 0x7F0; the log calls the interface vcan1.
-        format!("(1700000000.000300) vcan1 7F0#{}", hex(&imu.encode())),
+        // The IMU is on can3 with id 0x07A; the log calls the interface vcan3.
+        format!("(1700000000.000300) vcan3 07A#{}", hex(&imu.encode())),
         format!(
             "(1700000000.000400) can0 001#{}",
             hex(&SpecialFrame::Enter.encode())
@@ -230,7 +231,7 @@ fn can_decode_turns_a_candump_log_into_json_and_goes_on_after_errors() {
     ]
     .join("\n");
     let mut child = Command::new(env!("CARGO_BIN_EXE_eatrctl"))
-        .args(["can-decode", "--iface", "vcan1=can1", "-"])
+        .args(["can-decode", "--iface", "vcan3=can3", "-"])
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -302,4 +303,26 @@ fn can_decode_turns_a_candump_log_into_json_and_goes_on_after_errors() {
         lines[6]["kind"], "joint_command",
         "decoding goes on after errors"
     );
+}
+
+#[test]
+fn sim_fault_needs_a_fault_and_a_running_simulated_robot() {
+    let path = config_with_prefix(&format!("eatrctl-fault-{}", std::process::id()));
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+            .arg("sim-fault")
+            .args(args)
+            .arg("--config")
+            .arg(&path)
+            .output()
+            .unwrap()
+    };
+    let nothing = run(&[]);
+    assert_eq!(nothing.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&nothing.stderr).contains("nothing to do"));
+    let nobody = run(&["--dead", "left_knee", "--timeout-ms", "100"]);
+    let stderr = String::from_utf8_lossy(&nobody.stderr).to_string();
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(nobody.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("sim/robot/faults"), "{stderr}");
 }

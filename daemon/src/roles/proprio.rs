@@ -302,6 +302,7 @@ impl Bridge {
         let mut timer = PeriodicTimer::new(config.proprio.bus_rate_hz);
         let mut jitter = LatencyStats::default();
         let mut cycle_cost = LatencyStats::default();
+        let mut transmit_cost = LatencyStats::default();
         let mut published = 0u64;
         let mut cycle_replies: Vec<u64> = Vec::with_capacity(4 * dof);
         tracing::info!(
@@ -338,6 +339,7 @@ impl Bridge {
                 self.hold_cycles += 1;
             }
             let expected = self.transmit(fresh, send_ns);
+            transmit_cost.record_ns(monotonic_ns().saturating_sub(send_ns));
 
             // Collect.
             let deadline = cycle_start + self.reply_window;
@@ -418,8 +420,21 @@ impl Bridge {
                 h.push_counter("non_finite_holds", self.non_finite_holds);
                 h.push_counter("rx_queue_overflow", overflow);
                 h.push_counter("valid_joints", u64::from(valid_mask.count_ones()));
+                // Cycle = read + transmit + wait for replies + publish; transmit = encoding and
+                // sending every joint's frame; reply latency = reply frame received → state
+                // published.
                 h.push_counter("cycle_cost_us_p50", cycle_cost.quantile_us(0.5) as u64);
                 h.push_counter("cycle_cost_us_p99", cycle_cost.quantile_us(0.99) as u64);
+                h.push_counter("transmit_us_p50", transmit_cost.quantile_us(0.5) as u64);
+                h.push_counter("transmit_us_p99", transmit_cost.quantile_us(0.99) as u64);
+                h.push_counter(
+                    "reply_latency_us_p50",
+                    self.reply_latency.quantile_us(0.5) as u64,
+                );
+                h.push_counter(
+                    "reply_latency_us_p99",
+                    self.reply_latency.quantile_us(0.99) as u64,
+                );
                 for (monitor, names) in self.monitors.iter().zip(&self.names) {
                     let c = &monitor.counters;
                     h.push_counter(&names.frames_tx, c.frames_tx);

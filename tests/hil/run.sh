@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# tests/hil/run.sh — eatr's hardware-in-the-loop suite over real kernel SocketCAN.
+#
+#   tests/hil/run.sh            # after `cargo build --release --workspace` (or cargo test)
+#
+# Runs `target/release/eatr-hil can` (see tests/src/bin/hil.rs): the bridge, the simulated
+# actuators, the executor and a replay policy on vcan0..vcan3 for a 30 s nominal run, the fault
+# cases (corrupt frames, a dead motor, bus-off, an interface outage) and a can-utils check.
+#
+# Where this host's kernel has SocketCAN and vcan0..vcan3 are up (or can be created: root and
+# the vcan module), it runs here. Otherwise it boots Debian's stock kernel under qemu
+# (tests/hil/vm.sh, installed by tests/hil/setup.sh). Results land in target/hil/results.
+set -euo pipefail
+
+here="$(cd "$(dirname "$0")" && pwd)"
+repo="$(cd "$here/../.." && pwd)"
+bin="$repo/target/release/eatr-hil"
+results="${EATR_HIL_RESULTS:-$repo/target/hil/results}"
+
+if [[ ! -x "$bin" ]]; then
+    echo "hil: $bin is missing; build it first: cargo build --release --workspace" >&2
+    exit 2
+fi
+
+have_vcan() {
+    for i in 0 1 2 3; do
+        [[ -e /sys/class/net/vcan$i ]] || return 1
+    done
+}
+
+make_vcan() {
+    # Only where the kernel has CAN: creating vcan needs root and the vcan module.
+    [[ $(id -u) == 0 ]] || return 1
+    modprobe vcan 2>/dev/null || return 1
+    for i in 0 1 2 3; do
+        [[ -e /sys/class/net/vcan$i ]] || ip link add dev "vcan$i" type vcan || return 1
+        ip link set up "vcan$i" || return 1
+    done
+}
+
+if have_vcan || make_vcan; then
+    echo "hil: this kernel has SocketCAN; running on the host's vcan0..vcan3"
+    mkdir -p "$results"
+    EATR_HIL_OUT="$results" EATR_HIL_PATIENCE="${EATR_HIL_PATIENCE:-1}" "$bin" can
+    exit $?
+fi
+
+echo "hil: no SocketCAN on this host; booting Debian's kernel under qemu (tests/hil/vm.sh)"
+# The VM emulates about 20x slower than the host: every wait is stretched by EATR_HIL_PATIENCE.
+exec "$here/vm.sh" --timeout "${EATR_HIL_TIMEOUT_S:-1500}" --modules vcan \
+    --env "EATR_HIL_NOMINAL_S=${EATR_HIL_NOMINAL_S:-30}" \
+    --env "EATR_HIL_BUS_RATE_HZ=${EATR_HIL_BUS_RATE_HZ:-100}" \
+    --env "EATR_HIL_PATIENCE=${EATR_HIL_PATIENCE:-4}" \
+    --env "EATR_LOG=${EATR_LOG:-warn}" \
+    -- "$bin" can

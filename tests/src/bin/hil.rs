@@ -1,0 +1,285 @@
+//! `eatr-hil can`: the CAN hardware-in-the-loop run over real kernel SocketCAN. Run it inside
+//! the VM of `tests/hil/vm.sh` (or on a host with vcan0..vcan3 up):
+//!
+//! 1. the CAN scenario of `eatr_tests::can_scenario` on vcan0..vcan3 (nominal run, corrupt
+//!    frames, a dead motor, a simulated bus-off);
+//! 2. an interface outage: `ip link set vcan2 down` → that bus reports down, the others go on;
+//!    `up` → it recovers;
+//! 3. can-utils: `candump -L` records our traffic, `cansend` injects an IMU frame and a corrupt
+//!    reply; the bridge counts the corrupt one, and `eatrctl can-decode` decodes the log.
+//!
+//! Prints `PASS`/`FAIL` per check, writes `can-report.json` (and the candump log and its
+//! decoding) to `$EATR_HIL_OUT` (default: the current directory), exits 0 only if every check
+//! passed.
+//!
+//! Options (environment): `EATR_HIL_NOMINAL_S` (default 30), `EATR_HIL_BUS_RATE_HZ` (default
+//! 100: under emulation a 200 Hz bridge misses about 3 % of its cycles), `EATR_HIL_PATIENCE`
+//! (multiplier on waits and staleness timeouts, default 4).
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use eatr_tests::can_scenario::{CanSystem, Report, Settings, Transport};
+use eatr_tests::{bin_path, wait_for};
+use serde_json::Value;
+
+const INTERFACES: [&str; 4] = ["vcan0", "vcan1", "vcan2", "vcan3"];
+
+fn env_f64(name: &str, default: f64) -> f64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn run(cmd: &str, args: &[&str]) -> (bool, String) {
+    match Command::new(cmd).args(args).output() {
+        Ok(out) => (
+            out.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout).trim(),
+                String::from_utf8_lossy(&out.stderr).trim()
+            ),
+        ),
+        Err(e) => (false, format!("cannot run {cmd}: {e}")),
+    }
+}
+
+fn counter(json: &Value, name: &str) -> Option<u64> {
+    json["roles"]["proprio"]["counters"][name].as_u64()
+}
+
+fn interface_outage(system: &CanSystem, report: &mut Report) {
+    let (ok, out) = run("ip", &["link", "set", "vcan2", "down"]);
+    report.check(
+        "outage.link_down",
+        ok,
+        format!("ip link set vcan2 down {out}"),
+    );
+    let down = system.wait_status(20.0, |j| counter(j, "can2.bus_state") == Some(3));
+    let before: Vec<Option<u64>> = down
+        .as_ref()
+        .map(|j| {
+            [0, 1, 3]
+                .iter()
+                .map(|b| counter(j, &format!("can{b}.frames_rx")))
+                .collect()
+        })
+        .unwrap_or_default();
+    report.check(
+        "outage.reported",
+        down.is_some(),
+        format!(
+            "can2.bus_state {:?}",
+            counter(&system.status(), "can2.bus_state")
+        ),
+    );
+    let others = system.wait_status(20.0, |j| {
+        [0, 1, 3]
+            .iter()
+            .zip(&before)
+            .all(|(b, was)| counter(j, &format!("can{b}.frames_rx")) > *was)
+    });
+    report.check(
+        "outage.other_buses_go_on",
+        others.is_some(),
+        "can0, can1 and can3 received frames while vcan2 was down",
+    );
+    let (ok, out) = run("ip", &["link", "set", "vcan2", "up"]);
+    report.check("outage.link_up", ok, format!("ip link set vcan2 up {out}"));
+    let back = system.wait_status(30.0, |j| {
+        counter(j, "can2.bus_state") == Some(0) && counter(j, "valid_joints") == Some(33)
+    });
+    report.check(
+        "outage.recovers",
+        back.is_some(),
+        format!(
+            "can2.bus_state {:?}, recoveries {:?}, valid joints {:?}",
+            counter(&system.status(), "can2.bus_state"),
+            counter(&system.status(), "can2.recoveries"),
+            counter(&system.status(), "valid_joints")
+        ),
+    );
+}
+
+fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report) {
+    let log_path = out_dir.join("candump-vcan0-vcan3.log");
+    let log = match std::fs::File::create(&log_path) {
+        Ok(f) => f,
+        Err(e) => {
+            report.check(
+                "can_utils.log",
+                false,
+                format!("{}: {e}", log_path.display()),
+            );
+            return;
+        }
+    };
+    let mut candump = match Command::new("candump")
+        .args(["-L", "vcan0", "vcan3"])
+        .stdout(log)
+        .stderr(Stdio::null())
+        .spawn()
+    {
+        Ok(child) => child,
+        Err(e) => {
+            report.check(
+                "can_utils.candump",
+                false,
+                format!("cannot run candump: {e}"),
+            );
+            return;
+        }
+    };
+    let errors_before = counter(&system.status(), "can0.decode_errors").unwrap_or(0);
+    // candump is listening once our own traffic shows up in its log.
+    let listening = wait_for(Duration::from_secs(20), || {
+        std::fs::metadata(&log_path)
+            .ok()
+            .filter(|m| m.len() > 0)
+            .map(|_| ())
+    });
+    report.check(
+        "can_utils.candump_records",
+        listening.is_some(),
+        format!("candump -L vcan0 vcan3 > {}", log_path.display()),
+    );
+    // Then an IMU frame (identity quaternion) and a 2-byte frame on the reply id, which no
+    // actuator sends.
+    let (imu_ok, imu_out) = run("cansend", &["vcan3", "07A#7FFF000000000000"]);
+    let (bad_ok, bad_out) = run("cansend", &["vcan0", "000#0102"]);
+    report.check(
+        "can_utils.cansend",
+        imu_ok && bad_ok,
+        format!("cansend vcan3 07A#7FFF000000000000 {imu_out}; cansend vcan0 000#0102 {bad_out}"),
+    );
+    let counted = system.wait_status(10.0, |j| {
+        counter(j, "can0.decode_errors").unwrap_or(0) > errors_before
+    });
+    report.check(
+        "can_utils.corrupt_frame_counted",
+        counted.is_some(),
+        format!(
+            "can0.decode_errors {errors_before} -> {:?}",
+            counter(&system.status(), "can0.decode_errors")
+        ),
+    );
+    let recorded = wait_for(Duration::from_secs(20), || {
+        std::fs::read_to_string(&log_path)
+            .ok()
+            .filter(|t| t.contains("vcan3 07A#7FFF000000000000") && t.contains("vcan0 000#0102"))
+            .map(|_| ())
+    });
+    report.check(
+        "can_utils.candump_saw_cansend",
+        recorded.is_some(),
+        "both cansent frames are in the candump log",
+    );
+    let _ = candump.kill();
+    let _ = candump.wait();
+
+    let decoded = Command::new(bin_path("eatrctl"))
+        .args(["can-decode", "--config"])
+        .arg(&system.sys.config_path)
+        .args(["--iface", "vcan0=can0,vcan1=can1,vcan2=can2,vcan3=can3"])
+        .arg(&log_path)
+        .output();
+    let Ok(decoded) = decoded else {
+        report.check(
+            "can_utils.can_decode",
+            false,
+            "cannot run eatrctl can-decode",
+        );
+        return;
+    };
+    let text = String::from_utf8_lossy(&decoded.stdout).to_string();
+    let _ = std::fs::write(out_dir.join("can-decode.jsonl"), &text);
+    let lines: Vec<Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let kind = |k: &str| lines.iter().filter(|v| v["kind"] == k).count();
+    let injected_imu = lines.iter().any(|v| {
+        v["kind"] == "imu"
+            && v["bus"] == "can3"
+            && v["quat"][0]
+                .as_f64()
+                .is_some_and(|w| (w - 1.0).abs() < 1e-3)
+            && v["quat"][1].as_f64() == Some(0.0)
+    });
+    let errors: Vec<&Value> = lines.iter().filter(|v| v["kind"] == "error").collect();
+    // The one error expected is our own 2-byte frame on the reply id.
+    report.check(
+        "can_utils.can_decode",
+        decoded.status.success()
+            && kind("joint_command") > 0
+            && kind("joint_reply") > 0
+            && kind("imu") > 0
+            && injected_imu
+            && errors.len() == 1,
+        format!(
+            "{} lines: {} joint_command, {} joint_reply, {} imu (cansent one found: {injected_imu}), {} special, {} error {:?}",
+            lines.len(),
+            kind("joint_command"),
+            kind("joint_reply"),
+            kind("imu"),
+            kind("special"),
+            errors.len(),
+            errors.first()
+        ),
+    );
+}
+
+fn main() {
+    let mode = std::env::args().nth(1).unwrap_or_default();
+    if mode != "can" {
+        eprintln!("usage: eatr-hil can   (inside tests/hil/vm.sh, or with vcan0..vcan3 up)");
+        std::process::exit(2);
+    }
+    let out_dir = std::env::var_os("EATR_HIL_OUT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let mut report = Report::default();
+    let missing: Vec<&str> = INTERFACES
+        .iter()
+        .copied()
+        .filter(|i| !std::path::Path::new(&format!("/sys/class/net/{i}")).exists())
+        .collect();
+    if report.check(
+        "setup.vcan",
+        missing.is_empty(),
+        format!("vcan0..vcan3 present (missing: {missing:?})"),
+    ) {
+        let system = CanSystem::start(
+            "hil",
+            Settings {
+                transport: Transport::SocketCan(INTERFACES.map(String::from)),
+                nominal_s: env_f64("EATR_HIL_NOMINAL_S", 30.0),
+                bus_rate_hz: env_f64("EATR_HIL_BUS_RATE_HZ", 100.0),
+                patience: env_f64("EATR_HIL_PATIENCE", 4.0),
+            },
+        );
+        system.run(&mut report);
+        if report.all_passed() {
+            interface_outage(&system, &mut report);
+            can_utils(&system, &out_dir, &mut report);
+        }
+        let status = system.status();
+        let _ = std::fs::write(
+            out_dir.join("can-final-status.json"),
+            serde_json::to_string_pretty(&status).unwrap_or_default(),
+        );
+    }
+    let _ = std::fs::write(
+        out_dir.join("can-report.json"),
+        serde_json::to_string_pretty(&report.to_json()).unwrap_or_default(),
+    );
+    let passed = report.checks.iter().filter(|c| c.passed).count();
+    println!(
+        "eatr-hil can: {passed}/{} checks passed",
+        report.checks.len()
+    );
+    std::process::exit(if report.all_passed() { 0 } else { 1 });
+}

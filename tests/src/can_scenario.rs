@@ -1,0 +1,458 @@
+//! The CAN scenario: proprio, simrobot, executor and a replay policy over one transport — the
+//! shared-memory simulation bus in `cargo test`, real kernel SocketCAN (vcan) in the HIL VM —
+//! with the same checks on both:
+//!
+//! - **nominal**: every joint valid, states published at `bus_rate_hz` (within 5 %), commands
+//!   reach the actuators (the measured pose follows the commanded one, error bounded, and the
+//!   joints really move), no decode errors;
+//! - **corrupt frames**: counted as decode errors, every role stays alive;
+//! - **dead motor**: its joint goes invalid and the executor goes SAFE; revived, it recovers;
+//! - **bus-off** of one bus: that bus reports bus-off while the others keep their traffic, then
+//!   it recovers and every joint is valid again.
+//!
+//! Each check records a line (`PASS`/`FAIL name: detail`); the caller asserts or reports them.
+
+use std::time::{Duration, Instant};
+
+use eatr_shm_schema::ipc::Ipc;
+use eatr_shm_schema::services::{JointCommandTopic, ProprioStateTopic};
+use serde_json::Value;
+
+use crate::{wait_for, TestSystem};
+
+/// The transport the scenario runs on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Transport {
+    /// The shared-memory simulation bus (`transport = "sim"`).
+    Sim,
+    /// Kernel SocketCAN on these four interfaces (can0..can3 of the config).
+    SocketCan([String; 4]),
+}
+
+/// Settings of one run.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub transport: Transport,
+    /// Length of the nominal phase, in s.
+    pub nominal_s: f64,
+    /// Bus cycle rate of the run, in Hz (the VM emulates ~20x slower than this host, so the HIL
+    /// run uses a lower rate; the checks are relative to it).
+    pub bus_rate_hz: f64,
+    /// Multiplier on every wait for a reaction and on every staleness timeout of the config
+    /// (joint, proprio, camera, skew, chunk deadline): 1 on a host, about 4 under emulation,
+    /// where the roles' loops jitter by tens of ms. The camera rate is divided by it.
+    pub patience: f64,
+}
+
+/// One check's outcome.
+#[derive(Debug, Clone)]
+pub struct Check {
+    pub name: String,
+    pub passed: bool,
+    pub detail: String,
+}
+
+/// Every check of a run, in order.
+#[derive(Debug, Default)]
+pub struct Report {
+    pub checks: Vec<Check>,
+}
+
+impl Report {
+    pub fn check(&mut self, name: &str, passed: bool, detail: impl Into<String>) -> bool {
+        let check = Check {
+            name: name.to_string(),
+            passed,
+            detail: detail.into(),
+        };
+        println!(
+            "{} {}: {}",
+            if passed { "PASS" } else { "FAIL" },
+            check.name,
+            check.detail
+        );
+        self.checks.push(check);
+        passed
+    }
+
+    pub fn all_passed(&self) -> bool {
+        !self.checks.is_empty() && self.checks.iter().all(|c| c.passed)
+    }
+
+    pub fn failures(&self) -> Vec<String> {
+        self.checks
+            .iter()
+            .filter(|c| !c.passed)
+            .map(|c| format!("{}: {}", c.name, c.detail))
+            .collect()
+    }
+
+    pub fn to_json(&self) -> Value {
+        Value::Array(
+            self.checks
+                .iter()
+                .map(
+                    |c| serde_json::json!({"name": c.name, "passed": c.passed, "detail": c.detail}),
+                )
+                .collect(),
+        )
+    }
+}
+
+/// `text` with the first `from` replaced; panics when the built-in config no longer has it (a
+/// silent no-op edit would test another setup than intended).
+fn replace_once(text: &str, from: &str, to: &str) -> String {
+    assert!(
+        text.contains(from),
+        "the config has no {from:?}: update the scenario's config edits"
+    );
+    text.replacen(from, to, 1)
+}
+
+/// The config edits of `settings`: simulated camera, the chosen bus transport, rates and
+/// timeouts.
+fn edit_config(settings: &Settings, text: String) -> String {
+    let k = settings.patience;
+    let cycle_ms = 1000.0 / settings.bus_rate_hz;
+    let mut text = replace_once(&text, "source = \"v4l2\"", "source = \"sim\"");
+    text = replace_once(
+        &text,
+        "bus_rate_hz = 200.0",
+        &format!("bus_rate_hz = {:.1}", settings.bus_rate_hz),
+    );
+    text = replace_once(
+        &text,
+        "reply_window_ms = 2.0",
+        &format!("reply_window_ms = {:.2}", (2.0 * k).min(0.8 * cycle_ms)),
+    );
+    for (key, value_ms) in [
+        ("joint_timeout_ms", 20.0),
+        ("proprio_timeout_ms", 50.0),
+        ("camera_timeout_ms", 200.0),
+        ("state_timeout_ms", 50.0),
+        ("max_skew_ms", 100.0),
+        ("chunk_deadline_ms", 350.0),
+        ("command_timeout_ms", 300.0),
+    ] {
+        text = replace_once(
+            &text,
+            &format!("{key} = {value_ms:.1}"),
+            &format!("{key} = {:.1}", value_ms * k),
+        );
+    }
+    text = replace_once(
+        &text,
+        "rate_hz = 30.0",
+        &format!("rate_hz = {:.1}", 30.0 / k),
+    );
+    match &settings.transport {
+        Transport::Sim => {
+            text = text.replace("transport = \"socketcan\"", "transport = \"sim\"");
+        }
+        Transport::SocketCan(interfaces) => {
+            for (bus, iface) in interfaces.iter().enumerate() {
+                text = replace_once(
+                    &text,
+                    &format!("interface = \"can{bus}\""),
+                    &format!("interface = \"{iface}\""),
+                );
+            }
+        }
+    }
+    text
+}
+
+/// A running scenario system.
+pub struct CanSystem {
+    pub sys: TestSystem,
+    pub settings: Settings,
+}
+
+fn counter(json: &Value, role: &str, name: &str) -> Option<u64> {
+    json["roles"][role]["counters"][name].as_u64()
+}
+
+impl CanSystem {
+    /// Starts `eatrd up` (with `--sim-robot` on SocketCAN) on an isolated config.
+    pub fn start(tag: &str, settings: Settings) -> Self {
+        let mut sys = TestSystem::new(tag, |t| edit_config(&settings, t));
+        let mut args = vec!["up"];
+        if matches!(settings.transport, Transport::SocketCan(_)) {
+            args.push("--sim-robot");
+        }
+        sys.spawn_eatrd(&args);
+        Self { sys, settings }
+    }
+
+    fn wait(&self, seconds: f64) -> Duration {
+        Duration::from_secs_f64(seconds * self.settings.patience)
+    }
+
+    pub fn status(&self) -> Value {
+        self.sys.status().1
+    }
+
+    /// Waits for `probe` on status; returns the status that satisfied it.
+    pub fn wait_status(&self, seconds: f64, probe: impl Fn(&Value) -> bool) -> Option<Value> {
+        wait_for(self.wait(seconds), || {
+            let json = self.status();
+            probe(&json).then_some(json)
+        })
+    }
+
+    fn sim_fault(&self, args: &[&str]) -> (bool, String) {
+        let mut full = vec!["sim-fault"];
+        full.extend_from_slice(args);
+        let timeout = format!("{}", (2000.0 * self.settings.patience) as u64);
+        full.extend_from_slice(&["--timeout-ms", &timeout]);
+        let out = self.sys.eatrctl(&full);
+        (
+            out.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout).trim(),
+                String::from_utf8_lossy(&out.stderr).trim()
+            ),
+        )
+    }
+
+    fn all_alive(json: &Value) -> bool {
+        ["simrobot", "proprio", "capture", "executor", "policy"]
+            .iter()
+            .all(|r| json["roles"][r]["alive"] == true)
+    }
+
+    /// Runs every check of the scenario.
+    pub fn run(&self, report: &mut Report) {
+        let running = self.wait_status(60.0, |j| {
+            j["roles"]["executor"]["mode"] == "running"
+                && counter(j, "proprio", "valid_joints") == Some(33)
+        });
+        if !report.check(
+            "startup",
+            running.is_some(),
+            "every role up, 33 joints valid, executor running",
+        ) {
+            report.check("startup.status", false, self.status().to_string());
+            return;
+        }
+        self.nominal(report);
+        self.corrupt_frames(report);
+        self.dead_motor(report);
+        self.bus_off(report);
+    }
+
+    fn nominal(&self, report: &mut Report) {
+        let ipc = Ipc::with_node_name(
+            &self.sys.options,
+            &format!("{}.scenario", self.sys.options.service_prefix),
+        )
+        .expect("scenario node");
+        let mut states = ipc.subscriber::<ProprioStateTopic>().expect("state");
+        let mut commands = ipc.subscriber::<JointCommandTopic>().expect("command");
+        let first =
+            wait_for(self.wait(5.0), || states.latest().ok().flatten()).expect("a proprio state");
+        let before = self.status();
+
+        let mut samples = 0u64;
+        let mut invalid_samples = 0u64;
+        let mut errors_rad: Vec<f64> = Vec::new();
+        let mut q_min = [f64::MAX; 64];
+        let mut q_max = [f64::MIN; 64];
+        let mut last_command: Option<eatr_shm_schema::JointCommand> = None;
+        let mut last = first;
+        let end = Instant::now() + Duration::from_secs_f64(self.settings.nominal_s);
+        while Instant::now() < end {
+            let _ = commands.for_each(|c| last_command = Some(*c));
+            if let Ok(Some(state)) = states.latest() {
+                if state.header.seq != last.header.seq {
+                    samples += 1;
+                    if !state.all_valid() {
+                        invalid_samples += 1;
+                    }
+                    for j in 0..33 {
+                        let q = f64::from(state.q_rad[j]);
+                        q_min[j] = q_min[j].min(q);
+                        q_max[j] = q_max[j].max(q);
+                    }
+                    if let Some(cmd) = &last_command {
+                        if cmd.mode == u32::from(eatr_shm_schema::Mode::Running) {
+                            let worst = (0..33)
+                                .map(|j| f64::from((cmd.q_target_rad[j] - state.q_rad[j]).abs()))
+                                .fold(0.0, f64::max);
+                            errors_rad.push(worst);
+                        }
+                    }
+                    last = state;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let after = self.status();
+
+        let published = last.header.seq - first.header.seq;
+        let elapsed_s = (last.header.t_ns - first.header.t_ns) as f64 / 1e9;
+        let expected = self.settings.bus_rate_hz * elapsed_s;
+        let ratio = published as f64 / expected;
+        report.check(
+            "nominal.state_rate",
+            (ratio - 1.0).abs() <= 0.05,
+            format!(
+                "{published} states in {elapsed_s:.2} s, expected {expected:.0} at {} Hz (ratio {ratio:.3})",
+                self.settings.bus_rate_hz
+            ),
+        );
+        report.check(
+            "nominal.all_valid",
+            samples > 0 && invalid_samples == 0 && last.valid_mask == (1u64 << 33) - 1,
+            format!("{samples} states sampled, {invalid_samples} with an invalid joint or IMU"),
+        );
+        errors_rad.sort_by(f64::total_cmp);
+        let p99 = errors_rad
+            .get((errors_rad.len() as f64 * 0.99) as usize)
+            .copied()
+            .unwrap_or(f64::INFINITY);
+        report.check(
+            "nominal.tracking",
+            !errors_rad.is_empty() && p99 < 0.15,
+            format!(
+                "worst-joint |commanded - measured| p99 {p99:.4} rad over {} samples (bound 0.15)",
+                errors_rad.len()
+            ),
+        );
+        let moved = (0..33).filter(|&j| q_max[j] - q_min[j] > 0.05).count();
+        report.check(
+            "nominal.commands_reach_actuators",
+            moved >= 8,
+            format!("{moved} joints moved more than 0.05 rad following the commands"),
+        );
+        let decode_errors: u64 = (0..4)
+            .filter_map(|b| counter(&after, "proprio", &format!("can{b}.decode_errors")))
+            .sum();
+        let frames = |json: &Value| -> u64 {
+            (0..4)
+                .filter_map(|b| counter(json, "proprio", &format!("can{b}.frames_rx")))
+                .sum()
+        };
+        report.check(
+            "nominal.no_decode_errors",
+            decode_errors == 0 && frames(&after) > frames(&before),
+            format!(
+                "{decode_errors} decode errors; {} frames received in the phase",
+                frames(&after).saturating_sub(frames(&before))
+            ),
+        );
+    }
+
+    fn decode_errors(json: &Value) -> u64 {
+        (0..4)
+            .filter_map(|b| counter(json, "proprio", &format!("can{b}.decode_errors")))
+            .sum()
+    }
+
+    fn corrupt_frames(&self, report: &mut Report) {
+        let before = Self::decode_errors(&self.status());
+        let (ok, answer) = self.sim_fault(&["--corrupt", "0.05"]);
+        report.check("corrupt.injected", ok, answer);
+        let counted = self.wait_status(10.0, |j| Self::decode_errors(j) >= before + 20);
+        let (ok, answer) = self.sim_fault(&["--clear"]);
+        report.check("corrupt.cleared", ok, answer);
+        let now = self.status();
+        report.check(
+            "corrupt.counted_and_nothing_crashed",
+            counted.is_some() && Self::all_alive(&now),
+            format!(
+                "decode errors {before} -> {}; every role alive: {}",
+                Self::decode_errors(&now),
+                Self::all_alive(&now)
+            ),
+        );
+    }
+
+    fn dead_motor(&self, report: &mut Report) {
+        let (ok, answer) = self.sim_fault(&["--dead", "left_knee"]);
+        report.check("dead_motor.injected", ok, answer);
+        let safe = self.wait_status(10.0, |j| {
+            counter(j, "proprio", "valid_joints") == Some(32)
+                && j["roles"]["executor"]["mode"] == "safe"
+        });
+        report.check(
+            "dead_motor.joint_invalid_executor_safe",
+            safe.is_some(),
+            format!(
+                "valid joints {:?}, executor mode {}",
+                counter(&self.status(), "proprio", "valid_joints"),
+                self.status()["roles"]["executor"]["mode"]
+            ),
+        );
+        let (ok, answer) = self.sim_fault(&["--alive", "left_knee"]);
+        report.check("dead_motor.revived", ok, answer);
+        let back = self.wait_status(20.0, |j| {
+            counter(j, "proprio", "valid_joints") == Some(33)
+                && j["roles"]["executor"]["mode"] != "safe"
+        });
+        report.check(
+            "dead_motor.recovers",
+            back.is_some(),
+            format!(
+                "executor mode {}",
+                self.status()["roles"]["executor"]["mode"]
+            ),
+        );
+    }
+
+    fn bus_off(&self, report: &mut Report) {
+        let off_ms = (3000.0 * self.settings.patience) as u64;
+        let frames =
+            |json: &Value, bus: usize| counter(json, "proprio", &format!("can{bus}.frames_rx"));
+        let (ok, answer) = self.sim_fault(&["--bus-off", &format!("can1:{off_ms}")]);
+        report.check("bus_off.injected", ok, answer);
+        let off = self.wait_status(5.0, |j| counter(j, "proprio", "can1.bus_state") == Some(2));
+        let others_before: Vec<Option<u64>> = off
+            .as_ref()
+            .map(|j| [0, 2, 3].iter().map(|&b| frames(j, b)).collect())
+            .unwrap_or_default();
+        report.check(
+            "bus_off.reported",
+            off.is_some(),
+            format!(
+                "can1.bus_state {:?}, can1.error_frames {:?}",
+                counter(&self.status(), "proprio", "can1.bus_state"),
+                counter(&self.status(), "proprio", "can1.error_frames")
+            ),
+        );
+        // While can1 is off, the other buses keep their traffic.
+        let during = self.wait_status(5.0, |j| {
+            counter(j, "proprio", "can1.bus_state") == Some(2)
+                && [0, 2, 3]
+                    .iter()
+                    .zip(&others_before)
+                    .all(|(&b, before)| frames(j, b) > *before)
+        });
+        report.check(
+            "bus_off.other_buses_go_on",
+            during.is_some(),
+            "can0, can2 and can3 received frames while can1 was off",
+        );
+        let recovered = self.wait_status(20.0, |j| {
+            counter(j, "proprio", "can1.bus_state") == Some(0)
+                && counter(j, "proprio", "can1.recoveries").unwrap_or(0) >= 1
+                && counter(j, "proprio", "valid_joints") == Some(33)
+        });
+        report.check(
+            "bus_off.recovers",
+            recovered.is_some(),
+            format!(
+                "can1.bus_state {:?}, recoveries {:?}, valid joints {:?}",
+                counter(&self.status(), "proprio", "can1.bus_state"),
+                counter(&self.status(), "proprio", "can1.recoveries"),
+                counter(&self.status(), "proprio", "valid_joints")
+            ),
+        );
+        report.check(
+            "bus_off.nothing_crashed",
+            Self::all_alive(&self.status()),
+            "every role alive after the faults",
+        );
+    }
+}
