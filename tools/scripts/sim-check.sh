@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Runs the simulated system on the default config for DURATION seconds (default 20) and
 # reports what `eatrctl status --json` saw: every role alive, the executor's tick rate measured
-# from tick counts and wall time, overruns, deadline misses, chunks consumed, and that SIGINT
+# from tick counts and wall time, overruns, deadline misses, chunks consumed, the CAN bridge's
+# cycle cost, reply latency and frames per second per bus, and that SIGINT
 # left no process and no shared-memory entry behind. Prints a summary and exits non-zero when
 # a role was missing.
 #
@@ -54,6 +55,19 @@ for name in ("capture", "proprio", "simrobot"):
     if name in roles:
         r = roles[name]
         print(f"{name}: {r['rate_hz']} Hz, overruns {r['overruns']}, jitter p99 {r['jitter_us_p99']} us")
+pr0, pr1 = first["roles"]["proprio"]["counters"], roles["proprio"]["counters"]
+print(f"CAN bridge: cycle cost p50/p99 {pr1['cycle_cost_us_p50']}/{pr1['cycle_cost_us_p99']} us "
+      f"(transmit {pr1['transmit_us_p50']}/{pr1['transmit_us_p99']} us), reply frame -> published "
+      f"state p50/p99 {pr1['reply_latency_us_p50']}/{pr1['reply_latency_us_p99']} us, "
+      f"{pr1['valid_joints']} joints valid, rx queue overflows {pr1['rx_queue_overflow']}")
+for b in range(4):
+    k = f"can{b}."
+    tx = pr1[k + "frames_tx"] - pr0[k + "frames_tx"]
+    rx = pr1[k + "frames_rx"] - pr0[k + "frames_rx"]
+    late = pr1[k + "reply_timeouts"] - pr0[k + "reply_timeouts"]
+    print(f"  can{b}: {tx / (t1 - t0):.0f} frames/s sent, {rx / (t1 - t0):.0f} received, "
+          f"load {pr1[k + 'load_permille'] / 10:.1f}%, decode errors {pr1[k + 'decode_errors']}, "
+          f"replies after the window {late} ({100 * late / max(tx, 1):.2f}% of commands)")
 print(f"after SIGINT: eatrd up exit {up_exit}, role processes left {left_proc}, iox2_ entries in /dev/shm {left_shm}")
 sys.exit(0 if ok and up_exit == 0 and left_proc == 0 and left_shm == 0 else 1)
 PY
