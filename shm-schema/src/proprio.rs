@@ -17,7 +17,8 @@ pub struct BusCounters {
     pub error_frames: u64,
     /// Frames that arrived but could not be decoded (wrong length, unknown id).
     pub decode_errors: u64,
-    /// Joint replies that did not arrive within the joint timeout.
+    /// Joints that did not answer within their cycle's reply window (a late reply is used
+    /// one cycle later; a joint goes invalid only after the joint timeout).
     pub reply_timeouts: u64,
     /// Measured bus load over the last second, in per mille of the bit rate.
     pub load_permille: u32,

@@ -16,14 +16,27 @@ pub fn request(config: &Config, kind: ControlKind, text: &str, timeout: Duration
     request_on(config, None, kind, text, timeout)
 }
 
-/// The fault spec of `eatrctl sim-fault`'s options (see
-/// `eatr_drivers::can::apply_fault_spec`).
+/// `eatrctl sim-fault`'s options; [`FaultOptions::spec`] turns them into the fault spec of
+/// `eatr_drivers::can::apply_fault_spec`.
+#[derive(clap::Args, Debug)]
 pub struct FaultOptions {
+    /// Clear every fault first.
+    #[arg(long)]
     pub clear: bool,
+    /// Probability that a motor does not answer a frame, 0..1.
+    #[arg(long, value_name = "P")]
     pub drop: Option<f64>,
+    /// Probability that an answer is corrupted (wrong length or motor id), 0..1.
+    #[arg(long, value_name = "P")]
     pub corrupt: Option<f64>,
+    /// Kill the motor of this joint (no answers, no torque); repeatable.
+    #[arg(long, value_name = "JOINT")]
     pub dead: Vec<String>,
+    /// Revive the motor of this joint; repeatable.
+    #[arg(long, value_name = "JOINT")]
     pub alive: Vec<String>,
+    /// Take a bus off for some milliseconds, then restart it, e.g. `can1:2000`; repeatable.
+    #[arg(long, value_name = "BUS:MS")]
     pub bus_off: Vec<String>,
 }
 

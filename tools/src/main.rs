@@ -64,24 +64,8 @@ enum Cmd {
     ///
     /// Exit code 0: applied; 1: refused (e.g. unknown joint); 3: no simulated robot runs.
     SimFault {
-        /// Clear every fault first.
-        #[arg(long)]
-        clear: bool,
-        /// Probability that a motor does not answer a frame, 0..1.
-        #[arg(long, value_name = "P")]
-        drop: Option<f64>,
-        /// Probability that an answer is corrupted (wrong length or motor id), 0..1.
-        #[arg(long, value_name = "P")]
-        corrupt: Option<f64>,
-        /// Kill the motor of this joint (no answers, no torque); repeatable.
-        #[arg(long, value_name = "JOINT")]
-        dead: Vec<String>,
-        /// Revive the motor of this joint; repeatable.
-        #[arg(long, value_name = "JOINT")]
-        alive: Vec<String>,
-        /// Take a bus off for some milliseconds, then restart it, e.g. `can1:2000`; repeatable.
-        #[arg(long, value_name = "BUS:MS")]
-        bus_off: Vec<String>,
+        #[command(flatten)]
+        faults: control::FaultOptions,
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
@@ -134,24 +118,9 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::CanDecode { file, iface } => run_can_decode(&config, &file, iface.as_deref()),
-        Cmd::SimFault {
-            clear,
-            drop,
-            corrupt,
-            dead,
-            alive,
-            bus_off,
-            timeout_ms,
-        } => ExitCode::from(control::sim_fault(
+        Cmd::SimFault { faults, timeout_ms } => ExitCode::from(control::sim_fault(
             &config,
-            &control::FaultOptions {
-                clear,
-                drop,
-                corrupt,
-                dead,
-                alive,
-                bus_off,
-            },
+            &faults,
             Duration::from_millis(timeout_ms),
         )),
         Cmd::Estop { timeout_ms } => ExitCode::from(control::request(

@@ -243,6 +243,30 @@ pub fn render_table(json: &Value) -> String {
                     text(&r["latency_ms_p50"]),
                     text(&r["latency_ms_p99"])
                 ),
+                "proprio" if !r["counters"]["valid_joints"].is_null() => {
+                    let c = &r["counters"];
+                    // One word per bus: ok, passive, OFF, DOWN.
+                    let buses: Vec<String> = (0..eatr_shm_schema::MAX_BUSES)
+                        .map_while(|b| {
+                            let state = c[format!("can{b}.bus_state")].as_u64()?;
+                            let word = match state {
+                                0 => "ok",
+                                1 => "passive",
+                                2 => "OFF",
+                                _ => "DOWN",
+                            };
+                            let errors = c[format!("can{b}.decode_errors")].as_u64().unwrap_or(0);
+                            Some(format!("can{b}={word}/{errors}"))
+                        })
+                        .collect();
+                    format!(
+                        "valid={} buses(state/decode_errors) {} reply p99={}us overruns={}",
+                        text(&c["valid_joints"]),
+                        buses.join(" "),
+                        text(&c["reply_latency_us_p99"]),
+                        text(&r["overruns"])
+                    )
+                }
                 _ if !r["overruns"].is_null() => format!(
                     "overruns={} jitter_p99={}us",
                     text(&r["overruns"]),
