@@ -155,7 +155,7 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
         sim: args.sim,
         sim_robot,
         duration_s: duration,
-        ready_timeout: Duration::from_secs(20),
+        ready_timeout: Duration::from_secs_f64(config.supervisor.ready_timeout_s),
     };
     match supervisor::up(&config, &options, &stop) {
         UpOutcome::Stopped => ExitCode::SUCCESS,

@@ -149,15 +149,20 @@ const RATE_WINDOW_REPORTS: usize = 11;
 
 impl HealthReporter {
     fn new(ctx: &RoleContext) -> Result<Self, RoleError> {
-        let service = health_service_name(&ctx.config.ipc.service_prefix, ctx.role);
-        let publisher = ctx.ipc.publisher_on::<HealthReport>(&service, HEALTH_QOS)?;
+        Self::for_role(&ctx.ipc, &ctx.config, ctx.role)
+    }
+
+    /// The reporter of `role` on `ipc` (the supervisor reports without a [`RoleContext`]).
+    pub fn for_role(ipc: &Ipc, config: &Config, role: Role) -> Result<Self, RoleError> {
+        let service = health_service_name(&config.ipc.service_prefix, role);
+        let publisher = ipc.publisher_on::<HealthReport>(&service, HEALTH_QOS)?;
         let now = monotonic_ns();
         Ok(Self {
             publisher,
-            role: ctx.role,
+            role,
             pid: std::process::id(),
             started_ns: now,
-            period_ns: ctx.config.ipc.health_period_ms * 1_000_000,
+            period_ns: config.ipc.health_period_ms * 1_000_000,
             next_due_ns: now,
             loop_count: 0,
             output_count: 0,

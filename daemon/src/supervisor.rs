@@ -1,19 +1,25 @@
 //! `eatrd up`: starts every role as a child process in dependency order, waits for each to be
-//! ready (its first health sample), watches them, and on SIGINT/SIGTERM, after `--duration`,
-//! or when a role dies, stops all of them and removes the domain's shared-memory resources.
+//! ready (its first health sample), watches them, restarts a role that dies (per its
+//! `[supervisor.restart]` policy, after an exponential backoff, at most `max_restarts` within
+//! `restart_window_s`, removing the dead process's iceoryx2 node and resources first), and on
+//! SIGINT/SIGTERM, after `--duration`, or when a role is out of restarts, stops all of them and
+//! removes the domain's shared-memory resources. Children are reaped as soon as they exit. The
+//! supervisor reports its own health on `<prefix>/health/supervisor` (restarts per role).
 //!
-//! Exit codes: 0 stopped on request or after `--duration`; 1 a role failed to start or died;
-//! 2 bad arguments or config.
+//! Exit codes: 0 stopped on request or after `--duration`; 1 a role failed to start, died with
+//! restart policy `never`, or died more often than its restart budget allows; 2 bad arguments
+//! or config.
 
-use eatr_rt_config::Config;
-use eatr_shm_schema::ipc::{cleanup_domain, monotonic_ns, Ipc, Subscriber};
+use eatr_rt_config::{Config, RestartPolicy};
+use eatr_shm_schema::ipc::{cleanup_domain, monotonic_ns, Ipc, IpcOptions, Subscriber};
 use eatr_shm_schema::services::{health_service_name, HEALTH_QOS};
-use eatr_shm_schema::{HealthReport, Role};
+use eatr_shm_schema::{HealthReport, Role, RoleState};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus};
 use std::time::Duration;
 
-use crate::runtime::{ipc_options, StopFlag};
+use crate::restart::{Decision, RestartTracker};
+use crate::runtime::{ipc_options, HealthReporter, StopFlag};
 
 /// How `up` was asked to run.
 #[derive(Debug, Clone)]
@@ -36,8 +42,21 @@ pub enum UpOutcome {
 
 struct Running {
     role: Role,
-    child: Child,
+    /// `None` while the role is dead and waiting for its restart.
+    child: Option<Child>,
     health: Subscriber<HealthReport>,
+    tracker: RestartTracker,
+    policy: RestartPolicy,
+    /// When the pending restart is due, ns.
+    restart_at_ns: Option<u64>,
+    /// A restarted child not yet ready: the deadline of its first health sample, ns.
+    ready_deadline_ns: Option<u64>,
+}
+
+impl Running {
+    fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
 }
 
 /// The roles of a config in start order: the simulated robot first when every bus is
@@ -103,23 +122,19 @@ fn start_and_watch(
             Ok(s) => s,
             Err(e) => return UpOutcome::RoleFailed(format!("{role}: {e}")),
         };
-        let mut command = Command::new(&exe);
-        command.arg(role.as_str());
-        if let Some(path) = &options.config_path {
-            command.arg("--config").arg(path);
-        }
-        if options.sim {
-            command.arg("--sim");
-        }
-        let child = match command.spawn() {
+        let child = match spawn(&exe, role, options) {
             Ok(child) => child,
-            Err(e) => return UpOutcome::RoleFailed(format!("cannot start {role}: {e}")),
+            Err(e) => return UpOutcome::RoleFailed(e),
         };
         tracing::info!(role = %role, pid = child.id(), "up: started");
         running.push(Running {
             role,
-            child,
+            child: Some(child),
             health,
+            tracker: RestartTracker::from_config(&config.supervisor),
+            policy: config.supervisor.restart.of(role.as_str()),
+            restart_at_ns: None,
+            ready_deadline_ns: None,
         });
         let entry = running.last_mut().expect("just pushed");
         if let Err(reason) = wait_ready(entry, options.ready_timeout, stop) {
@@ -129,31 +144,153 @@ fn start_and_watch(
     }
     tracing::info!(roles = running.len(), "up: all roles running");
 
+    let mut reporter = match HealthReporter::for_role(ipc, config, Role::Supervisor) {
+        Ok(r) => Some(r),
+        Err(e) => {
+            tracing::warn!("up: no supervisor health: {e}");
+            None
+        }
+    };
+    let restart_names: Vec<String> = running
+        .iter()
+        .map(|r| format!("restarts.{}", r.role.as_str()))
+        .collect();
+    let ipc_opts = ipc_options(config);
+    let ready_timeout_ns = options.ready_timeout.as_nanos() as u64;
     let started = monotonic_ns();
     loop {
         if stop.is_raised() {
             tracing::info!("up: stop requested");
             return UpOutcome::Stopped;
         }
+        let now = monotonic_ns();
         if let Some(duration) = options.duration_s {
-            if (monotonic_ns() - started) as f64 / 1e9 >= duration {
+            if (now - started) as f64 / 1e9 >= duration {
                 tracing::info!(duration_s = duration, "up: duration reached");
                 return UpOutcome::Stopped;
             }
         }
         for entry in running.iter_mut() {
-            // Drain health so its buffer never holds stale samples.
-            let _ = entry.health.latest();
-            if let Ok(Some(status)) = entry.child.try_wait() {
-                return UpOutcome::RoleFailed(format!(
-                    "{} exited unexpectedly ({})",
-                    entry.role,
-                    describe(status)
-                ));
+            if let Err(reason) = watch(entry, now, &exe, options, &ipc_opts, ready_timeout_ns) {
+                return UpOutcome::RoleFailed(reason);
             }
         }
-        std::thread::sleep(Duration::from_millis(50));
+        if let Some(reporter) = reporter.as_mut() {
+            reporter.loop_iteration();
+            let all_up = running
+                .iter()
+                .all(|r| r.child.is_some() && r.ready_deadline_ns.is_none());
+            let state = if all_up {
+                RoleState::Ok
+            } else {
+                RoleState::Degraded
+            };
+            reporter.maybe_publish(now, state, |h| {
+                for (entry, name) in running.iter().zip(&restart_names) {
+                    h.push_counter(name, entry.tracker.total_restarts);
+                }
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Spawns `eatrd ROLE` with the options `up` got.
+fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child, String> {
+    let mut command = Command::new(exe);
+    command.arg(role.as_str());
+    if let Some(path) = &options.config_path {
+        command.arg("--config").arg(path);
+    }
+    if options.sim {
+        command.arg("--sim");
+    }
+    command
+        .spawn()
+        .map_err(|e| format!("cannot start {role}: {e}"))
+}
+
+/// One supervision step of one role: reap it if it died and schedule its restart, start it
+/// when the restart is due, check a restarted child's readiness. `Err` stops the system.
+fn watch(
+    entry: &mut Running,
+    now: u64,
+    exe: &std::path::Path,
+    options: &UpOptions,
+    ipc_opts: &IpcOptions,
+    ready_timeout_ns: u64,
+) -> Result<(), String> {
+    let role = entry.role;
+    // Health: drain, and note a restarted child's first sample (by its pid, so a last sample
+    // of the dead process cannot count).
+    let mut ready_pid = None;
+    let _ = entry.health.for_each(|h| ready_pid = Some(h.pid));
+    if let (Some(deadline), Some(pid)) = (entry.ready_deadline_ns, entry.pid()) {
+        if ready_pid == Some(pid) {
+            entry.ready_deadline_ns = None;
+            tracing::info!(role = %role, pid, "up: restarted role is ready");
+        } else if now > deadline {
+            tracing::error!(role = %role, pid, "up: restarted role sent no health sample in time; killing it");
+            if let Some(child) = entry.child.as_mut() {
+                let _ = child.kill();
+            }
+        }
+    }
+    let exited = match entry.child.as_mut().map(Child::try_wait) {
+        Some(Ok(Some(status))) => Some(status),
+        _ => None,
+    };
+    if let Some(status) = exited {
+        entry.child = None;
+        entry.ready_deadline_ns = None;
+        if entry.policy == RestartPolicy::Never {
+            return Err(format!(
+                "{role} exited unexpectedly ({}) and its restart policy is never",
+                describe(status)
+            ));
+        }
+        match entry.tracker.on_exit(now) {
+            Decision::GiveUp {
+                restarts_in_window,
+                window,
+            } => {
+                return Err(format!(
+                    "{role} exited unexpectedly ({}) after {restarts_in_window} restarts within {:.0} s; giving up (supervisor.max_restarts)",
+                    describe(status),
+                    window.as_secs_f64()
+                ))
+            }
+            Decision::RestartAfter(delay) => {
+                tracing::warn!(
+                    role = %role,
+                    status = %describe(status),
+                    delay_ms = delay.as_millis() as u64,
+                    restarts = entry.tracker.total_restarts,
+                    "up: role died; restarting"
+                );
+                entry.restart_at_ns = Some(now + delay.as_nanos() as u64);
+            }
+        }
+    }
+    if entry.child.is_none() && entry.restart_at_ns.is_some_and(|t| now >= t) {
+        entry.restart_at_ns = None;
+        // The dead process's node still holds its ports: remove it so the new process's
+        // services open cleanly (nodes that are alive are left alone).
+        match cleanup_domain(ipc_opts) {
+            Ok(report) if report.dead_nodes_removed > 0 => tracing::info!(
+                role = %role,
+                dead_nodes_removed = report.dead_nodes_removed,
+                "up: stale iceoryx2 resources removed"
+            ),
+            Ok(_) => {}
+            Err(e) => tracing::warn!(role = %role, "up: cleanup before restart: {e}"),
+        }
+        let child = spawn(exe, role, options)?;
+        tracing::info!(role = %role, pid = child.id(), "up: restarted");
+        entry.child = Some(child);
+        entry.ready_deadline_ns = Some(now + ready_timeout_ns);
+    }
+    Ok(())
 }
 
 /// Waits for the role's first health sample; fails when the child exits or time runs out.
@@ -163,7 +300,7 @@ fn wait_ready(entry: &mut Running, timeout: Duration, stop: &StopFlag) -> Result
         if let Ok(Some(_)) = entry.health.latest() {
             return Ok(());
         }
-        if let Ok(Some(status)) = entry.child.try_wait() {
+        if let Some(Ok(Some(status))) = entry.child.as_mut().map(Child::try_wait) {
             return Err(format!(
                 "{} exited during start-up ({}); its log above says why",
                 entry.role,
@@ -197,24 +334,30 @@ fn describe(status: ExitStatus) -> String {
 /// 5 s; every child is reaped.
 fn stop_all(running: &mut [Running]) {
     for entry in running.iter().rev() {
-        // SAFETY: kill with a pid of our own child and a valid signal.
-        unsafe { libc::kill(entry.child.id() as libc::pid_t, libc::SIGTERM) };
+        if let Some(pid) = entry.pid() {
+            // SAFETY: kill with a pid of our own child and a valid signal.
+            unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+        }
     }
     let deadline = monotonic_ns() + 5_000_000_000;
     for entry in running.iter_mut().rev() {
+        let role = entry.role;
+        let Some(child) = entry.child.as_mut() else {
+            continue;
+        };
         loop {
-            match entry.child.try_wait() {
+            match child.try_wait() {
                 Ok(Some(status)) => {
-                    tracing::info!(role = %entry.role, status = %describe(status), "up: stopped");
+                    tracing::info!(role = %role, status = %describe(status), "up: stopped");
                     break;
                 }
                 Ok(None) if monotonic_ns() < deadline => {
                     std::thread::sleep(Duration::from_millis(10))
                 }
                 _ => {
-                    tracing::warn!(role = %entry.role, "up: did not stop within 5 s, killing");
-                    let _ = entry.child.kill();
-                    let _ = entry.child.wait();
+                    tracing::warn!(role = %role, "up: did not stop within 5 s, killing");
+                    let _ = child.kill();
+                    let _ = child.wait();
                     break;
                 }
             }

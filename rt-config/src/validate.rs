@@ -90,7 +90,30 @@ pub fn validate(config: &Config) -> Vec<Problem> {
     validate_proprio(config, &mut problems);
     validate_simrobot(&config.simrobot, &mut problems);
     validate_rt(&config.rt, &mut problems);
+    validate_supervisor(&config.supervisor, &mut problems);
     problems.0
+}
+
+fn validate_supervisor(supervisor: &crate::model::SupervisorConfig, p: &mut Problems) {
+    p.positive(
+        "supervisor.restart_backoff_ms",
+        supervisor.restart_backoff_ms,
+    );
+    p.positive(
+        "supervisor.restart_backoff_max_ms",
+        supervisor.restart_backoff_max_ms,
+    );
+    p.positive("supervisor.restart_window_s", supervisor.restart_window_s);
+    p.positive("supervisor.ready_timeout_s", supervisor.ready_timeout_s);
+    if supervisor.restart_backoff_max_ms < supervisor.restart_backoff_ms {
+        p.push(
+            "supervisor.restart_backoff_max_ms",
+            format!(
+                "must be >= restart_backoff_ms ({}), got {}",
+                supervisor.restart_backoff_ms, supervisor.restart_backoff_max_ms
+            ),
+        );
+    }
 }
 
 fn validate_ipc(ipc: &IpcConfig, p: &mut Problems) {

@@ -40,7 +40,8 @@ pub struct Settings {
     pub bus_rate_hz: f64,
     /// Multiplier on every wait for a reaction and on every staleness timeout of the config
     /// (joint, proprio, camera, skew, chunk deadline): 1 on a host, about 4 under emulation,
-    /// where the roles' loops jitter by tens of ms. The camera rate is divided by it.
+    /// where the roles' loops jitter by tens of ms. Above 1 the camera, physics and IMU rates
+    /// are lowered too (see `edit_config`).
     pub patience: f64,
 }
 
@@ -140,11 +141,26 @@ fn edit_config(settings: &Settings, text: String) -> String {
             &format!("{key} = {:.1}", value_ms * k),
         );
     }
-    text = replace_once(
-        &text,
-        "rate_hz = 30.0",
-        &format!("rate_hz = {:.1}", 30.0 / k),
-    );
+    if k > 1.0 {
+        // Under emulation every busy loop costs ~20x: the camera renders at a fraction of its
+        // rate (frames stay younger than the stretched camera timeout), the simulated physics
+        // at twice the bus rate and the IMU at the bus rate, so the VM's CPUs serve the bridge.
+        text = replace_once(
+            &text,
+            "rate_hz = 30.0",
+            &format!("rate_hz = {:.2}", 15.0 / k),
+        );
+        text = replace_once(
+            &text,
+            "physics_rate_hz = 400.0",
+            &format!("physics_rate_hz = {:.1}", 2.0 * settings.bus_rate_hz),
+        );
+        text = replace_once(
+            &text,
+            "imu_rate_hz = 200.0",
+            &format!("imu_rate_hz = {:.1}", settings.bus_rate_hz),
+        );
+    }
     match &settings.transport {
         Transport::Sim => {
             text = text.replace("transport = \"socketcan\"", "transport = \"sim\"");
@@ -256,6 +272,7 @@ impl CanSystem {
 
         let mut samples = 0u64;
         let mut invalid_samples = 0u64;
+        let mut first_invalid: Option<String> = None;
         let mut errors_rad: Vec<f64> = Vec::new();
         let mut q_min = [f64::MAX; 64];
         let mut q_max = [f64::MIN; 64];
@@ -269,6 +286,18 @@ impl CanSystem {
                     samples += 1;
                     if !state.all_valid() {
                         invalid_samples += 1;
+                        if first_invalid.is_none() {
+                            let missing = !state.valid_mask & ((1u64 << 33) - 1);
+                            let worst_age_ms = (0..33)
+                                .filter(|j| missing & (1 << j) != 0)
+                                .map(|j| state.joint_age_us[j] / 1000)
+                                .max();
+                            first_invalid = Some(format!(
+                                "first: invalid joints mask {missing:#x} (oldest reply {worst_age_ms:?} ms), imu valid {} (age {} ms)",
+                                state.imu_valid,
+                                state.imu_age_us / 1000
+                            ));
+                        }
                     }
                     for j in 0..33 {
                         let q = f64::from(state.q_rad[j]);
@@ -305,7 +334,10 @@ impl CanSystem {
         report.check(
             "nominal.all_valid",
             samples > 0 && invalid_samples == 0 && last.valid_mask == (1u64 << 33) - 1,
-            format!("{samples} states sampled, {invalid_samples} with an invalid joint or IMU"),
+            format!(
+                "{samples} states sampled, {invalid_samples} with an invalid joint or IMU{}",
+                first_invalid.map(|f| format!("; {f}")).unwrap_or_default()
+            ),
         );
         errors_rad.sort_by(f64::total_cmp);
         let p99 = errors_rad

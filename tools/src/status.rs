@@ -36,7 +36,7 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
         .iter()
         .copied()
         .chain(
-            [Role::Simrobot]
+            [Role::Simrobot, Role::Supervisor]
                 .into_iter()
                 .filter(|&r| node_of(r).is_some()),
         )
@@ -214,7 +214,7 @@ pub fn render_table(json: &Value) -> String {
         json["robot"].as_str().unwrap_or("?"),
     );
     out.push_str(&format!(
-        "{:<9} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
+        "{:<10} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
         "ROLE", "ALIVE", "PID", "STATE", "RATE_HZ", "AGE_MS", "DETAILS"
     ));
     let text = |v: &Value| match v {
@@ -243,6 +243,15 @@ pub fn render_table(json: &Value) -> String {
                     text(&r["latency_ms_p50"]),
                     text(&r["latency_ms_p99"])
                 ),
+                "supervisor" if r["counters"].is_object() => {
+                    let restarts: Vec<String> = r["counters"]
+                        .as_object()
+                        .into_iter()
+                        .flatten()
+                        .filter_map(|(k, v)| Some(format!("{}={v}", k.strip_prefix("restarts.")?)))
+                        .collect();
+                    format!("restarts {}", restarts.join(" "))
+                }
                 "proprio" if !r["counters"]["valid_joints"].is_null() => {
                     let c = &r["counters"];
                     // One word per bus: ok, passive, OFF, DOWN.
@@ -275,7 +284,7 @@ pub fn render_table(json: &Value) -> String {
                 _ => String::new(),
             };
             out.push_str(&format!(
-                "{:<9} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
+                "{:<10} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
                 name,
                 if r["alive"].as_bool() == Some(true) {
                     "yes"

@@ -14,7 +14,7 @@
 //!
 //! Options (environment): `EATR_HIL_NOMINAL_S` (default 30), `EATR_HIL_BUS_RATE_HZ` (default
 //! 100: under emulation a 200 Hz bridge misses about 3 % of its cycles), `EATR_HIL_PATIENCE`
-//! (multiplier on waits and staleness timeouts, default 4).
+//! (multiplier on waits and staleness timeouts, default 8: emulation stalls ~100 ms at times).
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -105,7 +105,9 @@ fn interface_outage(system: &CanSystem, report: &mut Report) {
 }
 
 fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report) {
-    let log_path = out_dir.join("candump-vcan0-vcan3.log");
+    // candump writes to tmpfs, not to the (slow, 9p) results share, and gets a 4 MiB socket
+    // buffer: under emulation it otherwise drops frames it cannot keep up with.
+    let log_path = std::env::temp_dir().join("candump-vcan0-vcan3.log");
     let log = match std::fs::File::create(&log_path) {
         Ok(f) => f,
         Err(e) => {
@@ -118,7 +120,7 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
         }
     };
     let mut candump = match Command::new("candump")
-        .args(["-L", "vcan0", "vcan3"])
+        .args(["-L", "-r", "4194304", "vcan0", "vcan3"])
         .stdout(log)
         .stderr(Stdio::null())
         .spawn()
@@ -144,7 +146,7 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
     report.check(
         "can_utils.candump_records",
         listening.is_some(),
-        format!("candump -L vcan0 vcan3 > {}", log_path.display()),
+        format!("candump -L -r 4194304 vcan0 vcan3 > {}", log_path.display()),
     );
     // Then an IMU frame (identity quaternion) and a 2-byte frame on the reply id, which no
     // actuator sends.
@@ -179,6 +181,7 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
     );
     let _ = candump.kill();
     let _ = candump.wait();
+    let _ = std::fs::copy(&log_path, out_dir.join("candump-vcan0-vcan3.log"));
 
     let decoded = Command::new(bin_path("eatrctl"))
         .args(["can-decode", "--config"])
@@ -258,7 +261,7 @@ fn main() {
                 transport: Transport::SocketCan(INTERFACES.map(String::from)),
                 nominal_s: env_f64("EATR_HIL_NOMINAL_S", 30.0),
                 bus_rate_hz: env_f64("EATR_HIL_BUS_RATE_HZ", 100.0),
-                patience: env_f64("EATR_HIL_PATIENCE", 4.0),
+                patience: env_f64("EATR_HIL_PATIENCE", 8.0),
             },
         );
         system.run(&mut report);

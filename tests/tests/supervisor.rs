@@ -1,0 +1,115 @@
+//! `eatrd up` as a supervisor: a role killed with SIGKILL is reaped, its dead node removed and
+//! the role restarted; a role out of restarts, or with restart policy `never`, stops the system.
+
+use eatr_tests::{wait_for, TestSystem};
+use serde_json::Value;
+use std::time::Duration;
+
+fn running(sys: &TestSystem) -> Value {
+    wait_for(Duration::from_secs(30), || {
+        let (_, json) = sys.status();
+        (json["roles"]["executor"]["mode"] == "running"
+            && json["roles"]["policy"]["alive"] == true
+            && json["roles"]["supervisor"]["alive"] == true)
+            .then_some(json)
+    })
+    .unwrap_or_else(|| panic!("the system did not reach running: {:?}", sys.status()))
+}
+
+fn pid(json: &Value, role: &str) -> i32 {
+    json["roles"][role]["pid"]
+        .as_i64()
+        .unwrap_or_else(|| panic!("{role} has no pid: {json}")) as i32
+}
+
+fn kill9(pid: i32) {
+    // SAFETY: signalling a process this test's system started.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+}
+
+#[test]
+fn a_killed_role_is_restarted_and_the_system_recovers() {
+    let mut sys = TestSystem::new("restart", |t| t);
+    sys.spawn_eatrd(&["up", "--sim"]);
+    let first = running(&sys);
+    for role in ["executor", "proprio", "policy"] {
+        let old = pid(&running(&sys), role);
+        kill9(old);
+        let back = wait_for(Duration::from_secs(30), || {
+            let (_, json) = sys.status();
+            let new = json["roles"][role]["pid"].as_i64()? as i32;
+            (new != old
+                && json["roles"][role]["alive"] == true
+                && json["roles"]["executor"]["mode"] == "running")
+                .then_some(json)
+        })
+        .unwrap_or_else(|| panic!("{role} was not restarted: {:?}", sys.status()));
+        assert_eq!(
+            back["roles"]["supervisor"]["counters"][format!("restarts.{role}")],
+            1,
+            "{}",
+            back["roles"]["supervisor"]
+        );
+    }
+    // Exactly one node per role: the dead ones were removed before each restart.
+    let nodes = sys.alive_nodes();
+    for role in ["executor", "proprio", "policy"] {
+        let name = format!("{}.{role}", sys.options.service_prefix);
+        assert_eq!(nodes.iter().filter(|n| **n == name).count(), 1, "{nodes:?}");
+    }
+    assert_eq!(pid(&first, "capture"), pid(&running(&sys), "capture"));
+}
+
+#[test]
+fn a_role_out_of_restarts_or_with_policy_never_stops_the_system() {
+    type Edit = fn(String) -> String;
+    let cases: [(&str, Edit, usize, &str); 2] = [
+        (
+            "budget",
+            |t| t.replacen("max_restarts = 5", "max_restarts = 1", 1),
+            2,
+            "after 1 restarts within 60 s; giving up",
+        ),
+        (
+            "never",
+            |t| t.replacen("policy = \"on-failure\"", "policy = \"never\"", 1),
+            1,
+            "restart policy is never",
+        ),
+    ];
+    for (tag, edit, kills, expected) in cases {
+        let builtin = eatr_rt_config::BUILTIN_CONFIG.to_string();
+        assert_ne!(
+            edit(builtin.clone()),
+            builtin,
+            "{tag}: the edit changes nothing"
+        );
+        let mut sys = TestSystem::new(tag, edit);
+        let mut up = sys.take_child_of(&["up", "--sim"]);
+        let mut old = 0;
+        for _ in 0..kills {
+            let json = wait_for(Duration::from_secs(30), || {
+                let (_, json) = sys.status();
+                let now = json["roles"]["policy"]["pid"].as_i64()? as i32;
+                (now != old && json["roles"]["policy"]["alive"] == true).then_some(json)
+            })
+            .unwrap_or_else(|| panic!("{tag}: policy not running: {:?}", sys.status()));
+            old = pid(&json, "policy");
+            kill9(old);
+        }
+        let status = wait_for(Duration::from_secs(30), || up.try_wait().ok().flatten())
+            .unwrap_or_else(|| panic!("{tag}: eatrd up did not stop"));
+        let out = up.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(status.code(), Some(1), "{tag}: {stderr}");
+        assert!(
+            stderr.contains(expected),
+            "{tag}: expected {expected:?} in {stderr}"
+        );
+        assert!(
+            sys.shm_entries().is_empty(),
+            "{tag}: {:?}",
+            sys.shm_entries()
+        );
+    }
+}
