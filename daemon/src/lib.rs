@@ -12,3 +12,4 @@ pub mod rt_log;
 pub mod runtime;
 pub mod supervisor;
 pub mod timing;
+pub mod watchdog;

@@ -142,6 +142,7 @@ pub struct HealthReporter {
     /// this window (about 2 s), so a 10 Hz output is not quantised by a 200 ms period.
     rate_window: std::collections::VecDeque<(u64, u64)>,
     rate_hz: f64,
+    systemd: crate::watchdog::SystemdNotify,
 }
 
 /// Reports kept for the output-rate window.
@@ -174,12 +175,15 @@ impl HealthReporter {
                 window
             },
             rate_hz: 0.0,
+            systemd: crate::watchdog::SystemdNotify::from_env(),
         })
     }
 
-    /// Counts one iteration of the main loop.
+    /// Counts one iteration of the main loop, and pets the systemd watchdog when one is due:
+    /// only a loop that iterates keeps the role alive under `WatchdogSec`.
     pub fn loop_iteration(&mut self) {
         self.loop_count += 1;
+        self.systemd.progress(monotonic_ns());
     }
 
     /// Counts one main output sent at `t_ns`.
@@ -231,14 +235,17 @@ impl HealthReporter {
             h.output_rate_hz = rate;
             fill(h);
         });
-        if let Err(e) = sent {
-            tracing::warn!("health: {e}");
+        match sent {
+            // The first health sample is the role's readiness, for the supervisor and systemd.
+            Ok(_) => self.systemd.ready(),
+            Err(e) => tracing::warn!("health: {e}"),
         }
         true
     }
 
     /// Publishes a final `Stopping` report now.
     pub fn publish_stopping(&mut self) {
+        self.systemd.stopping();
         self.next_due_ns = 0;
         self.maybe_publish(monotonic_ns(), RoleState::Stopping, |_| {});
     }

@@ -199,6 +199,10 @@ fn start_and_watch(
 fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child, String> {
     let mut command = Command::new(exe);
     command.arg(role.as_str());
+    // systemd's notification socket and watchdog belong to `eatrd up` itself, not its children.
+    for var in ["NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID"] {
+        command.env_remove(var);
+    }
     if let Some(path) = &options.config_path {
         command.arg("--config").arg(path);
     }

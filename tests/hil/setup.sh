@@ -22,7 +22,8 @@ SUDO="${SUDO:-}"
 command -v apt-get >/dev/null || die "apt-get not found: this script supports Debian/Ubuntu hosts only"
 
 # ---- 1. host packages -------------------------------------------------------
-pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils)
+# systemd: `systemd-analyze verify` of the units (daemon/tests/systemd.rs).
+pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd)
 missing=()
 for p in "${pkgs[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
