@@ -136,11 +136,11 @@ mod tests {
                 window: Duration::from_secs(60)
             }
         );
-        // Once the first restarts leave the window, the role may restart again, and the
-        // backoff starts over from what is left in the window.
+        // At 61 s the restarts of 0 s and 1 s have left the window, the one of 2 s has not:
+        // the role may restart, with the backoff of one restart in the window.
         assert_eq!(
             t.on_exit(61 * S),
-            Decision::RestartAfter(Duration::from_millis(800))
+            Decision::RestartAfter(Duration::from_millis(400))
         );
         assert_eq!(
             t.on_exit(200 * S),

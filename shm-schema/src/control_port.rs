@@ -99,15 +99,29 @@ impl ControlServer {
             let Some(active) = active else {
                 return Ok(served);
             };
-            let answer = if active.payload().header.is_current() {
-                handle(active.payload())
-            } else {
+            let requester = active.payload().requester_pid;
+            // SAFETY: geteuid has no preconditions.
+            let own_uid = unsafe { libc::geteuid() };
+            let answer = if !active.payload().header.is_current() {
                 ControlAnswer {
                     accepted: false,
                     epoch: 0,
                     mode: Mode::Starting,
                     message: "refused: request of another eatr schema version".into(),
                 }
+            } else if process_uid(requester) != Some(own_uid) {
+                // Shared memory is owner-only already; this also refuses a request whose
+                // sender lied about its pid or is gone.
+                ControlAnswer {
+                    accepted: false,
+                    epoch: 0,
+                    mode: Mode::Starting,
+                    message: format!(
+                        "refused: control is accepted only from uid {own_uid} (the eatr user); the requester (pid {requester}) is not"
+                    ),
+                }
+            } else {
+                handle(active.payload())
             };
             served += 1;
             if let Ok(mut response) = active.loan_uninit() {
@@ -122,6 +136,18 @@ impl ControlServer {
             }
         }
     }
+}
+
+/// The real uid of process `pid` (from `/proc/<pid>/status`), if it exists.
+fn process_uid(pid: u32) -> Option<u32> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find(|l| l.starts_with("Uid:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
 }
 
 /// A tool's side.
@@ -161,6 +187,16 @@ impl ControlClient {
         text: &str,
         timeout: Duration,
     ) -> Result<ControlResponse, ControlError> {
+        self.request_as(std::process::id(), kind, text, timeout)
+    }
+
+    fn request_as(
+        &mut self,
+        requester_pid: u32,
+        kind: ControlKind,
+        text: &str,
+        timeout: Duration,
+    ) -> Result<ControlResponse, ControlError> {
         let deadline = Instant::now() + timeout;
         while self.factory.dynamic_config().number_of_servers() == 0 {
             if Instant::now() >= deadline {
@@ -175,7 +211,7 @@ impl ControlClient {
         let payload = ControlRequest::zero_in_place(request.payload_mut());
         payload.header = SampleHeader::new(self.next_seq, monotonic_ns());
         payload.kind = kind.into();
-        payload.requester_pid = std::process::id();
+        payload.requester_pid = requester_pid;
         payload.set_text(text);
         // SAFETY: zero_in_place initialised every byte.
         let pending = unsafe { request.assume_init() }
@@ -194,5 +230,62 @@ impl ControlClient {
             }
             std::thread::sleep(Duration::from_micros(500));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ipc::{cleanup_domain, IpcOptions};
+
+    /// Sends one e-stop claiming `pid` from a thread of its own (ports stay in their thread)
+    /// while this thread serves it.
+    fn ask(options: &IpcOptions, server: &mut ControlServer, pid: u32) -> (ControlResponse, u32) {
+        let mut handled = 0;
+        let asking = {
+            let options = options.clone();
+            std::thread::spawn(move || {
+                let ipc = Ipc::with_node_name(&options, "control-uid.client").unwrap();
+                let mut client = ControlClient::new(&ipc).unwrap();
+                client
+                    .request_as(pid, ControlKind::Estop, "", Duration::from_secs(5))
+                    .unwrap()
+            })
+        };
+        while !asking.is_finished() {
+            server
+                .serve(|_| {
+                    handled += 1;
+                    ControlAnswer {
+                        accepted: true,
+                        epoch: 1,
+                        mode: Mode::Running,
+                        message: "ok".into(),
+                    }
+                })
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        (asking.join().unwrap(), handled)
+    }
+
+    #[test]
+    fn requests_from_another_user_or_an_unknown_process_are_refused() {
+        let options = IpcOptions::isolated_for_test("control-uid");
+        {
+            let ipc = Ipc::with_node_name(&options, "control-uid.server").unwrap();
+            let mut server = ControlServer::new(&ipc).unwrap();
+            let (own, handled) = ask(&options, &mut server, std::process::id());
+            assert_eq!((own.accepted, handled), (1, 1), "{:?}", own.message());
+            // No such process: its uid cannot be the eatr user's; the handler never runs.
+            let (unknown, handled) = ask(&options, &mut server, 0x7FFF_FFF0);
+            assert_eq!((unknown.accepted, handled), (0, 0));
+            assert!(
+                unknown.message().unwrap().contains("only from uid"),
+                "{:?}",
+                unknown.message()
+            );
+        }
+        cleanup_domain(&options).unwrap();
     }
 }

@@ -227,6 +227,7 @@ impl Ipc {
                 name: name.to_string(),
                 reason: format!("{e:?}"),
             })?;
+        restrict_global_segment(options);
         Ok(Self {
             node,
             options: options.clone(),
@@ -804,6 +805,27 @@ pub fn cleanup_domain(options: &IpcOptions) -> Result<CleanupReport, NodeCreateE
                 .unwrap_or(false);
     }
     Ok(report)
+}
+
+/// iceoryx2 creates the domain's global management segment readable and writable by every
+/// user; eatr's roles all run as one user, so the owner narrows it to owner-only (every other
+/// segment iceoryx2 creates is owner-only already). Best effort: a segment of another owner is
+/// left alone (and cannot be changed).
+fn restrict_global_segment(options: &IpcOptions) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    // SAFETY: geteuid has no preconditions.
+    let uid = unsafe { libc::geteuid() };
+    for name in shm_entries(options) {
+        if !name.ends_with(".global_mgmt") {
+            continue;
+        }
+        let path = std::path::Path::new("/dev/shm").join(&name);
+        if let Ok(meta) = std::fs::metadata(&path) {
+            if meta.uid() == uid && meta.mode() & 0o077 != 0 {
+                let _ = std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600));
+            }
+        }
+    }
 }
 
 /// Names of the entries of the domain in `/dev/shm` (those starting with its iceoryx2 prefix).
