@@ -3,7 +3,9 @@
 #
 # 1. installs what the HIL tests need (qemu, busybox, can-utils, Debian's kernel package;
 #    tests/hil/setup.sh — needs root and apt the first time, a no-op afterwards);
-# 2. builds once in release and runs every unit, property and multi-process test;
+# 2. builds once in release and runs every unit, property and multi-process test; the
+#    fault-injection suite and the soak run last with their output shown (kill counts,
+#    recovery times, RSS, lateness);
 # 3. runs the hardware-in-the-loop suite over real kernel SocketCAN (tests/hil/run.sh: on
 #    this host's vcan where the kernel has CAN, otherwise in a qemu VM).
 set -euo pipefail
@@ -11,5 +13,8 @@ cd "$(dirname "$0")/.."
 
 tests/hil/setup.sh
 cargo --version
-cargo test --workspace --release
+cargo test --workspace --release -- \
+    --skip kill_and_stop_roles_during_motion_without_breaking_a_limit \
+    --skip the_system_runs_without_growing_or_missing_a_deadline
+cargo test --release -p eatr-tests --test fault_injection --test soak -- --nocapture
 tests/hil/run.sh

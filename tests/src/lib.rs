@@ -101,6 +101,33 @@ impl TestSystem {
         self.children.last_mut().expect("pushed")
     }
 
+    /// Starts `eatrd ARGS --config <this system's config>` with its output (and its roles')
+    /// appended to `<dir>/eatrd.log`, for [`TestSystem::log_tail`].
+    pub fn spawn_eatrd_logged(&mut self, args: &[&str]) -> &mut Child {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join("eatrd.log"))
+            .expect("log file");
+        let child = Command::new(bin_path("eatrd"))
+            .args(args)
+            .arg("--config")
+            .arg(&self.config_path)
+            .stdout(log.try_clone().expect("log file"))
+            .stderr(log)
+            .spawn()
+            .expect("start eatrd");
+        self.children.push(child);
+        self.children.last_mut().expect("pushed")
+    }
+
+    /// The last `lines` lines of `<dir>/eatrd.log` (see [`TestSystem::spawn_eatrd_logged`]).
+    pub fn log_tail(&self, lines: usize) -> String {
+        let text = std::fs::read_to_string(self.dir.join("eatrd.log")).unwrap_or_default();
+        let all: Vec<&str> = text.lines().collect();
+        all[all.len().saturating_sub(lines)..].join("\n")
+    }
+
     /// Starts `eatrd ARGS --config <config>` and hands the child to the caller.
     pub fn take_child_of(&mut self, args: &[&str]) -> Child {
         self.spawn_eatrd(args);

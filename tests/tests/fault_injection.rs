@@ -136,11 +136,18 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(20);
+    // A budget for 20 kills of every role, and a constant 200 ms backoff so that the time to
+    // RUNNING measures the restart itself.
     let mut sys = TestSystem::new("faults", |t| {
         t.replacen("max_restarts = 5", "max_restarts = 1000", 1)
+            .replacen(
+                "restart_backoff_max_ms = 5000.0",
+                "restart_backoff_max_ms = 200.0",
+                1,
+            )
     });
     let config = Config::load(Some(&sys.config_path)).expect("test config");
-    sys.spawn_eatrd(&["up", "--sim"]);
+    sys.spawn_eatrd_logged(&["up", "--sim"]);
     let mut json = running_with(&sys, "executor", 0, Duration::from_secs(30))
         .unwrap_or_else(|| panic!("not running: {:?}", sys.status()));
     let stop = Arc::new(AtomicBool::new(false));
@@ -171,7 +178,11 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
             let t0 = Instant::now();
             signal(old, libc::SIGKILL);
             json = running_with(&sys, role, old, Duration::from_secs(30)).unwrap_or_else(|| {
-                panic!("round {round}: {role} did not recover: {:?}", sys.status())
+                panic!(
+                    "round {round}: {role} did not recover: {:?}\nlog:\n{}",
+                    sys.status(),
+                    sys.log_tail(60)
+                )
             });
             recovery_ms.push((role.to_string(), t0.elapsed().as_millis()));
         }
