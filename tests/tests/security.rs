@@ -74,7 +74,11 @@ fn shared_memory_is_owner_only_and_no_role_holds_a_network_socket() {
         .collect();
     assert!(shm.len() > 20, "{shm:?}");
     for path in &shm {
-        let mode = std::fs::metadata(path).unwrap().permissions().mode() & 0o777;
+        // A port of a short-lived process (the status query) may be gone already.
+        let Ok(meta) = std::fs::metadata(path) else {
+            continue;
+        };
+        let mode = meta.permissions().mode() & 0o777;
         if mode & 0o077 != 0 {
             loose.push(format!("{} {mode:o}", path.display()));
         }
