@@ -591,7 +591,7 @@ fn default_bus_rate() -> f64 {
     200.0
 }
 fn default_joint_timeout() -> f64 {
-    20.0
+    50.0
 }
 fn default_reply_window() -> f64 {
     2.0

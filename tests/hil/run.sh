@@ -47,7 +47,7 @@ fi
 
 echo "hil: no SocketCAN on this host; booting Debian's kernel under qemu (tests/hil/vm.sh)"
 # The VM emulates about 20x slower than the host and stalls for ~100 ms at times: every wait
-# and staleness timeout is stretched by EATR_HIL_PATIENCE (joint timeout 160 ms at 8).
+# and staleness timeout is stretched by EATR_HIL_PATIENCE (joint timeout 400 ms at 8).
 exec "$here/vm.sh" --timeout "${EATR_HIL_TIMEOUT_S:-1500}" --modules vcan \
     --env "EATR_HIL_NOMINAL_S=${EATR_HIL_NOMINAL_S:-30}" \
     --env "EATR_HIL_BUS_RATE_HZ=${EATR_HIL_BUS_RATE_HZ:-100}" \

@@ -127,7 +127,7 @@ fn edit_config(settings: &Settings, text: String) -> String {
         &format!("reply_window_ms = {:.2}", (2.0 * k).min(0.8 * cycle_ms)),
     );
     for (key, value_ms) in [
-        ("joint_timeout_ms", 20.0),
+        ("joint_timeout_ms", 50.0),
         ("proprio_timeout_ms", 50.0),
         ("camera_timeout_ms", 200.0),
         ("state_timeout_ms", 50.0),

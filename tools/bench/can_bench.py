@@ -36,7 +36,7 @@ def config_text(prefix, bus_rate_hz, patience, vcan):
          f"reply_window_ms = {min(2.0 * patience, 800.0 / bus_rate_hz):.2f}"),
         ("rate_hz = 30.0", f"rate_hz = {30.0 / patience:.1f}"),
     ]
-    for key, value in [("joint_timeout_ms", 20.0), ("proprio_timeout_ms", 50.0),
+    for key, value in [("joint_timeout_ms", 50.0), ("proprio_timeout_ms", 50.0),
                        ("camera_timeout_ms", 200.0), ("state_timeout_ms", 50.0),
                        ("max_skew_ms", 100.0), ("chunk_deadline_ms", 350.0),
                        ("command_timeout_ms", 300.0)]:
