@@ -110,6 +110,26 @@ fn shm_census(sys: &TestSystem) -> std::collections::BTreeMap<String, usize> {
     census
 }
 
+struct MonitorGuard {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl MonitorGuard {
+    fn finish(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl Drop for MonitorGuard {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
 fn pid(json: &Value, role: &str) -> Option<i32> {
     json["roles"][role]["pid"].as_i64().map(|p| p as i32)
 }
@@ -160,6 +180,12 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
             Arc::clone(&found),
         );
         std::thread::spawn(move || monitor(options, config, stop, found))
+    };
+    // Stops and joins the monitor however this test ends, so its node is gone before the
+    // system's cleanup runs (a failing assertion must not leak shared memory).
+    let mut watcher = MonitorGuard {
+        stop: Arc::clone(&stop),
+        thread: Some(watcher),
     };
     wait_for(Duration::from_secs(10), || {
         (found.lock().unwrap().commands > 0).then_some(())
@@ -221,8 +247,7 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
     signal(executor, libc::SIGCONT);
     let after_thaw = running_with(&sys, "executor", 0, Duration::from_secs(20));
 
-    stop.store(true, Ordering::Relaxed);
-    watcher.join().unwrap();
+    watcher.finish();
     let shm_after = shm_census(&sys);
     let m = found.lock().unwrap();
 
