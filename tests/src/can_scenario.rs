@@ -184,7 +184,8 @@ pub struct CanSystem {
     pub settings: Settings,
 }
 
-fn counter(json: &Value, role: &str, name: &str) -> Option<u64> {
+/// Counter `name` of `role` in an `eatrctl status --json` document.
+pub fn counter(json: &Value, role: &str, name: &str) -> Option<u64> {
     json["roles"][role]["counters"][name].as_u64()
 }
 

@@ -106,8 +106,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         tracing::info!(bus = bus.name(), transport = %bus.describe(), "proprio: bus open");
     }
 
-    let result = Bridge::new(&ctx, layout, buses, transmitters, events_rx, rx_overflow)
-        .and_then(|mut bridge| bridge.run(&ctx));
+    let result = Bridge::new(&ctx, layout, buses, transmitters, events_rx, rx_overflow).run(&ctx);
     for handle in receivers {
         let _ = handle.join();
     }
@@ -256,7 +255,7 @@ impl Bridge {
         transmitters: Vec<Option<Box<dyn CanTx>>>,
         events: Receiver<RxEvent>,
         rx_overflow: Arc<AtomicU64>,
-    ) -> Result<Self, RoleError> {
+    ) -> Self {
         let config = &ctx.config;
         let now = monotonic_ns();
         let monitors = layout
@@ -269,7 +268,7 @@ impl Bridge {
             .iter()
             .map(|b| BusCounterNames::new(&b.name))
             .collect();
-        Ok(Self {
+        Self {
             needs_enter: vec![true; layout.buses.len()],
             assembler: StateAssembler::new(layout.dof, config.proprio.joint_timeout_ms),
             layout,
@@ -290,7 +289,7 @@ impl Bridge {
             out_of_range_fields: 0,
             non_finite_holds: 0,
             reply_latency: LatencyStats::default(),
-        })
+        }
     }
 
     fn run(&mut self, ctx: &RoleContext) -> Result<(), RoleError> {

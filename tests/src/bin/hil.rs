@@ -20,7 +20,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use eatr_tests::can_scenario::{CanSystem, Report, Settings, Transport};
+use eatr_tests::can_scenario::{self, CanSystem, Report, Settings, Transport};
 use eatr_tests::{bin_path, wait_for};
 use serde_json::Value;
 
@@ -48,7 +48,7 @@ fn run(cmd: &str, args: &[&str]) -> (bool, String) {
 }
 
 fn counter(json: &Value, name: &str) -> Option<u64> {
-    json["roles"]["proprio"]["counters"][name].as_u64()
+    can_scenario::counter(json, "proprio", name)
 }
 
 fn interface_outage(system: &CanSystem, report: &mut Report) {
