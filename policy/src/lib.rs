@@ -3,5 +3,8 @@
 //!
 //! - [`replay`]: chunks from a trajectory file or a generated reaching motion, for running the
 //!   robot loop without a model.
+//! - [`net`]: the EATR-Stereo network (POLICY-SPEC) in candle, its frozen backbones and the
+//!   weights-file format.
 
 pub mod replay;
+pub mod net;

@@ -96,6 +96,17 @@ impl Config {
                         config.policy.replay.file = Some(dir.join(file));
                     }
                 }
+                let model = &mut config.policy.model;
+                for file in [&mut model.weights, &mut model.cache_dir, &mut model.encoders_dir]
+                    .into_iter()
+                    .flatten()
+                {
+                    if file.is_relative() {
+                        if let Some(dir) = path.parent() {
+                            *file = dir.join(&*file);
+                        }
+                    }
+                }
                 config.check(&path.display().to_string())?;
                 Ok(config)
             }

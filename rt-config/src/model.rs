@@ -295,6 +295,8 @@ pub struct PolicyConfig {
     pub instruction: String,
     #[serde(default)]
     pub replay: ReplayConfig,
+    #[serde(default)]
+    pub model: ModelConfig,
 }
 
 impl Default for PolicyConfig {
@@ -307,8 +309,93 @@ impl Default for PolicyConfig {
             max_skew_ms: default_max_skew(),
             instruction: default_instruction(),
             replay: ReplayConfig::default(),
+            model: ModelConfig::default(),
         }
     }
+}
+
+/// Variants of the EATR-Stereo network (POLICY-SPEC; the method's nine configurations).
+pub const MODEL_VARIANTS: [&str; 9] = [
+    "mono",
+    "wide",
+    "gr00t",
+    "stereopolicy",
+    "main-xattn",
+    "cvat",
+    "cvat-flat",
+    "stereo-route",
+    "eatr",
+];
+/// Width presets of the network.
+pub const MODEL_PRESETS: [&str; 3] = ["tiny", "cpu", "paper"];
+
+/// Frozen backbone of the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackboneKind {
+    /// A deterministic random frozen patch encoder and hashed word embedding: no download.
+    Seeded,
+    /// EfficientNet-Lite0 ImageNet features and all-MiniLM-L6-v2 text tokens (fetched
+    /// by `tools/fetch-encoders.sh`).
+    Pretrained,
+}
+
+/// The EATR-Stereo network of `policy.kind = "model"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// One of [`MODEL_VARIANTS`].
+    #[serde(default = "default_model_variant")]
+    pub variant: String,
+    /// One of [`MODEL_PRESETS`].
+    #[serde(default = "default_model_preset")]
+    pub preset: String,
+    #[serde(default = "default_backbone")]
+    pub backbone: BackboneKind,
+    /// A weights file (`eatrctl model init` writes one); relative paths are relative to the
+    /// config file. Unset: weights are initialised from `seed` on first run and kept in
+    /// `cache_dir`, so every run with the same seed uses the same network.
+    #[serde(default)]
+    pub weights: Option<PathBuf>,
+    /// Seed of the initial weights and of the seeded backbone.
+    #[serde(default)]
+    pub seed: u64,
+    /// Where initialised weights are cached. Unset: `$EATR_CACHE_DIR`, else
+    /// `$XDG_CACHE_HOME/eatr`, else `~/.cache/eatr`.
+    #[serde(default)]
+    pub cache_dir: Option<PathBuf>,
+    /// Directory of the pretrained encoders (`tools/fetch-encoders.sh`). Unset:
+    /// `$EATR_ENCODERS_DIR`, else `<cache_dir>/encoders`.
+    #[serde(default)]
+    pub encoders_dir: Option<PathBuf>,
+    /// Seed of the sampler's noise (each inference draws fresh noise from this stream).
+    #[serde(default)]
+    pub noise_seed: u64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            variant: default_model_variant(),
+            preset: default_model_preset(),
+            backbone: default_backbone(),
+            weights: None,
+            seed: 0,
+            cache_dir: None,
+            encoders_dir: None,
+            noise_seed: 0,
+        }
+    }
+}
+
+fn default_model_variant() -> String {
+    "eatr".into()
+}
+fn default_model_preset() -> String {
+    "cpu".into()
+}
+fn default_backbone() -> BackboneKind {
+    BackboneKind::Seeded
 }
 
 fn default_policy_kind() -> PolicyKind {

@@ -512,6 +512,27 @@ fn validate_policy(policy: &PolicyConfig, p: &mut Problems) {
             ),
         );
     }
+    let model = &policy.model;
+    if !crate::model::MODEL_VARIANTS.contains(&model.variant.as_str()) {
+        p.push(
+            "policy.model.variant",
+            format!(
+                "unknown variant {:?}; expected one of {}",
+                model.variant,
+                crate::model::MODEL_VARIANTS.join(", ")
+            ),
+        );
+    }
+    if !crate::model::MODEL_PRESETS.contains(&model.preset.as_str()) {
+        p.push(
+            "policy.model.preset",
+            format!(
+                "unknown preset {:?}; expected one of {}",
+                model.preset,
+                crate::model::MODEL_PRESETS.join(", ")
+            ),
+        );
+    }
     let replay = &policy.replay;
     if replay.source == ReplaySource::File && replay.file.is_none() {
         p.push(

@@ -2,6 +2,7 @@
 
 mod can_decode;
 mod control;
+mod model;
 mod status;
 mod stitch;
 
@@ -81,6 +82,11 @@ enum Cmd {
         #[arg(long, value_name = "IFACE=BUS,...")]
         iface: Option<String>,
     },
+    /// The EATR-Stereo network offline: init, eval, bench, info.
+    Model {
+        #[command(subcommand)]
+        cmd: model::ModelCmd,
+    },
     /// Run the executor's transition code on a JSON case and print the result as JSON.
     ///
     /// Exit code 0: computed (see "accepted"); 2: unreadable or malformed input.
@@ -117,6 +123,7 @@ fn main() -> ExitCode {
     };
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
+        Cmd::Model { cmd } => model::run(&config, cmd),
         Cmd::CanDecode { file, iface } => run_can_decode(&config, &file, iface.as_deref()),
         Cmd::SimFault { faults, timeout_ms } => ExitCode::from(control::sim_fault(
             &config,

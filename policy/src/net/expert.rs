@@ -1,0 +1,206 @@
+//! The GR00T-style flow-matching action expert (`expert.`): a DiT over `[state token;
+//! action tokens]` with timestep-conditioned adaptive LayerNorm, even blocks cross-attending
+//! to the context `E`, odd blocks self-attending, and a 4-step Euler sampler.
+
+use candle_core::{DType, Module, Result, Tensor, D};
+
+use super::layers::{
+    action_time_code, attend, merge_heads, silu, split_heads, timestep_code, LayerNorm, Linear,
+    Mlp,
+};
+use super::tensors::{Init, Scope, WeightError};
+
+#[derive(Debug, Clone)]
+struct Block {
+    norm1: Linear,
+    to_q: Linear,
+    to_k: Linear,
+    to_v: Linear,
+    to_out: Linear,
+    ff: Mlp,
+    cross: bool,
+}
+
+/// Sizes the expert needs.
+#[derive(Debug, Clone, Copy)]
+pub struct ExpertShape {
+    pub context_width: usize,
+    pub width: usize,
+    pub heads: usize,
+    pub layers: usize,
+    pub horizon: usize,
+    pub action_dim: usize,
+    pub history: usize,
+    pub state_dim: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct ActionExpert {
+    state_fc1: Linear,
+    state_fc2: Linear,
+    act_w1: Linear,
+    act_w2: Linear,
+    act_w3: Linear,
+    pos_embed: Tensor,
+    time_1: Linear,
+    time_2: Linear,
+    blocks: Vec<Block>,
+    out_1: Linear,
+    out_2: Linear,
+    dec_fc1: Linear,
+    dec_fc2: Linear,
+    shape: ExpertShape,
+}
+
+/// What one control step computes once and every Euler step reuses: the state token and
+/// the cross-attention keys and values of the context.
+#[derive(Debug, Clone)]
+pub struct ExpertContext {
+    state_token: Tensor,
+    /// Per block: split-head `(K, V)` of the context for cross-attention blocks.
+    context_kv: Vec<Option<(Tensor, Tensor)>>,
+}
+
+impl ActionExpert {
+    /// `scope` is `expert`.
+    pub fn load(scope: &Scope, shape: ExpertShape) -> std::result::Result<Self, WeightError> {
+        let w = shape.width;
+        let blocks = (0..shape.layers)
+            .map(|i| {
+                let bs = scope.pp("blocks").pp(i);
+                let attn = bs.pp("attn");
+                let cross = i % 2 == 0;
+                let kv_in = if cross { shape.context_width } else { w };
+                Ok(Block {
+                    norm1: Linear::load(&bs.pp("norm1").pp("linear"), w, 2 * w)?,
+                    to_q: Linear::load(&attn.pp("to_q"), w, w)?,
+                    to_k: Linear::load(&attn.pp("to_k"), kv_in, w)?,
+                    to_v: Linear::load(&attn.pp("to_v"), kv_in, w)?,
+                    to_out: Linear::load(&attn.pp("to_out"), w, w)?,
+                    ff: Mlp::load(&bs.pp("ff"), w, 4 * w, w)?,
+                    cross,
+                })
+            })
+            .collect::<std::result::Result<_, WeightError>>()?;
+        Ok(Self {
+            state_fc1: Linear::load(
+                &scope.pp("state_enc").pp("fc1"),
+                shape.history * shape.state_dim,
+                w,
+            )?,
+            state_fc2: Linear::load(&scope.pp("state_enc").pp("fc2"), w, w)?,
+            act_w1: Linear::load(&scope.pp("act_enc").pp("w1"), shape.action_dim, w)?,
+            act_w2: Linear::load(&scope.pp("act_enc").pp("w2"), 2 * w, w)?,
+            act_w3: Linear::load(&scope.pp("act_enc").pp("w3"), w, w)?,
+            pos_embed: scope.pp("pos_embed").get(
+                &[super::config::POS_EMBED_ROWS, w],
+                "weight",
+                Init::Uniform(0.1),
+            )?,
+            time_1: Linear::load(&scope.pp("time").pp("linear_1"), 256, w)?,
+            time_2: Linear::load(&scope.pp("time").pp("linear_2"), w, w)?,
+            blocks,
+            out_1: Linear::load(&scope.pp("out").pp("proj_1"), w, 2 * w)?,
+            out_2: Linear::load(&scope.pp("out").pp("proj_2"), w, w)?,
+            dec_fc1: Linear::load(&scope.pp("dec").pp("fc1"), w, w)?,
+            dec_fc2: Linear::load(&scope.pp("dec").pp("fc2"), w, shape.action_dim)?,
+            shape,
+        })
+    }
+
+    /// The per-step cache from the context `e (B, T, d)` and state history `s (B, K, D_s)`.
+    pub fn prepare(&self, e: &Tensor, s: &Tensor) -> Result<ExpertContext> {
+        let flat = s.flatten_from(1)?;
+        let state_token = self
+            .state_fc2
+            .forward(&self.state_fc1.forward(&flat)?.relu()?)?
+            .unsqueeze(1)?;
+        let context_kv = self
+            .blocks
+            .iter()
+            .map(|block| {
+                if block.cross {
+                    let k = split_heads(&block.to_k.forward(e)?, self.shape.heads)?;
+                    let v = split_heads(&block.to_v.forward(e)?, self.shape.heads)?;
+                    Ok(Some((k, v)))
+                } else {
+                    Ok(None)
+                }
+            })
+            .collect::<Result<_>>()?;
+        Ok(ExpertContext {
+            state_token,
+            context_kv,
+        })
+    }
+
+    /// The velocity `v (B, H, D_a)` at actions `x (B, H, D_a)` and time buckets `tau (B)`
+    /// (i64 or f32).
+    pub fn velocity(&self, ctx: &ExpertContext, x: &Tensor, tau: &Tensor) -> Result<Tensor> {
+        let w = self.shape.width;
+        let horizon = x.dim(1)?;
+        let tau = tau.to_dtype(DType::F32)?;
+
+        let enc = action_time_code(&tau, w)?.unsqueeze(1)?;
+        let u = self.act_w1.forward(x)?;
+        let (b, _, _) = u.dims3()?;
+        let enc = enc.broadcast_as((b, horizon, w))?.contiguous()?;
+        let u = silu(&self.act_w2.forward(&Tensor::cat(&[&u, &enc], D::Minus1)?)?)?;
+        let u = self
+            .act_w3
+            .forward(&u)?
+            .broadcast_add(&self.pos_embed.narrow(0, 0, horizon)?)?;
+        let mut hidden = Tensor::cat(&[&ctx.state_token, &u], 1)?;
+
+        let temb = self
+            .time_2
+            .forward(&silu(&self.time_1.forward(&timestep_code(&tau)?)?)?)?;
+        let temb_act = silu(&temb)?;
+        let ln = LayerNorm::plain(1e-5);
+        for (block, kv) in self.blocks.iter().zip(&ctx.context_kv) {
+            let modulation = block.norm1.forward(&temb_act)?.unsqueeze(1)?;
+            let scale = modulation.narrow(D::Minus1, 0, w)?;
+            let shift = modulation.narrow(D::Minus1, w, w)?;
+            let y = ln
+                .forward(&hidden)?
+                .broadcast_mul(&(scale + 1.0)?)?
+                .broadcast_add(&shift)?;
+            let q = split_heads(&block.to_q.forward(&y)?, self.shape.heads)?;
+            let attended = match kv {
+                Some((k, v)) => attend(&q, k, v)?,
+                None => {
+                    let k = split_heads(&block.to_k.forward(&y)?, self.shape.heads)?;
+                    let v = split_heads(&block.to_v.forward(&y)?, self.shape.heads)?;
+                    attend(&q, &k, &v)?
+                }
+            };
+            hidden = (hidden + block.to_out.forward(&merge_heads(&attended)?)?)?;
+            hidden = (&hidden + block.ff.forward(&ln.forward(&hidden)?)?)?;
+        }
+        let modulation = self.out_1.forward(&temb_act)?.unsqueeze(1)?;
+        let shift = modulation.narrow(D::Minus1, 0, w)?;
+        let scale = modulation.narrow(D::Minus1, w, w)?;
+        let hidden = LayerNorm::plain(1e-6)
+            .forward(&hidden)?
+            .broadcast_mul(&(scale + 1.0)?)?
+            .broadcast_add(&shift)?;
+        let hidden = self.out_2.forward(&hidden)?;
+        let actions = hidden.narrow(1, 1, horizon)?;
+        self.dec_fc2
+            .forward(&self.dec_fc1.forward(&actions)?.relu()?)
+    }
+
+    /// The Euler sampler: `x = noise`; for k in 0..steps: `tau = floor(1000 k / steps)`,
+    /// `x += v(x, tau) / steps`.
+    pub fn sample(&self, ctx: &ExpertContext, noise: &Tensor, steps: usize) -> Result<Tensor> {
+        let batch = noise.dim(0)?;
+        let mut x = noise.clone();
+        for k in 0..steps {
+            let bucket = ((1000 * k) / steps) as f32;
+            let tau = Tensor::full(bucket, batch, noise.device())?;
+            let v = self.velocity(ctx, &x, &tau)?;
+            x = (x + (v / steps as f64)?)?;
+        }
+        Ok(x)
+    }
+}

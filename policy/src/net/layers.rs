@@ -1,0 +1,155 @@
+//! Building blocks in POLICY-SPEC's conventions: `Linear(a->b)` in the PyTorch layout,
+//! `LN(n)` with eps 1e-5, `MLP(a->h->b)` with tanh-GELU, multi-head attention.
+
+use candle_core::{Module, Result, Tensor, D};
+
+use super::tensors::{Init, Scope, WeightError};
+
+/// `y = x W^T + b`, `W: (out, in)`.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    weight_t: Tensor,
+    bias: Tensor,
+}
+
+impl Linear {
+    pub fn load(scope: &Scope, in_dim: usize, out_dim: usize) -> std::result::Result<Self, WeightError> {
+        let bound = 1.0 / (in_dim as f32).sqrt();
+        let weight = scope.get(&[out_dim, in_dim], "weight", Init::Uniform(bound))?;
+        let bias = scope.get(&[out_dim], "bias", Init::Uniform(bound))?;
+        // Transposed once here so every forward is a plain (.., in) x (in, out) product.
+        let weight_t = weight
+            .t()
+            .and_then(|t| t.contiguous())
+            .map_err(|source| WeightError::Candle {
+                name: scope.path("weight"),
+                source,
+            })?;
+        Ok(Self { weight_t, bias })
+    }
+}
+
+impl Module for Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = match x.dims() {
+            [b, t, k] => x
+                .reshape((b * t, *k))?
+                .matmul(&self.weight_t)?
+                .reshape((*b, *t, ()))?,
+            _ => x.matmul(&self.weight_t)?,
+        };
+        y.broadcast_add(&self.bias)
+    }
+}
+
+/// LayerNorm over the last axis; `LN0` (no affine) when built with [`LayerNorm::plain`].
+#[derive(Debug, Clone)]
+pub struct LayerNorm {
+    weight: Option<Tensor>,
+    bias: Option<Tensor>,
+    eps: f64,
+}
+
+impl LayerNorm {
+    pub fn load(scope: &Scope, width: usize) -> std::result::Result<Self, WeightError> {
+        Ok(Self {
+            weight: Some(scope.get(&[width], "weight", Init::NearOne)?),
+            bias: Some(scope.get(&[width], "bias", Init::Uniform(0.1))?),
+            eps: 1e-5,
+        })
+    }
+
+    /// `LN0` with the given eps.
+    pub fn plain(eps: f64) -> Self {
+        Self {
+            weight: None,
+            bias: None,
+            eps,
+        }
+    }
+}
+
+impl Module for LayerNorm {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let width = x.dim(D::Minus1)? as f64;
+        let mean = (x.sum_keepdim(D::Minus1)? / width)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = (centred.sqr()?.sum_keepdim(D::Minus1)? / width)?;
+        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        match (&self.weight, &self.bias) {
+            (Some(w), Some(b)) => normed.broadcast_mul(w)?.broadcast_add(b),
+            _ => Ok(normed),
+        }
+    }
+}
+
+/// `MLP(a->h->b)`: `fc2(GELU_tanh(fc1(x)))`.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    fc1: Linear,
+    fc2: Linear,
+}
+
+impl Mlp {
+    pub fn load(scope: &Scope, a: usize, h: usize, b: usize) -> std::result::Result<Self, WeightError> {
+        Ok(Self {
+            fc1: Linear::load(&scope.pp("fc1"), a, h)?,
+            fc2: Linear::load(&scope.pp("fc2"), h, b)?,
+        })
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.fc2.forward(&self.fc1.forward(x)?.gelu()?)
+    }
+}
+
+/// `(B, T, heads * w)` → `(B, heads, T, w)`.
+pub fn split_heads(x: &Tensor, heads: usize) -> Result<Tensor> {
+    let (b, t, width) = x.dims3()?;
+    x.reshape((b, t, heads, width / heads))?
+        .transpose(1, 2)?
+        .contiguous()
+}
+
+/// `(B, heads, T, w)` → `(B, T, heads * w)`.
+pub fn merge_heads(x: &Tensor) -> Result<Tensor> {
+    let (b, heads, t, width) = x.dims4()?;
+    x.transpose(1, 2)?.reshape((b, t, heads * width))
+}
+
+/// `softmax(Q K^T / sqrt(w)) V` per head, on split heads.
+pub fn attend(q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
+    let width = q.dim(D::Minus1)?;
+    let scores = (q.matmul(&k.t()?.contiguous()?)? * (1.0 / (width as f64).sqrt()))?;
+    candle_nn::ops::softmax_last_dim(&scores)?.matmul(v)
+}
+
+/// `x * sigmoid(x)`.
+pub fn silu(x: &Tensor) -> Result<Tensor> {
+    x.silu()
+}
+
+/// `[sin(tau f); cos(tau f)]` with `f_i = exp(-i ln(10000) / (width/2))` (the action
+/// encoder's time code), for `tau: (B,)` as f32; returns `(B, width)`.
+pub fn action_time_code(tau: &Tensor, width: usize) -> Result<Tensor> {
+    let half = width / 2;
+    let freqs: Vec<f32> = (0..half)
+        .map(|i| (-(i as f64) * 10000f64.ln() / half as f64).exp() as f32)
+        .collect();
+    let freqs = Tensor::from_vec(freqs, (1, half), tau.device())?;
+    let angles = tau.unsqueeze(1)?.broadcast_mul(&freqs)?;
+    Tensor::cat(&[angles.sin()?, angles.cos()?], 1)
+}
+
+/// `[cos(tau g); sin(tau g)]` with `g_i = exp(-ln(10000) i / 127)`, i < 128 (the expert's
+/// timestep code); returns `(B, 256)`.
+pub fn timestep_code(tau: &Tensor) -> Result<Tensor> {
+    let freqs: Vec<f32> = (0..128)
+        .map(|i| (-(10000f64.ln()) * i as f64 / 127.0).exp() as f32)
+        .collect();
+    let freqs = Tensor::from_vec(freqs, (1, 128), tau.device())?;
+    let angles = tau.unsqueeze(1)?.broadcast_mul(&freqs)?;
+    Tensor::cat(&[angles.cos()?, angles.sin()?], 1)
+}

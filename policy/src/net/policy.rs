@@ -1,0 +1,263 @@
+//! One loaded policy: frozen backbone + network + normalisation + sampler noise, turning raw
+//! observations (two RGB views, the instruction, the last K raw states) into a chunk of raw
+//! joint targets.
+
+use candle_core::{Device, Tensor};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use super::backbone::{side_by_side, Backbone, BackboneConfig, Image, SeededBackbone};
+use super::config::NetConfig;
+use super::file::{FileError, Normalisation, WeightsFile, BACKBONE_KEY, NETWORK_KEY};
+use super::model::{BuildError, EatrStereo, Observation};
+use super::rng::SplitMix64;
+use super::tensors::Scope;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error(transparent)]
+    File(#[from] FileError),
+    #[error("{path}: {source}")]
+    Build { path: String, source: BuildError },
+    #[error("{path}: the file has no `{key}` metadata; write it with `eatrctl model init` or give --variant and --preset")]
+    NoMetadata { path: String, key: &'static str },
+    #[error("{0}")]
+    Backbone(String),
+    #[error("inference: {0}")]
+    Inference(#[from] candle_core::Error),
+    #[error("observation: {0}")]
+    Observation(String),
+}
+
+/// Everything `init` writes: tensors and metadata of a complete weights file.
+pub struct InitialWeights {
+    pub tensors: BTreeMap<String, Tensor>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// Draws every tensor of `config` from `seed` (bit-identical for the same seed), with the
+/// given backbone and normalisation.
+pub fn init_weights(
+    config: &NetConfig,
+    backbone: &BackboneConfig,
+    normalisation: &Normalisation,
+    seed: u64,
+) -> Result<InitialWeights, PolicyError> {
+    let device = Device::Cpu;
+    let scope = Scope::seeded(seed, &device);
+    EatrStereo::load(config, &scope).map_err(|source| PolicyError::Build {
+        path: "<init>".into(),
+        source,
+    })?;
+    let mut tensors = scope.created();
+    tensors.extend(normalisation.tensors(&device)?);
+    let mut metadata = BTreeMap::new();
+    metadata.insert(
+        NETWORK_KEY.to_string(),
+        serde_json::to_string(config).expect("config serialises"),
+    );
+    metadata.insert(
+        BACKBONE_KEY.to_string(),
+        serde_json::to_string(backbone).expect("backbone config serialises"),
+    );
+    Ok(InitialWeights { tensors, metadata })
+}
+
+/// A loaded EATR-Stereo policy.
+pub struct EatrPolicy {
+    net: EatrStereo,
+    backbone: Box<dyn Backbone>,
+    normalisation: Normalisation,
+    noise: SplitMix64,
+    text: Option<(String, Tensor)>,
+    device: Device,
+    model_id: String,
+}
+
+impl EatrPolicy {
+    /// Loads a weights file with its metadata; `noise_seed` seeds the sampler's noise.
+    pub fn load(path: &Path, noise_seed: u64) -> Result<Self, PolicyError> {
+        let device = Device::Cpu;
+        let file = WeightsFile::read(path, &device)?;
+        let shown = path.display().to_string();
+        let config = file.network.clone().ok_or_else(|| PolicyError::NoMetadata {
+            path: shown.clone(),
+            key: NETWORK_KEY,
+        })?;
+        let backbone_config: BackboneConfig = match file.metadata.get(BACKBONE_KEY) {
+            Some(json) => serde_json::from_str(json).map_err(|e| {
+                PolicyError::File(FileError::Metadata {
+                    path: path.into(),
+                    key: BACKBONE_KEY,
+                    reason: e.to_string(),
+                })
+            })?,
+            None => {
+                return Err(PolicyError::NoMetadata {
+                    path: shown,
+                    key: BACKBONE_KEY,
+                })
+            }
+        };
+        let normalisation = Normalisation::from_file(&file, config.state_dim, config.action_dim)?;
+        let scope = Scope::from_tensors(file.tensors, &device);
+        let net = EatrStereo::load(&config, &scope).map_err(|source| PolicyError::Build {
+            path: shown.clone(),
+            source,
+        })?;
+        let backbone: Box<dyn Backbone> = match backbone_config {
+            BackboneConfig::Seeded {
+                seed,
+                patch_px,
+                max_text_tokens,
+            } => Box::new(
+                SeededBackbone::new(seed, patch_px, max_text_tokens, config.token_width, &device)
+                    .map_err(|e| PolicyError::Backbone(e.to_string()))?,
+            ),
+        };
+        let preset = config.preset.map_or("custom".to_string(), |p| p.to_string());
+        let model_id = format!("{}-{preset}", config.variant);
+        Ok(Self {
+            net,
+            backbone,
+            normalisation,
+            noise: SplitMix64::new(noise_seed),
+            text: None,
+            device,
+            model_id,
+        })
+    }
+
+    /// `<variant>-<preset>`, for health and chunk stamps.
+    pub fn model_id(&self) -> &str {
+        &self.model_id
+    }
+
+    pub fn backbone_name(&self) -> String {
+        self.backbone.name()
+    }
+
+    pub fn config(&self) -> &NetConfig {
+        self.net.config()
+    }
+
+    /// Tokenises `instruction` unless it is the one already cached; true when it did.
+    pub fn set_instruction(&mut self, instruction: &str) -> Result<bool, PolicyError> {
+        if self.text.as_ref().is_some_and(|(t, _)| t == instruction) {
+            return Ok(false);
+        }
+        let tokens = self.backbone.encode_text(instruction)?;
+        self.text = Some((instruction.to_string(), tokens));
+        Ok(true)
+    }
+
+    /// A chunk of raw targets, `horizon` rows of `action_dim`, row-major. `history` holds
+    /// the last K raw states, oldest first, each `state_dim` long.
+    pub fn infer(
+        &mut self,
+        primary: &Image<'_>,
+        auxiliary: &Image<'_>,
+        history: &[Vec<f32>],
+        out: &mut [f32],
+    ) -> Result<(), PolicyError> {
+        let config = self.net.config().clone();
+        let (k, ds, h, da) = (config.history, config.state_dim, config.horizon, config.action_dim);
+        if history.len() != k || history.iter().any(|s| s.len() != ds) {
+            return Err(PolicyError::Observation(format!(
+                "history must be {k} states of {ds} values"
+            )));
+        }
+        if out.len() != h * da {
+            return Err(PolicyError::Observation(format!(
+                "output buffer holds {} values, the chunk has {}",
+                out.len(),
+                h * da
+            )));
+        }
+        let l = match &self.text {
+            Some((_, tokens)) => tokens.clone(),
+            None => {
+                return Err(PolicyError::Observation(
+                    "no instruction set (call set_instruction first)".into(),
+                ))
+            }
+        };
+        let (m, a) = if config.variant.wide_image() {
+            let wide = side_by_side(primary, auxiliary);
+            let image = Image::new(primary.width_px, primary.height_px, &wide)
+                .expect("side_by_side keeps the primary's size");
+            let w = self.backbone.encode_image(&image)?;
+            (w.clone(), w)
+        } else {
+            let m = self.backbone.encode_image(primary)?;
+            let a = if config.variant.uses_auxiliary() {
+                self.backbone.encode_image(auxiliary)?
+            } else {
+                m.clone()
+            };
+            (m, a)
+        };
+        let norm = &self.normalisation;
+        let mut states = Vec::with_capacity(k * ds);
+        for state in history {
+            for (i, v) in state.iter().enumerate() {
+                states.push((v - norm.state_mean[i]) / norm.state_std[i]);
+            }
+        }
+        let s = Tensor::from_vec(states, (1, k, ds), &self.device)?;
+        let noise: Vec<f32> = (0..h * da).map(|_| self.noise.normal_f32()).collect();
+        let noise = Tensor::from_vec(noise, (1, h, da), &self.device)?;
+        let obs = Observation {
+            m: &m,
+            a: &a,
+            l: &l,
+            s: &s,
+        };
+        self.net.check(&obs).map_err(PolicyError::Observation)?;
+        let ctx = self.net.step_context(&obs)?;
+        let chunk = self.net.sample(&ctx, &noise)?.flatten_all()?.to_vec1::<f32>()?;
+        for (i, (dst, v)) in out.iter_mut().zip(chunk).enumerate() {
+            let j = i % da;
+            *dst = v * norm.action_std[j] + norm.action_mean[j];
+        }
+        Ok(())
+    }
+}
+
+/// The preset's widths with the robot's body groups, state width and action width.
+pub fn robot_net_config(
+    variant: super::config::Variant,
+    preset: super::config::Preset,
+    robot: &eatr_rt_config::RobotConfig,
+) -> NetConfig {
+    let mut config = NetConfig::preset(variant, preset);
+    config.state_dim = robot.state_dim();
+    config.action_dim = robot.dof();
+    config.groups = robot
+        .body_groups()
+        .into_iter()
+        .map(|g| super::config::BodyGroup {
+            name: g.name,
+            state_indices: g.state_indices,
+        })
+        .collect();
+    config
+}
+
+/// Statistics for a network that has seen no data: states and actions centred on the home
+/// pose. State joints are scaled by half their range, the quaternion by 1; actions by a
+/// tenth of the half range, so an untrained network moves gently around home (the executor
+/// still clamps everything to the limits).
+pub fn robot_normalisation(robot: &eatr_rt_config::RobotConfig) -> Normalisation {
+    let mut norm = Normalisation::identity(robot.state_dim(), robot.dof());
+    for (j, joint) in robot.joints.iter().enumerate() {
+        let half_range = ((joint.limits.pos_max_rad - joint.limits.pos_min_rad) / 2.0).max(1e-3);
+        norm.state_mean[joint.state_index] = joint.home_rad as f32;
+        norm.state_std[joint.state_index] = half_range as f32;
+        norm.action_mean[j] = joint.home_rad as f32;
+        norm.action_std[j] = (0.1 * half_range) as f32;
+    }
+    let [w, ..] = robot.pose.state_index_wxyz;
+    norm.state_mean[w] = 1.0;
+    norm
+}

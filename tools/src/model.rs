@@ -1,0 +1,359 @@
+//! `eatrctl model init | eval | bench | info`: the EATR-Stereo network offline (POLICY-SPEC's
+//! command-line contract).
+
+use candle_core::{DType, Device, Tensor};
+use clap::{Args, Subcommand};
+use eatr_policy::net::file::{write_tensors, WeightsFile};
+use eatr_policy::net::policy::{robot_net_config, robot_normalisation};
+use eatr_policy::net::{
+    init_weights, BackboneConfig, EatrPolicy, EatrStereo, Image, NetConfig, Observation, Preset,
+    Scope, Variant,
+};
+use eatr_rt_config::Config;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Subcommand)]
+pub enum ModelCmd {
+    /// Write a weights file with every tensor of a variant, drawn from a seed, with the
+    /// network's configuration and the robot's normalisation statistics in it.
+    ///
+    /// Exit code 0: written; 2: bad arguments or unwritable file.
+    Init {
+        #[command(flatten)]
+        shape: Shape,
+        /// Seed of the weights (the same seed gives the same file).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, value_name = "W.safetensors")]
+        out: PathBuf,
+    },
+    /// Run the network on the token sequences of an inputs file: writes C, r, h, C_routed
+    /// (where the variant has them), v (velocity at x, tau) and chunk (4 Euler steps from
+    /// noise).
+    ///
+    /// Exit code 0: written; 1: the computation failed; 2: bad arguments or files.
+    Eval {
+        /// Variant; with --preset, the weights file needs no metadata.
+        #[arg(long)]
+        variant: Option<Variant>,
+        #[arg(long)]
+        preset: Option<Preset>,
+        #[arg(long, value_name = "W.safetensors")]
+        weights: PathBuf,
+        /// M (B,N,d), A (B,N,d), L (B,N_L,d), S (B,K,D_s), x (B,H,D_a), tau (B) i64,
+        /// noise (B,H,D_a).
+        #[arg(long, value_name = "I.safetensors")]
+        inputs: PathBuf,
+        #[arg(long, value_name = "O.safetensors")]
+        out: PathBuf,
+    },
+    /// Time full policy steps (backbone on two 240x320 views, context, router, 4 Euler
+    /// steps) on this machine: p50/p99 after warm-up.
+    Bench {
+        #[command(flatten)]
+        shape: Shape,
+        /// A weights file to time instead of seeded weights.
+        #[arg(long, value_name = "W.safetensors")]
+        weights: Option<PathBuf>,
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        #[arg(long, default_value_t = 20)]
+        warmup: usize,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print a weights file's metadata and tensor count.
+    Info {
+        #[arg(value_name = "W.safetensors")]
+        weights: PathBuf,
+    },
+}
+
+#[derive(Args, Clone)]
+pub struct Shape {
+    #[arg(long, default_value = "eatr")]
+    variant: Variant,
+    #[arg(long, default_value = "cpu")]
+    preset: Preset,
+}
+
+pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
+    let result = match cmd {
+        ModelCmd::Init { shape, seed, out } => init(config, &shape, seed, &out),
+        ModelCmd::Eval {
+            variant,
+            preset,
+            weights,
+            inputs,
+            out,
+        } => eval(variant, preset, &weights, &inputs, &out),
+        ModelCmd::Bench {
+            shape,
+            weights,
+            steps,
+            warmup,
+            json,
+        } => bench(config, &shape, weights.as_deref(), steps, warmup, json),
+        ModelCmd::Info { weights } => info(&weights),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err((code, message)) => {
+            eprintln!("eatrctl model: {message}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+type CmdResult = Result<(), (u8, String)>;
+
+fn bad(e: impl std::fmt::Display) -> (u8, String) {
+    (2, e.to_string())
+}
+
+fn failed(e: impl std::fmt::Display) -> (u8, String) {
+    (1, e.to_string())
+}
+
+fn init(config: &Config, shape: &Shape, seed: u64, out: &Path) -> CmdResult {
+    let net = robot_net_config(shape.variant, shape.preset, &config.robot);
+    let weights = init_weights(
+        &net,
+        &BackboneConfig::seeded(seed),
+        &robot_normalisation(&config.robot),
+        seed,
+    )
+    .map_err(bad)?;
+    WeightsFile::write(out, &weights.tensors, &weights.metadata).map_err(bad)?;
+    let params: usize = weights
+        .tensors
+        .iter()
+        .filter(|(name, _)| !name.starts_with("norm."))
+        .map(|(_, t)| t.elem_count())
+        .sum();
+    println!(
+        "{}: {} {} seed {seed}, {} tensors, {:.2} M parameters",
+        out.display(),
+        shape.variant,
+        shape.preset,
+        weights.tensors.len(),
+        params as f64 / 1e6
+    );
+    Ok(())
+}
+
+fn input<'a>(file: &'a WeightsFile, name: &str, dtype: DType) -> Result<&'a Tensor, (u8, String)> {
+    let tensor = file.tensor(name).map_err(bad)?;
+    if tensor.dtype() != dtype {
+        return Err(bad(format!(
+            "{}: input `{name}` has dtype {:?}, expected {dtype:?}",
+            file.path.display(),
+            tensor.dtype()
+        )));
+    }
+    Ok(tensor)
+}
+
+fn eval(
+    variant: Option<Variant>,
+    preset: Option<Preset>,
+    weights: &Path,
+    inputs: &Path,
+    out: &Path,
+) -> CmdResult {
+    let device = Device::Cpu;
+    let file = WeightsFile::read(weights, &device).map_err(bad)?;
+    let config = match (variant, preset, &file.network) {
+        (Some(v), Some(p), _) => NetConfig::preset(v, p),
+        (None, None, Some(c)) => c.clone(),
+        (Some(v), None, Some(c)) if c.variant == v => c.clone(),
+        (None, None, None) => {
+            return Err(bad(format!(
+                "{} has no `eatr.network` metadata: give --variant and --preset",
+                weights.display()
+            )))
+        }
+        _ => {
+            return Err(bad(
+                "give both --variant and --preset, or neither (to use the file's metadata)",
+            ))
+        }
+    };
+    let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
+    let net = EatrStereo::load(&config, &Scope::from_tensors(file.tensors, &device))
+        .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
+    let m = input(&inputs_file, "M", DType::F32)?;
+    let a = input(&inputs_file, "A", DType::F32)?;
+    let l = input(&inputs_file, "L", DType::F32)?;
+    let s = input(&inputs_file, "S", DType::F32)?;
+    let x = input(&inputs_file, "x", DType::F32)?;
+    let tau = input(&inputs_file, "tau", DType::I64)?;
+    let noise = input(&inputs_file, "noise", DType::F32)?;
+    let obs = Observation { m, a, l, s };
+    net.check(&obs)
+        .map_err(|e| bad(format!("{}: {e}", inputs.display())))?;
+    let expect = |name: &str, t: &Tensor, shape: &[usize]| {
+        if t.dims() == shape {
+            Ok(())
+        } else {
+            Err(bad(format!(
+                "{}: input `{name}` has shape {:?}, expected {shape:?}",
+                inputs.display(),
+                t.dims()
+            )))
+        }
+    };
+    let batch = m.dims()[0];
+    let chunk_shape = [batch, config.horizon, config.action_dim];
+    expect("x", x, &chunk_shape)?;
+    expect("noise", noise, &chunk_shape)?;
+    expect("tau", tau, &[batch])?;
+
+    let ctx = net.step_context(&obs).map_err(failed)?;
+    let mut outputs = BTreeMap::new();
+    for (name, tensor) in [
+        ("C", &ctx.c),
+        ("r", &ctx.r),
+        ("h", &ctx.h),
+        ("C_routed", &ctx.c_routed),
+    ] {
+        if let Some(t) = tensor {
+            outputs.insert(name.to_string(), t.clone());
+        }
+    }
+    outputs.insert("v".into(), net.velocity(&ctx, x, tau).map_err(failed)?);
+    outputs.insert("chunk".into(), net.sample(&ctx, noise).map_err(failed)?);
+    write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
+    let names: Vec<&String> = outputs.keys().collect();
+    println!("{}: {names:?}", out.display());
+    Ok(())
+}
+
+/// A deterministic textured test view (the backbone's cost does not depend on content).
+fn test_view(width: usize, height: usize, phase: usize) -> Vec<u8> {
+    let mut rgb = vec![0u8; width * height * 3];
+    for y in 0..height {
+        for x in 0..width {
+            let i = (y * width + x) * 3;
+            rgb[i] = ((x + phase) * 255 / width) as u8;
+            rgb[i + 1] = (y * 255 / height) as u8;
+            rgb[i + 2] = (((x / 8) ^ (y / 8)) & 1) as u8 * 200;
+        }
+    }
+    rgb
+}
+
+fn percentile(sorted_ms: &[f64], q: f64) -> f64 {
+    let i = ((sorted_ms.len() as f64 - 1.0) * q).round() as usize;
+    sorted_ms[i.min(sorted_ms.len() - 1)]
+}
+
+fn bench(
+    config: &Config,
+    shape: &Shape,
+    weights: Option<&Path>,
+    steps: usize,
+    warmup: usize,
+    json: bool,
+) -> CmdResult {
+    if steps == 0 {
+        return Err(bad("--steps must be at least 1"));
+    }
+    let (path, _temp) = match weights {
+        Some(p) => (p.to_path_buf(), None),
+        None => {
+            let dir = std::env::temp_dir().join(format!("eatr-bench-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).map_err(bad)?;
+            let path = dir.join("bench.safetensors");
+            init(config, shape, 0, &path)?;
+            (path, Some(TempDir(dir)))
+        }
+    };
+    let mut policy = EatrPolicy::load(&path, 1).map_err(bad)?;
+    let net = policy.config().clone();
+    policy
+        .set_instruction(&config.policy.instruction)
+        .map_err(failed)?;
+    let (w, h) = (config.camera.width_px as usize, config.camera.height_px as usize);
+    let (left, right) = (test_view(w, h, 0), test_view(w, h, 7));
+    let primary = Image::new(w, h, &left).expect("sized");
+    let auxiliary = Image::new(w, h, &right).expect("sized");
+    let home: Vec<f32> = robot_normalisation(&config.robot).state_mean;
+    let history = vec![home; net.history];
+    let mut chunk = vec![0f32; net.horizon * net.action_dim];
+    for _ in 0..warmup {
+        policy
+            .infer(&primary, &auxiliary, &history, &mut chunk)
+            .map_err(failed)?;
+    }
+    let mut times_ms = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let start = Instant::now();
+        policy
+            .infer(&primary, &auxiliary, &history, &mut chunk)
+            .map_err(failed)?;
+        times_ms.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times_ms.sort_by(f64::total_cmp);
+    let mean = times_ms.iter().sum::<f64>() / times_ms.len() as f64;
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| {
+        std::thread::available_parallelism()
+            .map(|n| n.get().to_string())
+            .unwrap_or_else(|_| "?".into())
+    });
+    let tokens = w / 16 * (h / 16);
+    let report = serde_json::json!({
+        "model": policy.model_id(),
+        "backbone": policy.backbone_name(),
+        "visual_tokens_per_view": tokens,
+        "threads": threads,
+        "steps": steps,
+        "warmup": warmup,
+        "p50_ms": percentile(&times_ms, 0.5),
+        "p99_ms": percentile(&times_ms, 0.99),
+        "max_ms": times_ms[times_ms.len() - 1],
+        "mean_ms": mean,
+    });
+    if json {
+        println!("{report}");
+    } else {
+        println!(
+            "{} ({}), 2 x {tokens} visual tokens, {threads} threads: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, mean {:.2} ms over {steps} steps after {warmup} warm-up",
+            policy.model_id(),
+            policy.backbone_name(),
+            report["p50_ms"].as_f64().unwrap_or(0.0),
+            report["p99_ms"].as_f64().unwrap_or(0.0),
+            report["max_ms"].as_f64().unwrap_or(0.0),
+            mean
+        );
+    }
+    Ok(())
+}
+
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn info(weights: &Path) -> CmdResult {
+    let file = WeightsFile::read(weights, &Device::Cpu).map_err(bad)?;
+    let mut metadata: Vec<_> = file.metadata.iter().collect();
+    metadata.sort();
+    for (key, value) in metadata {
+        println!("{key}: {value}");
+    }
+    let params: usize = file.tensors.values().map(|t| t.elem_count()).sum();
+    println!(
+        "{} tensors, {:.2} M values",
+        file.tensors.len(),
+        params as f64 / 1e6
+    );
+    Ok(())
+}
