@@ -4,6 +4,8 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::{read_name, write_text, Role, RoleState, SampleHeader, UnknownWireValue};
 
+/// Capacity of [`HealthReport::detail`], in bytes.
+pub const DETAIL_BYTES: usize = 64;
 /// Named counters a health sample can carry.
 pub const MAX_COUNTERS: usize = 128;
 /// Bytes of a counter name.
@@ -67,6 +69,12 @@ pub struct HealthReport {
     pub latency_ms_p99: f32,
     /// Wake-up lateness, 99.9th percentile, in µs.
     pub jitter_us_p999: f32,
+    /// Bytes used in `detail`.
+    pub detail_len: u32,
+    /// What the role runs, in words (policy: model id and backbone), UTF-8, zero-padded.
+    pub detail: [u8; DETAIL_BYTES],
+    /// Reserved, zero.
+    pub reserved: u32,
     pub counters: [Counter; MAX_COUNTERS],
 }
 
@@ -89,6 +97,16 @@ impl HealthReport {
         self.counters[index].value = value;
         self.n_counters += 1;
         true
+    }
+
+    /// Sets `detail`, truncated at a character boundary to its capacity.
+    pub fn set_detail(&mut self, text: &str) {
+        self.detail_len = write_text(&mut self.detail, text);
+    }
+
+    /// `detail`, when it is valid UTF-8.
+    pub fn detail(&self) -> Option<&str> {
+        crate::read_text(&self.detail, self.detail_len)
     }
 
     /// The counters in use as `(name, value)`.

@@ -51,7 +51,7 @@ pub use text::*;
 
 /// Version of this schema. Bump it on any change of a payload's layout or meaning; roles of
 /// different versions refuse to talk to each other instead of misreading samples.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Most joints a sample can carry.
 pub const MAX_DOF: usize = 64;
@@ -129,7 +129,7 @@ assert_layout!(ControlRequest, 24 + 16 + MAX_INSTRUCTION_BYTES, 8);
 assert_layout!(ControlResponse, 24 + 16 + MAX_CONTROL_MESSAGE_BYTES, 8);
 assert_layout!(
     HealthReport,
-    24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + MAX_COUNTERS * 48,
+    24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + 4 + DETAIL_BYTES + 4 + MAX_COUNTERS * 48,
     8
 );
 assert_layout!(SimCanBatch, 24 + 16 + 16 * MAX_SIM_CAN_BATCH, 8);

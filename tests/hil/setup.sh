@@ -23,7 +23,8 @@ command -v apt-get >/dev/null || die "apt-get not found: this script supports De
 
 # ---- 1. host packages -------------------------------------------------------
 # systemd: `systemd-analyze verify` of the units (daemon/tests/systemd.rs).
-pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd)
+# python3-numpy: the numerical reference of the network (tools/tests/model_parity.rs).
+pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd python3 python3-numpy)
 missing=()
 for p in "${pkgs[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then

@@ -77,6 +77,13 @@ impl TestSystem {
                 &format!("iceoryx2_prefix = \"{iceoryx2_prefix}\""),
                 1,
             );
+        // The system tests drive the robot with the replay policy (its motion is known); the
+        // ones about the network switch back to `model` in `edit`.
+        let text = text.replacen(
+            "kind = \"model\"           # the EATR-Stereo network",
+            "kind = \"replay\"          # the EATR-Stereo network",
+            1,
+        );
         let config_path = dir.join("eatr.toml");
         std::fs::write(&config_path, edit(text)).expect("write config");
         Self {

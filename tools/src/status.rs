@@ -163,6 +163,9 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
                         json!(Mode::try_from(h.mode).map_or("unknown", Mode::as_str)),
                     );
                 }
+                if let Some(detail) = h.detail().filter(|d| !d.is_empty()) {
+                    entry.insert("detail".into(), json!(detail));
+                }
                 if role == Role::Policy {
                     entry.insert("chunks".into(), json!(h.counter("chunks").unwrap_or(0)));
                     entry.insert(
@@ -238,10 +241,19 @@ pub fn render_table(json: &Value) -> String {
                     text(&r["counters"]["clamps_acc"])
                 ),
                 "policy" if !r["chunks"].is_null() => format!(
-                    "chunks={} latency p50={}ms p99={}ms",
+                    "{} chunks={} latency p50={}ms p99={}ms refused={}",
+                    r["detail"].as_str().unwrap_or("-"),
                     text(&r["chunks"]),
                     text(&r["latency_ms_p50"]),
-                    text(&r["latency_ms_p99"])
+                    text(&r["latency_ms_p99"]),
+                    r["counters"]
+                        .as_object()
+                        .map(|c| c
+                            .iter()
+                            .filter(|(k, _)| k.starts_with("refused_"))
+                            .filter_map(|(_, v)| v.as_u64())
+                            .sum::<u64>())
+                        .unwrap_or(0)
                 ),
                 "supervisor" if r["counters"].is_object() => {
                     let restarts: Vec<String> = r["counters"]

@@ -17,14 +17,12 @@ impl Linear {
         let bound = 1.0 / (in_dim as f32).sqrt();
         let weight = scope.get(&[out_dim, in_dim], "weight", Init::Uniform(bound))?;
         let bias = scope.get(&[out_dim], "bias", Init::Uniform(bound))?;
-        // Transposed once here so every forward is a plain (.., in) x (in, out) product.
-        let weight_t = weight
-            .t()
-            .and_then(|t| t.contiguous())
-            .map_err(|source| WeightError::Candle {
-                name: scope.path("weight"),
-                source,
-            })?;
+        // A transposed view, not a copy: gemm reads the (out, in) layout directly, and on
+        // this CPU that packs faster than a materialised (in, out) copy.
+        let weight_t = weight.t().map_err(|source| WeightError::Candle {
+            name: scope.path("weight"),
+            source,
+        })?;
         Ok(Self { weight_t, bias })
     }
 }
@@ -71,14 +69,17 @@ impl LayerNorm {
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let width = x.dim(D::Minus1)? as f64;
-        let mean = (x.sum_keepdim(D::Minus1)? / width)?;
-        let centred = x.broadcast_sub(&mean)?;
-        let var = (centred.sqr()?.sum_keepdim(D::Minus1)? / width)?;
-        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
+        // candle's fused kernel: one pass per row instead of seven tensor ops (it has no
+        // backward pass, which inference does not need).
+        let x = x.contiguous()?;
         match (&self.weight, &self.bias) {
-            (Some(w), Some(b)) => normed.broadcast_mul(w)?.broadcast_add(b),
-            _ => Ok(normed),
+            (Some(w), Some(b)) => candle_nn::ops::layer_norm(&x, w, b, self.eps as f32),
+            _ => {
+                let width = x.dim(D::Minus1)?;
+                let ones = Tensor::ones(width, x.dtype(), x.device())?;
+                let zeros = Tensor::zeros(width, x.dtype(), x.device())?;
+                candle_nn::ops::layer_norm(&x, &ones, &zeros, self.eps as f32)
+            }
         }
     }
 }
@@ -101,7 +102,7 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.fc1.forward(x)?.gelu()?)
+        self.fc2.forward(&super::fast_ops::gelu(&self.fc1.forward(x)?)?)
     }
 }
 
@@ -123,7 +124,7 @@ pub fn merge_heads(x: &Tensor) -> Result<Tensor> {
 pub fn attend(q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
     let width = q.dim(D::Minus1)?;
     let scores = (q.matmul(&k.t()?.contiguous()?)? * (1.0 / (width as f64).sqrt()))?;
-    candle_nn::ops::softmax_last_dim(&scores)?.matmul(v)
+    super::fast_ops::softmax_last_dim(&scores)?.matmul(v)
 }
 
 /// `x * sigmoid(x)`.

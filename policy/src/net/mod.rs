@@ -32,6 +32,7 @@ pub mod backbone;
 pub mod config;
 pub mod cvat;
 pub mod expert;
+pub mod fast_ops;
 pub mod file;
 pub mod layers;
 pub mod model;

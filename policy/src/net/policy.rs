@@ -261,3 +261,78 @@ pub fn robot_normalisation(robot: &eatr_rt_config::RobotConfig) -> Normalisation
     norm.state_mean[w] = 1.0;
     norm
 }
+
+/// Where a config's network lives: `policy.model.weights`, or a cached file initialised from
+/// `policy.model.seed` (written on first use, so every run with that seed uses the same
+/// network). Returns the path and whether it was just written.
+pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(std::path::PathBuf, bool), PolicyError> {
+    let model = &config.policy.model;
+    if let Some(path) = &model.weights {
+        return Ok((path.clone(), false));
+    }
+    let variant: super::config::Variant = model
+        .variant
+        .parse()
+        .map_err(|e| PolicyError::Observation(format!("policy.model.variant: {e}")))?;
+    let preset: super::config::Preset = model
+        .preset
+        .parse()
+        .map_err(|e| PolicyError::Observation(format!("policy.model.preset: {e}")))?;
+    if model.backbone != eatr_rt_config::BackboneKind::Seeded {
+        return Err(PolicyError::Backbone(
+            "policy.model.backbone = \"pretrained\" needs a weights file with trained adapters (policy.model.weights); \
+             only the seeded backbone can be initialised from a seed"
+                .into(),
+        ));
+    }
+    let dir = cache_dir(model.cache_dir.as_deref()).join("models");
+    let path = dir.join(format!("{variant}-{preset}-seed{}.safetensors", model.seed));
+    if path.exists() {
+        return Ok((path, false));
+    }
+    std::fs::create_dir_all(&dir).map_err(|source| {
+        PolicyError::File(FileError::Write {
+            path: dir.clone(),
+            source,
+        })
+    })?;
+    let net = robot_net_config(variant, preset, &config.robot);
+    let weights = init_weights(
+        &net,
+        &BackboneConfig::seeded(model.seed),
+        &robot_normalisation(&config.robot),
+        model.seed,
+    )?;
+    WeightsFile::write(&path, &weights.tensors, &weights.metadata)?;
+    Ok((path, true))
+}
+
+/// `configured`, else `$EATR_CACHE_DIR`, else `$XDG_CACHE_HOME/eatr`, else `~/.cache/eatr`,
+/// else `/tmp/eatr-cache`.
+pub fn cache_dir(configured: Option<&Path>) -> std::path::PathBuf {
+    if let Some(dir) = configured {
+        return dir.to_path_buf();
+    }
+    let env = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
+    if let Some(dir) = env("EATR_CACHE_DIR") {
+        return dir.into();
+    }
+    if let Some(dir) = env("XDG_CACHE_HOME") {
+        return std::path::PathBuf::from(dir).join("eatr");
+    }
+    if let Some(home) = env("HOME") {
+        return std::path::PathBuf::from(home).join(".cache").join("eatr");
+    }
+    std::env::temp_dir().join("eatr-cache")
+}
+
+/// The policy's state vector from joint positions (config joint order) and the base
+/// quaternion.
+pub fn state_vector(robot: &eatr_rt_config::RobotConfig, q_rad: &[f32], quat_wxyz: [f32; 4], out: &mut [f32]) {
+    for (joint, q) in robot.joints.iter().zip(q_rad) {
+        out[joint.state_index] = *q;
+    }
+    for (index, v) in robot.pose.state_index_wxyz.iter().zip(quat_wxyz) {
+        out[*index] = v;
+    }
+}

@@ -1,0 +1,183 @@
+//! Elementwise kernels for the CPU that the compiler can vectorise: candle's CPU GELU and
+//! softmax call libm's scalar `tanhf`/`expf` per element, which made them a quarter of a
+//! `cpu`-preset step. The exponential here is a range-reduced degree-6 polynomial (relative
+//! error below 3e-7 over f32's range), well inside POLICY-SPEC's parity tolerance. Other
+//! devices use candle's own ops.
+
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
+
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+const LN2_HI: f32 = 0.693_145_75;
+const LN2_LO: f32 = 1.428_606_8e-6;
+/// 1.5 * 2^23: adding and subtracting it rounds an f32 to the nearest integer.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// `e^x`, branch-free.
+#[inline(always)]
+pub fn exp_approx(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let shifted = x * LOG2E + ROUND_MAGIC;
+    // The rounded integer sits in the low mantissa bits of `shifted`: integer arithmetic on
+    // the bits (no float-to-int conversion) keeps the loop vectorisable.
+    let n_int = shifted.to_bits().wrapping_sub(ROUND_MAGIC.to_bits()) as i32;
+    let n = shifted - ROUND_MAGIC;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    p * f32::from_bits((n_int.wrapping_add(127) << 23) as u32)
+}
+
+/// GELU with the tanh approximation: `0.5 x (1 + tanh(z)) = x * sigmoid(2 z)`,
+/// `z = sqrt(2/pi) (x + 0.044715 x^3)`.
+#[inline(always)]
+pub fn gelu_tanh(x: f32) -> f32 {
+    const SQRT_2_OVER_PI: f32 = 0.797_884_6;
+    let z = SQRT_2_OVER_PI * (x + 0.044_715 * x * x * x);
+    x / (1.0 + exp_approx(-2.0 * z))
+}
+
+fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = storage else {
+        candle_core::bail!("{op}: only f32 is supported");
+    };
+    let Some((start, end)) = layout.contiguous_offsets() else {
+        candle_core::bail!("{op}: input must be contiguous");
+    };
+    Ok(&data[start..end])
+}
+
+struct Gelu;
+
+impl CustomOp1 for Gelu {
+    fn name(&self) -> &'static str {
+        "eatr-gelu-tanh"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let input = contiguous_f32(storage, layout, self.name())?;
+        let output: Vec<f32> = input.iter().map(|&x| gelu_tanh(x)).collect();
+        Ok((CpuStorage::F32(output), layout.shape().clone()))
+    }
+}
+
+/// A reduction over eight independent lanes, so the compiler can use vector registers
+/// (a single running value forces one element at a time).
+#[inline(always)]
+fn lane_reduce(values: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
+    let mut lanes = [init; 8];
+    let mut chunks = values.chunks_exact(8);
+    for chunk in &mut chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            *lane = op(*lane, v);
+        }
+    }
+    let mut acc = chunks.remainder().iter().fold(init, |a, &v| op(a, v));
+    for lane in lanes {
+        acc = op(acc, lane);
+    }
+    acc
+}
+
+struct SoftmaxLastDim;
+
+impl CustomOp1 for SoftmaxLastDim {
+    fn name(&self) -> &'static str {
+        "eatr-softmax-last-dim"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let input = contiguous_f32(storage, layout, self.name())?;
+        let width = layout.shape().dims().last().copied().unwrap_or(1).max(1);
+        let mut output = vec![0f32; input.len()];
+        for (src, dst) in input.chunks_exact(width).zip(output.chunks_exact_mut(width)) {
+            let max = lane_reduce(src, f32::NEG_INFINITY, f32::max);
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = exp_approx(s - max);
+            }
+            let inv = 1.0 / lane_reduce(dst, 0.0, |a, b| a + b);
+            for d in dst.iter_mut() {
+                *d *= inv;
+            }
+        }
+        Ok((CpuStorage::F32(output), layout.shape().clone()))
+    }
+}
+
+fn on_cpu_f32(x: &Tensor) -> bool {
+    x.device().is_cpu() && x.dtype() == candle_core::DType::F32
+}
+
+/// GELU (tanh approximation).
+pub fn gelu(x: &Tensor) -> Result<Tensor> {
+    if on_cpu_f32(x) {
+        x.contiguous()?.apply_op1_no_bwd(&Gelu)
+    } else {
+        x.gelu()
+    }
+}
+
+/// Softmax over the last axis.
+pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+    if on_cpu_f32(x) {
+        x.contiguous()?.apply_op1_no_bwd(&SoftmaxLastDim)
+    } else {
+        candle_nn::ops::softmax_last_dim(x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_matches_libm() {
+        let mut worst = 0f64;
+        let mut x = -80.0f32;
+        while x < 80.0 {
+            let exact = (x as f64).exp();
+            let rel = ((exp_approx(x) as f64 - exact) / exact).abs();
+            worst = worst.max(rel);
+            x += 0.0137;
+        }
+        assert!(worst < 3e-7, "worst relative error {worst}");
+        assert_eq!(exp_approx(-1000.0), (-87f32).exp());
+    }
+
+    #[test]
+    fn gelu_matches_tanh_form() {
+        let mut x = -12.0f32;
+        while x < 12.0 {
+            let xf = x as f64;
+            let exact = 0.5
+                * xf
+                * (1.0
+                    + ((2.0 / std::f64::consts::PI).sqrt() * (xf + 0.044715 * xf.powi(3))).tanh());
+            assert!(
+                (gelu_tanh(x) as f64 - exact).abs() < 1e-6 * (1.0 + exact.abs()),
+                "x {x}: {} vs {exact}",
+                gelu_tanh(x)
+            );
+            x += 0.01;
+        }
+    }
+
+    #[test]
+    fn softmax_rows_sum_to_one_and_match_candle() {
+        let x = Tensor::randn(0f32, 3.0, (4, 7, 33), &candle_core::Device::Cpu).unwrap();
+        let ours = softmax_last_dim(&x).unwrap();
+        let theirs = candle_nn::ops::softmax_last_dim(&x).unwrap();
+        let diff = (ours - theirs)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-6, "max diff {diff}");
+    }
+}

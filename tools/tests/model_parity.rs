@@ -1,0 +1,204 @@
+//! POLICY-SPEC parity: `eatrctl model eval` (candle, f32) against the independent numpy
+//! reference (`tools/reference/eatr_ref.py`, float64) on the same seeded weights and random
+//! inputs, for every variant, batch 2, several token counts (including the 15 x 20 grid the
+//! stereo fusion's 2-D RoPE uses). Every output must agree within 1e-4.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const VARIANTS: [&str; 9] = [
+    "mono",
+    "wide",
+    "gr00t",
+    "stereopolicy",
+    "main-xattn",
+    "cvat",
+    "cvat-flat",
+    "stereo-route",
+    "eatr",
+];
+
+fn reference() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("reference/eatr_ref.py")
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("spawn");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{cmd:?} failed:\n{text}");
+    text
+}
+
+fn eatrctl() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+}
+
+struct Dir(PathBuf);
+impl Drop for Dir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn temp_dir(tag: &str) -> Dir {
+    let dir = std::env::temp_dir().join(format!("eatr-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    Dir(dir)
+}
+
+#[test]
+fn candle_matches_the_numpy_reference_for_every_variant() {
+    let dir = temp_dir("parity");
+    let d = &dir.0;
+    // (tokens per view, text tokens, seed)
+    let input_sets = [(12, 5, 1), (300, 9, 2), (7, 1, 3)];
+    for (tokens, text, seed) in input_sets {
+        let inputs = d.join(format!("in-{tokens}.safetensors"));
+        run(Command::new("python3").arg(reference()).args([
+            "inputs",
+            "--out",
+            inputs.to_str().unwrap(),
+            "--batch",
+            "2",
+            "--tokens",
+            &tokens.to_string(),
+            "--text-tokens",
+            &text.to_string(),
+            "--seed",
+            &seed.to_string(),
+        ]));
+    }
+    for (v, variant) in VARIANTS.iter().enumerate() {
+        let weights = d.join(format!("{variant}.safetensors"));
+        run(eatrctl().args([
+            "model",
+            "init",
+            "--variant",
+            variant,
+            "--preset",
+            "tiny",
+            "--seed",
+            &(11 + v).to_string(),
+            "--out",
+            weights.to_str().unwrap(),
+        ]));
+        for (tokens, _, _) in input_sets {
+            let inputs = d.join(format!("in-{tokens}.safetensors"));
+            let ours = d.join(format!("{variant}-{tokens}-candle.safetensors"));
+            let theirs = d.join(format!("{variant}-{tokens}-numpy.safetensors"));
+            run(eatrctl().args([
+                "model",
+                "eval",
+                "--weights",
+                weights.to_str().unwrap(),
+                "--inputs",
+                inputs.to_str().unwrap(),
+                "--out",
+                ours.to_str().unwrap(),
+            ]));
+            run(Command::new("python3").arg(reference()).args([
+                "eval",
+                "--weights",
+                weights.to_str().unwrap(),
+                "--inputs",
+                inputs.to_str().unwrap(),
+                "--out",
+                theirs.to_str().unwrap(),
+            ]));
+            let report = run(Command::new("python3").arg(reference()).args([
+                "compare",
+                "--reference",
+                theirs.to_str().unwrap(),
+                "--candidate",
+                ours.to_str().unwrap(),
+                "--tolerance",
+                "1e-4",
+            ]));
+            let expected: &[&str] = match *variant {
+                "cvat-flat" | "stereo-route" | "eatr" => &["C:", "r:", "h:", "C_routed:", "v:", "chunk:"],
+                "main-xattn" | "cvat" => &["C:", "v:", "chunk:"],
+                _ => &["v:", "chunk:"],
+            };
+            for name in expected {
+                assert!(
+                    report.lines().any(|l| l.starts_with(name)),
+                    "{variant} N={tokens}: no `{name}` compared:\n{report}"
+                );
+            }
+            println!("{variant} N={tokens}: {}", report.lines().last().unwrap_or(""));
+        }
+    }
+}
+
+#[test]
+fn a_wrong_or_missing_tensor_is_named_with_both_shapes() {
+    let dir = temp_dir("wrongshape");
+    let weights = dir.0.join("tiny.safetensors");
+    run(eatrctl().args([
+        "model", "init", "--variant", "mono", "--preset", "tiny", "--out",
+        weights.to_str().unwrap(),
+    ]));
+    let inputs = dir.0.join("in.safetensors");
+    run(Command::new("python3").arg(reference()).args([
+        "inputs", "--out", inputs.to_str().unwrap(),
+    ]));
+    let eval = |variant: &str, preset: &str| {
+        let out = eatrctl()
+            .args(["model", "eval", "--variant", variant, "--preset", preset, "--weights"])
+            .arg(&weights)
+            .arg("--inputs")
+            .arg(&inputs)
+            .arg("--out")
+            .arg(dir.0.join("out.safetensors"))
+            .output()
+            .unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).to_string())
+    };
+    let (code, stderr) = eval("mono", "cpu");
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains("has shape [64], expected [256]") && stderr.contains("ctx.ln.weight"),
+        "{stderr}"
+    );
+    let (code, stderr) = eval("eatr", "tiny");
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains("tensor `cvat.ln_q.weight` is missing") && stderr.contains("[64]"),
+        "{stderr}"
+    );
+    assert!(!dir.0.join("out.safetensors").exists(), "a failed eval wrote output");
+}
+
+/// The header as JSON (its key order is not fixed) and the data section.
+fn split_safetensors(bytes: &[u8]) -> (serde_json::Value, &[u8]) {
+    let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = serde_json::from_slice(&bytes[8..8 + len]).expect("header JSON");
+    (header, &bytes[8 + len..])
+}
+
+#[test]
+fn init_is_reproducible_from_its_seed() {
+    let dir = temp_dir("seeded");
+    let write = |name: &str, seed: &str| {
+        let path = dir.0.join(name);
+        run(eatrctl()
+            .args(["model", "init", "--variant", "eatr", "--preset", "tiny", "--seed", seed, "--out"])
+            .arg(&path));
+        std::fs::read(path).unwrap()
+    };
+    let (a, b, c) = (
+        write("a.safetensors", "5"),
+        write("b.safetensors", "5"),
+        write("c.safetensors", "6"),
+    );
+    let (header_a, data_a) = split_safetensors(&a);
+    let (header_b, data_b) = split_safetensors(&b);
+    let (_, data_c) = split_safetensors(&c);
+    assert_eq!(header_a, header_b, "the same seed wrote different headers");
+    assert!(data_a == data_b, "the same seed wrote different tensors");
+    assert!(data_a != data_c, "different seeds wrote the same tensors");
+}
