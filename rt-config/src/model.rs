@@ -371,6 +371,10 @@ pub struct ModelConfig {
     /// Seed of the sampler's noise (each inference draws fresh noise from this stream).
     #[serde(default)]
     pub noise_seed: u64,
+    /// Feature-map stride of the pretrained image encoder: 16 (300 tokens per 240 x 320
+    /// view) or 32 (80 tokens).
+    #[serde(default = "default_feature_stride")]
+    pub feature_stride: usize,
 }
 
 impl Default for ModelConfig {
@@ -384,8 +388,13 @@ impl Default for ModelConfig {
             cache_dir: None,
             encoders_dir: None,
             noise_seed: 0,
+            feature_stride: default_feature_stride(),
         }
     }
+}
+
+fn default_feature_stride() -> usize {
+    16
 }
 
 fn default_model_variant() -> String {

@@ -533,6 +533,12 @@ fn validate_policy(policy: &PolicyConfig, p: &mut Problems) {
             ),
         );
     }
+    if ![16, 32].contains(&model.feature_stride) {
+        p.push(
+            "policy.model.feature_stride",
+            format!("must be 16 or 32, got {}", model.feature_stride),
+        );
+    }
     let replay = &policy.replay;
     if replay.source == ReplaySource::File && replay.file.is_none() {
         p.push(

@@ -5,6 +5,7 @@ use candle_core::{DType, Device, Tensor};
 use clap::{Args, Subcommand};
 use eatr_policy::net::file::{write_tensors, WeightsFile};
 use eatr_policy::net::policy::{robot_net_config, robot_normalisation};
+use eatr_policy::net::pretrained::encoders_dir;
 use eatr_policy::net::{
     init_weights, BackboneConfig, EatrPolicy, EatrStereo, Image, NetConfig, Observation, Preset,
     Scope, Variant,
@@ -24,6 +25,8 @@ pub enum ModelCmd {
     Init {
         #[command(flatten)]
         shape: Shape,
+        #[command(flatten)]
+        backbone: BackboneArgs,
         /// Seed of the weights (the same seed gives the same file).
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -55,6 +58,11 @@ pub enum ModelCmd {
     Bench {
         #[command(flatten)]
         shape: Shape,
+        #[command(flatten)]
+        backbone: BackboneArgs,
+        /// Directory of the pretrained encoders (default: $EATR_ENCODERS_DIR, else the cache).
+        #[arg(long, value_name = "DIR")]
+        encoders: Option<PathBuf>,
         /// A weights file to time instead of seeded weights.
         #[arg(long, value_name = "W.safetensors")]
         weights: Option<PathBuf>,
@@ -66,11 +74,58 @@ pub enum ModelCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Run the pretrained encoders alone: EfficientNet-Lite0 features of an image (tensor
+    /// `image`, u8, (H, W, 3) RGB, in a safetensors file) and/or the MiniLM hidden state of a
+    /// text, written as `features`, `ids` and `hidden` (checked against
+    /// tools/reference/encoders_ref.py).
+    ///
+    /// Exit code 0: written; 1: the computation failed; 2: bad arguments, files or encoders.
+    Features {
+        #[arg(long, value_name = "DIR")]
+        encoders: Option<PathBuf>,
+        #[arg(long, value_name = "I.safetensors")]
+        image: Option<PathBuf>,
+        #[arg(long, default_value_t = 16)]
+        stride: usize,
+        #[arg(long)]
+        text: Option<String>,
+        #[arg(long, default_value_t = 32)]
+        max_tokens: usize,
+        #[arg(long, value_name = "F.safetensors")]
+        out: PathBuf,
+    },
     /// Print a weights file's metadata and tensor count.
     Info {
         #[arg(value_name = "W.safetensors")]
         weights: PathBuf,
     },
+}
+
+#[derive(Args, Clone)]
+pub struct BackboneArgs {
+    /// The frozen backbone the network is made for.
+    #[arg(long, default_value = "seeded", value_parser = ["seeded", "pretrained"])]
+    backbone: String,
+    /// Feature-map stride of the pretrained image encoder (16 or 32).
+    #[arg(long, default_value_t = 16)]
+    stride: usize,
+}
+
+impl BackboneArgs {
+    fn config(&self, seed: u64) -> Result<BackboneConfig, (u8, String)> {
+        match self.backbone.as_str() {
+            "pretrained" => {
+                if eatr_policy::net::pretrained::feature_channels(self.stride).is_none() {
+                    return Err(bad(format!("--stride {} is not 16 or 32", self.stride)));
+                }
+                Ok(BackboneConfig::Pretrained {
+                    stride: self.stride,
+                    max_text_tokens: 32,
+                })
+            }
+            _ => Ok(BackboneConfig::seeded(seed)),
+        }
+    }
 }
 
 #[derive(Args, Clone)]
@@ -83,7 +138,14 @@ pub struct Shape {
 
 pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
     let result = match cmd {
-        ModelCmd::Init { shape, seed, out } => init(config, &shape, seed, &out),
+        ModelCmd::Init {
+            shape,
+            backbone,
+            seed,
+            out,
+        } => backbone
+            .config(seed)
+            .and_then(|b| init(config, &shape, &b, seed, &out)),
         ModelCmd::Eval {
             variant,
             preset,
@@ -93,11 +155,27 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
         } => eval(variant, preset, &weights, &inputs, &out),
         ModelCmd::Bench {
             shape,
+            backbone,
+            encoders,
             weights,
             steps,
             warmup,
             json,
-        } => bench(config, &shape, weights.as_deref(), steps, warmup, json),
+        } => backbone.config(0).and_then(|b| {
+            let encoders = encoders_dir(encoders.as_deref().or(config.policy.model.encoders_dir.as_deref()));
+            bench(config, &shape, &b, &encoders, weights.as_deref(), steps, warmup, json)
+        }),
+        ModelCmd::Features {
+            encoders,
+            image,
+            stride,
+            text,
+            max_tokens,
+            out,
+        } => {
+            let encoders = encoders_dir(encoders.as_deref().or(config.policy.model.encoders_dir.as_deref()));
+            features(&encoders, image.as_deref(), stride, text.as_deref(), max_tokens, &out)
+        }
         ModelCmd::Info { weights } => info(&weights),
     };
     match result {
@@ -119,15 +197,9 @@ fn failed(e: impl std::fmt::Display) -> (u8, String) {
     (1, e.to_string())
 }
 
-fn init(config: &Config, shape: &Shape, seed: u64, out: &Path) -> CmdResult {
+fn init(config: &Config, shape: &Shape, backbone: &BackboneConfig, seed: u64, out: &Path) -> CmdResult {
     let net = robot_net_config(shape.variant, shape.preset, &config.robot);
-    let weights = init_weights(
-        &net,
-        &BackboneConfig::seeded(seed),
-        &robot_normalisation(&config.robot),
-        seed,
-    )
-    .map_err(bad)?;
+    let weights = init_weights(&net, backbone, &robot_normalisation(&config.robot), seed).map_err(bad)?;
     WeightsFile::write(out, &weights.tensors, &weights.metadata).map_err(bad)?;
     let params: usize = weights
         .tensors
@@ -252,9 +324,12 @@ fn percentile(sorted_ms: &[f64], q: f64) -> f64 {
     sorted_ms[i.min(sorted_ms.len() - 1)]
 }
 
+#[allow(clippy::too_many_arguments)]
 fn bench(
     config: &Config,
     shape: &Shape,
+    backbone: &BackboneConfig,
+    encoders: &Path,
     weights: Option<&Path>,
     steps: usize,
     warmup: usize,
@@ -269,11 +344,11 @@ fn bench(
             let dir = std::env::temp_dir().join(format!("eatr-bench-{}", std::process::id()));
             std::fs::create_dir_all(&dir).map_err(bad)?;
             let path = dir.join("bench.safetensors");
-            init(config, shape, 0, &path)?;
+            init(config, shape, backbone, 0, &path)?;
             (path, Some(TempDir(dir)))
         }
     };
-    let mut policy = EatrPolicy::load(&path, 1).map_err(bad)?;
+    let mut policy = EatrPolicy::load(&path, 1, encoders).map_err(bad)?;
     let net = policy.config().clone();
     policy
         .set_instruction(&config.policy.instruction)
@@ -305,7 +380,11 @@ fn bench(
             .map(|n| n.get().to_string())
             .unwrap_or_else(|_| "?".into())
     });
-    let tokens = w / 16 * (h / 16);
+    let stride = match backbone {
+        BackboneConfig::Pretrained { stride, .. } => *stride,
+        BackboneConfig::Seeded { patch_px, .. } => *patch_px,
+    };
+    let tokens = w.div_ceil(stride) * h.div_ceil(stride);
     let report = serde_json::json!({
         "model": policy.model_id(),
         "backbone": policy.backbone_name(),
@@ -340,6 +419,49 @@ impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
     }
+}
+
+fn features(
+    encoders: &Path,
+    image: Option<&Path>,
+    stride: usize,
+    text: Option<&str>,
+    max_tokens: usize,
+    out: &Path,
+) -> CmdResult {
+    use eatr_policy::net::pretrained::{load_efficientnet, MiniLm};
+    if image.is_none() && text.is_none() {
+        return Err(bad("give --image, --text or both"));
+    }
+    let device = Device::Cpu;
+    let mut outputs = BTreeMap::new();
+    if let Some(image_path) = image {
+        let file = WeightsFile::read(image_path, &device).map_err(bad)?;
+        let tensor = input(&file, "image", DType::U8)?;
+        let [h, w, 3] = tensor.dims() else {
+            return Err(bad(format!(
+                "{}: `image` has shape {:?}, expected (H, W, 3)",
+                image_path.display(),
+                tensor.dims()
+            )));
+        };
+        let (h, w) = (*h, *w);
+        let rgb = tensor.flatten_all().and_then(|t| t.to_vec1::<u8>()).map_err(failed)?;
+        let net = load_efficientnet(encoders, stride, &device).map_err(bad)?;
+        let image = Image::new(w, h, &rgb).expect("sized from the tensor");
+        outputs.insert("features".to_string(), net.features(&image).map_err(failed)?);
+    }
+    if let Some(text) = text {
+        let minilm = MiniLm::load(&encoders.join("all-minilm-l6-v2"), max_tokens, &device).map_err(bad)?;
+        let ids: Vec<i64> = minilm.token_ids(text).map_err(failed)?.into_iter().map(i64::from).collect();
+        let count = ids.len();
+        outputs.insert("ids".to_string(), Tensor::from_vec(ids, count, &device).map_err(failed)?);
+        outputs.insert("hidden".to_string(), minilm.hidden(text).map_err(failed)?);
+    }
+    write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
+    let shapes: Vec<String> = outputs.iter().map(|(k, t)| format!("{k} {:?}", t.dims())).collect();
+    println!("{}: {}", out.display(), shapes.join(", "));
+    Ok(())
 }
 
 fn info(weights: &Path) -> CmdResult {

@@ -8,6 +8,7 @@
 //! `replay` needs no model and exercises the robot loop exactly as a model would.
 
 use eatr_policy::net::policy::{state_vector, weights_for_config};
+use eatr_policy::net::pretrained::encoders_dir;
 use eatr_policy::net::{EatrPolicy, Image};
 use eatr_policy::replay::Replay;
 use std::collections::VecDeque;
@@ -80,7 +81,8 @@ impl ModelEngine {
         if created {
             tracing::info!(path = %path.display(), "policy: initialised weights from policy.model.seed");
         }
-        let policy = EatrPolicy::load(&path, config.policy.model.noise_seed)
+        let encoders = encoders_dir(config.policy.model.encoders_dir.as_deref());
+        let policy = EatrPolicy::load(&path, config.policy.model.noise_seed, &encoders)
             .map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
         let net = policy.config();
         if net.action_dim != config.robot.dof() || net.state_dim != config.robot.state_dim() {

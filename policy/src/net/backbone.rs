@@ -4,7 +4,7 @@
 //! - [`SeededBackbone`] (the default): a deterministic random patch encoder and a hashed word
 //!   embedding, drawn from a seed. Needs no download; the same seed gives the same tokens on
 //!   every machine.
-//! - `pretrained` (EfficientNet-Lite0 + all-MiniLM-L6-v2) lives in its own module.
+//! - `pretrained` (EfficientNet-Lite0 + all-MiniLM-L6-v2): [`super::pretrained`].
 
 use candle_core::{Device, Result, Tensor};
 use serde::{Deserialize, Serialize};
@@ -75,6 +75,13 @@ pub enum BackboneConfig {
         /// Square patch side; one token per patch.
         patch_px: usize,
         /// Instructions longer than this many words are cut.
+        max_text_tokens: usize,
+    },
+    /// EfficientNet-Lite0 + all-MiniLM-L6-v2 (`pretrained.rs`), with adapters in the file.
+    Pretrained {
+        /// Feature-map stride: 16 (15 x 20 tokens per 240 x 320 view) or 32 (8 x 10).
+        stride: usize,
+        /// Text tokens kept, including `[CLS]` and `[SEP]`.
         max_text_tokens: usize,
     },
 }

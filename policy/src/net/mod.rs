@@ -37,6 +37,7 @@ pub mod file;
 pub mod layers;
 pub mod model;
 pub mod policy;
+pub mod pretrained;
 pub mod rng;
 pub mod router;
 pub mod state_encoder;

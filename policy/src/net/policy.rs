@@ -49,6 +49,10 @@ pub fn init_weights(
         path: "<init>".into(),
         source,
     })?;
+    if let BackboneConfig::Pretrained { stride, .. } = backbone {
+        super::pretrained::Adapters::load(&scope, *stride, config.token_width)
+            .map_err(|e| PolicyError::Backbone(e.to_string()))?;
+    }
     let mut tensors = scope.created();
     tensors.extend(normalisation.tensors(&device)?);
     let mut metadata = BTreeMap::new();
@@ -75,8 +79,9 @@ pub struct EatrPolicy {
 }
 
 impl EatrPolicy {
-    /// Loads a weights file with its metadata; `noise_seed` seeds the sampler's noise.
-    pub fn load(path: &Path, noise_seed: u64) -> Result<Self, PolicyError> {
+    /// Loads a weights file with its metadata; `noise_seed` seeds the sampler's noise;
+    /// `encoders_dir` holds the pretrained encoders (used only by a `pretrained` backbone).
+    pub fn load(path: &Path, noise_seed: u64, encoders_dir: &Path) -> Result<Self, PolicyError> {
         let device = Device::Cpu;
         let file = WeightsFile::read(path, &device)?;
         let shown = path.display().to_string();
@@ -113,6 +118,20 @@ impl EatrPolicy {
             } => Box::new(
                 SeededBackbone::new(seed, patch_px, max_text_tokens, config.token_width, &device)
                     .map_err(|e| PolicyError::Backbone(e.to_string()))?,
+            ),
+            BackboneConfig::Pretrained {
+                stride,
+                max_text_tokens,
+            } => Box::new(
+                super::pretrained::PretrainedBackbone::load(
+                    &scope,
+                    encoders_dir,
+                    stride,
+                    max_text_tokens,
+                    config.token_width,
+                    &device,
+                )
+                .map_err(|e| PolicyError::Backbone(format!("{shown}: {e}")))?,
             ),
         };
         let preset = config.preset.map_or("custom".to_string(), |p| p.to_string());
@@ -278,15 +297,21 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(std::path:
         .preset
         .parse()
         .map_err(|e| PolicyError::Observation(format!("policy.model.preset: {e}")))?;
-    if model.backbone != eatr_rt_config::BackboneKind::Seeded {
-        return Err(PolicyError::Backbone(
-            "policy.model.backbone = \"pretrained\" needs a weights file with trained adapters (policy.model.weights); \
-             only the seeded backbone can be initialised from a seed"
-                .into(),
-        ));
-    }
+    let (backbone, backbone_tag) = match model.backbone {
+        eatr_rt_config::BackboneKind::Seeded => (BackboneConfig::seeded(model.seed), String::new()),
+        eatr_rt_config::BackboneKind::Pretrained => (
+            BackboneConfig::Pretrained {
+                stride: model.feature_stride,
+                max_text_tokens: 32,
+            },
+            format!("-pretrained{}", model.feature_stride),
+        ),
+    };
     let dir = cache_dir(model.cache_dir.as_deref()).join("models");
-    let path = dir.join(format!("{variant}-{preset}-seed{}.safetensors", model.seed));
+    let path = dir.join(format!(
+        "{variant}-{preset}{backbone_tag}-seed{}.safetensors",
+        model.seed
+    ));
     if path.exists() {
         return Ok((path, false));
     }
@@ -297,12 +322,7 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(std::path:
         })
     })?;
     let net = robot_net_config(variant, preset, &config.robot);
-    let weights = init_weights(
-        &net,
-        &BackboneConfig::seeded(model.seed),
-        &robot_normalisation(&config.robot),
-        model.seed,
-    )?;
+    let weights = init_weights(&net, &backbone, &robot_normalisation(&config.robot), model.seed)?;
     WeightsFile::write(&path, &weights.tensors, &weights.metadata)?;
     Ok((path, true))
 }
