@@ -6,5 +6,5 @@
 //! - [`net`]: the EATR-Stereo network (POLICY-SPEC) in candle, its frozen backbones and the
 //!   weights-file format.
 
-pub mod replay;
 pub mod net;
+pub mod replay;

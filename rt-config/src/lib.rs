@@ -97,9 +97,13 @@ impl Config {
                     }
                 }
                 let model = &mut config.policy.model;
-                for file in [&mut model.weights, &mut model.cache_dir, &mut model.encoders_dir]
-                    .into_iter()
-                    .flatten()
+                for file in [
+                    &mut model.weights,
+                    &mut model.cache_dir,
+                    &mut model.encoders_dir,
+                ]
+                .into_iter()
+                .flatten()
                 {
                     if file.is_relative() {
                         if let Some(dir) = path.parent() {

@@ -23,8 +23,7 @@ command -v apt-get >/dev/null || die "apt-get not found: this script supports De
 
 # ---- 1. host packages -------------------------------------------------------
 # systemd: `systemd-analyze verify` of the units (daemon/tests/systemd.rs).
-# python3-numpy: the numerical reference of the network (tools/tests/model_parity.rs).
-pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd python3 python3-numpy)
+pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd)
 missing=()
 for p in "${pkgs[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
@@ -46,6 +45,24 @@ if [ "${#missing[@]}" -gt 0 ]; then
         || die "apt-get install ${missing[*]} failed"
 else
     log "host packages present: ${pkgs[*]}"
+fi
+# numpy: the numerical references of the network and the encoders (tools/tests/); pip:
+# tools/fetch-encoders.sh. The `python3` on PATH may not be Debian's, so check it, not dpkg.
+if ! python3 -c 'import numpy' 2>/dev/null; then
+    if [ "$(command -v python3 || true)" = /usr/bin/python3 ] || ! command -v python3 >/dev/null; then
+        apt_update
+        log "installing: python3 python3-numpy python3-pip"
+        DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q --no-install-recommends python3 python3-numpy python3-pip >/dev/null \
+            || die "apt-get install python3-numpy failed"
+    else
+        log "pip install numpy (for $(command -v python3))"
+        python3 -m pip install -q numpy || die "pip install numpy failed"
+    fi
+fi
+if ! python3 -m pip --version >/dev/null 2>&1; then
+    apt_update
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q --no-install-recommends python3-pip >/dev/null \
+        || die "apt-get install python3-pip failed"
 fi
 for b in qemu-system-x86_64 cpio depmod modprobe xz; do
     command -v "$b" >/dev/null || [ -x "/sbin/$b" ] || [ -x "/usr/sbin/$b" ] \

@@ -26,8 +26,11 @@ fn the_network_drives_the_simulated_robot_and_refuses_a_frozen_camera() {
         .replacen("preset = \"cpu\"", "preset = \"tiny\"", 1)
         .replacen("noise_seed = 0", "noise_seed = 0\ncache_dir = \"cache\"", 1)
     });
-    let ipc = Ipc::with_node_name(&sys.options, &format!("{}.test", sys.options.service_prefix))
-        .unwrap();
+    let ipc = Ipc::with_node_name(
+        &sys.options,
+        &format!("{}.test", sys.options.service_prefix),
+    )
+    .unwrap();
     let mut chunks = ipc.subscriber::<ActionChunkTopic>().unwrap();
     sys.spawn_eatrd_logged(&["up", "--sim"]);
 
@@ -41,13 +44,25 @@ fn the_network_drives_the_simulated_robot_and_refuses_a_frozen_camera() {
     };
     let policy = &json["roles"]["policy"];
     assert!(
-        policy["detail"].as_str().unwrap_or("").starts_with("eatr-tiny seeded"),
+        policy["detail"]
+            .as_str()
+            .unwrap_or("")
+            .starts_with("eatr-tiny seeded"),
         "status: {policy}"
     );
-    assert!(policy["latency_ms_p50"].as_f64().unwrap_or(0.0) > 0.0, "{policy}");
-    assert_eq!(counter(&json, "policy", "inference_errors"), Some(0), "{policy}");
     assert!(
-        sys.dir.join("cache/models/eatr-tiny-seed0.safetensors").exists(),
+        policy["latency_ms_p50"].as_f64().unwrap_or(0.0) > 0.0,
+        "{policy}"
+    );
+    assert_eq!(
+        counter(&json, "policy", "inference_errors"),
+        Some(0),
+        "{policy}"
+    );
+    assert!(
+        sys.dir
+            .join("cache/models/eatr-tiny-seed0.safetensors")
+            .exists(),
         "the initialised weights were not cached"
     );
 
@@ -80,7 +95,11 @@ fn the_network_drives_the_simulated_robot_and_refuses_a_frozen_camera() {
         let (_, json) = sys.status();
         (json["roles"]["executor"]["mode"] == "running").then_some(())
     });
-    assert!(resumed.is_some(), "no RUNNING after the camera came back:\n{}", sys.log_tail(40));
+    assert!(
+        resumed.is_some(),
+        "no RUNNING after the camera came back:\n{}",
+        sys.log_tail(40)
+    );
     println!(
         "model system: policy {}, refused stale frames {} while the camera was stopped",
         held["roles"]["policy"]["detail"],

@@ -162,8 +162,21 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
             warmup,
             json,
         } => backbone.config(0).and_then(|b| {
-            let encoders = encoders_dir(encoders.as_deref().or(config.policy.model.encoders_dir.as_deref()));
-            bench(config, &shape, &b, &encoders, weights.as_deref(), steps, warmup, json)
+            let encoders = encoders_dir(
+                encoders
+                    .as_deref()
+                    .or(config.policy.model.encoders_dir.as_deref()),
+            );
+            bench(
+                config,
+                &shape,
+                &b,
+                &encoders,
+                weights.as_deref(),
+                steps,
+                warmup,
+                json,
+            )
         }),
         ModelCmd::Features {
             encoders,
@@ -173,8 +186,19 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
             max_tokens,
             out,
         } => {
-            let encoders = encoders_dir(encoders.as_deref().or(config.policy.model.encoders_dir.as_deref()));
-            features(&encoders, image.as_deref(), stride, text.as_deref(), max_tokens, &out)
+            let encoders = encoders_dir(
+                encoders
+                    .as_deref()
+                    .or(config.policy.model.encoders_dir.as_deref()),
+            );
+            features(
+                &encoders,
+                image.as_deref(),
+                stride,
+                text.as_deref(),
+                max_tokens,
+                &out,
+            )
         }
         ModelCmd::Info { weights } => info(&weights),
     };
@@ -197,9 +221,16 @@ fn failed(e: impl std::fmt::Display) -> (u8, String) {
     (1, e.to_string())
 }
 
-fn init(config: &Config, shape: &Shape, backbone: &BackboneConfig, seed: u64, out: &Path) -> CmdResult {
+fn init(
+    config: &Config,
+    shape: &Shape,
+    backbone: &BackboneConfig,
+    seed: u64,
+    out: &Path,
+) -> CmdResult {
     let net = robot_net_config(shape.variant, shape.preset, &config.robot);
-    let weights = init_weights(&net, backbone, &robot_normalisation(&config.robot), seed).map_err(bad)?;
+    let weights =
+        init_weights(&net, backbone, &robot_normalisation(&config.robot), seed).map_err(bad)?;
     WeightsFile::write(out, &weights.tensors, &weights.metadata).map_err(bad)?;
     let params: usize = weights
         .tensors
@@ -353,7 +384,10 @@ fn bench(
     policy
         .set_instruction(&config.policy.instruction)
         .map_err(failed)?;
-    let (w, h) = (config.camera.width_px as usize, config.camera.height_px as usize);
+    let (w, h) = (
+        config.camera.width_px as usize,
+        config.camera.height_px as usize,
+    );
     let (left, right) = (test_view(w, h, 0), test_view(w, h, 7));
     let primary = Image::new(w, h, &left).expect("sized");
     let auxiliary = Image::new(w, h, &right).expect("sized");
@@ -446,20 +480,38 @@ fn features(
             )));
         };
         let (h, w) = (*h, *w);
-        let rgb = tensor.flatten_all().and_then(|t| t.to_vec1::<u8>()).map_err(failed)?;
+        let rgb = tensor
+            .flatten_all()
+            .and_then(|t| t.to_vec1::<u8>())
+            .map_err(failed)?;
         let net = load_efficientnet(encoders, stride, &device).map_err(bad)?;
         let image = Image::new(w, h, &rgb).expect("sized from the tensor");
-        outputs.insert("features".to_string(), net.features(&image).map_err(failed)?);
+        outputs.insert(
+            "features".to_string(),
+            net.features(&image).map_err(failed)?,
+        );
     }
     if let Some(text) = text {
-        let minilm = MiniLm::load(&encoders.join("all-minilm-l6-v2"), max_tokens, &device).map_err(bad)?;
-        let ids: Vec<i64> = minilm.token_ids(text).map_err(failed)?.into_iter().map(i64::from).collect();
+        let minilm =
+            MiniLm::load(&encoders.join("all-minilm-l6-v2"), max_tokens, &device).map_err(bad)?;
+        let ids: Vec<i64> = minilm
+            .token_ids(text)
+            .map_err(failed)?
+            .into_iter()
+            .map(i64::from)
+            .collect();
         let count = ids.len();
-        outputs.insert("ids".to_string(), Tensor::from_vec(ids, count, &device).map_err(failed)?);
+        outputs.insert(
+            "ids".to_string(),
+            Tensor::from_vec(ids, count, &device).map_err(failed)?,
+        );
         outputs.insert("hidden".to_string(), minilm.hidden(text).map_err(failed)?);
     }
     write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
-    let shapes: Vec<String> = outputs.iter().map(|(k, t)| format!("{k} {:?}", t.dims())).collect();
+    let shapes: Vec<String> = outputs
+        .iter()
+        .map(|(k, t)| format!("{k} {:?}", t.dims()))
+        .collect();
     println!("{}: {}", out.display(), shapes.join(", "));
     Ok(())
 }

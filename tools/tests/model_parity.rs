@@ -119,7 +119,9 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                 "1e-4",
             ]));
             let expected: &[&str] = match *variant {
-                "cvat-flat" | "stereo-route" | "eatr" => &["C:", "r:", "h:", "C_routed:", "v:", "chunk:"],
+                "cvat-flat" | "stereo-route" | "eatr" => {
+                    &["C:", "r:", "h:", "C_routed:", "v:", "chunk:"]
+                }
                 "main-xattn" | "cvat" => &["C:", "v:", "chunk:"],
                 _ => &["v:", "chunk:"],
             };
@@ -129,7 +131,10 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                     "{variant} N={tokens}: no `{name}` compared:\n{report}"
                 );
             }
-            println!("{variant} N={tokens}: {}", report.lines().last().unwrap_or(""));
+            println!(
+                "{variant} N={tokens}: {}",
+                report.lines().last().unwrap_or("")
+            );
         }
     }
 }
@@ -139,16 +144,32 @@ fn a_wrong_or_missing_tensor_is_named_with_both_shapes() {
     let dir = temp_dir("wrongshape");
     let weights = dir.0.join("tiny.safetensors");
     run(eatrctl().args([
-        "model", "init", "--variant", "mono", "--preset", "tiny", "--out",
+        "model",
+        "init",
+        "--variant",
+        "mono",
+        "--preset",
+        "tiny",
+        "--out",
         weights.to_str().unwrap(),
     ]));
     let inputs = dir.0.join("in.safetensors");
     run(Command::new("python3").arg(reference()).args([
-        "inputs", "--out", inputs.to_str().unwrap(),
+        "inputs",
+        "--out",
+        inputs.to_str().unwrap(),
     ]));
     let eval = |variant: &str, preset: &str| {
         let out = eatrctl()
-            .args(["model", "eval", "--variant", variant, "--preset", preset, "--weights"])
+            .args([
+                "model",
+                "eval",
+                "--variant",
+                variant,
+                "--preset",
+                preset,
+                "--weights",
+            ])
             .arg(&weights)
             .arg("--inputs")
             .arg(&inputs)
@@ -156,7 +177,10 @@ fn a_wrong_or_missing_tensor_is_named_with_both_shapes() {
             .arg(dir.0.join("out.safetensors"))
             .output()
             .unwrap();
-        (out.status.code(), String::from_utf8_lossy(&out.stderr).to_string())
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
     };
     let (code, stderr) = eval("mono", "cpu");
     assert_eq!(code, Some(2), "{stderr}");
@@ -170,7 +194,10 @@ fn a_wrong_or_missing_tensor_is_named_with_both_shapes() {
         stderr.contains("tensor `cvat.ln_q.weight` is missing") && stderr.contains("[64]"),
         "{stderr}"
     );
-    assert!(!dir.0.join("out.safetensors").exists(), "a failed eval wrote output");
+    assert!(
+        !dir.0.join("out.safetensors").exists(),
+        "a failed eval wrote output"
+    );
 }
 
 /// The header as JSON (its key order is not fixed) and the data section.
@@ -186,7 +213,17 @@ fn init_is_reproducible_from_its_seed() {
     let write = |name: &str, seed: &str| {
         let path = dir.0.join(name);
         run(eatrctl()
-            .args(["model", "init", "--variant", "eatr", "--preset", "tiny", "--seed", seed, "--out"])
+            .args([
+                "model",
+                "init",
+                "--variant",
+                "eatr",
+                "--preset",
+                "tiny",
+                "--seed",
+                seed,
+                "--out",
+            ])
             .arg(&path));
         std::fs::read(path).unwrap()
     };

@@ -11,13 +11,13 @@ use eatr_policy::net::policy::{state_vector, weights_for_config};
 use eatr_policy::net::pretrained::encoders_dir;
 use eatr_policy::net::{EatrPolicy, Image};
 use eatr_policy::replay::Replay;
-use std::collections::VecDeque;
 use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::{
     ActionChunkTopic, ExecutorStateTopic, ProprioStateTopic, StereoFrameTopic, TaskInstructionTopic,
 };
 use eatr_shm_schema::{write_text, ExecutorState, ProprioState, RoleState, ZeroValid};
+use std::collections::VecDeque;
 
 use crate::runtime::{report_latency, report_loop_timing, RoleContext, RoleError};
 use crate::timing::{sleep_until_ns, LatencyStats, PeriodicTimer};
@@ -76,8 +76,8 @@ struct ModelEngine {
 
 impl ModelEngine {
     fn load(config: &eatr_rt_config::Config) -> Result<Self, RoleError> {
-        let (path, created) = weights_for_config(config)
-            .map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
+        let (path, created) =
+            weights_for_config(config).map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
         if created {
             tracing::info!(path = %path.display(), "policy: initialised weights from policy.model.seed");
         }
@@ -122,7 +122,8 @@ impl ModelEngine {
     fn push_state(&mut self, state: Vec<f32>) {
         let k = self.policy.config().history;
         if self.history.is_empty() {
-            self.history.extend(std::iter::repeat_n(state.clone(), k - 1));
+            self.history
+                .extend(std::iter::repeat_n(state.clone(), k - 1));
         }
         self.history.push_back(state);
         while self.history.len() > k {
@@ -132,7 +133,11 @@ impl ModelEngine {
 
     /// One chunk of raw targets into `targets` (horizon x dof).
     fn infer(&mut self, instruction: &str, targets: &mut [f64]) -> Result<(), String> {
-        if self.policy.set_instruction(instruction).map_err(|e| e.to_string())? {
+        if self
+            .policy
+            .set_instruction(instruction)
+            .map_err(|e| e.to_string())?
+        {
             self.instruction_changes += 1;
         }
         let (w, h) = self.view_px;
@@ -198,10 +203,17 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut refusals = [0u64; Refusal::ALL.len()];
     let mut deadline_misses = 0u64;
     let (model_id, detail) = match &engine {
-        Engine::Replay(replay) => (replay.name().to_string(), format!("replay {}", replay.name())),
+        Engine::Replay(replay) => (
+            replay.name().to_string(),
+            format!("replay {}", replay.name()),
+        ),
         Engine::Model(model) => (
             model.policy.model_id().to_string(),
-            format!("{} {}", model.policy.model_id(), model.policy.backbone_name()),
+            format!(
+                "{} {}",
+                model.policy.model_id(),
+                model.policy.backbone_name()
+            ),
         ),
     };
     tracing::info!(kind = %model_id, rate_hz = config.policy.rate_hz, "policy: started");
@@ -234,12 +246,18 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         }
         if let Engine::Model(model) = &mut engine {
             // The history holds one state per policy tick (the rate the network was trained at).
-            if have_proprio && last_state_seq != Some(proprio.header.seq)
+            if have_proprio
+                && last_state_seq != Some(proprio.header.seq)
                 && t_obs.saturating_sub(proprio.header.t_ns) <= state_timeout_ns
             {
                 last_state_seq = Some(proprio.header.seq);
                 let mut state = vec![0f32; state_dim];
-                state_vector(&config.robot, &proprio.q_rad[..dof], proprio.base_quat_wxyz, &mut state);
+                state_vector(
+                    &config.robot,
+                    &proprio.q_rad[..dof],
+                    proprio.base_quat_wxyz,
+                    &mut state,
+                );
                 model.push_state(state);
             }
         }
@@ -289,7 +307,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                         Err(e) => {
                             model.inference_errors += 1;
                             if model.inference_errors.is_power_of_two() {
-                                tracing::error!(count = model.inference_errors, "policy: inference failed: {e}");
+                                tracing::error!(
+                                    count = model.inference_errors,
+                                    "policy: inference failed: {e}"
+                                );
                             }
                             false
                         }

@@ -122,7 +122,9 @@ impl SeededBackbone {
         let rows = 3 * patch_px * patch_px;
         let mut rng = SplitMix64::new(seed ^ 0x5EED_BAC4_B0E5_0001);
         let scale = 1.0 / (rows as f32).sqrt();
-        let values: Vec<f32> = (0..rows * width).map(|_| rng.normal_f32() * scale).collect();
+        let values: Vec<f32> = (0..rows * width)
+            .map(|_| rng.normal_f32() * scale)
+            .collect();
         Ok(Self {
             seed,
             patch_px,
@@ -217,7 +219,11 @@ impl Backbone for SeededBackbone {
         }
         let scale = 1.0 / (self.width as f32).sqrt();
         let mut values = vec![0f32; tokens.len() * self.width];
-        for (i, (word, row)) in tokens.iter().zip(values.chunks_exact_mut(self.width)).enumerate() {
+        for (i, (word, row)) in tokens
+            .iter()
+            .zip(values.chunks_exact_mut(self.width))
+            .enumerate()
+        {
             let mut rng = SplitMix64::new(self.seed ^ fnv1a(word));
             let mut code = vec![0f32; self.width];
             position_code(i as f64, self.width, &mut code);

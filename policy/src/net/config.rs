@@ -171,7 +171,10 @@ impl FromStr for Variant {
             .find(|v| v.name() == s)
             .ok_or_else(|| {
                 let names: Vec<_> = Variant::ALL.iter().map(|v| v.name()).collect();
-                format!("unknown variant `{s}`; expected one of {}", names.join(", "))
+                format!(
+                    "unknown variant `{s}`; expected one of {}",
+                    names.join(", ")
+                )
             })
     }
 }
@@ -296,12 +299,15 @@ impl NetConfig {
         let d = self.token_width;
         need(d > 0, "token_width must be positive".into());
         need(
-            self.cvat_heads > 0 && d % self.cvat_heads == 0,
-            format!("token_width {d} is not divisible by cvat_heads {}", self.cvat_heads),
+            self.cvat_heads > 0 && d.is_multiple_of(self.cvat_heads),
+            format!(
+                "token_width {d} is not divisible by cvat_heads {}",
+                self.cvat_heads
+            ),
         );
         if self.variant.has_stereo_fusion() && self.cvat_heads > 0 {
             need(
-                (d / self.cvat_heads) % 4 == 0,
+                (d / self.cvat_heads).is_multiple_of(4),
                 format!(
                     "the stereo fusion's 2-D RoPE needs a head width divisible by 4, got {}",
                     d / self.cvat_heads.max(1)
@@ -310,12 +316,15 @@ impl NetConfig {
         }
         let big_d = self.expert_width;
         need(
-            big_d > 0 && big_d % 2 == 0,
+            big_d > 0 && big_d.is_multiple_of(2),
             format!("expert_width {big_d} must be positive and even"),
         );
         need(
-            self.expert_heads > 0 && big_d % self.expert_heads == 0,
-            format!("expert_width {big_d} is not divisible by expert_heads {}", self.expert_heads),
+            self.expert_heads > 0 && big_d.is_multiple_of(self.expert_heads),
+            format!(
+                "expert_width {big_d} is not divisible by expert_heads {}",
+                self.expert_heads
+            ),
         );
         need(
             self.horizon > 0 && self.horizon <= POS_EMBED_ROWS,

@@ -21,7 +21,11 @@ pub struct Cvat {
 
 impl Cvat {
     /// `scope` is `cvat`.
-    pub fn load(scope: &Scope, width: usize, heads: usize) -> std::result::Result<Self, WeightError> {
+    pub fn load(
+        scope: &Scope,
+        width: usize,
+        heads: usize,
+    ) -> std::result::Result<Self, WeightError> {
         let attn = scope.pp("attn");
         Ok(Self {
             ln_q: LayerNorm::load(&scope.pp("ln_q"), width)?,

@@ -5,8 +5,7 @@
 use candle_core::{DType, Module, Result, Tensor, D};
 
 use super::layers::{
-    action_time_code, attend, merge_heads, silu, split_heads, timestep_code, LayerNorm, Linear,
-    Mlp,
+    action_time_code, attend, merge_heads, silu, split_heads, timestep_code, LayerNorm, Linear, Mlp,
 };
 use super::tensors::{Init, Scope, WeightError};
 

@@ -91,7 +91,10 @@ impl CustomOp1 for SoftmaxLastDim {
         let input = contiguous_f32(storage, layout, self.name())?;
         let width = layout.shape().dims().last().copied().unwrap_or(1).max(1);
         let mut output = vec![0f32; input.len()];
-        for (src, dst) in input.chunks_exact(width).zip(output.chunks_exact_mut(width)) {
+        for (src, dst) in input
+            .chunks_exact(width)
+            .zip(output.chunks_exact_mut(width))
+        {
             let max = lane_reduce(src, f32::NEG_INFINITY, f32::max);
             for (d, &s) in dst.iter_mut().zip(src) {
                 *d = exp_approx(s - max);

@@ -72,18 +72,16 @@ impl WeightsFile {
     }
 
     pub fn from_bytes(path: &Path, bytes: &[u8], device: &Device) -> Result<Self, FileError> {
-        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|source| {
-            FileError::Format {
+        let st =
+            safetensors::SafeTensors::deserialize(bytes).map_err(|source| FileError::Format {
                 path: path.into(),
                 source,
-            }
-        })?;
-        let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|source| {
-            FileError::Format {
+            })?;
+        let (_, header) =
+            safetensors::SafeTensors::read_metadata(bytes).map_err(|source| FileError::Format {
                 path: path.into(),
                 source,
-            }
-        })?;
+            })?;
         let metadata = header.metadata().clone().unwrap_or_default();
         let network = match metadata.get(NETWORK_KEY) {
             Some(json) => Some(serde_json::from_str(json).map_err(|e| FileError::Metadata {
@@ -109,9 +107,7 @@ impl WeightsFile {
                 name: name.clone(),
                 reason,
             };
-            let tensor = view
-                .load(device)
-                .map_err(|e| tensor_error(e.to_string()))?;
+            let tensor = view.load(device).map_err(|e| tensor_error(e.to_string()))?;
             let tensor = match tensor.dtype() {
                 DType::F32 | DType::I64 | DType::U32 | DType::U8 => tensor,
                 DType::F16 | DType::BF16 | DType::F64 => tensor
@@ -144,8 +140,6 @@ impl WeightsFile {
         write_tensors(path, tensors, &info)
     }
 
-
-
     /// A tensor by name, or an error naming it and the file.
     pub fn tensor(&self, name: &str) -> Result<&Tensor, FileError> {
         self.tensors.get(name).ok_or_else(|| FileError::Tensor {
@@ -163,15 +157,18 @@ pub fn write_tensors(
     tensors: &BTreeMap<String, Tensor>,
     metadata: &BTreeMap<String, String>,
 ) -> Result<(), FileError> {
-    let info: HashMap<String, String> =
-        metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let info: HashMap<String, String> = metadata
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
     let data: Vec<(&String, &Tensor)> = tensors.iter().collect();
-    let bytes = safetensors::serialize(data, (!info.is_empty()).then_some(info)).map_err(
-        |source| FileError::Format {
-            path: path.into(),
-            source,
-        },
-    )?;
+    let bytes =
+        safetensors::serialize(data, (!info.is_empty()).then_some(info)).map_err(|source| {
+            FileError::Format {
+                path: path.into(),
+                source,
+            }
+        })?;
     let mut partial = path.as_os_str().to_owned();
     partial.push(".partial");
     let partial = PathBuf::from(partial);
@@ -212,7 +209,11 @@ impl Normalisation {
 
     /// The statistics of a file, checked against the network's widths; a std must be
     /// finite and positive.
-    pub fn from_file(file: &WeightsFile, state_dim: usize, action_dim: usize) -> Result<Self, FileError> {
+    pub fn from_file(
+        file: &WeightsFile,
+        state_dim: usize,
+        action_dim: usize,
+    ) -> Result<Self, FileError> {
         let read = |name: &str, len: usize| -> Result<Vec<f32>, FileError> {
             let tensor = file.tensor(name)?;
             let error = |reason: String| FileError::Tensor {
@@ -221,7 +222,10 @@ impl Normalisation {
                 reason,
             };
             if tensor.dims() != [len] {
-                return Err(error(format!("shape {:?}, expected [{len}]", tensor.dims())));
+                return Err(error(format!(
+                    "shape {:?}, expected [{len}]",
+                    tensor.dims()
+                )));
             }
             tensor.to_vec1::<f32>().map_err(|e| error(e.to_string()))
         };
@@ -235,7 +239,11 @@ impl Normalisation {
             (Self::NAMES[1], &stats.state_std),
             (Self::NAMES[3], &stats.action_std),
         ] {
-            if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v > 0.0)) {
+            if let Some((i, v)) = values
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && **v > 0.0))
+            {
                 return Err(FileError::Tensor {
                     path: file.path.clone(),
                     name: name.into(),

@@ -13,7 +13,11 @@ pub struct Linear {
 }
 
 impl Linear {
-    pub fn load(scope: &Scope, in_dim: usize, out_dim: usize) -> std::result::Result<Self, WeightError> {
+    pub fn load(
+        scope: &Scope,
+        in_dim: usize,
+        out_dim: usize,
+    ) -> std::result::Result<Self, WeightError> {
         let bound = 1.0 / (in_dim as f32).sqrt();
         let weight = scope.get(&[out_dim, in_dim], "weight", Init::Uniform(bound))?;
         let bias = scope.get(&[out_dim], "bias", Init::Uniform(bound))?;
@@ -92,7 +96,12 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    pub fn load(scope: &Scope, a: usize, h: usize, b: usize) -> std::result::Result<Self, WeightError> {
+    pub fn load(
+        scope: &Scope,
+        a: usize,
+        h: usize,
+        b: usize,
+    ) -> std::result::Result<Self, WeightError> {
         Ok(Self {
             fc1: Linear::load(&scope.pp("fc1"), a, h)?,
             fc2: Linear::load(&scope.pp("fc2"), h, b)?,
@@ -102,7 +111,8 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&super::fast_ops::gelu(&self.fc1.forward(x)?)?)
+        self.fc2
+            .forward(&super::fast_ops::gelu(&self.fc1.forward(x)?)?)
     }
 }
 

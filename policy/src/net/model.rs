@@ -150,7 +150,10 @@ impl EatrStereo {
         let c = &self.config;
         let want = |name: &str, t: &Tensor, rank: usize, fixed: &[(usize, usize)]| {
             if t.rank() != rank {
-                return Err(format!("input `{name}` has shape {:?}, expected rank {rank}", t.dims()));
+                return Err(format!(
+                    "input `{name}` has shape {:?}, expected rank {rank}",
+                    t.dims()
+                ));
             }
             for &(axis, size) in fixed {
                 if t.dims()[axis] != size {

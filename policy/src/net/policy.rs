@@ -18,7 +18,10 @@ pub enum PolicyError {
     #[error(transparent)]
     File(#[from] FileError),
     #[error("{path}: {source}")]
-    Build { path: String, source: BuildError },
+    Build {
+        path: String,
+        source: Box<BuildError>,
+    },
     #[error("{path}: the file has no `{key}` metadata; write it with `eatrctl model init` or give --variant and --preset")]
     NoMetadata { path: String, key: &'static str },
     #[error("{0}")]
@@ -47,7 +50,7 @@ pub fn init_weights(
     let scope = Scope::seeded(seed, &device);
     EatrStereo::load(config, &scope).map_err(|source| PolicyError::Build {
         path: "<init>".into(),
-        source,
+        source: Box::new(source),
     })?;
     if let BackboneConfig::Pretrained { stride, .. } = backbone {
         super::pretrained::Adapters::load(&scope, *stride, config.token_width)
@@ -85,10 +88,13 @@ impl EatrPolicy {
         let device = Device::Cpu;
         let file = WeightsFile::read(path, &device)?;
         let shown = path.display().to_string();
-        let config = file.network.clone().ok_or_else(|| PolicyError::NoMetadata {
-            path: shown.clone(),
-            key: NETWORK_KEY,
-        })?;
+        let config = file
+            .network
+            .clone()
+            .ok_or_else(|| PolicyError::NoMetadata {
+                path: shown.clone(),
+                key: NETWORK_KEY,
+            })?;
         let backbone_config: BackboneConfig = match file.metadata.get(BACKBONE_KEY) {
             Some(json) => serde_json::from_str(json).map_err(|e| {
                 PolicyError::File(FileError::Metadata {
@@ -108,7 +114,7 @@ impl EatrPolicy {
         let scope = Scope::from_tensors(file.tensors, &device);
         let net = EatrStereo::load(&config, &scope).map_err(|source| PolicyError::Build {
             path: shown.clone(),
-            source,
+            source: Box::new(source),
         })?;
         let backbone: Box<dyn Backbone> = match backbone_config {
             BackboneConfig::Seeded {
@@ -134,7 +140,9 @@ impl EatrPolicy {
                 .map_err(|e| PolicyError::Backbone(format!("{shown}: {e}")))?,
             ),
         };
-        let preset = config.preset.map_or("custom".to_string(), |p| p.to_string());
+        let preset = config
+            .preset
+            .map_or("custom".to_string(), |p| p.to_string());
         let model_id = format!("{}-{preset}", config.variant);
         Ok(Self {
             net,
@@ -180,7 +188,12 @@ impl EatrPolicy {
         out: &mut [f32],
     ) -> Result<(), PolicyError> {
         let config = self.net.config().clone();
-        let (k, ds, h, da) = (config.history, config.state_dim, config.horizon, config.action_dim);
+        let (k, ds, h, da) = (
+            config.history,
+            config.state_dim,
+            config.horizon,
+            config.action_dim,
+        );
         if history.len() != k || history.iter().any(|s| s.len() != ds) {
             return Err(PolicyError::Observation(format!(
                 "history must be {k} states of {ds} values"
@@ -234,7 +247,11 @@ impl EatrPolicy {
         };
         self.net.check(&obs).map_err(PolicyError::Observation)?;
         let ctx = self.net.step_context(&obs)?;
-        let chunk = self.net.sample(&ctx, &noise)?.flatten_all()?.to_vec1::<f32>()?;
+        let chunk = self
+            .net
+            .sample(&ctx, &noise)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         for (i, (dst, v)) in out.iter_mut().zip(chunk).enumerate() {
             let j = i % da;
             *dst = v * norm.action_std[j] + norm.action_mean[j];
@@ -284,7 +301,9 @@ pub fn robot_normalisation(robot: &eatr_rt_config::RobotConfig) -> Normalisation
 /// Where a config's network lives: `policy.model.weights`, or a cached file initialised from
 /// `policy.model.seed` (written on first use, so every run with that seed uses the same
 /// network). Returns the path and whether it was just written.
-pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(std::path::PathBuf, bool), PolicyError> {
+pub fn weights_for_config(
+    config: &eatr_rt_config::Config,
+) -> Result<(std::path::PathBuf, bool), PolicyError> {
     let model = &config.policy.model;
     if let Some(path) = &model.weights {
         return Ok((path.clone(), false));
@@ -322,7 +341,12 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(std::path:
         })
     })?;
     let net = robot_net_config(variant, preset, &config.robot);
-    let weights = init_weights(&net, &backbone, &robot_normalisation(&config.robot), model.seed)?;
+    let weights = init_weights(
+        &net,
+        &backbone,
+        &robot_normalisation(&config.robot),
+        model.seed,
+    )?;
     WeightsFile::write(&path, &weights.tensors, &weights.metadata)?;
     Ok((path, true))
 }
@@ -348,7 +372,12 @@ pub fn cache_dir(configured: Option<&Path>) -> std::path::PathBuf {
 
 /// The policy's state vector from joint positions (config joint order) and the base
 /// quaternion.
-pub fn state_vector(robot: &eatr_rt_config::RobotConfig, q_rad: &[f32], quat_wxyz: [f32; 4], out: &mut [f32]) {
+pub fn state_vector(
+    robot: &eatr_rt_config::RobotConfig,
+    q_rad: &[f32],
+    quat_wxyz: [f32; 4],
+    out: &mut [f32],
+) {
     for (joint, q) in robot.joints.iter().zip(q_rad) {
         out[joint.state_index] = *q;
     }

@@ -196,7 +196,9 @@ impl EfficientNetLite0 {
                 let hidden = block_in * expand;
                 let bs = scope.pp("_blocks").pp(index);
                 let expand_conv = (expand != 1)
-                    .then(|| ConvBn::load(&bs, "_expand_conv", "_bn0", block_in, hidden, 1, 1, 1, true))
+                    .then(|| {
+                        ConvBn::load(&bs, "_expand_conv", "_bn0", block_in, hidden, 1, 1, 1, true)
+                    })
                     .transpose()?;
                 blocks.push(MbConv {
                     expand: expand_conv,
@@ -211,7 +213,17 @@ impl EfficientNetLite0 {
                         hidden,
                         true,
                     )?,
-                    project: ConvBn::load(&bs, "_project_conv", "_bn2", hidden, out_ch, 1, 1, 1, false)?,
+                    project: ConvBn::load(
+                        &bs,
+                        "_project_conv",
+                        "_bn2",
+                        hidden,
+                        out_ch,
+                        1,
+                        1,
+                        1,
+                        false,
+                    )?,
                     skip: block_stride == 1 && block_in == out_ch,
                 });
                 if stride == 16 && index == STRIDE16_BLOCK {
@@ -270,7 +282,11 @@ pub struct MiniLm {
 impl MiniLm {
     pub const WIDTH: usize = 384;
 
-    pub fn load(dir: &Path, max_tokens: usize, device: &Device) -> std::result::Result<Self, PretrainedError> {
+    pub fn load(
+        dir: &Path,
+        max_tokens: usize,
+        device: &Device,
+    ) -> std::result::Result<Self, PretrainedError> {
         let need = |name: &str| -> std::result::Result<PathBuf, PretrainedError> {
             let path = dir.join(name);
             if path.exists() {
@@ -299,9 +315,10 @@ impl MiniLm {
             .map_err(|e| invalid(&tokenizer_path, e.to_string()))?;
         let config_text = std::fs::read_to_string(&config_path)
             .map_err(|e| invalid(&config_path, e.to_string()))?;
-        let config: BertConfig = serde_json::from_str(&config_text)
-            .map_err(|e| invalid(&config_path, e.to_string()))?;
-        let file = WeightsFile::read(&model_path, device).map_err(|e| invalid(&model_path, e.to_string()))?;
+        let config: BertConfig =
+            serde_json::from_str(&config_text).map_err(|e| invalid(&config_path, e.to_string()))?;
+        let file = WeightsFile::read(&model_path, device)
+            .map_err(|e| invalid(&model_path, e.to_string()))?;
         let vb = candle_nn::VarBuilder::from_tensors(file.tensors, DType::F32, device);
         let bert = BertModel::load(vb, &config).map_err(|e| invalid(&model_path, e.to_string()))?;
         Ok(Self {
@@ -350,7 +367,11 @@ pub fn encoders_dir(configured: Option<&Path>) -> PathBuf {
 }
 
 /// Reads `efficientnet-lite0.safetensors` of `dir`.
-pub fn load_efficientnet(dir: &Path, stride: usize, device: &Device) -> std::result::Result<EfficientNetLite0, PretrainedError> {
+pub fn load_efficientnet(
+    dir: &Path,
+    stride: usize,
+    device: &Device,
+) -> std::result::Result<EfficientNetLite0, PretrainedError> {
     let path = dir.join("efficientnet-lite0.safetensors");
     if !path.exists() {
         return Err(PretrainedError::Missing {
@@ -362,7 +383,8 @@ pub fn load_efficientnet(dir: &Path, stride: usize, device: &Device) -> std::res
         path: path.clone(),
         reason: e.to_string(),
     })?;
-    EfficientNetLite0::load(&Scope::from_tensors(file.tensors, device), stride).map_err(|e| match e {
+    EfficientNetLite0::load(&Scope::from_tensors(file.tensors, device), stride).map_err(|e| match e
+    {
         PretrainedError::Weight(w) => PretrainedError::Invalid {
             path,
             reason: w.to_string(),
@@ -378,7 +400,11 @@ pub struct Adapters {
 }
 
 impl Adapters {
-    pub fn load(root: &Scope, stride: usize, width: usize) -> std::result::Result<Self, PretrainedError> {
+    pub fn load(
+        root: &Scope,
+        stride: usize,
+        width: usize,
+    ) -> std::result::Result<Self, PretrainedError> {
         let channels = feature_channels(stride).ok_or(PretrainedError::Stride(stride))?;
         let scope = root.pp("backbone").pp("adapter");
         Ok(Self {
@@ -416,7 +442,10 @@ impl PretrainedBackbone {
 
 impl Backbone for PretrainedBackbone {
     fn name(&self) -> String {
-        format!("pretrained(efficientnet-lite0/{}, minilm-l6)", self.vision.stride())
+        format!(
+            "pretrained(efficientnet-lite0/{}, minilm-l6)",
+            self.vision.stride()
+        )
     }
 
     fn width(&self) -> usize {

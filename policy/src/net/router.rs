@@ -24,7 +24,12 @@ impl Router {
         Ok(Self {
             ln_m: LayerNorm::load(&scope.pp("ln_m"), width)?,
             ln_c: LayerNorm::load(&scope.pp("ln_c"), width)?,
-            mlp: Mlp::load(&scope.pp("mlp"), 4 * width + condition_width, hidden_width, 1)?,
+            mlp: Mlp::load(
+                &scope.pp("mlp"),
+                4 * width + condition_width,
+                hidden_width,
+                1,
+            )?,
         })
     }
 
@@ -35,7 +40,13 @@ impl Router {
         let (b, n, _) = mb.dims3()?;
         let h = h.unsqueeze(1)?.broadcast_as((b, n, h.dim(1)?))?;
         let q = Tensor::cat(
-            &[&mb, &cb, &(&mb - &cb)?.abs()?, &(&mb * &cb)?, &h.contiguous()?],
+            &[
+                &mb,
+                &cb,
+                &(&mb - &cb)?.abs()?,
+                &(&mb * &cb)?,
+                &h.contiguous()?,
+            ],
             D::Minus1,
         )?;
         candle_nn::ops::sigmoid(&self.mlp.forward(&q)?)?.squeeze(D::Minus1)

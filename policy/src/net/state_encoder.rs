@@ -45,11 +45,12 @@ impl SegmentedEncoder {
             let width = history * group.state_indices.len();
             let indices: Vec<u32> = group.state_indices.iter().map(|&i| i as u32).collect();
             let count = indices.len();
-            let indices =
-                Tensor::from_vec(indices, count, &device).map_err(|source| WeightError::Candle {
+            let indices = Tensor::from_vec(indices, count, &device).map_err(|source| {
+                WeightError::Candle {
                     name: format!("{} (index list of group `{}`)", gs.path("ln"), group.name),
                     source,
-                })?;
+                }
+            })?;
             encoders.push(GroupEncoder {
                 indices,
                 ln: LayerNorm::load(&gs.pp("ln"), width)?,
@@ -114,8 +115,7 @@ impl FlatEncoder {
     }
 
     pub fn forward(&self, s: &Tensor) -> Result<Tensor> {
-        self.mlp
-            .forward(&self.ln.forward(&flatten_time_major(s)?)?)
+        self.mlp.forward(&self.ln.forward(&flatten_time_major(s)?)?)
     }
 }
 

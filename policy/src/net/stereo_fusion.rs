@@ -59,7 +59,12 @@ pub struct Rope {
 impl Rope {
     /// Tables for `tokens` tokens on a `grid` of (rows, columns); any other token count is
     /// one row.
-    pub fn new(tokens: usize, grid: (usize, usize), head_width: usize, device: &Device) -> Result<Self> {
+    pub fn new(
+        tokens: usize,
+        grid: (usize, usize),
+        head_width: usize,
+        device: &Device,
+    ) -> Result<Self> {
         let (_, cols) = if grid.0 * grid.1 == tokens {
             grid
         } else {

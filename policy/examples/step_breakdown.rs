@@ -1,3 +1,8 @@
+//! Where a `cpu`-preset step spends its time: backbone, context (CVAT, router, context
+//! keys/values), one velocity evaluation and the 4-step sampler, five rounds after a warm-up.
+//!
+//!     RAYON_NUM_THREADS=1 cargo run --release -p eatr-policy --example step_breakdown
+
 use candle_core::{DType, Device, Tensor};
 use eatr_policy::net::*;
 use std::time::Instant;
@@ -16,7 +21,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let m = bb.encode_image(&img)?;
         let a = bb.encode_image(&img)?;
         let t1 = Instant::now();
-        let ctx = net.step_context(&Observation { m: &m, a: &a, l: &l, s: &s })?;
+        let ctx = net.step_context(&Observation {
+            m: &m,
+            a: &a,
+            l: &l,
+            s: &s,
+        })?;
         let t2 = Instant::now();
         let tau = Tensor::full(0f32, 1, &dev)?;
         let _v = net.velocity(&ctx, &noise, &tau)?;
@@ -24,9 +34,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let _c = net.sample(&ctx, &noise)?;
         let t4 = Instant::now();
         if round > 0 {
-            println!("backbone {:.1} ms, context {:.1} ms, one velocity {:.1} ms, sampler(4) {:.1} ms",
-                (t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3,
-                (t3 - t2).as_secs_f64() * 1e3, (t4 - t3).as_secs_f64() * 1e3);
+            println!(
+                "backbone {:.1} ms, context {:.1} ms, one velocity {:.1} ms, sampler(4) {:.1} ms",
+                (t1 - t0).as_secs_f64() * 1e3,
+                (t2 - t1).as_secs_f64() * 1e3,
+                (t3 - t2).as_secs_f64() * 1e3,
+                (t4 - t3).as_secs_f64() * 1e3
+            );
         }
     }
     Ok(())

@@ -1,0 +1,183 @@
+//! The pretrained backbone on the real fetched weights (`tools/fetch-encoders.sh`, which
+//! `tests/run-all.sh` runs first): EfficientNet-Lite0 features of one image at both strides
+//! and the all-MiniLM-L6-v2 hidden state of an instruction equal the independent numpy
+//! reference (`tools/reference/encoders_ref.py`), and a network on this backbone runs a full
+//! policy step.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn encoders() -> PathBuf {
+    let dir = std::env::var_os("EATR_ENCODERS_DIR")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("EATR_CACHE_DIR").map(|d| PathBuf::from(d).join("encoders")))
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").expect("HOME")).join(".cache/eatr/encoders")
+        });
+    assert!(
+        dir.join("efficientnet-lite0.safetensors").exists()
+            && dir.join("all-minilm-l6-v2/model.safetensors").exists(),
+        "the pretrained encoders are not in {}: run tools/fetch-encoders.sh first (tests/run-all.sh does)",
+        dir.display()
+    );
+    dir
+}
+
+fn tool(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("spawn");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{cmd:?} failed:\n{text}");
+    text
+}
+
+struct Dir(PathBuf);
+impl Drop for Dir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn compare(reference: &Path, candidate: &Path, tolerance: &str) -> String {
+    run(Command::new("python3")
+        .arg(tool("reference/eatr_ref.py"))
+        .args([
+            "compare",
+            "--reference",
+            reference.to_str().unwrap(),
+            "--candidate",
+            candidate.to_str().unwrap(),
+            "--tolerance",
+            tolerance,
+        ]))
+}
+
+#[test]
+fn pretrained_encoders_match_the_numpy_reference() {
+    let encoders = encoders();
+    let dir = Dir(std::env::temp_dir().join(format!("eatr-pretrained-{}", std::process::id())));
+    std::fs::create_dir_all(&dir.0).unwrap();
+    let d = &dir.0;
+    let image = d.join("image.safetensors");
+    run(Command::new("python3")
+        .arg(tool("reference/encoders_ref.py"))
+        .args(["image", "--out", image.to_str().unwrap(), "--seed", "3"]));
+    for stride in ["16", "32"] {
+        let ours = d.join(format!("candle-{stride}.safetensors"));
+        let theirs = d.join(format!("numpy-{stride}.safetensors"));
+        let shown = run(Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+            .args(["model", "features", "--encoders"])
+            .arg(&encoders)
+            .args([
+                "--image",
+                image.to_str().unwrap(),
+                "--stride",
+                stride,
+                "--out",
+            ])
+            .arg(&ours));
+        let expected = if stride == "16" {
+            "[1, 112, 15, 20]"
+        } else {
+            "[1, 1280, 8, 10]"
+        };
+        assert!(shown.contains(expected), "{shown}");
+        run(Command::new("python3")
+            .arg(tool("reference/encoders_ref.py"))
+            .args(["vision", "--weights"])
+            .arg(encoders.join("efficientnet-lite0.safetensors"))
+            .args([
+                "--image",
+                image.to_str().unwrap(),
+                "--stride",
+                stride,
+                "--out",
+            ])
+            .arg(&theirs));
+        // Feature values reach |x| ~ 30; 1e-3 is a relative error around 1e-5.
+        println!(
+            "stride {stride}: {}",
+            compare(&theirs, &ours, "1e-3").lines().last().unwrap()
+        );
+    }
+    let text = "search for the bottle and put it in the red basket";
+    let ours = d.join("candle-text.safetensors");
+    let theirs = d.join("numpy-text.safetensors");
+    run(Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        .args(["model", "features", "--encoders"])
+        .arg(&encoders)
+        .args(["--text", text, "--out"])
+        .arg(&ours));
+    run(Command::new("python3")
+        .arg(tool("reference/encoders_ref.py"))
+        .args(["text", "--model"])
+        .arg(encoders.join("all-minilm-l6-v2"))
+        .args(["--text", text, "--out"])
+        .arg(&theirs));
+    let report = compare(&theirs, &ours, "1e-4");
+    assert!(
+        report.contains("ids: shape [13] max|diff| 0.000e+00"),
+        "{report}"
+    );
+    println!("text: {}", report.lines().last().unwrap());
+}
+
+#[test]
+fn a_network_on_the_pretrained_backbone_runs_a_policy_step() {
+    let encoders = encoders();
+    let out = run(Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        .args([
+            "model",
+            "bench",
+            "--preset",
+            "tiny",
+            "--backbone",
+            "pretrained",
+            "--steps",
+            "3",
+            "--warmup",
+            "1",
+            "--json",
+            "--encoders",
+        ])
+        .arg(&encoders));
+    let line = out.lines().last().unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(report["visual_tokens_per_view"], 300, "{report}");
+    assert!(
+        report["backbone"]
+            .as_str()
+            .unwrap()
+            .starts_with("pretrained(efficientnet-lite0/16"),
+        "{report}"
+    );
+    assert!(report["p50_ms"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn missing_encoders_are_named_with_the_command_that_fetches_them() {
+    let out = Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        .args([
+            "model",
+            "features",
+            "--encoders",
+            "/nonexistent/encoders",
+            "--text",
+            "hi",
+            "--out",
+            "/tmp/unused.safetensors",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("tools/fetch-encoders.sh"), "{stderr}");
+}
