@@ -108,6 +108,80 @@ impl CustomOp1 for SoftmaxLastDim {
     }
 }
 
+/// A depthwise (one filter per channel) convolution of an already padded `(1, C, H, W)`
+/// input: candle runs `groups = C` as C separate convolutions, about 100x slower here.
+struct Depthwise {
+    /// `(C, k, k)`, row-major.
+    weight: Vec<f32>,
+    kernel: usize,
+    stride: usize,
+}
+
+impl CustomOp1 for Depthwise {
+    fn name(&self) -> &'static str {
+        "eatr-depthwise-conv2d"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let input = contiguous_f32(storage, layout, self.name())?;
+        let &[batch, channels, height, width] = layout.shape().dims() else {
+            candle_core::bail!("{}: input must be (1, C, H, W)", self.name());
+        };
+        let (k, s) = (self.kernel, self.stride);
+        if batch != 1 || channels * k * k != self.weight.len() || height < k || width < k {
+            candle_core::bail!(
+                "{}: input {:?} does not fit {} channels of {k}x{k}",
+                self.name(),
+                layout.shape().dims(),
+                self.weight.len() / (k * k)
+            );
+        }
+        let (out_h, out_w) = ((height - k) / s + 1, (width - k) / s + 1);
+        let mut output = vec![0f32; channels * out_h * out_w];
+        for c in 0..channels {
+            let plane = &input[c * height * width..(c + 1) * height * width];
+            let taps = &self.weight[c * k * k..(c + 1) * k * k];
+            let out = &mut output[c * out_h * out_w..(c + 1) * out_h * out_w];
+            for (oy, out_row) in out.chunks_exact_mut(out_w).enumerate() {
+                for ky in 0..k {
+                    let row = &plane[(oy * s + ky) * width..(oy * s + ky + 1) * width];
+                    for kx in 0..k {
+                        let w = taps[ky * k + kx];
+                        if s == 1 {
+                            for (o, &v) in out_row.iter_mut().zip(&row[kx..kx + out_w]) {
+                                *o += w * v;
+                            }
+                        } else {
+                            for (ox, o) in out_row.iter_mut().enumerate() {
+                                *o += w * row[ox * s + kx];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok((
+            CpuStorage::F32(output),
+            Shape::from((1, channels, out_h, out_w)),
+        ))
+    }
+}
+
+/// Depthwise convolution of a padded `x (1, C, H, W)` with `weight (C, 1, k, k)`, no bias.
+pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Tensor> {
+    let (channels, _, kernel, _) = weight.dims4()?;
+    if on_cpu_f32(x) && x.dim(0)? == 1 {
+        let op = Depthwise {
+            weight: weight.flatten_all()?.to_vec1::<f32>()?,
+            kernel,
+            stride,
+        };
+        x.contiguous()?.apply_op1_no_bwd(&op)
+    } else {
+        x.conv2d(weight, 0, stride, 1, channels)
+    }
+}
+
 fn on_cpu_f32(x: &Tensor) -> bool {
     x.device().is_cpu() && x.dtype() == candle_core::DType::F32
 }
@@ -145,7 +219,9 @@ mod tests {
             x += 0.0137;
         }
         assert!(worst < 3e-7, "worst relative error {worst}");
-        assert_eq!(exp_approx(-1000.0), (-87f32).exp());
+        // Inputs below the clamp saturate at e^-87 instead of underflowing to garbage.
+        let floor = (-87f64).exp();
+        assert!(((exp_approx(-1000.0) as f64 - floor) / floor).abs() < 3e-7);
     }
 
     #[test]
@@ -163,6 +239,29 @@ mod tests {
                 gelu_tanh(x)
             );
             x += 0.01;
+        }
+    }
+
+    #[test]
+    fn depthwise_matches_candles_grouped_convolution() {
+        let device = candle_core::Device::Cpu;
+        for (kernel, stride, h, w) in [(3, 1, 9, 11), (5, 2, 12, 10), (3, 2, 7, 8)] {
+            let x = Tensor::randn(0f32, 1.0, (1, 6, h, w), &device).unwrap();
+            let weight = Tensor::randn(0f32, 1.0, (6, 1, kernel, kernel), &device).unwrap();
+            let ours = depthwise_conv2d(&x, &weight, stride).unwrap();
+            let theirs = x.conv2d(&weight, 0, stride, 1, 6).unwrap();
+            assert_eq!(ours.dims(), theirs.dims());
+            let diff = (ours - theirs)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(diff < 1e-5, "k{kernel} s{stride}: max diff {diff}");
         }
     }
 

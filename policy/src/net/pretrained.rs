@@ -124,9 +124,12 @@ impl ConvBn {
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let x = same_pad(x, self.kernel, self.stride)?;
-        let y = x
-            .conv2d(&self.weight, 0, self.stride, 1, self.groups)?
-            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?;
+        let y = if self.groups > 1 {
+            super::fast_ops::depthwise_conv2d(&x, &self.weight, self.stride)?
+        } else {
+            x.conv2d(&self.weight, 0, self.stride, 1, 1)?
+        };
+        let y = y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?;
         if self.relu6 {
             y.clamp(0f32, 6f32)
         } else {
