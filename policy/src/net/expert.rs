@@ -5,7 +5,8 @@
 use candle_core::{DType, Module, Result, Tensor, D};
 
 use super::layers::{
-    action_time_code, attend, merge_heads, silu, split_heads, timestep_code, LayerNorm, Linear, Mlp,
+    action_time_code, attend, attend_transposed, merge_heads, silu, split_heads, timestep_code,
+    LayerNorm, Linear, Mlp,
 };
 use super::tensors::{Init, Scope, WeightError};
 
@@ -56,7 +57,7 @@ pub struct ActionExpert {
 #[derive(Debug, Clone)]
 pub struct ExpertContext {
     state_token: Tensor,
-    /// Per block: split-head `(K, V)` of the context for cross-attention blocks.
+    /// Per block: split-head `(K^T, V)` of the context for cross-attention blocks.
     context_kv: Vec<Option<(Tensor, Tensor)>>,
 }
 
@@ -121,7 +122,7 @@ impl ActionExpert {
                 if block.cross {
                     let k = split_heads(&block.to_k.forward(e)?, self.shape.heads)?;
                     let v = split_heads(&block.to_v.forward(e)?, self.shape.heads)?;
-                    Ok(Some((k, v)))
+                    Ok(Some((k.t()?.contiguous()?, v)))
                 } else {
                     Ok(None)
                 }
@@ -166,7 +167,7 @@ impl ActionExpert {
                 .broadcast_add(&shift)?;
             let q = split_heads(&block.to_q.forward(&y)?, self.shape.heads)?;
             let attended = match kv {
-                Some((k, v)) => attend(&q, k, v)?,
+                Some((k_t, v)) => attend_transposed(&q, k_t, v)?,
                 None => {
                     let k = split_heads(&block.to_k.forward(&y)?, self.shape.heads)?;
                     let v = split_heads(&block.to_v.forward(&y)?, self.shape.heads)?;

@@ -182,6 +182,83 @@ pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Te
     }
 }
 
+/// LayerNorm over the last axis, one pass per row for the statistics (candle's CPU kernel
+/// took ~95 µs for a 31 x 256 input, most of a block's non-matmul time).
+struct LayerNormOp<'a> {
+    weight: Option<&'a [f32]>,
+    bias: Option<&'a [f32]>,
+    eps: f32,
+}
+
+impl CustomOp1 for LayerNormOp<'_> {
+    fn name(&self) -> &'static str {
+        "eatr-layer-norm"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let input = contiguous_f32(storage, layout, self.name())?;
+        let width = layout.shape().dims().last().copied().unwrap_or(1).max(1);
+        let mut output = vec![0f32; input.len()];
+        let n = width as f32;
+        for (src, dst) in input
+            .chunks_exact(width)
+            .zip(output.chunks_exact_mut(width))
+        {
+            let mean = lane_reduce(src, 0.0, |a, b| a + b) / n;
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = s - mean;
+            }
+            let var = dst.iter().map(|d| d * d).collect::<Vec<f32>>();
+            let inv = 1.0 / (lane_reduce(&var, 0.0, |a, b| a + b) / n + self.eps).sqrt();
+            match (self.weight, self.bias) {
+                (Some(w), Some(b)) => {
+                    for ((d, &w), &b) in dst.iter_mut().zip(w).zip(b) {
+                        *d = *d * inv * w + b;
+                    }
+                }
+                _ => {
+                    for d in dst.iter_mut() {
+                        *d *= inv;
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(output), layout.shape().clone()))
+    }
+}
+
+/// LayerNorm over the last axis with optional affine `weight`/`bias` (host copies of the
+/// tensors, for the CPU kernel) — `tensors` are used on other devices.
+pub fn layer_norm(
+    x: &Tensor,
+    affine: Option<(&[f32], &[f32])>,
+    tensors: Option<(&Tensor, &Tensor)>,
+    eps: f64,
+) -> Result<Tensor> {
+    let width = x.dim(candle_core::D::Minus1)?;
+    if on_cpu_f32(x) {
+        if let Some((w, b)) = affine {
+            if w.len() != width || b.len() != width {
+                candle_core::bail!("layer norm of width {width} with {} weights", w.len());
+            }
+        }
+        let op = LayerNormOp {
+            weight: affine.map(|(w, _)| w),
+            bias: affine.map(|(_, b)| b),
+            eps: eps as f32,
+        };
+        return x.contiguous()?.apply_op1_no_bwd(&op);
+    }
+    match tensors {
+        Some((w, b)) => candle_nn::ops::layer_norm(&x.contiguous()?, w, b, eps as f32),
+        None => {
+            let ones = Tensor::ones(width, x.dtype(), x.device())?;
+            let zeros = Tensor::zeros(width, x.dtype(), x.device())?;
+            candle_nn::ops::layer_norm(&x.contiguous()?, &ones, &zeros, eps as f32)
+        }
+    }
+}
+
 fn on_cpu_f32(x: &Tensor) -> bool {
     x.device().is_cpu() && x.dtype() == candle_core::DType::F32
 }
@@ -262,6 +339,34 @@ mod tests {
                 .to_scalar::<f32>()
                 .unwrap();
             assert!(diff < 1e-5, "k{kernel} s{stride}: max diff {diff}");
+        }
+    }
+
+    #[test]
+    fn layer_norm_matches_candle() {
+        let device = candle_core::Device::Cpu;
+        let x = Tensor::randn(1f32, 3.0, (2, 5, 37), &device).unwrap();
+        let w = Tensor::randn(1f32, 0.1, 37, &device).unwrap();
+        let b = Tensor::randn(0f32, 0.1, 37, &device).unwrap();
+        let (wv, bv) = (w.to_vec1::<f32>().unwrap(), b.to_vec1::<f32>().unwrap());
+        let ours = layer_norm(&x, Some((&wv, &bv)), Some((&w, &b)), 1e-5).unwrap();
+        let theirs = candle_nn::ops::layer_norm(&x, &w, &b, 1e-5).unwrap();
+        let plain = layer_norm(&x, None, None, 1e-6).unwrap();
+        let ones = Tensor::ones(37, candle_core::DType::F32, &device).unwrap();
+        let zeros = Tensor::zeros(37, candle_core::DType::F32, &device).unwrap();
+        let plain_theirs = candle_nn::ops::layer_norm(&x, &ones, &zeros, 1e-6).unwrap();
+        for (a, b) in [(ours, theirs), (plain, plain_theirs)] {
+            let diff = (a - b)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(diff < 1e-5, "max diff {diff}");
         }
     }
 

@@ -109,7 +109,19 @@ impl WeightsFile {
             };
             let tensor = view.load(device).map_err(|e| tensor_error(e.to_string()))?;
             let tensor = match tensor.dtype() {
-                DType::F32 | DType::I64 | DType::U32 | DType::U8 => tensor,
+                // Re-allocated one by one after loading: used straight from the load, the
+                // expert's products ran ~20 % slower (measured, `examples/step_breakdown.rs`
+                // with a file; the cause is the placement of candle's copies, not the values).
+                DType::F32 => Tensor::from_vec(
+                    tensor
+                        .flatten_all()
+                        .and_then(|t| t.to_vec1::<f32>())
+                        .map_err(|e| tensor_error(e.to_string()))?,
+                    tensor.dims(),
+                    device,
+                )
+                .map_err(|e| tensor_error(e.to_string()))?,
+                DType::I64 | DType::U32 | DType::U8 => tensor,
                 DType::F16 | DType::BF16 | DType::F64 => tensor
                     .to_dtype(DType::F32)
                     .map_err(|e| tensor_error(e.to_string()))?,

@@ -49,14 +49,25 @@ impl Module for Linear {
 pub struct LayerNorm {
     weight: Option<Tensor>,
     bias: Option<Tensor>,
+    /// Host copies of `weight` and `bias` for the CPU kernel.
+    affine: Option<(Vec<f32>, Vec<f32>)>,
     eps: f64,
 }
 
 impl LayerNorm {
     pub fn load(scope: &Scope, width: usize) -> std::result::Result<Self, WeightError> {
+        let weight = scope.get(&[width], "weight", Init::NearOne)?;
+        let bias = scope.get(&[width], "bias", Init::Uniform(0.1))?;
+        let host = |t: &Tensor, name: &str| {
+            t.to_vec1::<f32>().map_err(|source| WeightError::Candle {
+                name: scope.path(name),
+                source,
+            })
+        };
         Ok(Self {
-            weight: Some(scope.get(&[width], "weight", Init::NearOne)?),
-            bias: Some(scope.get(&[width], "bias", Init::Uniform(0.1))?),
+            affine: Some((host(&weight, "weight")?, host(&bias, "bias")?)),
+            weight: Some(weight),
+            bias: Some(bias),
             eps: 1e-5,
         })
     }
@@ -66,6 +77,7 @@ impl LayerNorm {
         Self {
             weight: None,
             bias: None,
+            affine: None,
             eps,
         }
     }
@@ -73,18 +85,12 @@ impl LayerNorm {
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        // candle's fused kernel: one pass per row instead of seven tensor ops (it has no
-        // backward pass, which inference does not need).
-        let x = x.contiguous()?;
-        match (&self.weight, &self.bias) {
-            (Some(w), Some(b)) => candle_nn::ops::layer_norm(&x, w, b, self.eps as f32),
-            _ => {
-                let width = x.dim(D::Minus1)?;
-                let ones = Tensor::ones(width, x.dtype(), x.device())?;
-                let zeros = Tensor::zeros(width, x.dtype(), x.device())?;
-                candle_nn::ops::layer_norm(&x, &ones, &zeros, self.eps as f32)
-            }
-        }
+        let affine = self
+            .affine
+            .as_ref()
+            .map(|(w, b)| (w.as_slice(), b.as_slice()));
+        let tensors = self.weight.as_ref().zip(self.bias.as_ref());
+        super::fast_ops::layer_norm(x, affine, tensors, self.eps)
     }
 }
 
@@ -132,8 +138,14 @@ pub fn merge_heads(x: &Tensor) -> Result<Tensor> {
 
 /// `softmax(Q K^T / sqrt(w)) V` per head, on split heads.
 pub fn attend(q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
+    attend_transposed(q, &k.t()?.contiguous()?, v)
+}
+
+/// [`attend`] with the keys already transposed, `(B, heads, w, T)`: the context's keys are
+/// transposed once per control step, not once per Euler step.
+pub fn attend_transposed(q: &Tensor, k_t: &Tensor, v: &Tensor) -> Result<Tensor> {
     let width = q.dim(D::Minus1)?;
-    let scores = (q.matmul(&k.t()?.contiguous()?)? * (1.0 / (width as f64).sqrt()))?;
+    let scores = (q.matmul(k_t)? * (1.0 / (width as f64).sqrt()))?;
     super::fast_ops::softmax_last_dim(&scores)?.matmul(v)
 }
 
