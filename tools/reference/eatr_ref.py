@@ -7,6 +7,7 @@ header and raw little-endian data), so it needs nothing but numpy.
     eatr_ref.py eval  --weights W --inputs I --out O [--variant V --preset P]
     eatr_ref.py inputs --out I --batch 2 --tokens 12 --text-tokens 5 --seed 1 [--preset P]
     eatr_ref.py compare --reference O1 --candidate O2 [--tolerance 1e-4]
+    eatr_ref.py rewrite --weights W --out W2 --seed 5    # same names/shapes, new values, no metadata
 
 The stereo-fusion module of the `stereopolicy` and `stereo-route` variants follows the
 module documentation of policy/src/net/stereo_fusion.rs (it is not part of POLICY-SPEC).
@@ -331,6 +332,21 @@ def cmd_inputs(args):
     write_safetensors(args.out, tensors)
 
 
+def cmd_rewrite(args):
+    """The same tensor names and shapes with new random values and no eatr metadata: a
+    weights file as another implementation of POLICY-SPEC would write it."""
+    weights, _ = read_safetensors(args.weights)
+    rng = np.random.default_rng(args.seed)
+    out = {}
+    for name, value in weights.items():
+        if name.endswith(".weight") and value.ndim == 1 and ("ln" in name or "norm" in name):
+            fresh = 1.0 + 0.1 * rng.standard_normal(value.shape)
+        else:
+            fresh = rng.uniform(-1.0, 1.0, value.shape) / np.sqrt(max(value.shape[-1], 1))
+        out[name] = fresh.astype(np.float32)
+    write_safetensors(args.out, out)
+
+
 def cmd_compare(args):
     ref, _ = read_safetensors(args.reference)
     cand, _ = read_safetensors(args.candidate)
@@ -374,12 +390,17 @@ def main():
     i.add_argument("--text-tokens", type=int, default=5)
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--preset", default="tiny")
+    w = sub.add_parser("rewrite")
+    w.add_argument("--weights", required=True)
+    w.add_argument("--out", required=True)
+    w.add_argument("--seed", type=int, default=0)
     c = sub.add_parser("compare")
     c.add_argument("--reference", required=True)
     c.add_argument("--candidate", required=True)
     c.add_argument("--tolerance", type=float, default=1e-4)
     args = p.parse_args()
-    {"eval": cmd_eval, "inputs": cmd_inputs, "compare": cmd_compare}[args.cmd](args)
+    {"eval": cmd_eval, "inputs": cmd_inputs, "compare": cmd_compare,
+     "rewrite": cmd_rewrite}[args.cmd](args)
 
 
 if __name__ == "__main__":

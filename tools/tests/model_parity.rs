@@ -140,6 +140,81 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
 }
 
 #[test]
+fn a_weights_file_written_by_another_implementation_evaluates_by_names_and_shapes() {
+    // numpy writes the file (its own safetensors writer, no eatr metadata): only POLICY-SPEC's
+    // names and shapes connect the two implementations.
+    let dir = temp_dir("foreign");
+    let d = &dir.0;
+    let ours = d.join("eatrctl.safetensors");
+    let foreign = d.join("numpy-written.safetensors");
+    let inputs = d.join("in.safetensors");
+    run(eatrctl()
+        .args([
+            "model",
+            "init",
+            "--variant",
+            "eatr",
+            "--preset",
+            "tiny",
+            "--out",
+        ])
+        .arg(&ours));
+    run(Command::new("python3")
+        .arg(reference())
+        .args(["rewrite", "--seed", "9", "--weights"])
+        .arg(&ours)
+        .arg("--out")
+        .arg(&foreign));
+    run(Command::new("python3")
+        .arg(reference())
+        .args(["inputs", "--tokens", "20", "--out"])
+        .arg(&inputs));
+    let (candle, numpy) = (d.join("candle.safetensors"), d.join("numpy.safetensors"));
+    // Without --variant/--preset the file says nothing about itself: a clear refusal.
+    let out = eatrctl()
+        .args(["model", "eval", "--weights"])
+        .arg(&foreign)
+        .arg("--inputs")
+        .arg(&inputs)
+        .arg("--out")
+        .arg(&candle)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("give --variant and --preset"));
+    run(eatrctl()
+        .args([
+            "model",
+            "eval",
+            "--variant",
+            "eatr",
+            "--preset",
+            "tiny",
+            "--weights",
+        ])
+        .arg(&foreign)
+        .arg("--inputs")
+        .arg(&inputs)
+        .arg("--out")
+        .arg(&candle));
+    run(Command::new("python3")
+        .arg(reference())
+        .args(["eval", "--variant", "eatr", "--preset", "tiny", "--weights"])
+        .arg(&foreign)
+        .arg("--inputs")
+        .arg(&inputs)
+        .arg("--out")
+        .arg(&numpy));
+    let report = run(Command::new("python3")
+        .arg(reference())
+        .args(["compare", "--reference"])
+        .arg(&numpy)
+        .arg("--candidate")
+        .arg(&candle));
+    println!("foreign weights: {}", report.lines().last().unwrap_or(""));
+}
+
+#[test]
 fn a_wrong_or_missing_tensor_is_named_with_both_shapes() {
     let dir = temp_dir("wrongshape");
     let weights = dir.0.join("tiny.safetensors");
