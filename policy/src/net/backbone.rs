@@ -108,6 +108,9 @@ pub struct SeededBackbone {
     max_text_tokens: usize,
     width: usize,
     projection: Tensor,
+    /// The 2-D position codes of the last token grid seen, `(rows, cols)` and `(N, d)`: the
+    /// camera's size does not change, so they are computed once.
+    grid_codes: std::sync::Mutex<Option<((usize, usize), Tensor)>>,
     device: Device,
 }
 
@@ -131,6 +134,7 @@ impl SeededBackbone {
             max_text_tokens: max_text_tokens.max(1),
             width,
             projection: Tensor::from_vec(values, (rows, width), device)?,
+            grid_codes: std::sync::Mutex::new(None),
             device: device.clone(),
         })
     }
@@ -138,6 +142,30 @@ impl SeededBackbone {
     /// Tokens of a view of this size.
     pub fn tokens_per_view(&self, width_px: usize, height_px: usize) -> usize {
         (width_px / self.patch_px) * (height_px / self.patch_px)
+    }
+}
+
+impl SeededBackbone {
+    /// `0.1 x` the 2-D position codes of a `rows x cols` grid, `(rows * cols, d)`.
+    fn grid_codes(&self, rows: usize, cols: usize) -> Result<Tensor> {
+        let mut cached = self
+            .grid_codes
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some((grid, codes)) = cached.as_ref() {
+            if *grid == (rows, cols) {
+                return Ok(codes.clone());
+            }
+        }
+        let mut codes = vec![0f32; rows * cols * self.width];
+        let half = self.width / 2;
+        for (t, code) in codes.chunks_exact_mut(self.width).enumerate() {
+            position_code((t / cols) as f64, half, &mut code[..half]);
+            position_code((t % cols) as f64, half, &mut code[half..]);
+        }
+        let codes = (Tensor::from_vec(codes, (rows * cols, self.width), &self.device)? * 0.1)?;
+        *cached = Some(((rows, cols), codes.clone()));
+        Ok(codes)
     }
 }
 
@@ -201,14 +229,8 @@ impl Backbone for SeededBackbone {
             }
         }
         let patches = Tensor::from_vec(patches, (rows * cols, patch_len), &self.device)?;
-        let mut codes = vec![0f32; rows * cols * self.width];
-        let half = self.width / 2;
-        for (t, code) in codes.chunks_exact_mut(self.width).enumerate() {
-            position_code((t / cols) as f64, half, &mut code[..half]);
-            position_code((t % cols) as f64, half, &mut code[half..]);
-        }
-        let codes = Tensor::from_vec(codes, (rows * cols, self.width), &self.device)?;
-        (patches.matmul(&self.projection)? + (codes * 0.1)?)?.unsqueeze(0)
+        let codes = self.grid_codes(rows, cols)?;
+        (patches.matmul(&self.projection)? + codes)?.unsqueeze(0)
     }
 
     fn encode_text(&self, text: &str) -> Result<Tensor> {
