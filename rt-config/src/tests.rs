@@ -230,3 +230,53 @@ proptest! {
         prop_assert!(problems.iter().any(|p| p.starts_with(&path)), "{:?}", problems);
     }
 }
+
+#[test]
+fn unknown_model_variant_preset_or_stride_is_named() {
+    let text = BUILTIN_CONFIG
+        .replacen("variant = \"eatr\"", "variant = \"eatr-stereo\"", 1)
+        .replacen("preset = \"cpu\"", "preset = \"large\"", 1)
+        .replacen("noise_seed = 0", "noise_seed = 0\nfeature_stride = 8", 1);
+    let problems = problems_of(&text);
+    assert!(
+        problems.iter().any(|p| p.starts_with(
+            "policy.model.variant: unknown variant \"eatr-stereo\"; expected one of mono, wide"
+        )),
+        "{problems:?}"
+    );
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.starts_with("policy.model.preset: unknown preset \"large\"")),
+        "{problems:?}"
+    );
+    assert!(
+        problems
+            .iter()
+            .any(|p| p == "policy.model.feature_stride: must be 16 or 32, got 8"),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn model_paths_are_relative_to_the_config_file() {
+    let dir = std::env::temp_dir().join(format!("eatr-config-paths-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("robot.toml");
+    let text = BUILTIN_CONFIG.replacen(
+        "noise_seed = 0",
+        "noise_seed = 0\nweights = \"models/w.safetensors\"\ncache_dir = \"/var/cache/x\"",
+        1,
+    );
+    std::fs::write(&path, text).unwrap();
+    let config = Config::load(Some(&path)).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(
+        config.policy.model.weights,
+        Some(dir.join("models/w.safetensors"))
+    );
+    assert_eq!(
+        config.policy.model.cache_dir,
+        Some(std::path::PathBuf::from("/var/cache/x"))
+    );
+}
