@@ -73,11 +73,14 @@ fn the_system_runs_without_growing_or_missing_a_deadline() {
     println!("soak {soak_s} s: {}", report.join("; "));
     let executor = &after["roles"]["executor"];
     println!(
-        "soak {soak_s} s: executor ticks {} -> {}, deadline misses {}, mode {}",
+        "soak {soak_s} s: executor ticks {} -> {}, deadline misses {}, mode {}, mode changes {} -> {}, safety trips {}",
         start["roles"]["executor"]["tick"],
         executor["tick"],
         executor["deadline_misses"],
-        executor["mode"]
+        executor["mode"],
+        start["roles"]["executor"]["counters"]["mode_changes"],
+        executor["counters"]["mode_changes"],
+        executor["counters"]["safety_trips"]
     );
     assert_eq!(
         pids(&start),
