@@ -247,8 +247,10 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
     signal(executor, libc::SIGCONT);
     let after_thaw = running_with(&sys, "executor", 0, Duration::from_secs(20));
 
-    watcher.finish();
+    // Counted while the monitor still runs, as the first census was: its own subscriber's
+    // connection must be in both or in neither (stopping it first made this count flap).
     let shm_after = shm_census(&sys);
+    watcher.finish();
     let m = found.lock().unwrap();
 
     let mut by_role: Vec<String> = Vec::new();
