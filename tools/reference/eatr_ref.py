@@ -19,7 +19,8 @@ import sys
 
 import numpy as np
 
-DTYPES = {"F32": np.float32, "F64": np.float64, "I64": np.int64, "F16": np.float16}
+DTYPES = {"F32": np.float32, "F64": np.float64, "F16": np.float16, "I64": np.int64,
+          "I32": np.int32, "I16": np.int16, "I8": np.int8, "U8": np.uint8, "BOOL": np.bool_}
 NAMES = {v: k for k, v in DTYPES.items()}
 
 PRESETS = {
@@ -41,8 +42,10 @@ def read_safetensors(path):
     body = data[8 + n:]
     tensors = {}
     for name, info in header.items():
+        if info["dtype"] not in DTYPES:
+            raise SystemExit(f"{path}: tensor `{name}` has unsupported dtype {info['dtype']}")
         start, end = info["data_offsets"]
-        dtype = DTYPES[info["dtype"]]
+        dtype = np.dtype(DTYPES[info["dtype"]]).newbyteorder("<")
         tensors[name] = np.frombuffer(body[start:end], dtype=dtype).reshape(info["shape"])
     return tensors, meta
 
@@ -51,7 +54,7 @@ def write_safetensors(path, tensors, meta=None):
     header, chunks, offset = {}, [], 0
     for name in sorted(tensors):
         arr = np.ascontiguousarray(tensors[name])
-        raw = arr.tobytes()
+        raw = arr.astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
         header[name] = {"dtype": NAMES[arr.dtype.type], "shape": list(arr.shape),
                         "data_offsets": [offset, offset + len(raw)]}
         chunks.append(raw)

@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import struct
 import sys
 import time
 import unicodedata
@@ -36,51 +35,6 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from eatr_ref import read_safetensors, write_safetensors  # noqa: E402
-
-# dtype table of this file (eatr_ref's lacks the integer image types)
-ST_DTYPES = {"F32": np.float32, "F64": np.float64, "F16": np.float16, "I64": np.int64,
-             "I32": np.int32, "I16": np.int16, "I8": np.int8, "U8": np.uint8, "BOOL": np.bool_}
-ST_NAMES = {np.dtype(v): k for k, v in ST_DTYPES.items()}
-
-
-def read_tensors(path):
-    """Safetensors reader that also knows U8 (and other integer types)."""
-    with open(path, "rb") as f:
-        data = f.read()
-    (n,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8:8 + n])
-    meta = header.pop("__metadata__", {}) or {}
-    body = data[8 + n:]
-    out = {}
-    for name, info in header.items():
-        if info["dtype"] not in ST_DTYPES:
-            raise SystemExit(f"{path}: tensor `{name}` has unsupported dtype {info['dtype']}")
-        start, end = info["data_offsets"]
-        dt = np.dtype(ST_DTYPES[info["dtype"]]).newbyteorder("<")
-        out[name] = np.frombuffer(body[start:end], dtype=dt).reshape(info["shape"])
-    return out, meta
-
-
-def write_tensors(path, tensors, meta=None):
-    """Safetensors writer that also knows U8 (used for the synthetic image)."""
-    header, chunks, offset = {}, [], 0
-    for name in sorted(tensors):
-        arr = np.ascontiguousarray(tensors[name])
-        raw = arr.astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
-        header[name] = {"dtype": ST_NAMES[arr.dtype], "shape": list(arr.shape),
-                        "data_offsets": [offset, offset + len(raw)]}
-        chunks.append(raw)
-        offset += len(raw)
-    if meta:
-        header["__metadata__"] = meta
-    blob = json.dumps(header).encode()
-    blob += b" " * ((8 - len(blob) % 8) % 8)
-    with open(path, "wb") as f:
-        f.write(struct.pack("<Q", len(blob)))
-        f.write(blob)
-        for c in chunks:
-            f.write(c)
-
 
 # ----------------------------------------------------------------------------- vision
 
@@ -237,7 +191,7 @@ def cmd_vision(args):
     t0 = time.time()
     weights, _ = read_safetensors(args.weights)
     net = Lite0(weights)
-    images, _ = read_tensors(args.image)
+    images, _ = read_safetensors(args.image)
     if "image" not in images:
         raise SystemExit(f"{args.image}: no tensor `image`")
     x = preprocess(images["image"], args.normalize)
@@ -276,7 +230,7 @@ def synthetic_image(h, w, seed):
 
 def cmd_image(args):
     img = synthetic_image(args.height, args.width, args.seed)
-    write_tensors(args.out, {"image": img}, {"kind": "synthetic", "seed": str(args.seed)})
+    write_safetensors(args.out, {"image": img}, {"kind": "synthetic", "seed": str(args.seed)})
     print(f"image {img.shape} uint8 -> {args.out}")
 
 
