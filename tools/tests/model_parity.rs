@@ -3,52 +3,11 @@
 //! inputs, for every variant, batch 2, several token counts (including the 15 x 20 grid the
 //! stereo fusion's 2-D RoPE uses). Every output must agree within 1e-4.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{compare, eatrctl, reference, run, temp_dir};
+use eatr_rt_config::MODEL_VARIANTS as VARIANTS;
 use std::process::Command;
-
-const VARIANTS: [&str; 9] = [
-    "mono",
-    "wide",
-    "gr00t",
-    "stereopolicy",
-    "main-xattn",
-    "cvat",
-    "cvat-flat",
-    "stereo-route",
-    "eatr",
-];
-
-fn reference() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("reference/eatr_ref.py")
-}
-
-fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("spawn");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{cmd:?} failed:\n{text}");
-    text
-}
-
-fn eatrctl() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_eatrctl"))
-}
-
-struct Dir(PathBuf);
-impl Drop for Dir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn temp_dir(tag: &str) -> Dir {
-    let dir = std::env::temp_dir().join(format!("eatr-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    Dir(dir)
-}
 
 #[test]
 fn candle_matches_the_numpy_reference_for_every_variant() {
@@ -109,15 +68,7 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                 "--out",
                 theirs.to_str().unwrap(),
             ]));
-            let report = run(Command::new("python3").arg(reference()).args([
-                "compare",
-                "--reference",
-                theirs.to_str().unwrap(),
-                "--candidate",
-                ours.to_str().unwrap(),
-                "--tolerance",
-                "1e-4",
-            ]));
+            let report = compare(&theirs, &ours, "1e-4");
             let expected: &[&str] = match *variant {
                 "cvat-flat" | "stereo-route" | "eatr" => {
                     &["C:", "r:", "h:", "C_routed:", "v:", "chunk:"]
@@ -205,12 +156,7 @@ fn a_weights_file_written_by_another_implementation_evaluates_by_names_and_shape
         .arg(&inputs)
         .arg("--out")
         .arg(&numpy));
-    let report = run(Command::new("python3")
-        .arg(reference())
-        .args(["compare", "--reference"])
-        .arg(&numpy)
-        .arg("--candidate")
-        .arg(&candle));
+    let report = compare(&numpy, &candle, "1e-4");
     println!("foreign weights: {}", report.lines().last().unwrap_or(""));
 }
 

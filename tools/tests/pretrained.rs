@@ -4,16 +4,15 @@
 //! reference (`tools/reference/encoders_ref.py`), and a network on this backbone runs a full
 //! policy step.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{compare, eatrctl, run, temp_dir, tool};
+use std::path::PathBuf;
 use std::process::Command;
 
+/// Where `tools/fetch-encoders.sh` put the encoders: the same lookup as the policy's.
 fn encoders() -> PathBuf {
-    let dir = std::env::var_os("EATR_ENCODERS_DIR")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("EATR_CACHE_DIR").map(|d| PathBuf::from(d).join("encoders")))
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").expect("HOME")).join(".cache/eatr/encoders")
-        });
+    let dir = eatr_policy::net::pretrained::encoders_dir(None);
     assert!(
         dir.join("efficientnet-lite0.safetensors").exists()
             && dir.join("all-minilm-l6-v2/model.safetensors").exists(),
@@ -23,47 +22,10 @@ fn encoders() -> PathBuf {
     dir
 }
 
-fn tool(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
-}
-
-fn run(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("spawn");
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "{cmd:?} failed:\n{text}");
-    text
-}
-
-struct Dir(PathBuf);
-impl Drop for Dir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn compare(reference: &Path, candidate: &Path, tolerance: &str) -> String {
-    run(Command::new("python3")
-        .arg(tool("reference/eatr_ref.py"))
-        .args([
-            "compare",
-            "--reference",
-            reference.to_str().unwrap(),
-            "--candidate",
-            candidate.to_str().unwrap(),
-            "--tolerance",
-            tolerance,
-        ]))
-}
-
 #[test]
 fn pretrained_encoders_match_the_numpy_reference() {
     let encoders = encoders();
-    let dir = Dir(std::env::temp_dir().join(format!("eatr-pretrained-{}", std::process::id())));
-    std::fs::create_dir_all(&dir.0).unwrap();
+    let dir = temp_dir("pretrained");
     let d = &dir.0;
     let image = d.join("image.safetensors");
     run(Command::new("python3")
@@ -72,7 +34,7 @@ fn pretrained_encoders_match_the_numpy_reference() {
     for stride in ["16", "32"] {
         let ours = d.join(format!("candle-{stride}.safetensors"));
         let theirs = d.join(format!("numpy-{stride}.safetensors"));
-        let shown = run(Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        let shown = run(eatrctl()
             .args(["model", "features", "--encoders"])
             .arg(&encoders)
             .args([
@@ -110,7 +72,7 @@ fn pretrained_encoders_match_the_numpy_reference() {
     let text = "search for the bottle and put it in the red basket";
     let ours = d.join("candle-text.safetensors");
     let theirs = d.join("numpy-text.safetensors");
-    run(Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+    run(eatrctl()
         .args(["model", "features", "--encoders"])
         .arg(&encoders)
         .args(["--text", text, "--out"])
@@ -132,7 +94,7 @@ fn pretrained_encoders_match_the_numpy_reference() {
 #[test]
 fn a_network_on_the_pretrained_backbone_runs_a_policy_step() {
     let encoders = encoders();
-    let out = run(Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+    let out = run(eatrctl()
         .args([
             "model",
             "bench",
@@ -164,7 +126,7 @@ fn a_network_on_the_pretrained_backbone_runs_a_policy_step() {
 
 #[test]
 fn missing_encoders_are_named_with_the_command_that_fetches_them() {
-    let out = Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+    let out = eatrctl()
         .args([
             "model",
             "features",

@@ -1,0 +1,59 @@
+//! Helpers of the tests that drive `eatrctl model` and the python references.
+
+#![allow(dead_code)] // each test file uses its own subset
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A file under `tools/` (`reference/eatr_ref.py`, ...).
+pub fn tool(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
+}
+
+/// `tools/reference/eatr_ref.py`.
+pub fn reference() -> PathBuf {
+    tool("reference/eatr_ref.py")
+}
+
+pub fn eatrctl() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+}
+
+/// Runs `cmd`, panics with its output unless it succeeds, returns stdout + stderr.
+pub fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("spawn");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{cmd:?} failed:\n{text}");
+    text
+}
+
+/// A temporary directory removed when dropped.
+pub struct Dir(pub PathBuf);
+
+impl Drop for Dir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+pub fn temp_dir(tag: &str) -> Dir {
+    let dir = std::env::temp_dir().join(format!("eatr-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    Dir(dir)
+}
+
+/// `eatr_ref.py compare`: every tensor of `reference` within `tolerance` of `candidate`.
+pub fn compare(reference_file: &Path, candidate: &Path, tolerance: &str) -> String {
+    run(Command::new("python3")
+        .arg(reference())
+        .arg("compare")
+        .arg("--reference")
+        .arg(reference_file)
+        .arg("--candidate")
+        .arg(candidate)
+        .args(["--tolerance", tolerance]))
+}
