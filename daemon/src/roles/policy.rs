@@ -143,9 +143,13 @@ impl ModelEngine {
         let (w, h) = self.view_px;
         let primary = Image::new(w, h, &self.left).ok_or("left view smaller than its size")?;
         let auxiliary = Image::new(w, h, &self.right).ok_or("right view smaller than its size")?;
-        let history: Vec<Vec<f32>> = self.history.iter().cloned().collect();
         self.policy
-            .infer(&primary, &auxiliary, &history, &mut self.raw_chunk)
+            .infer(
+                &primary,
+                &auxiliary,
+                self.history.make_contiguous(),
+                &mut self.raw_chunk,
+            )
             .map_err(|e| e.to_string())?;
         for (dst, src) in targets.iter_mut().zip(&self.raw_chunk) {
             *dst = f64::from(*src);

@@ -352,3 +352,20 @@ impl NetConfig {
         problems
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_config_crate_lists_the_same_variants_and_presets() {
+        // rt-config validates `policy.model.*` without depending on this crate.
+        let variants: Vec<&str> = Variant::ALL.iter().map(|v| v.name()).collect();
+        assert_eq!(variants, eatr_rt_config::MODEL_VARIANTS);
+        let presets: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+        assert_eq!(presets, eatr_rt_config::MODEL_PRESETS);
+        for name in variants {
+            assert_eq!(name.parse::<Variant>().unwrap().name(), name);
+        }
+    }
+}

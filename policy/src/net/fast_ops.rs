@@ -80,6 +80,19 @@ fn lane_reduce(values: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
     acc
 }
 
+/// `sum(x^2)` over eight lanes, like [`lane_reduce`], without a temporary of the squares.
+#[inline(always)]
+fn sum_of_squares(values: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let mut chunks = values.chunks_exact(8);
+    for chunk in &mut chunks {
+        for (lane, &v) in lanes.iter_mut().zip(chunk) {
+            *lane += v * v;
+        }
+    }
+    chunks.remainder().iter().map(|v| v * v).sum::<f32>() + lanes.iter().sum::<f32>()
+}
+
 struct SoftmaxLastDim;
 
 impl CustomOp1 for SoftmaxLastDim {
@@ -208,8 +221,7 @@ impl CustomOp1 for LayerNormOp<'_> {
             for (d, &s) in dst.iter_mut().zip(src) {
                 *d = s - mean;
             }
-            let var = dst.iter().map(|d| d * d).collect::<Vec<f32>>();
-            let inv = 1.0 / (lane_reduce(&var, 0.0, |a, b| a + b) / n + self.eps).sqrt();
+            let inv = 1.0 / (sum_of_squares(dst) / n + self.eps).sqrt();
             match (self.weight, self.bias) {
                 (Some(w), Some(b)) => {
                     for ((d, &w), &b) in dst.iter_mut().zip(w).zip(b) {
@@ -285,6 +297,20 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 mod tests {
     use super::*;
 
+    /// `max |a - b|` over every element.
+    fn max_abs_diff(a: Tensor, b: Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
     #[test]
     fn exp_matches_libm() {
         let mut worst = 0f64;
@@ -328,16 +354,7 @@ mod tests {
             let ours = depthwise_conv2d(&x, &weight, stride).unwrap();
             let theirs = x.conv2d(&weight, 0, stride, 1, 6).unwrap();
             assert_eq!(ours.dims(), theirs.dims());
-            let diff = (ours - theirs)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let diff = max_abs_diff(ours, theirs);
             assert!(diff < 1e-5, "k{kernel} s{stride}: max diff {diff}");
         }
     }
@@ -356,16 +373,7 @@ mod tests {
         let zeros = Tensor::zeros(37, candle_core::DType::F32, &device).unwrap();
         let plain_theirs = candle_nn::ops::layer_norm(&x, &ones, &zeros, 1e-6).unwrap();
         for (a, b) in [(ours, theirs), (plain, plain_theirs)] {
-            let diff = (a - b)
-                .unwrap()
-                .abs()
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap();
+            let diff = max_abs_diff(a, b);
             assert!(diff < 1e-5, "max diff {diff}");
         }
     }
@@ -375,16 +383,7 @@ mod tests {
         let x = Tensor::randn(0f32, 3.0, (4, 7, 33), &candle_core::Device::Cpu).unwrap();
         let ours = softmax_last_dim(&x).unwrap();
         let theirs = candle_nn::ops::softmax_last_dim(&x).unwrap();
-        let diff = (ours - theirs)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let diff = max_abs_diff(ours, theirs);
         assert!(diff < 1e-6, "max diff {diff}");
     }
 }

@@ -187,12 +187,13 @@ impl EatrPolicy {
         history: &[Vec<f32>],
         out: &mut [f32],
     ) -> Result<(), PolicyError> {
-        let config = self.net.config().clone();
-        let (k, ds, h, da) = (
+        let config = self.net.config();
+        let (k, ds, h, da, variant) = (
             config.history,
             config.state_dim,
             config.horizon,
             config.action_dim,
+            config.variant,
         );
         if history.len() != k || history.iter().any(|s| s.len() != ds) {
             return Err(PolicyError::Observation(format!(
@@ -214,7 +215,7 @@ impl EatrPolicy {
                 ))
             }
         };
-        let (m, a) = if config.variant.wide_image() {
+        let (m, a) = if variant.wide_image() {
             let wide = side_by_side(primary, auxiliary);
             let image = Image::new(primary.width_px, primary.height_px, &wide)
                 .expect("side_by_side keeps the primary's size");
@@ -222,7 +223,7 @@ impl EatrPolicy {
             (w.clone(), w)
         } else {
             let m = self.backbone.encode_image(primary)?;
-            let a = if config.variant.uses_auxiliary() {
+            let a = if variant.uses_auxiliary() {
                 self.backbone.encode_image(auxiliary)?
             } else {
                 m.clone()
