@@ -10,6 +10,7 @@ pub mod restart;
 pub mod roles;
 pub mod rt_log;
 pub mod runtime;
+pub mod sequencer;
 pub mod supervisor;
 pub mod timing;
 pub mod watchdog;

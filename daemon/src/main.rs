@@ -29,6 +29,10 @@ struct RoleArgs {
     /// Simulate the hardware: synthetic camera scene, shared-memory CAN transport.
     #[arg(long)]
     sim: bool,
+    /// Task file for the task sequencer (overrides `task.file`); `eatrd up` then also runs
+    /// the sequencer, e.g. `--task config/tasks/bottle-to-basket.toml`.
+    #[arg(long, value_name = "FILE")]
+    task: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -60,6 +64,8 @@ enum Cmd {
     Executor(RoleArgs),
     /// The simulated robot.
     Simrobot(RoleArgs),
+    /// The task sequencer: steps through the subtasks of a task file on completion signals.
+    Task(RoleArgs),
 }
 
 fn main() -> ExitCode {
@@ -76,6 +82,7 @@ fn main() -> ExitCode {
         Cmd::Policy(args) => run_role(Role::Policy, args),
         Cmd::Executor(args) => run_role(Role::Executor, args),
         Cmd::Simrobot(args) => run_role(Role::Simrobot, args),
+        Cmd::Task(args) => run_role(Role::Task, args),
     }
 }
 
@@ -117,10 +124,18 @@ fn check_config(file: Option<PathBuf>) -> ExitCode {
 }
 
 fn load(args: &RoleArgs) -> Result<Config, ExitCode> {
-    load_config(args.config.as_deref(), args.sim).map_err(|e| {
+    let mut config = load_config(args.config.as_deref(), args.sim).map_err(|e| {
         eprintln!("eatrd: {e}");
         ExitCode::from(2)
-    })
+    })?;
+    if let Some(task) = &args.task {
+        if let Err(e) = eatr_rt_config::task::TaskFile::load(task) {
+            eprintln!("eatrd: {e}");
+            return Err(ExitCode::from(2));
+        }
+        config.task.file = Some(task.clone());
+    }
+    Ok(config)
 }
 
 fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
@@ -152,6 +167,7 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
     };
     let options = UpOptions {
         config_path: args.config,
+        task_path: args.task,
         sim: args.sim,
         sim_robot,
         duration_s: duration,
@@ -180,6 +196,7 @@ fn run_role(role: Role, args: RoleArgs) -> ExitCode {
             Role::Policy => roles::policy::run(ctx),
             Role::Executor => roles::executor::run(ctx),
             Role::Simrobot => roles::simrobot::run(ctx),
+            Role::Task => roles::task::run(ctx),
             Role::Supervisor => Err(RoleError::Setup("use `eatrd up`".into())),
         });
     match result {

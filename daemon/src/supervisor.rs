@@ -25,6 +25,8 @@ use crate::runtime::{ipc_options, HealthReporter, StopFlag};
 #[derive(Debug, Clone)]
 pub struct UpOptions {
     pub config_path: Option<PathBuf>,
+    /// `--task` given to `up`, passed on to every role.
+    pub task_path: Option<PathBuf>,
     pub sim: bool,
     /// Start the simulated robot even though the buses are hardware (a vcan bench).
     pub sim_robot: bool,
@@ -72,6 +74,10 @@ pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
         roles.push(Role::Simrobot);
     }
     roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Policy]);
+    // The sequencer asks the executor for instructions: after it.
+    if config.task.file.is_some() {
+        roles.push(Role::Task);
+    }
     roles
 }
 
@@ -208,6 +214,9 @@ fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child
     }
     if options.sim {
         command.arg("--sim");
+    }
+    if let Some(path) = &options.task_path {
+        command.arg("--task").arg(path);
     }
     command
         .spawn()

@@ -25,6 +25,7 @@ pub mod busload;
 pub mod model;
 pub mod robot;
 pub mod rt;
+pub mod task;
 pub mod validate;
 
 pub use model::*;
@@ -98,6 +99,7 @@ impl Config {
                 }
                 let model = &mut config.policy.model;
                 for file in [
+                    &mut config.task.file,
                     &mut model.weights,
                     &mut model.cache_dir,
                     &mut model.encoders_dir,
@@ -126,25 +128,7 @@ impl Config {
 
     /// Parses without semantic validation (types and unknown fields are still checked).
     pub fn parse(text: &str, origin: &str) -> Result<Config, ConfigError> {
-        let parse_error = |field: String, err: toml::de::Error| {
-            let (line, column) = err
-                .span()
-                .map(|span| line_column(text, span.start))
-                .unwrap_or((0, 0));
-            ConfigError::Parse {
-                origin: origin.to_string(),
-                field,
-                line,
-                column,
-                message: err.message().to_string(),
-            }
-        };
-        let deserializer =
-            toml::Deserializer::parse(text).map_err(|e| parse_error(".".to_string(), e))?;
-        serde_path_to_error::deserialize(deserializer).map_err(|e| {
-            let field = e.path().to_string();
-            parse_error(field, e.into_inner())
-        })
+        parse_toml(text, origin)
     }
 
     /// Validates semantics; `Err` lists every problem.
@@ -178,6 +162,33 @@ impl Config {
                 .iter()
                 .all(|b| b.transport == BusTransport::Sim)
     }
+}
+
+/// Parses TOML `text` into `T`, naming the field path, line and column of the first error;
+/// `origin` names the text in messages.
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    origin: &str,
+) -> Result<T, ConfigError> {
+    let parse_error = |field: String, err: toml::de::Error| {
+        let (line, column) = err
+            .span()
+            .map(|span| line_column(text, span.start))
+            .unwrap_or((0, 0));
+        ConfigError::Parse {
+            origin: origin.to_string(),
+            field,
+            line,
+            column,
+            message: err.message().to_string(),
+        }
+    };
+    let deserializer =
+        toml::Deserializer::parse(text).map_err(|e| parse_error(".".to_string(), e))?;
+    serde_path_to_error::deserialize(deserializer).map_err(|e| {
+        let field = e.path().to_string();
+        parse_error(field, e.into_inner())
+    })
 }
 
 /// 1-based line and column of byte `offset` in `text`.

@@ -27,6 +27,8 @@ pub struct Config {
     pub rt: RtConfig,
     #[serde(default)]
     pub supervisor: SupervisorConfig,
+    #[serde(default)]
+    pub task: TaskConfig,
 }
 
 /// Shared-memory naming.
@@ -814,6 +816,7 @@ pub struct RestartPolicies {
     pub policy: Option<RestartPolicy>,
     pub executor: Option<RestartPolicy>,
     pub simrobot: Option<RestartPolicy>,
+    pub task: Option<RestartPolicy>,
 }
 
 impl RestartPolicies {
@@ -825,6 +828,7 @@ impl RestartPolicies {
             "policy" => self.policy,
             "executor" => self.executor,
             "simrobot" => self.simrobot,
+            "task" => self.task,
             _ => None,
         };
         configured.unwrap_or(RestartPolicy::OnFailure)
@@ -881,6 +885,41 @@ impl Default for SupervisorConfig {
             restart_window_s: default_restart_window(),
             ready_timeout_s: default_ready_timeout(),
             restart: RestartPolicies::default(),
+        }
+    }
+}
+
+/// The task sequencer (`eatrd task`): steps through the subtasks of a task file, one
+/// instruction at a time, switching on completion signals over `<prefix>/task/progress`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    /// The task file (see `config/tasks/`); relative paths are relative to the config file.
+    /// Unset: `eatrd up` runs no sequencer and instructions come from `eatrctl instruct`.
+    #[serde(default)]
+    pub file: Option<PathBuf>,
+    /// Rate of the sequencer's loop (serving requests, publishing `task/state`), in Hz.
+    #[serde(default = "default_task_rate_hz")]
+    pub rate_hz: f64,
+    /// How often the sequencer asks the executor again for an instruction it has not accepted
+    /// yet (executor not running, or restarted), in ms.
+    #[serde(default = "default_task_retry_ms")]
+    pub retry_ms: u64,
+}
+
+fn default_task_rate_hz() -> f64 {
+    10.0
+}
+fn default_task_retry_ms() -> u64 {
+    500
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        Self {
+            file: None,
+            rate_hz: default_task_rate_hz(),
+            retry_ms: default_task_retry_ms(),
         }
     }
 }

@@ -91,6 +91,7 @@ pub fn validate(config: &Config) -> Vec<Problem> {
     validate_simrobot(&config.simrobot, &mut problems);
     validate_rt(&config.rt, &mut problems);
     validate_supervisor(&config.supervisor, &mut problems);
+    validate_task(&config.task, &mut problems);
     problems.0
 }
 
@@ -113,6 +114,13 @@ fn validate_supervisor(supervisor: &crate::model::SupervisorConfig, p: &mut Prob
                 supervisor.restart_backoff_ms, supervisor.restart_backoff_max_ms
             ),
         );
+    }
+}
+
+fn validate_task(task: &crate::model::TaskConfig, p: &mut Problems) {
+    p.positive("task.rate_hz", task.rate_hz);
+    if task.retry_ms == 0 {
+        p.push("task.retry_ms", "must be > 0, got 0".to_string());
     }
 }
 

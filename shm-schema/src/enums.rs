@@ -89,6 +89,8 @@ wire_enum! {
         Executor = 4 => "executor",
         Simrobot = 5 => "simrobot",
         Supervisor = 6 => "supervisor",
+        /// The task sequencer (optional).
+        Task = 7 => "task",
     }
 }
 
@@ -114,6 +116,36 @@ wire_enum! {
         /// Simulation only, served by simrobot on `sim/robot/faults`: the text is a fault
         /// spec (`drop=P corrupt=P dead=JOINT alive=JOINT bus_off=BUS:MS clear`).
         SimFault = 5 => "sim_fault",
+    }
+}
+
+wire_enum! {
+    /// What a `task/progress` request asks of the task sequencer.
+    TaskProgressKind {
+        /// Only report where the sequencer is.
+        Query = 1 => "query",
+        /// The subtask is complete: switch to the next one.
+        Done = 2 => "done",
+        /// Give the subtask up and switch to the next one.
+        Skip = 3 => "skip",
+        /// Start the task again from its first subtask.
+        Restart = 4 => "restart",
+    }
+}
+
+wire_enum! {
+    /// Where the task sequencer is.
+    TaskPhase {
+        /// The current subtask's instruction is not accepted by the executor yet (it is not
+        /// running, or refused): the sequencer keeps asking.
+        Pending = 1 => "pending",
+        /// The current subtask's instruction is in force.
+        Running = 2 => "running",
+        /// An operator set another instruction (`eatrctl instruct`): the sequencer waits for
+        /// `done`, `skip` or `restart` instead of fighting the operator.
+        Overridden = 3 => "overridden",
+        /// Every subtask is done or skipped.
+        Finished = 4 => "finished",
     }
 }
 

@@ -165,7 +165,7 @@ pub struct SendError {
 }
 
 /// Why samples could not be received.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 #[error("cannot receive on {service}: {reason}")]
 pub struct ReceiveError {
     pub service: String,
@@ -458,6 +458,7 @@ has_header!(
     crate::TaskInstruction,
     crate::ControlRequest,
     crate::ControlResponse,
+    crate::TaskState,
     crate::HealthReport,
     crate::SimCanBatch
 );

@@ -31,9 +31,11 @@ mod header;
 mod health;
 pub mod ipc;
 mod proprio;
+pub mod request_port;
 pub mod services;
 mod sim;
 mod task;
+pub mod task_port;
 mod text;
 
 pub use camera::*;
@@ -51,7 +53,7 @@ pub use text::*;
 
 /// Version of this schema. Bump it on any change of a payload's layout or meaning; roles of
 /// different versions refuse to talk to each other instead of misreading samples.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 /// Most joints a sample can carry.
 pub const MAX_DOF: usize = 64;
@@ -95,6 +97,9 @@ unsafe impl ZeroValid for ExecutorState {}
 unsafe impl ZeroValid for TaskInstruction {}
 unsafe impl ZeroValid for ControlRequest {}
 unsafe impl ZeroValid for ControlResponse {}
+unsafe impl ZeroValid for TaskProgressRequest {}
+unsafe impl ZeroValid for TaskProgressResponse {}
+unsafe impl ZeroValid for TaskState {}
 unsafe impl ZeroValid for HealthReport {}
 unsafe impl ZeroValid for SimCanBatch {}
 
@@ -127,6 +132,9 @@ assert_layout!(ExecutorState, 24 + 32 + 16, 8);
 assert_layout!(TaskInstruction, 24 + 16 + MAX_INSTRUCTION_BYTES, 8);
 assert_layout!(ControlRequest, 24 + 16 + MAX_INSTRUCTION_BYTES, 8);
 assert_layout!(ControlResponse, 24 + 16 + MAX_CONTROL_MESSAGE_BYTES, 8);
+assert_layout!(TaskProgressRequest, 24 + 16 + MAX_TASK_NOTE_BYTES, 8);
+assert_layout!(TaskProgressResponse, 24 + 24 + MAX_TASK_NOTE_BYTES, 8);
+assert_layout!(TaskState, 24 + 32 + 16 + 2 * MAX_TASK_NAME_BYTES, 8);
 assert_layout!(
     HealthReport,
     24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + 4 + DETAIL_BYTES + 4 + MAX_COUNTERS * 48,

@@ -109,6 +109,10 @@ topic!(
     /// `task/instruction`: eatrctl or task sequencer → policy.
     TaskInstructionTopic, TaskInstruction, "task/instruction", Qos::LATEST
 );
+topic!(
+    /// `task/state`: task sequencer → eatrctl, recorder, monitors. Latest wins.
+    TaskStateTopic, TaskState, "task/state", Qos::LATEST
+);
 /// `sim/can/<bus>`: one simulated CAN bus (simulation only). Deep buffer: a bus loses no
 /// frame a reader keeps up with; an overflow drops the oldest batch like a full receive queue.
 pub const SIM_CAN_QOS: Qos = Qos {
@@ -146,6 +150,11 @@ pub fn health_service_name(prefix: &str, role: Role) -> String {
 /// Name of the request-response control service of the executor.
 pub fn control_service_name(prefix: &str) -> String {
     format!("{prefix}/control")
+}
+
+/// Name of the task sequencer's request-response progress service.
+pub fn task_progress_service_name(prefix: &str) -> String {
+    format!("{prefix}/task/progress")
 }
 
 /// Name of the iceoryx2 node of `role`, so tools can tell roles apart by node name.

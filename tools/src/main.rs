@@ -5,6 +5,8 @@ mod control;
 mod model;
 mod status;
 mod stitch;
+mod task;
+mod watch;
 
 use clap::{Parser, Subcommand};
 use eatr_rt_config::Config;
@@ -36,6 +38,16 @@ enum Cmd {
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
     },
+    /// A live view in the terminal: roles, executor mode, buffer depth, clamps and deadline
+    /// misses, rates and latencies, and one joint's commanded vs measured position. Quit with
+    /// q, Esc or Ctrl-C. Standard output must be a terminal unless --plain is given.
+    ///
+    /// Exit code 0: quit or --frames drawn; 1: terminal or shared-memory error; 2: bad
+    /// arguments or config, unknown joint, or not a terminal without --plain.
+    Watch {
+        #[command(flatten)]
+        args: watch::WatchArgs,
+    },
     /// E-stop: damp every joint now, until `resume`.
     ///
     /// Exit code 0: done; 1: refused; 3: no executor running; 4: no answer in time.
@@ -59,6 +71,14 @@ enum Cmd {
         text: String,
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
+    },
+    /// The task sequencer: where it is, and completion signals (done, skip, restart).
+    ///
+    /// Exit code 0: done; 1: refused (e.g. a subtask no longer current); 3: no sequencer
+    /// runs; 4: no answer in time.
+    Task {
+        #[command(subcommand)]
+        cmd: task::TaskCmd,
     },
     /// Inject faults into the simulated robot (simulation and vcan benches only). Options apply
     /// in the order clear, drop, corrupt, dead, alive, bus-off; faults not named stay as they were.
@@ -124,6 +144,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::Model { cmd } => model::run(&config, cmd),
+        Cmd::Task { cmd } => ExitCode::from(task::run(&config, cmd)),
         Cmd::CanDecode { file, iface } => run_can_decode(&config, &file, iface.as_deref()),
         Cmd::SimFault { faults, timeout_ms } => ExitCode::from(control::sim_fault(
             &config,
@@ -164,6 +185,7 @@ fn main() -> ExitCode {
                 Duration::from_millis(timeout_ms),
             ))
         }
+        Cmd::Watch { args } => ExitCode::from(watch::run(&config, &args)),
         Cmd::Status { json, timeout_ms } => {
             match status::query(&config, Duration::from_millis(timeout_ms)) {
                 Ok(status) => {

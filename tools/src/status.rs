@@ -4,7 +4,7 @@
 //! 2 bad arguments or config; 3 no eatr process runs.
 
 use eatr_rt_config::Config;
-use eatr_shm_schema::ipc::{list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo};
+use eatr_shm_schema::ipc::{list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo, Subscriber};
 use eatr_shm_schema::services::{health_service_name, node_name, HEALTH_QOS};
 use eatr_shm_schema::{HealthReport, Mode, Role, RoleState};
 use serde_json::{json, Map, Value};
@@ -21,77 +21,157 @@ pub struct Status {
 
 /// Queries the system of `config`, waiting up to `timeout` for health samples.
 pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
-    let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
-    let prefix = &config.ipc.service_prefix;
-    let nodes = list_nodes(&options).map_err(|e| e.to_string())?;
-    let node_of = |role: Role| -> Option<&NodeInfo> {
-        let name = node_name(prefix, role);
-        // A restarted role may leave a dead node beside its live one: prefer the live one.
-        nodes
-            .iter()
-            .filter(|n| n.name == name)
-            .max_by_key(|n| n.alive)
-    };
-    let shown_roles: Vec<Role> = REQUIRED_ROLES
-        .iter()
-        .copied()
-        .chain(
-            [Role::Simrobot, Role::Supervisor]
-                .into_iter()
-                .filter(|&r| node_of(r).is_some()),
-        )
-        .collect();
-    let any_alive = nodes
-        .iter()
-        .any(|n| n.alive && n.name.starts_with(&format!("{prefix}.")));
+    Monitor::new(config).poll(timeout)
+}
 
-    let mut reports: Vec<Option<HealthReport>> = vec![None; shown_roles.len()];
-    if any_alive {
-        let ipc = Ipc::observer(
-            &options,
-            &format!("{prefix}.eatrctl-{}", std::process::id()),
-        )
-        .map_err(|e| e.to_string())?;
-        let mut subscribers = Vec::new();
-        for &role in &shown_roles {
-            let alive = node_of(role).is_some_and(|n| n.alive);
-            subscribers.push(if alive {
-                Some(
-                    ipc.subscriber_on::<HealthReport>(
-                        &health_service_name(prefix, role),
-                        HEALTH_QOS,
-                    )
-                    .map_err(|e| e.to_string())?,
-                )
-            } else {
-                None
-            });
-        }
-        let deadline = monotonic_ns() + timeout.as_nanos() as u64;
-        loop {
-            for (report, subscriber) in reports.iter_mut().zip(subscribers.iter_mut()) {
-                if let Some(sub) = subscriber {
-                    if let Ok(Some(h)) = sub.latest() {
-                        *report = Some(h);
-                    }
-                }
-            }
-            let waiting = reports
-                .iter()
-                .zip(&subscribers)
-                .any(|(r, s)| s.is_some() && r.is_none());
-            if !waiting || monotonic_ns() > deadline {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
+/// A status query that stays connected: `eatrctl watch` polls one every refresh, so the
+/// observer node and the health subscribers are made once (and again only after the system
+/// stopped and came back), not per frame.
+pub struct Monitor {
+    options: IpcOptions,
+    prefix: String,
+    robot: String,
+    /// This process's observer node, which must not count as a running eatr process.
+    own_node: String,
+    ipc: Option<Ipc>,
+    subscribers: Vec<(Role, Subscriber<HealthReport>)>,
+    /// The newest health sample of each live role (a role publishes every
+    /// `ipc.health_period_ms`, so a poll between two samples shows the previous one).
+    reports: Vec<(Role, HealthReport)>,
+}
+
+impl Monitor {
+    pub fn new(config: &Config) -> Self {
+        let prefix = config.ipc.service_prefix.clone();
+        Self {
+            options: IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix),
+            own_node: format!("{prefix}.eatrctl-{}", std::process::id()),
+            prefix,
+            robot: config.robot.name.clone(),
+            ipc: None,
+            subscribers: Vec::new(),
+            reports: Vec::new(),
         }
     }
 
+    /// The observer node, while an eatr process runs (for subscribing to more services).
+    pub fn ipc(&self) -> Option<&Ipc> {
+        self.ipc.as_ref()
+    }
+
+    /// Looks at the system now, waiting up to `timeout` for the health samples of live roles
+    /// this monitor has none of yet. When no eatr process runs, the node and its subscribers
+    /// are dropped, so an observer never keeps a stopped system's services alive.
+    pub fn poll(&mut self, timeout: Duration) -> Result<Status, String> {
+        let prefix = self.prefix.clone();
+        let nodes = list_nodes(&self.options).map_err(|e| e.to_string())?;
+        let shown_roles: Vec<Role> = REQUIRED_ROLES
+            .iter()
+            .copied()
+            .chain(
+                [Role::Simrobot, Role::Task, Role::Supervisor]
+                    .into_iter()
+                    .filter(|&r| node_of(&nodes, &prefix, r).is_some()),
+            )
+            .collect();
+        let any_alive = nodes.iter().any(|n| {
+            n.alive && n.name != self.own_node && n.name.starts_with(&format!("{prefix}."))
+        });
+        let alive: Vec<bool> = shown_roles
+            .iter()
+            .map(|&r| node_of(&nodes, &prefix, r).is_some_and(|n| n.alive))
+            .collect();
+        let mut reports: Vec<Option<HealthReport>> = shown_roles
+            .iter()
+            .zip(&alive)
+            .map(|(&role, &alive)| {
+                let cached = self.reports.iter().find(|(r, _)| *r == role);
+                cached.filter(|_| alive).map(|(_, h)| *h)
+            })
+            .collect();
+
+        if !any_alive {
+            self.subscribers.clear();
+            self.ipc = None;
+        } else {
+            if self.ipc.is_none() {
+                self.ipc =
+                    Some(Ipc::observer(&self.options, &self.own_node).map_err(|e| e.to_string())?);
+            }
+            let ipc = self.ipc.as_ref().expect("connected above");
+            for (&role, _) in shown_roles.iter().zip(&alive).filter(|(_, &a)| a) {
+                if !self.subscribers.iter().any(|(r, _)| *r == role) {
+                    let subscriber = ipc
+                        .subscriber_on::<HealthReport>(
+                            &health_service_name(&prefix, role),
+                            HEALTH_QOS,
+                        )
+                        .map_err(|e| e.to_string())?;
+                    self.subscribers.push((role, subscriber));
+                }
+            }
+            let deadline = monotonic_ns() + timeout.as_nanos() as u64;
+            loop {
+                for ((&role, report), _) in shown_roles
+                    .iter()
+                    .zip(reports.iter_mut())
+                    .zip(&alive)
+                    .filter(|(_, &a)| a)
+                {
+                    let sub = self.subscribers.iter_mut().find(|(r, _)| *r == role);
+                    if let Some((_, sub)) = sub {
+                        if let Ok(Some(h)) = sub.latest() {
+                            *report = Some(h);
+                        }
+                    }
+                }
+                let waiting = reports.iter().zip(&alive).any(|(r, &a)| a && r.is_none());
+                if !waiting || monotonic_ns() > deadline {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        self.reports = shown_roles
+            .iter()
+            .zip(&reports)
+            .filter_map(|(&role, report)| Some((role, (*report)?)))
+            .collect();
+        Ok(build(
+            &prefix,
+            &self.robot,
+            &nodes,
+            &shown_roles,
+            &reports,
+            any_alive,
+        ))
+    }
+}
+
+/// The node of `role`. A restarted role may leave a dead node beside its live one: prefer
+/// the live one.
+fn node_of<'a>(nodes: &'a [NodeInfo], prefix: &str, role: Role) -> Option<&'a NodeInfo> {
+    let name = node_name(prefix, role);
+    nodes
+        .iter()
+        .filter(|n| n.name == name)
+        .max_by_key(|n| n.alive)
+}
+
+/// The status JSON and exit code from the nodes and health samples seen.
+fn build(
+    prefix: &str,
+    robot: &str,
+    nodes: &[NodeInfo],
+    shown_roles: &[Role],
+    reports: &[Option<HealthReport>],
+    any_alive: bool,
+) -> Status {
     let now = monotonic_ns();
     let mut roles = Map::new();
     let mut healthy = 0;
-    for (&role, report) in shown_roles.iter().zip(&reports) {
-        let node = node_of(role);
+    for (&role, report) in shown_roles.iter().zip(reports) {
+        let node = node_of(nodes, prefix, role);
         let alive = node.is_some_and(|n| n.alive);
         let mut entry = Map::new();
         entry.insert("alive".into(), json!(alive));
@@ -197,10 +277,10 @@ pub fn query(config: &Config, timeout: Duration) -> Result<Status, String> {
     let json = json!({
         "state": state,
         "service_prefix": prefix,
-        "robot": config.robot.name,
+        "robot": robot,
         "roles": roles,
     });
-    Ok(Status { json, exit_code })
+    Status { json, exit_code }
 }
 
 fn round(value: f64, digits: i32) -> f64 {
@@ -220,81 +300,9 @@ pub fn render_table(json: &Value) -> String {
         "{:<10} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
         "ROLE", "ALIVE", "PID", "STATE", "RATE_HZ", "AGE_MS", "DETAILS"
     ));
-    let text = |v: &Value| match v {
-        Value::Null => "-".to_string(),
-        Value::String(s) => s.clone(),
-        other => other.to_string(),
-    };
     if let Some(roles) = json["roles"].as_object() {
         for (name, r) in roles {
-            let details = match name.as_str() {
-                "executor" if !r["tick"].is_null() => format!(
-                    "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{}",
-                    text(&r["mode"]),
-                    text(&r["tick"]),
-                    text(&r["epoch"]),
-                    text(&r["overruns"]),
-                    text(&r["deadline_misses"]),
-                    text(&r["jitter_us_p99"]),
-                    text(&r["counters"]["clamps_pos"]),
-                    text(&r["counters"]["clamps_vel"]),
-                    text(&r["counters"]["clamps_acc"])
-                ),
-                "policy" if !r["chunks"].is_null() => format!(
-                    "{} chunks={} latency p50={}ms p99={}ms refused={}",
-                    r["detail"].as_str().unwrap_or("-"),
-                    text(&r["chunks"]),
-                    text(&r["latency_ms_p50"]),
-                    text(&r["latency_ms_p99"]),
-                    r["counters"]
-                        .as_object()
-                        .map(|c| c
-                            .iter()
-                            .filter(|(k, _)| k.starts_with("refused_"))
-                            .filter_map(|(_, v)| v.as_u64())
-                            .sum::<u64>())
-                        .unwrap_or(0)
-                ),
-                "supervisor" if r["counters"].is_object() => {
-                    let restarts: Vec<String> = r["counters"]
-                        .as_object()
-                        .into_iter()
-                        .flatten()
-                        .filter_map(|(k, v)| Some(format!("{}={v}", k.strip_prefix("restarts.")?)))
-                        .collect();
-                    format!("restarts {}", restarts.join(" "))
-                }
-                "proprio" if !r["counters"]["valid_joints"].is_null() => {
-                    let c = &r["counters"];
-                    // One word per bus: ok, passive, OFF, DOWN.
-                    let buses: Vec<String> = (0..eatr_shm_schema::MAX_BUSES)
-                        .map_while(|b| {
-                            let state = c[format!("can{b}.bus_state")].as_u64()?;
-                            let word = match state {
-                                0 => "ok",
-                                1 => "passive",
-                                2 => "OFF",
-                                _ => "DOWN",
-                            };
-                            let errors = c[format!("can{b}.decode_errors")].as_u64().unwrap_or(0);
-                            Some(format!("can{b}={word}/{errors}"))
-                        })
-                        .collect();
-                    format!(
-                        "valid={} buses(state/decode_errors) {} reply p99={}us overruns={}",
-                        text(&c["valid_joints"]),
-                        buses.join(" "),
-                        text(&c["reply_latency_us_p99"]),
-                        text(&r["overruns"])
-                    )
-                }
-                _ if !r["overruns"].is_null() => format!(
-                    "overruns={} jitter_p99={}us",
-                    text(&r["overruns"]),
-                    text(&r["jitter_us_p99"])
-                ),
-                _ => String::new(),
-            };
+            let details = role_details(name, r);
             out.push_str(&format!(
                 "{:<10} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
                 name,
@@ -312,4 +320,91 @@ pub fn render_table(json: &Value) -> String {
         }
     }
     out
+}
+
+/// A value as a table cell: `-` for null, strings without quotes.
+pub fn text(v: &Value) -> String {
+    match v {
+        Value::Null => "-".to_string(),
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// The DETAILS column of role `name` (an entry of the status JSON's `roles`).
+pub fn role_details(name: &str, r: &Value) -> String {
+    match name {
+        "executor" if !r["tick"].is_null() => format!(
+            "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{}",
+            text(&r["mode"]),
+            text(&r["tick"]),
+            text(&r["epoch"]),
+            text(&r["overruns"]),
+            text(&r["deadline_misses"]),
+            text(&r["jitter_us_p99"]),
+            text(&r["counters"]["clamps_pos"]),
+            text(&r["counters"]["clamps_vel"]),
+            text(&r["counters"]["clamps_acc"])
+        ),
+        "policy" if !r["chunks"].is_null() => format!(
+            "{} chunks={} latency p50={}ms p99={}ms refused={}",
+            r["detail"].as_str().unwrap_or("-"),
+            text(&r["chunks"]),
+            text(&r["latency_ms_p50"]),
+            text(&r["latency_ms_p99"]),
+            r["counters"]
+                .as_object()
+                .map(|c| c
+                    .iter()
+                    .filter(|(k, _)| k.starts_with("refused_"))
+                    .filter_map(|(_, v)| v.as_u64())
+                    .sum::<u64>())
+                .unwrap_or(0)
+        ),
+        "task" if r["detail"].is_string() => format!(
+            "{} switches={} refused={}",
+            r["detail"].as_str().unwrap_or("-"),
+            text(&r["counters"]["switches"]),
+            text(&r["counters"]["progress_refused"])
+        ),
+        "supervisor" if r["counters"].is_object() => {
+            let restarts: Vec<String> = r["counters"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter_map(|(k, v)| Some(format!("{}={v}", k.strip_prefix("restarts.")?)))
+                .collect();
+            format!("restarts {}", restarts.join(" "))
+        }
+        "proprio" if !r["counters"]["valid_joints"].is_null() => {
+            let c = &r["counters"];
+            // One word per bus: ok, passive, OFF, DOWN.
+            let buses: Vec<String> = (0..eatr_shm_schema::MAX_BUSES)
+                .map_while(|b| {
+                    let state = c[format!("can{b}.bus_state")].as_u64()?;
+                    let word = match state {
+                        0 => "ok",
+                        1 => "passive",
+                        2 => "OFF",
+                        _ => "DOWN",
+                    };
+                    let errors = c[format!("can{b}.decode_errors")].as_u64().unwrap_or(0);
+                    Some(format!("can{b}={word}/{errors}"))
+                })
+                .collect();
+            format!(
+                "valid={} buses(state/decode_errors) {} reply p99={}us overruns={}",
+                text(&c["valid_joints"]),
+                buses.join(" "),
+                text(&c["reply_latency_us_p99"]),
+                text(&r["overruns"])
+            )
+        }
+        _ if !r["overruns"].is_null() => format!(
+            "overruns={} jitter_p99={}us",
+            text(&r["overruns"]),
+            text(&r["jitter_us_p99"])
+        ),
+        _ => String::new(),
+    }
 }

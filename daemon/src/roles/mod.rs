@@ -6,3 +6,4 @@ pub mod executor;
 pub mod policy;
 pub mod proprio;
 pub mod simrobot;
+pub mod task;

@@ -1,0 +1,238 @@
+//! `eatr-task-monitor`: an example completion monitor for the task sequencer.
+//!
+//! The method's deployment has an external VLM look at the camera and say, once per subtask,
+//! "complete" (paper §"Deployment"). This program is the shape of such a client, with
+//! everything but the VLM: it follows `task/state` and `executor/state`, keeps the newest
+//! stereo frame, asks a [`CompletionJudge`] after each observation, and sends the verdict to
+//! `<prefix>/task/progress` naming the subtask it judged (so a late verdict about a subtask an
+//! operator already skipped is refused, not applied to the next one).
+//!
+//! The judge here, [`DwellJudge`], has no vision: it calls a subtask complete once its
+//! instruction has been executed — the executor RUNNING on chunks of the subtask's epoch — for
+//! `--dwell-s` seconds, with a live camera. Replace `judge` with a VLM query on `frame` for a
+//! real robot; the protocol stays the same.
+//!
+//! Exit codes: 0 the task finished; 1 gave up (`--timeout-s`); 2 bad arguments or config;
+//! 3 no sequencer runs.
+
+use clap::Parser;
+use eatr_rt_config::Config;
+use eatr_shm_schema::control_port::ControlError;
+use eatr_shm_schema::ipc::{monotonic_ns, Ipc, IpcOptions};
+use eatr_shm_schema::services::{ExecutorStateTopic, StereoFrameTopic, TaskStateTopic};
+use eatr_shm_schema::task_port::TaskClient;
+use eatr_shm_schema::{ExecutorState, Mode, StereoFrame, TaskPhase, TaskProgressKind, TaskState};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    name = "eatr-task-monitor",
+    version,
+    about = "Example completion monitor for eatr's task sequencer"
+)]
+struct Cli {
+    /// Config of the system to monitor (default: the built-in one).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Seconds of executed instruction (executor RUNNING in the subtask's epoch) after which a
+    /// subtask counts as complete.
+    #[arg(long, default_value_t = 5.0, value_name = "S")]
+    dwell_s: f64,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 600.0, value_name = "S")]
+    timeout_s: f64,
+    /// Observation period, in ms.
+    #[arg(long, default_value_t = 100, value_name = "MS")]
+    period_ms: u64,
+}
+
+/// What a judge sees at one observation.
+pub struct Observation<'a> {
+    pub now_ns: u64,
+    pub task: &'a TaskState,
+    pub executor: Option<&'a ExecutorState>,
+    /// The newest stereo pair, if one arrived within the last second.
+    pub frame: Option<&'a StereoFrame>,
+}
+
+/// Decides whether the current subtask is complete.
+pub trait CompletionJudge {
+    /// `Some(reason)` when the subtask of `obs.task` is complete.
+    fn judge(&mut self, obs: &Observation) -> Option<String>;
+}
+
+/// Complete after `dwell_ns` of RUNNING in the subtask's epoch with a live camera.
+pub struct DwellJudge {
+    dwell_ns: u64,
+    /// (subtask, epoch) being timed, running time accumulated, last observation.
+    timing: Option<(u32, u32, u64, u64)>,
+}
+
+impl DwellJudge {
+    pub fn new(dwell_s: f64) -> Self {
+        Self {
+            dwell_ns: (dwell_s * 1e9) as u64,
+            timing: None,
+        }
+    }
+}
+
+impl CompletionJudge for DwellJudge {
+    fn judge(&mut self, obs: &Observation) -> Option<String> {
+        let task = obs.task;
+        if task.phase().ok()? != TaskPhase::Running {
+            self.timing = None;
+            return None;
+        }
+        let key = (task.subtask, task.epoch);
+        let (subtask, epoch, mut running_ns, last_ns) = match self.timing {
+            Some((s, e, run, last)) if (s, e) == key => (s, e, run, last),
+            _ => (key.0, key.1, 0, obs.now_ns),
+        };
+        let executing = obs
+            .executor
+            .is_some_and(|x| x.epoch == task.epoch && x.mode().ok() == Some(Mode::Running));
+        if executing && obs.frame.is_some() {
+            running_ns += obs.now_ns.saturating_sub(last_ns);
+        }
+        self.timing = Some((subtask, epoch, running_ns, obs.now_ns));
+        (running_ns >= self.dwell_ns).then(|| {
+            format!(
+                "dwell judge: {:.1} s executed in epoch {epoch}, frame {}",
+                running_ns as f64 / 1e9,
+                obs.frame.map_or(0, |f| f.header.seq)
+            )
+        })
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    if !(cli.dwell_s.is_finite() && cli.dwell_s >= 0.0) {
+        eprintln!(
+            "eatr-task-monitor: --dwell-s must be >= 0, got {}",
+            cli.dwell_s
+        );
+        return ExitCode::from(2);
+    }
+    let config = match Config::load(cli.config.as_deref()) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("eatr-task-monitor: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match monitor(&config, &cli) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("eatr-task-monitor: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
+    let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
+    let node = format!(
+        "{}.task-monitor-{}",
+        config.ipc.service_prefix,
+        std::process::id()
+    );
+    let ipc = Ipc::observer(&options, &node).map_err(|e| e.to_string())?;
+    let mut task_states = ipc
+        .subscriber::<TaskStateTopic>()
+        .map_err(|e| e.to_string())?;
+    let mut executor_states = ipc
+        .subscriber::<ExecutorStateTopic>()
+        .map_err(|e| e.to_string())?;
+    let mut frames = ipc
+        .subscriber::<StereoFrameTopic>()
+        .map_err(|e| e.to_string())?;
+    let mut client = TaskClient::new(&ipc).map_err(|e| e.to_string())?;
+    let mut judge = DwellJudge::new(cli.dwell_s);
+    let mut task: Option<TaskState> = None;
+    let mut executor: Option<ExecutorState> = None;
+    // Frames are large: keep the newest in one heap buffer instead of copying each.
+    let mut frame = <StereoFrame as eatr_shm_schema::ZeroValid>::zeroed_box();
+    let mut frame_t_ns = 0u64;
+    let started = Instant::now();
+    loop {
+        if started.elapsed().as_secs_f64() > cli.timeout_s {
+            eprintln!(
+                "eatr-task-monitor: gave up after {} s (subtask {})",
+                cli.timeout_s,
+                task.map_or(0, |t| t.subtask)
+            );
+            return Ok(1);
+        }
+        std::thread::sleep(Duration::from_millis(cli.period_ms));
+        if let Some(state) = task_states.latest().map_err(|e| e.to_string())? {
+            task = Some(state);
+        }
+        if let Some(state) = executor_states.latest().map_err(|e| e.to_string())? {
+            executor = Some(state);
+        }
+        frames
+            .with_latest(|f| {
+                // SAFETY: StereoFrame is plain old data (ZeroValid: repr(C) integers and
+                // arrays, no Drop); `frame` is a distinct heap allocation of one StereoFrame.
+                unsafe { std::ptr::copy_nonoverlapping(f, &mut *frame, 1) };
+                frame_t_ns = f.header.t_ns;
+            })
+            .map_err(|e| e.to_string())?;
+        let Some(state) = task else {
+            if !client.has_server() && started.elapsed() > Duration::from_secs(5) {
+                eprintln!("eatr-task-monitor: no task sequencer runs (start one with `eatrd up --task FILE`)");
+                return Ok(3);
+            }
+            continue;
+        };
+        if state.phase() == Ok(TaskPhase::Finished) {
+            println!(
+                "task {:?} finished after {} switches",
+                state.task_name().unwrap_or("?"),
+                state.switches
+            );
+            return Ok(0);
+        }
+        let now_ns = monotonic_ns();
+        let fresh = frame_t_ns > 0 && now_ns.saturating_sub(frame_t_ns) < 1_000_000_000;
+        let obs = Observation {
+            now_ns,
+            task: &state,
+            executor: executor.as_ref(),
+            frame: fresh.then_some(&*frame),
+        };
+        let Some(reason) = judge.judge(&obs) else {
+            continue;
+        };
+        match client.request(
+            TaskProgressKind::Done,
+            state.subtask,
+            &reason,
+            Duration::from_secs(1),
+        ) {
+            Ok(answer) => println!(
+                "subtask {} {:?}: {} — {}",
+                state.subtask,
+                state.subtask_name().unwrap_or("?"),
+                if answer.accepted == 1 {
+                    "done"
+                } else {
+                    "refused"
+                },
+                answer.message().unwrap_or("?")
+            ),
+            Err(e @ ControlError::NoServer(_)) => {
+                eprintln!("eatr-task-monitor: {e}");
+                return Ok(3);
+            }
+            Err(e) => eprintln!("eatr-task-monitor: {e}"),
+        }
+        // The next task/state shows the switch; until then the judge must not fire again.
+        task = None;
+    }
+}
