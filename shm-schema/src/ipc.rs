@@ -502,6 +502,18 @@ where
         }
     }
 
+    /// Connects subscribers that appeared since the last send and hands them the history
+    /// (the last sample). iceoryx2 does this only inside `send`, so a publisher that sends
+    /// rarely (instructions) must call this every cycle or late joiners — a restarted policy,
+    /// a recorder — see nothing until the next send. Cheap when nothing changed.
+    pub fn update_connections(&self) -> Result<(), SendError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.port.update_connections().map_err(|e| SendError {
+            service: self.service.clone(),
+            reason: format!("update connections: {e:?}"),
+        })
+    }
+
     /// Sequence number of the next sample.
     pub fn next_seq(&self) -> u64 {
         self.next_seq

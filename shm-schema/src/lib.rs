@@ -79,6 +79,15 @@ pub unsafe trait ZeroValid: Sized {
         }
     }
 
+    /// A copy of `self` on the heap (payloads are too large for the stack and not `Clone`).
+    fn boxed_copy(&self) -> Box<Self> {
+        let mut copy = Self::zeroed_box();
+        // SAFETY: ZeroValid types are plain old data (trait contract: integers, floats and
+        // arrays of them, no Drop), so a bytewise copy is a valid value; the two do not overlap.
+        unsafe { std::ptr::copy_nonoverlapping(self, &mut *copy, 1) };
+        copy
+    }
+
     /// A zeroed value on the heap, for tests and tools (never on the stack).
     fn zeroed_box() -> Box<Self> {
         let mut slot = Box::<Self>::new_uninit();

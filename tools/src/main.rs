@@ -3,6 +3,8 @@
 mod can_decode;
 mod control;
 mod model;
+mod plot;
+mod record;
 mod status;
 mod stitch;
 mod task;
@@ -71,6 +73,26 @@ enum Cmd {
         text: String,
         #[arg(long, default_value_t = 1000, value_name = "MS")]
         timeout_ms: u64,
+    },
+    /// Record the running system's streams to MCAP (Foxglove opens it): stereo views (PNG),
+    /// proprio, chunks, commands, executor modes, instructions, task state.
+    ///
+    /// Exit code 0: written; 1: written but samples were missed or dropped (counts printed);
+    /// 2: bad arguments, config or output file; 3: no eatr process runs.
+    Record(record::RecordArgs),
+    /// Plot one joint's commanded vs measured position from a recording, with chunk
+    /// arrivals and mode changes marked.
+    ///
+    /// Exit code 0: written; 2: unreadable recording, unknown joint or unwritable output.
+    Plot {
+        /// The recording (`eatrctl record`).
+        #[arg(value_name = "F.mcap")]
+        recording: PathBuf,
+        /// Joint name (as in the config), or its index.
+        #[arg(long, value_name = "NAME")]
+        joint: String,
+        #[arg(long, value_name = "F.svg")]
+        out: PathBuf,
     },
     /// The task sequencer: where it is, and completion signals (done, skip, restart).
     ///
@@ -145,6 +167,12 @@ fn main() -> ExitCode {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::Model { cmd } => model::run(&config, cmd),
         Cmd::Task { cmd } => ExitCode::from(task::run(&config, cmd)),
+        Cmd::Record(args) => ExitCode::from(record::run(&config, &args)),
+        Cmd::Plot {
+            recording,
+            joint,
+            out,
+        } => run_plot(&recording, &joint, &out),
         Cmd::CanDecode { file, iface } => run_can_decode(&config, &file, iface.as_deref()),
         Cmd::SimFault { faults, timeout_ms } => ExitCode::from(control::sim_fault(
             &config,
@@ -244,6 +272,34 @@ fn run_stitch(
         }
     }
     ExitCode::SUCCESS
+}
+
+fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> ExitCode {
+    let result = eatr_recording::Reader::open(recording)
+        .map_err(|e| e.to_string())
+        .and_then(|reader| plot::JointTrace::from_recording(&reader, joint))
+        .and_then(|trace| {
+            trace.draw(out)?;
+            Ok(trace)
+        });
+    match result {
+        Ok(trace) => {
+            println!(
+                "{}: {} commands, {} states, {} chunks, {} mode changes -> {}",
+                trace.joint,
+                trace.commanded.len(),
+                trace.measured.len(),
+                trace.chunk_arrivals.len(),
+                trace.mode_changes.len(),
+                out.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("eatrctl plot: {e}");
+            ExitCode::from(2)
+        }
+    }
 }
 
 fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) -> ExitCode {

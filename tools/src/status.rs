@@ -4,7 +4,9 @@
 //! 2 bad arguments or config; 3 no eatr process runs.
 
 use eatr_rt_config::Config;
-use eatr_shm_schema::ipc::{list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo, Subscriber};
+use eatr_shm_schema::ipc::{
+    cleanup_domain, list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo, Subscriber,
+};
 use eatr_shm_schema::services::{health_service_name, node_name, HEALTH_QOS};
 use eatr_shm_schema::{HealthReport, Mode, Role, RoleState};
 use serde_json::{json, Map, Value};
@@ -38,6 +40,8 @@ pub struct Monitor {
     /// The newest health sample of each live role (a role publishes every
     /// `ipc.health_period_ms`, so a poll between two samples shows the previous one).
     reports: Vec<(Role, HealthReport)>,
+    /// Disconnected from a stopped system; its last segment may still have to go.
+    release_pending: bool,
 }
 
 impl Monitor {
@@ -51,12 +55,27 @@ impl Monitor {
             ipc: None,
             subscribers: Vec::new(),
             reports: Vec::new(),
+            release_pending: false,
         }
     }
 
     /// The observer node, while an eatr process runs (for subscribing to more services).
     pub fn ipc(&self) -> Option<&Ipc> {
         self.ipc.as_ref()
+    }
+
+    /// After the system stopped while this monitor was connected (so the supervisor could not
+    /// remove the domain's last `/dev/shm` segment): removes it once no node at all is left.
+    /// Dead nodes are never touched: an observer does not change a system. [`Self::poll`]
+    /// calls it; a caller that opened ports on [`Self::ipc`] calls it again after dropping them.
+    pub fn release_domain(&mut self) {
+        if self.ipc.is_none()
+            && self.release_pending
+            && list_nodes(&self.options).is_ok_and(|n| n.is_empty())
+        {
+            let _ = cleanup_domain(&self.options);
+            self.release_pending = false;
+        }
     }
 
     /// Looks at the system now, waiting up to `timeout` for the health samples of live roles
@@ -92,9 +111,13 @@ impl Monitor {
 
         if !any_alive {
             self.subscribers.clear();
-            self.ipc = None;
+            if self.ipc.take().is_some() {
+                self.release_pending = true;
+            }
+            self.release_domain();
         } else {
             if self.ipc.is_none() {
+                self.release_pending = false;
                 self.ipc =
                     Some(Ipc::observer(&self.options, &self.own_node).map_err(|e| e.to_string())?);
             }

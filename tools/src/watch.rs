@@ -710,7 +710,9 @@ pub fn draw(frame: &mut ratatui::Frame, view: &View, period_ms: u64) {
     use ratatui::style::{Color, Modifier, Style};
     use ratatui::symbols::Marker;
     use ratatui::text::{Line, Span};
-    use ratatui::widgets::{Axis, Block, Cell, Chart, Dataset, GraphType, Paragraph, Row, Table};
+    use ratatui::widgets::{
+        Axis, Block, Cell, Chart, Dataset, GraphType, LegendPosition, Paragraph, Row, Table,
+    };
 
     let bold = Style::default().add_modifier(Modifier::BOLD);
     let system_color = match view.system.as_str() {
@@ -851,9 +853,9 @@ pub fn draw(frame: &mut ratatui::Frame, view: &View, period_ms: u64) {
             " joint {} [{}]: commanded vs measured, rad (error {err}) ",
             j.name, j.index
         )))
-        .x_axis(Axis::default().title("s").bounds([-j.span_s, 0.0]).labels([
-            format!("-{:.0}", j.span_s),
-            format!("-{:.0}", j.span_s / 2.0),
+        .x_axis(Axis::default().bounds([-j.span_s, 0.0]).labels([
+            format!("-{} s", j.span_s),
+            format!("-{} s", j.span_s / 2.0),
             "now".to_string(),
         ]))
         .y_axis(Axis::default().bounds([y0, y1]).labels([
@@ -861,6 +863,8 @@ pub fn draw(frame: &mut ratatui::Frame, view: &View, period_ms: u64) {
             format!("{:+.3}", (y0 + y1) / 2.0),
             format!("{y1:+.3}"),
         ]))
+        // The newest points are on the right: the legend goes over the oldest.
+        .legend_position(Some(LegendPosition::TopLeft))
         .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)));
     frame.render_widget(chart, chart_area);
 
@@ -918,9 +922,12 @@ impl Source {
         }
         match self.monitor.ipc() {
             None => {
-                self.state = None;
-                self.commands = None;
-                self.proprio = None;
+                if self.state.is_some() || self.commands.is_some() || self.proprio.is_some() {
+                    self.state = None;
+                    self.commands = None;
+                    self.proprio = None;
+                    self.monitor.release_domain();
+                }
             }
             Some(ipc) => {
                 if executor_alive && self.state.is_none() {
@@ -1163,19 +1170,58 @@ impl Drop for TerminalGuard {
     }
 }
 
+/// What the keyboard or the terminal said.
+enum Input {
+    Quit,
+    Resize,
+    Failed(String),
+}
+
+/// Reads terminal events on a thread of its own and sends what matters. crossterm's reader
+/// spins without returning once the terminal hangs up (a closed pty reads EOF or EIO forever),
+/// so it must not run on the loop that notices the hang-up (SIGHUP, a failed draw) and exits.
+fn spawn_input() -> std::io::Result<std::sync::mpsc::Receiver<Input>> {
+    use crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("watch-input".into())
+        .spawn(move || loop {
+            let input = match event::read() {
+                Ok(Event::Key(key)) if key.kind == KeyEventKind::Press => {
+                    let ctrl_c = key.code == KeyCode::Char('c')
+                        && key.modifiers.contains(KeyModifiers::CONTROL);
+                    if ctrl_c || matches!(key.code, KeyCode::Char('q') | KeyCode::Esc) {
+                        Input::Quit
+                    } else {
+                        continue;
+                    }
+                }
+                Ok(Event::Resize(..)) => Input::Resize,
+                Ok(_) => continue,
+                Err(e) => Input::Failed(e.to_string()),
+            };
+            let last = !matches!(input, Input::Resize);
+            if tx.send(input).is_err() || last {
+                return;
+            }
+        })?;
+    Ok(rx)
+}
+
 fn run_terminal(
     mut source: Source,
     mut model: WatchModel,
     args: &WatchArgs,
     stop: &AtomicBool,
 ) -> Result<(), String> {
-    use crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
     use ratatui::backend::CrosstermBackend;
+    use std::sync::mpsc::RecvTimeoutError;
 
     let io = |e: std::io::Error| format!("terminal: {e}");
     let _guard = TerminalGuard::enter().map_err(io)?;
     let mut terminal =
         ratatui::Terminal::new(CrosstermBackend::new(std::io::stdout())).map_err(io)?;
+    let input = spawn_input().map_err(io)?;
     let mut schedule = Schedule::new(args);
     while !stop.load(Ordering::Relaxed) {
         source.poll_samples(&mut model)?;
@@ -1193,19 +1239,13 @@ fn run_terminal(
                 return Ok(());
             }
         }
-        if event::poll(schedule.wait(monotonic_ns())).map_err(io)? {
-            match event::read().map_err(io)? {
-                Event::Key(key) if key.kind == KeyEventKind::Press => {
-                    let ctrl_c = key.code == KeyCode::Char('c')
-                        && key.modifiers.contains(KeyModifiers::CONTROL);
-                    if ctrl_c || matches!(key.code, KeyCode::Char('q') | KeyCode::Esc) {
-                        return Ok(());
-                    }
-                }
-                // Redraw at once in the new size.
-                Event::Resize(..) => schedule.next_frame_ns = monotonic_ns(),
-                _ => {}
-            }
+        match input.recv_timeout(schedule.wait(monotonic_ns())) {
+            Ok(Input::Quit) => return Ok(()),
+            // Redraw at once in the new size.
+            Ok(Input::Resize) => schedule.next_frame_ns = monotonic_ns(),
+            Ok(Input::Failed(e)) => return Err(format!("terminal: {e}")),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Err("terminal: input closed".into()),
         }
     }
     Ok(())

@@ -117,6 +117,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         if let Ok(n) = served {
             control_requests += n as u64;
         }
+        // Instructions are sent rarely: hand the one in force to subscribers that joined
+        // since (a restarted policy, a recorder). Connecting one opens its shared memory — the
+        // same work `send` does for every publisher here, and only when a subscriber appears.
+        let _ = instructions.update_connections();
 
         let out = if last_stepped_tick != Some(tick) {
             // A new tick. Read.

@@ -1,0 +1,200 @@
+//! Reading a recording back (replay, plots).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use eatr_shm_schema::{ProprioState, SampleHeader, ZeroValid};
+use serde::de::DeserializeOwned;
+
+use crate::messages::{CompressedImage, Proprio, StereoFrameInfo};
+use crate::{channel, METADATA_NAME};
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not a readable MCAP file: {message}")]
+    Mcap { path: PathBuf, message: String },
+    #[error("{path}: message {index} on {channel}: {message}")]
+    Message {
+        path: PathBuf,
+        channel: String,
+        index: usize,
+        message: String,
+    },
+}
+
+/// One recorded message.
+#[derive(Debug, Clone)]
+pub struct Recorded<T> {
+    /// Wall-clock ns.
+    pub log_time_ns: u64,
+    pub message: T,
+}
+
+/// A stereo pair of a recording, views still PNG.
+#[derive(Debug, Clone)]
+pub struct RecordedFrame {
+    pub info: StereoFrameInfo,
+    pub left_png: Vec<u8>,
+    pub right_png: Vec<u8>,
+}
+
+/// A recording in memory.
+pub struct Reader {
+    path: PathBuf,
+    data: Vec<u8>,
+    joint_names: Vec<String>,
+}
+
+impl Reader {
+    /// Reads `path` and its `eatr` metadata.
+    pub fn open(path: &Path) -> Result<Reader, ReadError> {
+        let data = std::fs::read(path).map_err(|source| ReadError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut joint_names = Vec::new();
+        let records = mcap::read::LinearReader::new(&data).map_err(|e| ReadError::Mcap {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        for record in records {
+            let record = record.map_err(|e| ReadError::Mcap {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })?;
+            if let mcap::records::Record::Metadata(m) = record {
+                if m.name == METADATA_NAME {
+                    if let Some(names) = m.metadata.get("joint_names") {
+                        joint_names = serde_json::from_str(names).map_err(|e| ReadError::Mcap {
+                            path: path.to_path_buf(),
+                            message: format!("metadata joint_names: {e}"),
+                        })?;
+                    }
+                }
+            }
+        }
+        Ok(Reader {
+            path: path.to_path_buf(),
+            data,
+            joint_names,
+        })
+    }
+
+    /// Joint names in order, from the file's metadata (empty if absent).
+    pub fn joint_names(&self) -> &[String] {
+        &self.joint_names
+    }
+
+    fn stream(&self) -> Result<mcap::MessageStream<'_>, ReadError> {
+        mcap::MessageStream::new(&self.data).map_err(|e| ReadError::Mcap {
+            path: self.path.clone(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Messages per channel.
+    pub fn counts(&self) -> Result<BTreeMap<String, u64>, ReadError> {
+        let mut counts = BTreeMap::new();
+        for message in self.stream()? {
+            let message = message.map_err(|e| ReadError::Mcap {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+            *counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
+        }
+        Ok(counts)
+    }
+
+    /// Every message on `topic`, decoded as `T`, in file order.
+    pub fn messages<T: DeserializeOwned>(
+        &self,
+        topic: &str,
+    ) -> Result<Vec<Recorded<T>>, ReadError> {
+        let mut out = Vec::new();
+        for message in self.stream()? {
+            let message = message.map_err(|e| ReadError::Mcap {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+            if message.channel.topic != topic {
+                continue;
+            }
+            let decoded =
+                serde_json::from_slice(&message.data).map_err(|e| ReadError::Message {
+                    path: self.path.clone(),
+                    channel: topic.to_string(),
+                    index: out.len(),
+                    message: e.to_string(),
+                })?;
+            out.push(Recorded {
+                log_time_ns: message.log_time,
+                message: decoded,
+            });
+        }
+        Ok(out)
+    }
+
+    /// The recorded proprioception as samples (header `seq` and `t_ns` as recorded).
+    pub fn proprio_states(&self) -> Result<Vec<Box<ProprioState>>, ReadError> {
+        self.messages::<Proprio>(channel::PROPRIO)?
+            .into_iter()
+            .enumerate()
+            .map(|(index, m)| {
+                let mut state = ProprioState::zeroed_box();
+                state.header = SampleHeader::new(m.message.seq, m.message.t_ns);
+                m.message
+                    .fill(&mut state)
+                    .map_err(|message| ReadError::Message {
+                        path: self.path.clone(),
+                        channel: channel::PROPRIO.to_string(),
+                        index,
+                        message,
+                    })?;
+                Ok(state)
+            })
+            .collect()
+    }
+
+    /// The recorded stereo pairs (info and both views, paired in recording order).
+    pub fn frames(&self) -> Result<Vec<RecordedFrame>, ReadError> {
+        let infos = self.messages::<StereoFrameInfo>(channel::CAMERA_INFO)?;
+        let lefts = self.messages::<CompressedImage>(channel::CAMERA_LEFT)?;
+        let rights = self.messages::<CompressedImage>(channel::CAMERA_RIGHT)?;
+        if infos.len() != lefts.len() || infos.len() != rights.len() {
+            return Err(ReadError::Mcap {
+                path: self.path.clone(),
+                message: format!(
+                    "{} stereo infos but {} left and {} right images: not a complete eatr recording",
+                    infos.len(),
+                    lefts.len(),
+                    rights.len()
+                ),
+            });
+        }
+        infos
+            .into_iter()
+            .zip(lefts.into_iter().zip(rights))
+            .enumerate()
+            .map(|(index, (info, (left, right)))| {
+                let bad = |message: String| ReadError::Message {
+                    path: self.path.clone(),
+                    channel: channel::CAMERA_LEFT.to_string(),
+                    index,
+                    message,
+                };
+                Ok(RecordedFrame {
+                    info: info.message,
+                    left_png: left.message.bytes().map_err(bad)?,
+                    right_png: right.message.bytes().map_err(bad)?,
+                })
+            })
+            .collect()
+    }
+}
