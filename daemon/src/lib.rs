@@ -6,6 +6,7 @@
 //! `eatr-drivers`; the [`roles`] are thin shells around them.
 
 pub mod executor;
+pub mod replay;
 pub mod restart;
 pub mod roles;
 pub mod rt_log;

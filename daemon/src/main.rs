@@ -33,6 +33,11 @@ struct RoleArgs {
     /// the sequencer, e.g. `--task config/tasks/bottle-to-basket.toml`.
     #[arg(long, value_name = "FILE")]
     task: Option<PathBuf>,
+    /// Replay a recording (`eatrctl record`): capture plays its stereo pairs, proprio its
+    /// states (no CAN, no simulated robot), at the recorded pace; the policy and executor run
+    /// on them live. Offline debugging: nothing moves.
+    #[arg(long, value_name = "F.mcap", conflicts_with = "sim")]
+    replay: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -128,6 +133,9 @@ fn load(args: &RoleArgs) -> Result<Config, ExitCode> {
         eprintln!("eatrd: {e}");
         ExitCode::from(2)
     })?;
+    if let Some(recording) = &args.replay {
+        config.use_replay(recording);
+    }
     if let Some(task) = &args.task {
         if let Err(e) = eatr_rt_config::task::TaskFile::load(task) {
             eprintln!("eatrd: {e}");
@@ -150,10 +158,10 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
             return ExitCode::from(2);
         }
     }
-    if config.camera.source != eatr_rt_config::CameraSource::Sim {
+    if config.camera.source == eatr_rt_config::CameraSource::V4l2 {
         eprintln!(
             "eatrd up: camera.source = {:?} is not supported by this build yet; set \
-             camera.source = \"sim\" in the config, or run `eatrd up --sim`",
+             camera.source = \"sim\" in the config, or run `eatrd up --sim` (or --replay F.mcap)",
             config.camera.source
         );
         return ExitCode::from(2);
@@ -168,6 +176,12 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
     let options = UpOptions {
         config_path: args.config,
         task_path: args.task,
+        // Time for every role to start before the first recorded sample plays.
+        replay_anchor_ns: args
+            .replay
+            .as_ref()
+            .map(|_| eatr_shm_schema::ipc::monotonic_ns() + 3_000_000_000),
+        replay_path: args.replay,
         sim: args.sim,
         sim_robot,
         duration_s: duration,

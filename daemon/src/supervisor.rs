@@ -27,6 +27,11 @@ pub struct UpOptions {
     pub config_path: Option<PathBuf>,
     /// `--task` given to `up`, passed on to every role.
     pub task_path: Option<PathBuf>,
+    /// `--replay` given to `up`, passed on to every role with one common anchor.
+    pub replay_path: Option<PathBuf>,
+    /// When the recording's first stamp plays (`CLOCK_MONOTONIC` ns), the same for every role
+    /// and every restart (`EATR_REPLAY_ANCHOR_NS`).
+    pub replay_anchor_ns: Option<u64>,
     pub sim: bool,
     /// Start the simulated robot even though the buses are hardware (a vcan bench).
     pub sim_robot: bool,
@@ -70,7 +75,8 @@ pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
         .buses
         .iter()
         .all(|b| b.transport == eatr_rt_config::BusTransport::Sim);
-    if buses_simulated || sim_robot {
+    // A replay has no robot at all: the recorded states stand in for the bridge's.
+    if (buses_simulated || sim_robot) && config.proprio.replay.is_none() {
         roles.push(Role::Simrobot);
     }
     roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Policy]);
@@ -217,6 +223,12 @@ fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child
     }
     if let Some(path) = &options.task_path {
         command.arg("--task").arg(path);
+    }
+    if let Some(path) = &options.replay_path {
+        command.arg("--replay").arg(path);
+    }
+    if let Some(anchor) = options.replay_anchor_ns {
+        command.env(crate::replay::ANCHOR_ENV, anchor.to_string());
     }
     command
         .spawn()

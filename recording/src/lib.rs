@@ -42,6 +42,7 @@
 mod image;
 pub mod messages;
 mod reader;
+pub mod replay;
 mod writer;
 
 pub use image::{decode_png_rgb, encode_png_rgb, ImageError};

@@ -99,6 +99,21 @@ impl Reader {
         })
     }
 
+    /// Earliest and latest sample stamp (`t_ns`, `CLOCK_MONOTONIC` of the recording run) over
+    /// every channel: the frame of a [`crate::replay::ReplaySchedule`].
+    pub fn span_ns(&self) -> Result<Option<(u64, u64)>, ReadError> {
+        let mut span: Option<(u64, u64)> = None;
+        for message in self.stream()? {
+            let message = message.map_err(|e| ReadError::Mcap {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+            let t = message.publish_time;
+            span = Some(span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
+        }
+        Ok(span)
+    }
+
     /// Messages per channel.
     pub fn counts(&self) -> Result<BTreeMap<String, u64>, ReadError> {
         let mut counts = BTreeMap::new();

@@ -100,6 +100,8 @@ impl Config {
                 let model = &mut config.policy.model;
                 for file in [
                     &mut config.task.file,
+                    &mut config.camera.replay.file,
+                    &mut config.proprio.replay,
                     &mut model.weights,
                     &mut model.cache_dir,
                     &mut model.encoders_dir,
@@ -151,6 +153,14 @@ impl Config {
         for bus in &mut self.proprio.buses {
             bus.transport = BusTransport::Sim;
         }
+    }
+
+    /// Replays `recording` (`--replay`): frames through the capture role, proprioception
+    /// through the proprio role, no CAN bridge and no simulated robot.
+    pub fn use_replay(&mut self, recording: &Path) {
+        self.camera.source = CameraSource::Replay;
+        self.camera.replay.file = Some(recording.to_path_buf());
+        self.proprio.replay = Some(recording.to_path_buf());
     }
 
     /// Whether every source is simulated (camera and all buses).

@@ -183,6 +183,21 @@ pub struct CameraConfig {
     pub hfov_deg: f64,
     #[serde(default)]
     pub sim: SimSceneConfig,
+    #[serde(default)]
+    pub replay: CameraReplayConfig,
+}
+
+/// `camera.source = "replay"`: frames from a recording (`eatrctl record`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct CameraReplayConfig {
+    /// The MCAP recording; relative paths are relative to the config file. `--replay FILE`
+    /// sets it.
+    #[serde(default)]
+    pub file: Option<PathBuf>,
+    /// Start over at the end instead of stopping (the role then reports `replay finished`).
+    #[serde(default, rename = "loop")]
+    pub looping: bool,
 }
 
 impl Default for CameraConfig {
@@ -195,6 +210,7 @@ impl Default for CameraConfig {
             baseline_m: default_baseline(),
             hfov_deg: default_hfov(),
             sim: SimSceneConfig::default(),
+            replay: CameraReplayConfig::default(),
         }
     }
 }
@@ -651,6 +667,11 @@ fn default_transport() -> BusTransport {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProprioConfig {
+    /// Replay the proprioception of this recording (`eatrctl record`) instead of running the
+    /// CAN bridge: offline debugging of the policy on a recorded run (nothing is commanded).
+    /// Relative paths are relative to the config file; `--replay FILE` sets it.
+    #[serde(default)]
+    pub replay: Option<PathBuf>,
     /// Command/reply cycles per second on every bus, in Hz.
     #[serde(default = "default_bus_rate")]
     pub bus_rate_hz: f64,

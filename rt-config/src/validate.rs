@@ -467,6 +467,12 @@ fn claim_state_index(
 }
 
 fn validate_camera(camera: &CameraConfig, p: &mut Problems) {
+    if camera.source == CameraSource::Replay && camera.replay.file.is_none() {
+        p.push(
+            "camera.replay.file",
+            "camera.source = \"replay\" needs a recording: set camera.replay.file or run with --replay FILE".to_string(),
+        );
+    }
     if camera.width_px == 0 || camera.width_px > MAX_VIEW_WIDTH_PX {
         p.push(
             "camera.width_px",

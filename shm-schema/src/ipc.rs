@@ -472,7 +472,25 @@ where
     ///
     /// The sample is built in shared memory: nothing of the payload's size touches the stack.
     pub fn send_with(&mut self, t_ns: u64, fill: impl FnOnce(&mut P)) -> Result<u64, SendError> {
+        match self.send_if(t_ns, |p| {
+            fill(p);
+            Ok::<(), std::convert::Infallible>(())
+        }) {
+            Ok(Ok(seq)) => Ok(seq),
+            Ok(Err(never)) => match never {},
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Like [`Publisher::send_with`], but `fill` may refuse (bad input data): then nothing is
+    /// sent, the loan goes back to the pool and its error is returned as `Ok(Err(_))`.
+    pub fn send_if<E>(
+        &mut self,
+        t_ns: u64,
+        fill: impl FnOnce(&mut P) -> Result<(), E>,
+    ) -> Result<Result<u64, E>, SendError> {
         let seq = self.next_seq;
+        let mut refused = None;
         let result = (|| {
             let mut sample = self
                 .port
@@ -480,19 +498,23 @@ where
                 .map_err(|e| format!("loan: {e:?}"))?;
             let payload = P::zero_in_place(sample.payload_mut());
             *payload.header_mut() = SampleHeader::new(seq, t_ns);
-            fill(payload);
+            if let Err(e) = fill(payload) {
+                refused = Some(e);
+                return Ok(0);
+            }
             // The header is the writer's: `fill` may not fake another schema or sequence.
             *payload.header_mut() = SampleHeader::new(seq, payload.header().t_ns);
             // SAFETY: zero_in_place initialised every byte of the payload.
             let sample = unsafe { sample.assume_init() };
             sample.send().map_err(|e| format!("send: {e:?}"))
         })();
-        match result {
-            Ok(_) => {
+        match (result, refused) {
+            (Ok(_), Some(e)) => Ok(Err(e)),
+            (Ok(_), None) => {
                 self.next_seq += 1;
-                Ok(seq)
+                Ok(Ok(seq))
             }
-            Err(reason) => {
+            (Err(reason), _) => {
                 self.send_failures += 1;
                 Err(SendError {
                     service: self.service.clone(),

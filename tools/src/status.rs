@@ -423,6 +423,20 @@ pub fn role_details(name: &str, r: &Value) -> String {
                 text(&r["overruns"])
             )
         }
+        // Replaying roles (capture, proprio) say what they play and how far they are.
+        _ if r["detail"].as_str().is_some_and(|d| d.starts_with("replay ")) => {
+            let c = &r["counters"];
+            let sent = c["frames_sent"].as_u64().or(c["states_sent"].as_u64());
+            let skipped = c["frames_skipped_late"]
+                .as_u64()
+                .or(c["states_skipped_late"].as_u64());
+            format!(
+                "{} sent={} skipped_late={}",
+                r["detail"].as_str().unwrap_or("-"),
+                sent.map_or("-".into(), |v| v.to_string()),
+                skipped.map_or("-".into(), |v| v.to_string())
+            )
+        }
         _ if !r["overruns"].is_null() => format!(
             "overruns={} jitter_p99={}us",
             text(&r["overruns"]),

@@ -1,17 +1,23 @@
 //! `capture`: renders (or, later, grabs) stereo pairs straight into loaned frame samples on
-//! `<prefix>/camera/stereo` at `camera.rate_hz`.
+//! `<prefix>/camera/stereo` at `camera.rate_hz`, or replays the pairs of a recording
+//! (`camera.source = "replay"`) at their recorded pace.
 
 use eatr_drivers::camera::SimStereoScene;
+use eatr_recording::decode_png_rgb;
 use eatr_rt_config::CameraSource;
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::StereoFrameTopic;
 use eatr_shm_schema::RoleState;
 
+use crate::replay::{open as open_recording, wait_until};
 use crate::runtime::{report_latency, report_loop_timing, RoleContext, RoleError};
 use crate::timing::{LatencyStats, PeriodicTimer};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let camera = &ctx.config.camera;
+    if camera.source == CameraSource::Replay {
+        return run_replay(ctx);
+    }
     if camera.source != CameraSource::Sim {
         return Err(RoleError::Setup(format!(
             "camera.source = {:?} is not available in this build yet (V4L2 and replay capture are \
@@ -72,4 +78,168 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     }
     health.publish_stopping();
     Ok(())
+}
+
+/// Publishes the stereo pairs of `camera.replay.file`, each when its recorded stamp is due
+/// (see [`crate::replay`]), decoded straight into the loaned sample. A pair whose PNG does not
+/// decode is counted and skipped. At the end (without `loop`) the role stays up and says so in
+/// its health: the policy then refuses stale frames and the executor drains, as with a camera
+/// that stopped.
+fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
+    let camera = &ctx.config.camera;
+    let path = camera
+        .replay
+        .file
+        .clone()
+        .ok_or_else(|| RoleError::Setup("camera.replay.file is not set".into()))?;
+    let (reader, schedule) = open_recording(&path, camera.replay.looping)?;
+    let frames = reader
+        .frames()
+        .map_err(|e| RoleError::Setup(e.to_string()))?;
+    let (width, height) = (camera.width_px, camera.height_px);
+    if let Some(f) = frames
+        .iter()
+        .find(|f| (f.info.width_px, f.info.height_px) != (width, height))
+    {
+        return Err(RoleError::Setup(format!(
+            "{}: frame {} is {}x{} per view, the config's camera is {width}x{height}",
+            path.display(),
+            f.info.seq,
+            f.info.width_px,
+            f.info.height_px
+        )));
+    }
+    ctx.apply_rt();
+    let mut player = schedule.player(frames.iter().map(|f| f.info.t_ns).collect());
+    let mut publisher = ctx.ipc.publisher::<StereoFrameTopic>()?;
+    let mut health = ctx.health()?;
+    let mut counters = ReplayCounters {
+        name: path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        ..ReplayCounters::default()
+    };
+    tracing::info!(
+        file = %path.display(),
+        frames = frames.len(),
+        looping = camera.replay.looping,
+        "capture: replaying a recording"
+    );
+    let mut finished = false;
+    while !ctx.stop.is_raised() {
+        let next = if finished {
+            None
+        } else {
+            player.next(monotonic_ns())
+        };
+        let due = match next {
+            Some((_, due)) => due,
+            None => {
+                if !finished {
+                    finished = true;
+                    tracing::info!(
+                        frames_sent = publisher.next_seq() - 1,
+                        skipped = player.skipped(),
+                        "capture: replay finished"
+                    );
+                }
+                monotonic_ns() + 200_000_000
+            }
+        };
+        if !wait_until(due, &ctx.stop, |now| {
+            health.loop_iteration();
+            counters.publish(
+                &mut health,
+                now,
+                finished,
+                publisher.next_seq() - 1,
+                &player,
+            );
+        }) {
+            break;
+        }
+        let Some((index, due)) = next else {
+            continue;
+        };
+        let recorded = &frames[index];
+        let start = monotonic_ns();
+        // The recorded pair's stamps keep their offsets to the frame's own stamp.
+        let shift = |t: u64| due + t.saturating_sub(recorded.info.t_ns);
+        let sent = publisher.send_if(due, |frame| {
+            frame
+                .set_size(width, height)
+                .expect("validated against the capacity");
+            let (left, right) = frame.views_mut();
+            decode_png_rgb(&recorded.left_png, width, height, left)?;
+            decode_png_rgb(&recorded.right_png, width, height, right)?;
+            frame.left_t_ns = shift(recorded.info.left_t_ns);
+            frame.right_t_ns = shift(recorded.info.right_t_ns);
+            frame.dropped_frames = recorded.info.dropped_frames;
+            Ok::<(), eatr_recording::ImageError>(())
+        });
+        let done = monotonic_ns();
+        match sent {
+            Ok(Ok(_)) => {
+                health.output(done);
+                counters.decode_time.record_ns(done - start);
+            }
+            Ok(Err(e)) => {
+                counters.decode_errors += 1;
+                tracing::warn!(
+                    "capture: {}: frame {}: {e}",
+                    path.display(),
+                    recorded.info.seq
+                );
+            }
+            Err(e) => {
+                counters.send_failures += 1;
+                tracing::warn!("capture: {e}");
+            }
+        }
+        health.loop_iteration();
+        counters.publish(
+            &mut health,
+            done,
+            finished,
+            publisher.next_seq() - 1,
+            &player,
+        );
+    }
+    health.publish_stopping();
+    Ok(())
+}
+
+#[derive(Default)]
+struct ReplayCounters {
+    name: String,
+    decode_time: LatencyStats,
+    decode_errors: u64,
+    send_failures: u64,
+}
+
+impl ReplayCounters {
+    fn publish(
+        &self,
+        health: &mut crate::runtime::HealthReporter,
+        now_ns: u64,
+        finished: bool,
+        frames_sent: u64,
+        player: &eatr_recording::replay::Player,
+    ) {
+        let state = if finished {
+            RoleState::Degraded
+        } else {
+            RoleState::Ok
+        };
+        health.maybe_publish(now_ns, state, |h| {
+            let end = if finished { ": finished" } else { "" };
+            h.set_detail(&format!("replay {}{end}", self.name));
+            report_latency(h, &self.decode_time);
+            h.push_counter("frames_sent", frames_sent);
+            h.push_counter("frames_skipped_late", player.skipped());
+            h.push_counter("decode_errors", self.decode_errors);
+            h.push_counter("send_failures", self.send_failures);
+            h.push_counter("laps", player.laps());
+        });
+    }
 }

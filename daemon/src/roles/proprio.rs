@@ -58,6 +58,9 @@ const RX_CHANNEL_CAPACITY: usize = 8192;
 const RX_POLL: Duration = Duration::from_millis(50);
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
+    if ctx.config.proprio.replay.is_some() {
+        return run_replay(ctx);
+    }
     let config = &ctx.config;
     let layout = Arc::new(
         CanLayout::from_config(config).map_err(|e| RoleError::Setup(format!("proprio: {e}")))?,
@@ -572,4 +575,101 @@ fn transmitted_this_cycle(monitors: &[BusMonitor], b: usize) -> bool {
         monitors[b].state,
         eatr_drivers::can::BusState::Active | eatr_drivers::can::BusState::ErrorPassive
     )
+}
+
+/// Publishes the proprioception of `proprio.replay` instead of running the bridge: each state
+/// when its recorded stamp is due (see [`crate::replay`]), so the policy sees a recorded run
+/// again. Nothing is sent on any bus; commands are ignored. At the end (without
+/// `camera.replay.loop`) the role stays up, reports `replay finished`, and the executor goes
+/// SAFE on stale proprioception, as designed.
+fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
+    let config = &ctx.config;
+    let path = config.proprio.replay.clone().expect("checked by run");
+    let (reader, schedule) = crate::replay::open(&path, config.camera.replay.looping)?;
+    let states = reader
+        .proprio_states()
+        .map_err(|e| RoleError::Setup(e.to_string()))?;
+    let dof = config.robot.dof();
+    if let Some(s) = states.iter().find(|s| s.n_joints as usize != dof) {
+        return Err(RoleError::Setup(format!(
+            "{}: state {} has {} joints, the config's robot has {dof}",
+            path.display(),
+            s.header.seq,
+            s.n_joints
+        )));
+    }
+    ctx.apply_rt();
+    let mut player = schedule.player(states.iter().map(|s| s.header.t_ns).collect());
+    let mut publisher = ctx.ipc.publisher::<ProprioStateTopic>()?;
+    let mut health = ctx.health()?;
+    let mut send_failures = 0u64;
+    let name = path
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    tracing::info!(file = %path.display(), states = states.len(), "proprio: replaying a recording (no CAN)");
+    let mut finished = false;
+    while !ctx.stop.is_raised() {
+        let next = if finished {
+            None
+        } else {
+            player.next(monotonic_ns())
+        };
+        if next.is_none() && !finished {
+            finished = true;
+            tracing::info!(skipped = player.skipped(), "proprio: replay finished");
+        }
+        let due = next.map_or(monotonic_ns() + 200_000_000, |(_, due)| due);
+        let report = |health: &mut crate::runtime::HealthReporter,
+                      now: u64,
+                      sent: u64,
+                      failures: u64,
+                      player: &eatr_recording::replay::Player| {
+            let state = if finished {
+                RoleState::Degraded
+            } else {
+                RoleState::Ok
+            };
+            health.maybe_publish(now, state, |h| {
+                let end = if finished { ": finished" } else { "" };
+                h.set_detail(&format!("replay {name}{end}"));
+                h.push_counter("states_sent", sent);
+                h.push_counter("states_skipped_late", player.skipped());
+                h.push_counter("send_failures", failures);
+                h.push_counter("laps", player.laps());
+            });
+        };
+        let sent_so_far = publisher.next_seq() - 1;
+        if !crate::replay::wait_until(due, &ctx.stop, |now| {
+            health.loop_iteration();
+            report(&mut health, now, sent_so_far, send_failures, &player);
+        }) {
+            break;
+        }
+        let Some((index, due)) = next else {
+            continue;
+        };
+        let recorded = &states[index];
+        match publisher.send_with(due, |s| {
+            let header = s.header;
+            // SAFETY: ProprioState is plain old data (ZeroValid); distinct allocations.
+            unsafe { std::ptr::copy_nonoverlapping(&**recorded, s, 1) };
+            s.header = header;
+        }) {
+            Ok(_) => health.output(due),
+            Err(e) => {
+                send_failures += 1;
+                tracing::warn!("proprio: {e}");
+            }
+        }
+        health.loop_iteration();
+        report(
+            &mut health,
+            monotonic_ns(),
+            publisher.next_seq() - 1,
+            send_failures,
+            &player,
+        );
+    }
+    health.publish_stopping();
+    Ok(())
 }
