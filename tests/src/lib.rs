@@ -207,9 +207,10 @@ impl TestSystem {
     }
 }
 
-impl Drop for TestSystem {
-    fn drop(&mut self) {
-        // SIGTERM first, so roles release their shared memory themselves; SIGKILL stragglers.
+impl TestSystem {
+    /// Stops what this system started (SIGTERM first, so roles release their shared memory
+    /// themselves; SIGKILL stragglers) and cleans its shared memory; its directory stays.
+    pub fn stop_all(&mut self) {
         for child in &self.children {
             // SAFETY: signalling our own child.
             unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
@@ -221,7 +222,14 @@ impl Drop for TestSystem {
                 let _ = child.wait();
             }
         }
+        self.children.clear();
         let _ = cleanup_domain(&self.options);
+    }
+}
+
+impl Drop for TestSystem {
+    fn drop(&mut self) {
+        self.stop_all();
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }

@@ -1,0 +1,236 @@
+//! Recording and replay: `eatrctl record` of a 30 s simulated run read back by the MCAP
+//! project's Python reader; `eatrctl plot` of it; and the recording fed back through
+//! `eatrd up --replay` into the network.
+
+use eatr_tests::{wait_for, TestSystem};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::Duration;
+
+fn text(out: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// Where `tools/fetch-python-tools.sh` put the `mcap` package (same lookup as the script).
+fn python_tools_dir() -> PathBuf {
+    let var = |name: &str| {
+        std::env::var_os(name)
+            .filter(|v| !v.is_empty())
+            .map(PathBuf::from)
+    };
+    var("EATR_PYTHON_DIR").unwrap_or_else(|| {
+        var("EATR_CACHE_DIR")
+            .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("eatr")))
+            .unwrap_or_else(|| var("HOME").expect("HOME").join(".cache/eatr"))
+            .join("python")
+    })
+}
+
+fn read_with_python_mcap(recording: &Path) -> Value {
+    let dir = python_tools_dir();
+    assert!(
+        dir.join("mcap").is_dir(),
+        "the Python `mcap` package is missing in {}: run tools/fetch-python-tools.sh",
+        dir.display()
+    );
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tools/tests/read_mcap.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(recording)
+        .env("PYTHONPATH", &dir)
+        .output()
+        .expect("python3");
+    assert!(out.status.success(), "{}", text(&out));
+    serde_json::from_slice(&out.stdout).expect("JSON from read_mcap.py")
+}
+
+fn task_file() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/tasks/bottle-to-basket.toml")
+}
+
+#[test]
+fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays() {
+    let mut sys = TestSystem::new("record", |t| t);
+    let task = task_file();
+    sys.spawn_eatrd_logged(&["up", "--sim", "--task", task.to_str().unwrap()]);
+    wait_for(Duration::from_secs(40), || {
+        let (_, s) = sys.status();
+        (s["roles"]["executor"]["mode"] == "running" && s["roles"]["task"]["detail"].is_string())
+            .then_some(())
+    })
+    .unwrap_or_else(|| panic!("not running:\n{}", sys.log_tail(40)));
+    let recording = sys.dir.join("run.mcap");
+    let out = sys.eatrctl(&[
+        "record",
+        "--out",
+        recording.to_str().unwrap(),
+        "--duration",
+        "30",
+    ]);
+    let report = text(&out);
+    // 1 = some samples were missed (the table says which); the counts below still hold.
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{report}");
+    println!("{report}");
+
+    let read = read_with_python_mcap(&recording);
+    let count = |topic: &str| read["counts"][topic].as_u64().unwrap_or(0);
+    // 30 s at the rates of the default config (camera thinned to the policy's 10 Hz).
+    for (topic, at_least) in [
+        ("/camera/left", 240),
+        ("/camera/right", 240),
+        ("/camera/stereo", 240),
+        ("/proprio/state", 4800),
+        ("/policy/chunk", 240),
+        ("/executor/command", 270),
+        ("/executor/state", 270),
+        ("/task/state", 240),
+        ("/task/instruction", 1),
+    ] {
+        assert!(
+            count(topic) >= at_least,
+            "{topic}: {} messages\n{read}",
+            count(topic)
+        );
+        assert_eq!(read["channels"][topic]["message_encoding"], "json");
+        assert_eq!(read["channels"][topic]["schema_encoding"], "jsonschema");
+    }
+    assert!(count("/camera/left") <= 310, "camera not thinned: {read}");
+    let first = &read["first"];
+    let left = &first["/camera/left"];
+    assert_eq!(
+        read["channels"]["/camera/left"]["schema"],
+        "foxglove.CompressedImage"
+    );
+    assert_eq!(left["png_signature"], true, "{left}");
+    assert_eq!(
+        (left["width"].as_u64(), left["height"].as_u64()),
+        (Some(320), Some(240))
+    );
+    assert_eq!(first["/proprio/state"]["q_rad_len"], 33);
+    assert_eq!(first["/executor/command"]["q_target_rad_len"], 33);
+    assert_eq!(first["/executor/state"]["mode"], "running");
+    assert_eq!(first["/policy/chunk"]["targets_rad_row_len"], 33);
+    assert_eq!(
+        first["/task/instruction"]["text"],
+        "look around for the bottle"
+    );
+    assert_eq!(first["/task/state"]["task"], "bottle-to-basket");
+    assert_eq!(first["/camera/stereo"]["width_px"], 320);
+    // Wall-clock log times (2020s), not monotonic ones.
+    assert!(left["log_time"].as_u64().unwrap() > 1_600_000_000_000_000_000);
+    let names: Vec<String> =
+        serde_json::from_str(read["metadata"]["eatr"]["joint_names"].as_str().unwrap()).unwrap();
+    assert_eq!((names.len(), names[0].as_str()), (33, "left_hip_pitch"));
+
+    // The plot names what it drew.
+    let svg = sys.dir.join("elbow.svg");
+    let out = sys.eatrctl(&[
+        "plot",
+        recording.to_str().unwrap(),
+        "--joint",
+        "right_elbow",
+        "--out",
+        svg.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    let drawn = std::fs::read_to_string(&svg).unwrap();
+    assert!(
+        drawn.contains("right_elbow: commanded vs measured"),
+        "no title"
+    );
+    let out = sys
+        .eatrctl(&[
+            "plot",
+            recording.to_str().unwrap(),
+            "--joint",
+            "tail",
+            "--out",
+        ])
+        .status
+        .code();
+    assert_eq!(out, Some(2));
+    sys.stop_all();
+
+    // Replay into the network (tiny preset): every recorded pair is played, the policy infers
+    // on them and the executor follows; at the end the camera is stale and it drains.
+    let mut replay = TestSystem::new("replay", |t| {
+        t.replacen(
+            "kind = \"replay\"          # the EATR-Stereo network",
+            "kind = \"model\"           # the EATR-Stereo network",
+            1,
+        )
+        .replacen("preset = \"cpu\"", "preset = \"tiny\"", 1)
+        .replacen("noise_seed = 0", "noise_seed = 0\ncache_dir = \"cache\"", 1)
+    });
+    replay.spawn_eatrd_logged(&["up", "--replay", recording.to_str().unwrap()]);
+    let frames = count("/camera/left");
+    let running = wait_for(Duration::from_secs(30), || {
+        let (_, s) = replay.status();
+        (s["roles"]["executor"]["mode"] == "running").then_some(s)
+    })
+    .unwrap_or_else(|| panic!("replay never ran:\n{}", replay.log_tail(40)));
+    assert!(
+        running["roles"]["simrobot"].is_null(),
+        "a replay has no robot"
+    );
+    let finished = wait_for(Duration::from_secs(60), || {
+        let (_, s) = replay.status();
+        s["roles"]["capture"]["detail"]
+            .as_str()
+            .is_some_and(|d| d.ends_with(": finished"))
+            .then_some(s)
+    })
+    .unwrap_or_else(|| panic!("replay never finished:\n{}", replay.log_tail(40)));
+    let capture = &finished["roles"]["capture"]["counters"];
+    let played =
+        capture["frames_sent"].as_u64().unwrap() + capture["frames_skipped_late"].as_u64().unwrap();
+    assert_eq!(played, frames, "{finished}");
+    assert_eq!(capture["decode_errors"], 0);
+    let chunks = finished["roles"]["policy"]["chunks"].as_u64().unwrap_or(0);
+    assert!(
+        chunks * 2 >= frames,
+        "{chunks} chunks from {frames} frames: {finished}"
+    );
+    let model = finished["roles"]["policy"]["detail"].as_str().unwrap_or("");
+    assert!(model.starts_with("eatr-tiny"), "{finished}");
+    wait_for(Duration::from_secs(10), || {
+        let (_, s) = replay.status();
+        (s["roles"]["executor"]["mode"] != "running").then_some(())
+    })
+    .expect("the executor keeps RUNNING on a finished replay");
+}
+
+#[test]
+fn record_refuses_bad_arguments_and_a_missing_system() {
+    let sys = TestSystem::new("record-bad", |t| t);
+    let out = sys.eatrctl(&["record", "--out", "/tmp/x.mcap", "--topics", "camera,lidar"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("unknown topic \"lidar\""),
+        "{}",
+        text(&out)
+    );
+    let out = sys.eatrctl(&["record", "--out", "/tmp/x.mcap", "--duration", "1"]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out));
+    let not_mcap = sys.dir.join("not.mcap");
+    std::fs::write(&not_mcap, b"hello").unwrap();
+    let out = sys.eatrctl(&[
+        "plot",
+        not_mcap.to_str().unwrap(),
+        "--joint",
+        "left_knee",
+        "--out",
+        "/tmp/x.svg",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out).contains("not a readable MCAP file"),
+        "{}",
+        text(&out)
+    );
+}
