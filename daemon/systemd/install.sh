@@ -6,7 +6,7 @@
 #
 # Installs eatrd and eatrctl to PREFIX/bin, the config to /etc/eatr/eatr.toml (an existing one
 # is kept), the units and eatr.target to /etc/systemd/system (ExecStart pointing at PREFIX),
-# the tmpfiles rule for /tmp/iceoryx2, docs/deploy.md and docs/can.md to
+# the tmpfiles rule for /tmp/iceoryx2, docs/deploy.md, docs/can.md and docs/operations.md to
 # PREFIX/share/doc/eatr, and creates the system user `eatr` (groups video and dialout when they
 # exist). Then reloads systemd and enables eatr.target (unless --no-enable). See docs/deploy.md.
 set -euo pipefail
@@ -44,7 +44,7 @@ if [[ -e /etc/eatr/eatr.toml ]]; then
 else
     install -m 0644 "$config" /etc/eatr/eatr.toml
 fi
-install -m 0644 "$repo/docs/deploy.md" "$repo/docs/can.md" "$prefix/share/doc/eatr/"
+install -m 0644 "$repo/docs/deploy.md" "$repo/docs/can.md" "$repo/docs/operations.md" "$prefix/share/doc/eatr/"
 for unit in "$here"/eatr-*.service "$here"/eatr.target; do
     sed -e "s#/usr/local/bin/eatrd#$prefix/bin/eatrd#" \
         -e "s#/usr/local/share/doc/eatr#$prefix/share/doc/eatr#" \
