@@ -39,12 +39,14 @@
 //! # std::fs::remove_file(&path).unwrap();
 //! ```
 
+mod folder;
 mod image;
 pub mod messages;
 mod reader;
 pub mod replay;
 mod writer;
 
+pub use folder::{read_png_folder, TIMESTAMPS_FILE};
 pub use image::{decode_png_rgb, encode_png_rgb, ImageError};
 pub use reader::{ReadError, Reader, RecordedFrame};
 pub use writer::{WriteError, Writer};

@@ -18,6 +18,12 @@ pub enum ReadError {
         #[source]
         source: std::io::Error,
     },
+    #[error("{path}:{line}: {message}")]
+    Folder {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
     #[error("{path} is not a readable MCAP file: {message}")]
     Mcap { path: PathBuf, message: String },
     #[error("{path}: message {index} on {channel}: {message}")]

@@ -156,11 +156,15 @@ impl Config {
     }
 
     /// Replays `recording` (`--replay`): frames through the capture role, proprioception
-    /// through the proprio role, no CAN bridge and no simulated robot.
+    /// through the proprio role, no CAN bridge and no simulated robot. A folder of PNG pairs
+    /// replaces the camera only.
     pub fn use_replay(&mut self, recording: &Path) {
         self.camera.source = CameraSource::Replay;
         self.camera.replay.file = Some(recording.to_path_buf());
-        self.proprio.replay = Some(recording.to_path_buf());
+        // A folder of PNG pairs holds frames only: proprio stays what the config says.
+        if !recording.is_dir() {
+            self.proprio.replay = Some(recording.to_path_buf());
+        }
     }
 
     /// Whether every source is simulated (camera and all buses).

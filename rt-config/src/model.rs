@@ -191,13 +191,27 @@ pub struct CameraConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct CameraReplayConfig {
-    /// The MCAP recording; relative paths are relative to the config file. `--replay FILE`
-    /// sets it.
+    /// The MCAP recording, or a folder of PNG pairs with a `timestamps.csv` (see
+    /// `eatr_recording::read_png_folder`); relative paths are relative to the config file.
+    /// `--replay FILE` sets it.
     #[serde(default)]
     pub file: Option<PathBuf>,
     /// Start over at the end instead of stopping (the role then reports `replay finished`).
     #[serde(default, rename = "loop")]
     pub looping: bool,
+    /// `realtime`: each pair at its recorded time; `fast`: as fast as the role can decode,
+    /// stamped when sent (a capture-side check; the policy sees no real pace).
+    #[serde(default)]
+    pub pacing: ReplayPacing,
+}
+
+/// How fast a recording replays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReplayPacing {
+    #[default]
+    Realtime,
+    Fast,
 }
 
 impl Default for CameraConfig {
@@ -247,9 +261,18 @@ pub struct SimSceneConfig {
     /// Bottle position on the floor (forward, left of the rig), in m.
     #[serde(default = "default_bottle_xy")]
     pub bottle_xy_m: [f64; 2],
-    /// Show an occluder (a hand-sized sphere) in front of the primary (left) camera only.
+    /// Show an occluder (a hand-sized sphere) in front of the primary (left) camera only, all
+    /// the time. For an occlusion at a given time and place, use `occlusion`.
     #[serde(default)]
     pub occluder: bool,
+    /// Asymmetric occlusion of the method's evaluation: the occluder appears at `start_s` for
+    /// `duration_s`, where `offset_m` puts it (`[camera.sim.occlusion]`; absent = none).
+    #[serde(default)]
+    pub occlusion: Option<OcclusionConfig>,
+    /// Head motion: the rig turns and tilts with the measured `head_yaw`, `head_pitch`,
+    /// `waist_yaw` and `waist_pitch` joints (capture then subscribes to proprio).
+    #[serde(default)]
+    pub head_motion: bool,
     /// Standard deviation of per-pixel sensor noise, in 8-bit intensity levels (0 = none).
     #[serde(default = "default_noise")]
     pub noise_std: f64,
@@ -262,9 +285,49 @@ impl Default for SimSceneConfig {
             camera_pitch_deg: default_cam_pitch(),
             bottle_xy_m: default_bottle_xy(),
             occluder: false,
+            occlusion: None,
+            head_motion: false,
             noise_std: default_noise(),
         }
     }
+}
+
+/// The joints `camera.sim.head_motion` follows, in the order of `RigPose::following`.
+pub const HEAD_MOTION_JOINTS: [&str; 4] = ["head_yaw", "head_pitch", "waist_yaw", "waist_pitch"];
+
+/// An occluder (a hand-sized sphere) in front of the primary camera for a while.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OcclusionConfig {
+    /// When it appears, in s after capture starts.
+    pub start_s: f64,
+    /// How long it stays, in s; 0 = until capture stops.
+    #[serde(default)]
+    pub duration_s: f64,
+    /// Its distance from the primary camera along the line of sight to the bottle, in m.
+    #[serde(default = "default_occluder_distance")]
+    pub distance_m: f64,
+    /// Its radius, in m.
+    #[serde(default = "default_occluder_radius")]
+    pub radius_m: f64,
+    /// Where it sits off that line of sight, `[right, down]` in the primary camera's frame, in
+    /// m (`[0, 0]`: right on it, hiding the bottle in the primary view and not in the other).
+    #[serde(default)]
+    pub offset_m: [f64; 2],
+}
+
+impl OcclusionConfig {
+    /// Whether the occluder is there `t_s` seconds after capture started.
+    pub fn active(&self, t_s: f64) -> bool {
+        t_s >= self.start_s && (self.duration_s <= 0.0 || t_s < self.start_s + self.duration_s)
+    }
+}
+
+fn default_occluder_distance() -> f64 {
+    0.14
+}
+fn default_occluder_radius() -> f64 {
+    0.035
 }
 
 fn default_cam_height() -> f64 {

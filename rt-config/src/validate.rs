@@ -85,6 +85,16 @@ pub fn validate(config: &Config) -> Vec<Problem> {
     validate_ipc(&config.ipc, &mut problems);
     validate_robot(config, &mut problems);
     validate_camera(&config.camera, &mut problems);
+    if config.camera.sim.head_motion {
+        for joint in crate::model::HEAD_MOTION_JOINTS {
+            if !config.robot.joints.iter().any(|j| j.name == joint) {
+                problems.push(
+                    "camera.sim.head_motion",
+                    format!("needs a joint named {joint:?} in robot.joints"),
+                );
+            }
+        }
+    }
     validate_policy(&config.policy, &mut problems);
     validate_executor(&config.executor, &mut problems);
     validate_proprio(config, &mut problems);
@@ -467,6 +477,31 @@ fn claim_state_index(
 }
 
 fn validate_camera(camera: &CameraConfig, p: &mut Problems) {
+    if let Some(o) = &camera.sim.occlusion {
+        if !(o.start_s.is_finite() && o.start_s >= 0.0) {
+            p.push(
+                "camera.sim.occlusion.start_s",
+                format!("must be >= 0, got {}", o.start_s),
+            );
+        }
+        if !(o.duration_s.is_finite() && o.duration_s >= 0.0) {
+            p.push(
+                "camera.sim.occlusion.duration_s",
+                format!(
+                    "must be >= 0 (0 = until capture stops), got {}",
+                    o.duration_s
+                ),
+            );
+        }
+        p.positive("camera.sim.occlusion.distance_m", o.distance_m);
+        p.positive("camera.sim.occlusion.radius_m", o.radius_m);
+        if o.offset_m.iter().any(|v| !v.is_finite()) {
+            p.push(
+                "camera.sim.occlusion.offset_m",
+                format!("must be finite, got {:?}", o.offset_m),
+            );
+        }
+    }
     if camera.source == CameraSource::Replay && camera.replay.file.is_none() {
         p.push(
             "camera.replay.file",

@@ -5,6 +5,7 @@ mod control;
 mod model;
 mod plot;
 mod record;
+mod scene;
 mod status;
 mod stitch;
 mod task;
@@ -94,6 +95,11 @@ enum Cmd {
         #[arg(long, value_name = "F.svg")]
         out: PathBuf,
     },
+    /// Render the configured synthetic scene (`camera.sim`) to two PNGs, as capture would
+    /// at `--time-s` (occlusion schedule, head pose).
+    ///
+    /// Exit code 0: written; 2: bad arguments or config, or an unwritable file.
+    Scene(scene::SceneArgs),
     /// The task sequencer: where it is, and completion signals (done, skip, restart).
     ///
     /// Exit code 0: done; 1: refused (e.g. a subtask no longer current); 3: no sequencer
@@ -168,6 +174,16 @@ fn main() -> ExitCode {
         Cmd::Model { cmd } => model::run(&config, cmd),
         Cmd::Task { cmd } => ExitCode::from(task::run(&config, cmd)),
         Cmd::Record(args) => ExitCode::from(record::run(&config, &args)),
+        Cmd::Scene(args) => match scene::run(&config, &args) {
+            Ok(line) => {
+                println!("{line}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("eatrctl scene: {e}");
+                ExitCode::from(2)
+            }
+        },
         Cmd::Plot {
             recording,
             joint,

@@ -2,8 +2,8 @@
 //! `<prefix>/camera/stereo` at `camera.rate_hz`, or replays the pairs of a recording
 //! (`camera.source = "replay"`) at their recorded pace.
 
-use eatr_drivers::camera::SimStereoScene;
-use eatr_recording::decode_png_rgb;
+use eatr_drivers::camera::{HeadJoints, OccluderPlacement, RigPose, SimStereoScene};
+use eatr_recording::{decode_png_rgb, read_png_folder};
 use eatr_rt_config::CameraSource;
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::StereoFrameTopic;
@@ -27,6 +27,15 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     }
     ctx.apply_rt();
     let mut scene = SimStereoScene::new(camera);
+    let upright = scene.pose();
+    let mut head = HeadMotion::new(&ctx)?;
+    let occlusion = camera.sim.occlusion.clone();
+    let placement = occlusion.as_ref().map(|o| OccluderPlacement {
+        distance_m: o.distance_m,
+        radius_m: o.radius_m,
+        offset_m: o.offset_m,
+    });
+    let started_ns = monotonic_ns();
     let mut publisher = ctx.ipc.publisher::<StereoFrameTopic>()?;
     let mut health = ctx.health()?;
     let mut timer = PeriodicTimer::new(camera.rate_hz);
@@ -46,6 +55,24 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         jitter.record_ns(wake.lateness_ns);
         health.loop_iteration();
         let capture_ns = monotonic_ns();
+        // The evaluation conditions: the head's pose from proprio, a scheduled occluder.
+        if let Some(head) = head.as_mut() {
+            if let Some(joints) = head.joints() {
+                scene.set_pose(RigPose::following(&upright, &joints));
+            }
+        }
+        if let (Some(o), Some(p)) = (&occlusion, placement) {
+            let t_s = (capture_ns - started_ns) as f64 / 1e9;
+            let active = camera.sim.occluder || o.active(t_s);
+            if active != scene.occluded() {
+                tracing::info!(
+                    t_s,
+                    "capture: occluder {}",
+                    if active { "in" } else { "out" }
+                );
+            }
+            scene.place_occluder(active.then_some(p));
+        }
         let sent = publisher.send_with(capture_ns, |frame| {
             frame
                 .set_size(width, height)
@@ -74,10 +101,64 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             report_latency(h, &render_time);
             h.push_counter("frames_sent", publisher.next_seq() - 1);
             h.push_counter("send_failures", send_failures);
+            h.push_counter("occluded", u64::from(scene.occluded()));
         });
     }
     health.publish_stopping();
     Ok(())
+}
+
+/// `camera.sim.head_motion`: the newest measured head and waist angles.
+struct HeadMotion {
+    states: eatr_shm_schema::ipc::Subscriber<eatr_shm_schema::ProprioState>,
+    /// Indices of `HEAD_MOTION_JOINTS` in the state.
+    indices: [usize; 4],
+    last: Option<HeadJoints>,
+}
+
+impl HeadMotion {
+    fn new(ctx: &RoleContext) -> Result<Option<Self>, RoleError> {
+        if !ctx.config.camera.sim.head_motion {
+            return Ok(None);
+        }
+        let joints = &ctx.config.robot.joints;
+        let mut indices = [0; 4];
+        for (slot, name) in indices.iter_mut().zip(eatr_rt_config::HEAD_MOTION_JOINTS) {
+            // Validated: every name is a joint.
+            *slot = joints.iter().position(|j| j.name == name).ok_or_else(|| {
+                RoleError::Setup(format!("camera.sim.head_motion: no joint {name:?}"))
+            })?;
+        }
+        let states = ctx
+            .ipc
+            .subscriber::<eatr_shm_schema::services::ProprioStateTopic>()?;
+        Ok(Some(Self {
+            states,
+            indices,
+            last: None,
+        }))
+    }
+
+    /// The newest angles; the last known ones while a joint is invalid or no state came.
+    fn joints(&mut self) -> Option<HeadJoints> {
+        let indices = self.indices;
+        if let Ok(Some(joints)) = self.states.with_latest(|s| {
+            indices.iter().all(|&i| s.joint_valid(i)).then(|| {
+                let q = |k: usize| f64::from(s.q_rad[indices[k]]);
+                HeadJoints {
+                    head_yaw_rad: q(0),
+                    head_pitch_rad: q(1),
+                    waist_yaw_rad: q(2),
+                    waist_pitch_rad: q(3),
+                }
+            })
+        }) {
+            if joints.is_some() {
+                self.last = joints;
+            }
+        }
+        self.last
+    }
 }
 
 /// Publishes the stereo pairs of `camera.replay.file`, each when its recorded stamp is due
@@ -92,10 +173,26 @@ fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
         .file
         .clone()
         .ok_or_else(|| RoleError::Setup("camera.replay.file is not set".into()))?;
-    let (reader, schedule) = open_recording(&path, camera.replay.looping)?;
-    let frames = reader
-        .frames()
-        .map_err(|e| RoleError::Setup(e.to_string()))?;
+    let (frames, schedule) = if path.is_dir() {
+        // A folder of PNG pairs has its own clock: it plays from this role's anchor.
+        let frames = read_png_folder(&path).map_err(|e| RoleError::Setup(e.to_string()))?;
+        let first = frames.first().map_or(0, |f| f.info.t_ns);
+        let last = frames.last().map_or(0, |f| f.info.t_ns);
+        let schedule = eatr_recording::replay::ReplaySchedule::new(
+            first,
+            last,
+            crate::replay::anchor_ns()?,
+            camera.replay.looping,
+        );
+        (frames, schedule)
+    } else {
+        let (reader, schedule) = open_recording(&path, camera.replay.looping)?;
+        let frames = reader
+            .frames()
+            .map_err(|e| RoleError::Setup(e.to_string()))?;
+        (frames, schedule)
+    };
+    let fast = camera.replay.pacing == eatr_rt_config::ReplayPacing::Fast;
     let (width, height) = (camera.width_px, camera.height_px);
     if let Some(f) = frames
         .iter()
@@ -126,9 +223,14 @@ fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
         "capture: replaying a recording"
     );
     let mut finished = false;
+    let mut fast_index = 0usize;
     while !ctx.stop.is_raised() {
         let next = if finished {
             None
+        } else if fast {
+            // As fast as possible: every pair in order, stamped when it is sent.
+            fast_next(&mut fast_index, frames.len(), camera.replay.looping)
+                .map(|i| (i, monotonic_ns()))
         } else {
             player.next(monotonic_ns())
         };
@@ -207,6 +309,18 @@ fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
     }
     health.publish_stopping();
     Ok(())
+}
+
+/// The next index of an as-fast-as-possible replay of `len` pairs.
+fn fast_next(index: &mut usize, len: usize, looping: bool) -> Option<usize> {
+    if *index >= len {
+        if !looping || len == 0 {
+            return None;
+        }
+        *index = 0;
+    }
+    *index += 1;
+    Some(*index - 1)
 }
 
 #[derive(Default)]

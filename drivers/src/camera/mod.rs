@@ -2,4 +2,4 @@
 
 mod sim_scene;
 
-pub use sim_scene::{RigPose, SimStereoScene, Vec3};
+pub use sim_scene::{HeadJoints, OccluderPlacement, RigPose, SimStereoScene, Vec3, TORSO_LENGTH_M};

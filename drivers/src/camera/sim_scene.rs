@@ -58,6 +58,61 @@ pub struct RigPose {
     pub pitch_down_rad: f64,
 }
 
+/// The joint angles head motion follows, in rad. Positive yaw turns left, positive pitch
+/// looks down (head) or leans forward (waist).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HeadJoints {
+    pub head_yaw_rad: f64,
+    pub head_pitch_rad: f64,
+    pub waist_yaw_rad: f64,
+    pub waist_pitch_rad: f64,
+}
+
+/// Height of the head above the waist joint, in m (the torso the rig leans on).
+pub const TORSO_LENGTH_M: f64 = 0.55;
+
+impl RigPose {
+    /// The rig carried by the head: `upright` is its pose with every joint at zero; the waist
+    /// turns and leans the torso (the rig moves with it, about a waist joint
+    /// [`TORSO_LENGTH_M`] below), the head turns and tilts the rig on top.
+    pub fn following(upright: &RigPose, joints: &HeadJoints) -> RigPose {
+        let waist = upright.position_m.sub(Vec3::new(0.0, 0.0, TORSO_LENGTH_M));
+        let (sy, cy) = (upright.yaw_rad + joints.waist_yaw_rad).sin_cos();
+        let (sp, cp) = joints.waist_pitch_rad.sin_cos();
+        let lean = Vec3::new(
+            TORSO_LENGTH_M * sp * cy,
+            TORSO_LENGTH_M * sp * sy,
+            TORSO_LENGTH_M * cp,
+        );
+        RigPose {
+            position_m: waist.add(lean),
+            yaw_rad: upright.yaw_rad + joints.waist_yaw_rad + joints.head_yaw_rad,
+            pitch_down_rad: upright.pitch_down_rad + joints.waist_pitch_rad + joints.head_pitch_rad,
+        }
+    }
+}
+
+/// Where the occluder sits relative to the primary camera's line of sight to the bottle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OccluderPlacement {
+    /// Along the line of sight, in m.
+    pub distance_m: f64,
+    pub radius_m: f64,
+    /// Off the line of sight, `[right, down]` in the primary camera's frame, in m.
+    pub offset_m: [f64; 2],
+}
+
+impl Default for OccluderPlacement {
+    /// A hand 14 cm in front of the primary camera, right on its line of sight to the bottle.
+    fn default() -> Self {
+        Self {
+            distance_m: 0.14,
+            radius_m: 0.035,
+            offset_m: [0.0, 0.0],
+        }
+    }
+}
+
 /// Orientation and optical centre of one pinhole camera.
 #[derive(Debug, Clone, Copy)]
 struct Camera {
@@ -162,6 +217,7 @@ pub struct SimStereoScene {
     bottle: Bottle,
     baskets: [Block; 2],
     occluder: Option<Sphere>,
+    placement: Option<OccluderPlacement>,
     light: Vec3,
     noise_amplitude: f64,
     rng_state: u64,
@@ -205,6 +261,7 @@ impl SimStereoScene {
                 basket(0.95, -0.45, BLUE_BASKET_RGB),
             ],
             occluder: None,
+            placement: None,
             light: Vec3::new(0.4, 0.3, 1.0).normalized(),
             // Uniform noise of amplitude a has standard deviation a / sqrt(3).
             noise_amplitude: sim.noise_std * 3f64.sqrt(),
@@ -224,29 +281,52 @@ impl SimStereoScene {
         self.intrinsics.f_px
     }
 
-    /// Moves the rig (head motion).
+    /// Moves the rig (head motion); an occluder moves with the camera, like a hand held in
+    /// front of it.
     pub fn set_pose(&mut self, pose: RigPose) {
         self.pose = pose;
-        let occluded = self.occluder.is_some();
-        self.set_occluder(occluded);
+        self.place_occluder(self.placement);
     }
 
     pub fn pose(&self) -> RigPose {
         self.pose
     }
 
-    /// Shows or hides the occluder: a hand-sized sphere 14 cm in front of the left camera on
-    /// its line of sight to the bottle, which hides the bottle in the primary view only.
+    /// Shows or hides the occluder at its default place: a hand-sized sphere 14 cm in front
+    /// of the left camera on its line of sight to the bottle, which hides the bottle in the
+    /// primary view only.
     pub fn set_occluder(&mut self, enabled: bool) {
-        self.occluder = enabled.then(|| {
+        self.place_occluder(enabled.then(OccluderPlacement::default));
+    }
+
+    /// Shows the occluder at `placement`, or hides it (`None`).
+    pub fn place_occluder(&mut self, placement: Option<OccluderPlacement>) {
+        self.placement = placement;
+        self.occluder = placement.map(|p| {
             let left = Camera::of_rig(&self.pose, self.baseline_m / 2.0);
-            let target = self.bottle_centre();
-            let towards = target.sub(left.centre).normalized();
+            let towards = self.bottle_centre().sub(left.centre).normalized();
+            // The camera's right and down axes, re-derived for the line of sight.
+            let right = Vec3::new(towards.y, -towards.x, 0.0).normalized();
+            let down = Vec3::new(
+                right.y * towards.z - right.z * towards.y,
+                right.z * towards.x - right.x * towards.z,
+                right.x * towards.y - right.y * towards.x,
+            );
+            let down = if down.z > 0.0 { down.scale(-1.0) } else { down };
             Sphere {
-                centre: left.centre.add(towards.scale(0.14)),
-                radius_m: 0.035,
+                centre: left
+                    .centre
+                    .add(towards.scale(p.distance_m))
+                    .add(right.scale(p.offset_m[0]))
+                    .add(down.scale(p.offset_m[1])),
+                radius_m: p.radius_m,
             }
         });
+    }
+
+    /// Whether the occluder is shown.
+    pub fn occluded(&self) -> bool {
+        self.occluder.is_some()
     }
 
     /// Centre of the bottle, in world coordinates.
@@ -590,6 +670,65 @@ mod tests {
             n_right * 2 > n_clear,
             "auxiliary keeps most of the bottle: {n_right}/{n_clear}"
         );
+    }
+
+    #[test]
+    fn an_occluder_moved_off_the_line_of_sight_uncovers_the_bottle() {
+        let config = config(false);
+        let width = config.width_px as usize;
+        let mut scene = SimStereoScene::new(&config);
+        let n = scene.view_bytes();
+        let (mut left, mut right) = (vec![0u8; n], vec![0u8; n]);
+        scene.place_occluder(Some(OccluderPlacement {
+            offset_m: [0.0, 0.0],
+            ..OccluderPlacement::default()
+        }));
+        scene.render(&mut left, &mut right);
+        assert_eq!(bottle_pixels(&left, width).0, 0);
+        scene.place_occluder(Some(OccluderPlacement {
+            offset_m: [0.12, 0.0],
+            ..OccluderPlacement::default()
+        }));
+        scene.render(&mut left, &mut right);
+        assert!(bottle_pixels(&left, width).0 > 50, "still hidden");
+        assert!(scene.occluded());
+    }
+
+    #[test]
+    fn head_yaw_moves_the_bottle_across_the_view_and_waist_lean_brings_the_head_forward() {
+        let config = config(false);
+        let width = config.width_px as usize;
+        let mut scene = SimStereoScene::new(&config);
+        let upright = scene.pose();
+        let n = scene.view_bytes();
+        let (mut left, mut right) = (vec![0u8; n], vec![0u8; n]);
+        scene.render(&mut left, &mut right);
+        let (_, u_ahead) = bottle_pixels(&left, width);
+        // Turning left puts the bottle (ahead, slightly left) further right in the image.
+        scene.set_pose(RigPose::following(
+            &upright,
+            &HeadJoints {
+                head_yaw_rad: 0.15,
+                ..HeadJoints::default()
+            },
+        ));
+        scene.render(&mut left, &mut right);
+        let (count, u_turned) = bottle_pixels(&left, width);
+        assert!(
+            count > 50 && u_turned > u_ahead + 20.0,
+            "{u_ahead} -> {u_turned}"
+        );
+        let leaning = RigPose::following(
+            &upright,
+            &HeadJoints {
+                waist_pitch_rad: 0.3,
+                ..HeadJoints::default()
+            },
+        );
+        assert!(leaning.position_m.x > 0.15 && leaning.position_m.z < upright.position_m.z);
+        assert!((leaning.pitch_down_rad - upright.pitch_down_rad - 0.3).abs() < 1e-12);
+        let zero = RigPose::following(&upright, &HeadJoints::default());
+        assert!((zero.position_m.z - upright.position_m.z).abs() < 1e-12);
     }
 
     #[test]
