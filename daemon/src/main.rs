@@ -158,14 +158,6 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
             return ExitCode::from(2);
         }
     }
-    if config.camera.source == eatr_rt_config::CameraSource::V4l2 {
-        eprintln!(
-            "eatrd up: camera.source = {:?} is not supported by this build yet; set \
-             camera.source = \"sim\" in the config, or run `eatrd up --sim` (or --replay F.mcap)",
-            config.camera.source
-        );
-        return ExitCode::from(2);
-    }
     let stop = match StopFlag::from_signals() {
         Ok(s) => s,
         Err(e) => {

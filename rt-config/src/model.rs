@@ -185,6 +185,103 @@ pub struct CameraConfig {
     pub sim: SimSceneConfig,
     #[serde(default)]
     pub replay: CameraReplayConfig,
+    #[serde(default)]
+    pub v4l2: V4l2Config,
+}
+
+/// `camera.source = "v4l2"`: UVC / V4L2 devices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct V4l2Config {
+    /// `side_by_side`: one device whose frames hold both views (left half primary);
+    /// `dual`: two devices paired by driver timestamp.
+    #[serde(default)]
+    pub layout: V4l2Layout,
+    /// The side-by-side device, or the primary (left) one in `dual`.
+    #[serde(default = "default_v4l2_device")]
+    pub device: PathBuf,
+    /// The auxiliary (right) device in `dual`.
+    #[serde(default)]
+    pub right_device: Option<PathBuf>,
+    /// `yuyv` or `mjpeg` (decoded to RGB).
+    #[serde(default)]
+    pub pixel_format: V4l2PixelFormat,
+    /// Frame size asked of each device, in pixels (side by side: both views, e.g. 640x240 or
+    /// 1280x480); the driver may choose the nearest size it has. Views are cropped to the
+    /// configured aspect ratio at their centre and resized to `camera.width_px` x `height_px`.
+    #[serde(default = "default_v4l2_width")]
+    pub capture_width_px: u32,
+    #[serde(default = "default_v4l2_height")]
+    pub capture_height_px: u32,
+    /// Driver buffers (memory-mapped).
+    #[serde(default = "default_v4l2_buffers")]
+    pub buffers: u32,
+    /// Largest driver-timestamp difference of a `dual` pair, in ms.
+    #[serde(default = "default_sync_tolerance_ms")]
+    pub sync_tolerance_ms: f64,
+    /// A device silent this long counts as gone and is reopened, in ms.
+    #[serde(default = "default_frame_timeout_ms")]
+    pub frame_timeout_ms: u64,
+    /// How often a gone device is tried again, in ms.
+    #[serde(default = "default_reopen_ms")]
+    pub reopen_ms: u64,
+}
+
+impl Default for V4l2Config {
+    fn default() -> Self {
+        Self {
+            layout: V4l2Layout::default(),
+            device: default_v4l2_device(),
+            right_device: None,
+            pixel_format: V4l2PixelFormat::default(),
+            capture_width_px: default_v4l2_width(),
+            capture_height_px: default_v4l2_height(),
+            buffers: default_v4l2_buffers(),
+            sync_tolerance_ms: default_sync_tolerance_ms(),
+            frame_timeout_ms: default_frame_timeout_ms(),
+            reopen_ms: default_reopen_ms(),
+        }
+    }
+}
+
+/// How the views reach the computer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum V4l2Layout {
+    #[default]
+    SideBySide,
+    Dual,
+}
+
+/// Pixel format asked of the device.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum V4l2PixelFormat {
+    #[default]
+    Yuyv,
+    Mjpeg,
+}
+
+fn default_v4l2_device() -> PathBuf {
+    PathBuf::from("/dev/video0")
+}
+fn default_v4l2_width() -> u32 {
+    640
+}
+fn default_v4l2_height() -> u32 {
+    240
+}
+fn default_v4l2_buffers() -> u32 {
+    4
+}
+fn default_sync_tolerance_ms() -> f64 {
+    5.0
+}
+fn default_frame_timeout_ms() -> u64 {
+    1000
+}
+fn default_reopen_ms() -> u64 {
+    500
 }
 
 /// `camera.source = "replay"`: frames from a recording (`eatrctl record`).
@@ -225,6 +322,7 @@ impl Default for CameraConfig {
             hfov_deg: default_hfov(),
             sim: SimSceneConfig::default(),
             replay: CameraReplayConfig::default(),
+            v4l2: V4l2Config::default(),
         }
     }
 }

@@ -477,6 +477,35 @@ fn claim_state_index(
 }
 
 fn validate_camera(camera: &CameraConfig, p: &mut Problems) {
+    let v = &camera.v4l2;
+    if camera.source == CameraSource::V4l2 {
+        if v.layout == V4l2Layout::Dual && v.right_device.is_none() {
+            p.push(
+                "camera.v4l2.right_device",
+                "layout = \"dual\" needs the auxiliary (right) device, e.g. \"/dev/video2\""
+                    .to_string(),
+            );
+        }
+        if v.capture_width_px == 0 || v.capture_height_px == 0 {
+            p.push(
+                "camera.v4l2.capture_width_px",
+                "capture size must be > 0".to_string(),
+            );
+        }
+        if v.buffers < 2 {
+            p.push(
+                "camera.v4l2.buffers",
+                format!("must be >= 2, got {}", v.buffers),
+            );
+        }
+        p.positive("camera.v4l2.sync_tolerance_ms", v.sync_tolerance_ms);
+        if v.frame_timeout_ms == 0 || v.reopen_ms == 0 {
+            p.push(
+                "camera.v4l2.frame_timeout_ms",
+                "frame_timeout_ms and reopen_ms must be > 0".to_string(),
+            );
+        }
+    }
     if let Some(o) = &camera.sim.occlusion {
         if !(o.start_s.is_finite() && o.start_s >= 0.0) {
             p.push(

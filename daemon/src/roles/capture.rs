@@ -1,10 +1,15 @@
-//! `capture`: renders (or, later, grabs) stereo pairs straight into loaned frame samples on
-//! `<prefix>/camera/stereo` at `camera.rate_hz`, or replays the pairs of a recording
-//! (`camera.source = "replay"`) at their recorded pace.
+//! `capture`: stereo pairs straight into loaned frame samples on `<prefix>/camera/stereo`:
+//! rendered from the synthetic scene at `camera.rate_hz` (`sim`), grabbed from V4L2 devices
+//! at their own rate (`v4l2`), or replayed from a recording or a PNG folder at their recorded
+//! pace (`replay`).
 
+use eatr_drivers::camera::v4l2::{
+    CaptureError, CaptureHealth, Layout, PixelFormat, V4l2Settings, V4l2Stereo,
+};
 use eatr_drivers::camera::{HeadJoints, OccluderPlacement, RigPose, SimStereoScene};
 use eatr_recording::{decode_png_rgb, read_png_folder};
 use eatr_rt_config::CameraSource;
+use eatr_rt_config::{V4l2Layout, V4l2PixelFormat};
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::StereoFrameTopic;
 use eatr_shm_schema::RoleState;
@@ -18,12 +23,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     if camera.source == CameraSource::Replay {
         return run_replay(ctx);
     }
-    if camera.source != CameraSource::Sim {
-        return Err(RoleError::Setup(format!(
-            "camera.source = {:?} is not available in this build yet (V4L2 and replay capture are \
-             tracked separately); run with --sim for the synthetic scene",
-            camera.source
-        )));
+    if camera.source == CameraSource::V4l2 {
+        return run_v4l2(ctx);
     }
     ctx.apply_rt();
     let mut scene = SimStereoScene::new(camera);
@@ -356,4 +357,189 @@ impl ReplayCounters {
             h.push_counter("laps", player.laps());
         });
     }
+}
+
+/// The capture settings of `camera.v4l2`.
+fn v4l2_settings(camera: &eatr_rt_config::CameraConfig) -> V4l2Settings {
+    let v = &camera.v4l2;
+    V4l2Settings {
+        layout: match v.layout {
+            V4l2Layout::SideBySide => Layout::SideBySide {
+                device: v.device.clone(),
+            },
+            V4l2Layout::Dual => Layout::Dual {
+                left: v.device.clone(),
+                right: v.right_device.clone().unwrap_or_default(),
+            },
+        },
+        pixel_format: match v.pixel_format {
+            V4l2PixelFormat::Yuyv => PixelFormat::Yuyv,
+            V4l2PixelFormat::Mjpeg => PixelFormat::Mjpeg,
+        },
+        capture_width_px: v.capture_width_px,
+        capture_height_px: v.capture_height_px,
+        fps: camera.rate_hz.round().max(1.0) as u32,
+        buffers: v.buffers,
+        view_width_px: camera.width_px,
+        view_height_px: camera.height_px,
+        sync_tolerance_ns: (v.sync_tolerance_ms * 1e6) as u64,
+        // Older than two frame periods when dequeued.
+        stale_after_ns: (2e9 / camera.rate_hz) as u64,
+        frame_timeout: std::time::Duration::from_millis(v.frame_timeout_ms),
+    }
+}
+
+/// Captures from V4L2 devices at their own pace (the driver's frame rate paces the loop).
+/// A device that fails (cable pulled, driver removed) makes the role report `failed` with the
+/// reason, log it once, and try again every `reopen_ms`; the other roles go on (the policy
+/// refuses stale frames, the executor drains), and capture resumes when the device returns.
+fn run_v4l2(ctx: RoleContext) -> Result<(), RoleError> {
+    let camera = &ctx.config.camera;
+    let settings = v4l2_settings(camera);
+    let reopen_ns = camera.v4l2.reopen_ms * 1_000_000;
+    ctx.apply_rt();
+    let mut publisher = ctx.ipc.publisher::<StereoFrameTopic>()?;
+    let mut health = ctx.health()?;
+    let mut source: Option<V4l2Stereo> = None;
+    let mut problem = String::new();
+    let mut next_open_ns = 0u64;
+    let mut lost_at_ns: Option<u64> = None;
+    let (mut outages, mut send_failures) = (0u64, 0u64);
+    let mut latency = LatencyStats::default();
+    let (width, height) = (camera.width_px, camera.height_px);
+    let mut last_counts = CaptureHealth::default();
+    while !ctx.stop.is_raised() {
+        health.loop_iteration();
+        let now = monotonic_ns();
+        if source.is_none() {
+            if now >= next_open_ns {
+                match V4l2Stereo::open(settings.clone()) {
+                    Ok(opened) => {
+                        match lost_at_ns.take() {
+                            Some(t) => tracing::info!(
+                                sizes = ?opened.device_sizes(),
+                                "capture: camera back after {:.1} s",
+                                (now - t) as f64 / 1e9
+                            ),
+                            None => tracing::info!(
+                                layout = ?settings.layout,
+                                sizes = ?opened.device_sizes(),
+                                "capture: V4L2 camera open"
+                            ),
+                        }
+                        problem.clear();
+                        source = Some(opened);
+                    }
+                    Err(e) => {
+                        let text = e.to_string();
+                        if text != problem {
+                            tracing::warn!(
+                                "capture: {text}; trying again every {} ms",
+                                camera.v4l2.reopen_ms
+                            );
+                            problem = text;
+                        }
+                        lost_at_ns.get_or_insert(now);
+                        next_open_ns = now + reopen_ns;
+                    }
+                }
+            }
+            if source.is_none() {
+                publish_v4l2_health(
+                    &mut health,
+                    now,
+                    &problem,
+                    &last_counts,
+                    &latency,
+                    (outages, send_failures),
+                );
+                crate::timing::sleep_until_ns(now + 50_000_000);
+                continue;
+            }
+        }
+        let src = source.as_mut().expect("opened above");
+        let mut captured_ns = 0u64;
+        let sent = publisher.send_if(now, |frame| {
+            frame
+                .set_size(width, height)
+                .expect("validated against the capacity");
+            let (left, right) = frame.views_mut();
+            let info = src.capture(left, right, monotonic_ns)?;
+            frame.header.t_ns = info.left_t_ns.max(info.right_t_ns);
+            frame.left_t_ns = info.left_t_ns;
+            frame.right_t_ns = info.right_t_ns;
+            frame.dropped_frames = src.health().devices.iter().map(|d| d.dropped).sum();
+            captured_ns = frame.header.t_ns;
+            Ok::<(), CaptureError>(())
+        });
+        let done = monotonic_ns();
+        last_counts = src.health().clone();
+        match sent {
+            Ok(Ok(_)) => {
+                health.output(done);
+                // Driver timestamp (end of exposure) to published sample.
+                latency.record_ns(done.saturating_sub(captured_ns));
+            }
+            Ok(Err(e @ CaptureError::Decode { .. })) => {
+                tracing::warn!("capture: {e}");
+            }
+            Ok(Err(e)) => {
+                outages += 1;
+                tracing::error!(
+                    "capture: {e}; the other roles go on; reopening every {} ms",
+                    camera.v4l2.reopen_ms
+                );
+                problem = e.to_string();
+                lost_at_ns = Some(done);
+                source = None;
+                next_open_ns = done + reopen_ns;
+            }
+            Err(e) => {
+                send_failures += 1;
+                tracing::warn!("capture: {e}");
+            }
+        }
+        publish_v4l2_health(
+            &mut health,
+            done,
+            &problem,
+            &last_counts,
+            &latency,
+            (outages, send_failures),
+        );
+    }
+    health.publish_stopping();
+    Ok(())
+}
+
+fn publish_v4l2_health(
+    health: &mut crate::runtime::HealthReporter,
+    now_ns: u64,
+    problem: &str,
+    counts: &CaptureHealth,
+    latency: &LatencyStats,
+    (outages, send_failures): (u64, u64),
+) {
+    let state = if !problem.is_empty() {
+        RoleState::Failed
+    } else if counts.devices.iter().any(|d| d.dropped + d.stale > 0) || counts.pairing_failures > 0
+    {
+        RoleState::Degraded
+    } else {
+        RoleState::Ok
+    };
+    health.maybe_publish(now_ns, state, |h| {
+        h.set_detail(if problem.is_empty() { "v4l2" } else { problem });
+        report_latency(h, latency);
+        let sum = |f: fn(&eatr_drivers::camera::FrameHealth) -> u64| -> u64 {
+            counts.devices.iter().map(f).sum()
+        };
+        h.push_counter("frames_dropped", sum(|d| d.dropped));
+        h.push_counter("frames_duplicate", sum(|d| d.duplicates));
+        h.push_counter("frames_stale", sum(|d| d.stale));
+        h.push_counter("pairing_failures", counts.pairing_failures);
+        h.push_counter("decode_errors", counts.decode_errors);
+        h.push_counter("outages", outages);
+        h.push_counter("send_failures", send_failures);
+    });
 }

@@ -714,8 +714,9 @@ mod tests {
         ));
         scene.render(&mut left, &mut right);
         let (count, u_turned) = bottle_pixels(&left, width);
+        // About f * yaw * cos(pitch) pixels: ~18 px for 0.15 rad at 40 degrees of pitch.
         assert!(
-            count > 50 && u_turned > u_ahead + 20.0,
+            count > 50 && u_turned > u_ahead + 10.0,
             "{u_ahead} -> {u_turned}"
         );
         let leaning = RigPose::following(

@@ -1,5 +1,14 @@
-//! `eatr-hil can`: the CAN hardware-in-the-loop run over real kernel SocketCAN. Run it inside
-//! the VM of `tests/hil/vm.sh` (or on a host with vcan0..vcan3 up):
+//! `eatr-hil can | camera`: the hardware-in-the-loop runs over real kernel drivers, inside the
+//! VM of `tests/hil/vm.sh` (or on a host that has them).
+//!
+//! `camera` (V4L2 through the `vivid` virtual capture driver, two devices): the capture role
+//! side by side on /dev/video0 and paired on /dev/video0 + /dev/video1 for
+//! `EATR_HIL_CAMERA_S` (10) seconds each — frames of the configured size, increasing
+//! timestamps, pairs within the sync tolerance — then a device removal (the driver unbound in
+//! sysfs, as a cable pull) gives an error state in health, and the device's return a
+//! recovery, without restarting the role. Writes `camera-report.json`.
+//!
+//! `can`: the CAN run over real kernel SocketCAN (vcan0..vcan3 up):
 //!
 //! 1. the CAN scenario of `eatr_tests::can_scenario` on vcan0..vcan3 (nominal run, corrupt
 //!    frames, a dead motor, a simulated bus-off);
@@ -235,15 +244,175 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
     );
 }
 
+/// The capture role alone on V4L2 with `v4l2` settings appended to the config.
+fn camera_system(tag: &str, v4l2: &str) -> eatr_tests::TestSystem {
+    let table = v4l2.to_string();
+    let mut sys =
+        eatr_tests::TestSystem::new(tag, move |t| format!("{t}\n[camera.v4l2]\n{table}\n"));
+    sys.spawn_eatrd_logged(&["capture"]);
+    sys
+}
+
+/// Frames over `seconds`: (count, sizes ok, stamps increasing, worst |left - right| ns).
+fn watch_frames(sys: &eatr_tests::TestSystem, seconds: f64) -> (u64, bool, bool, u64) {
+    use eatr_shm_schema::services::StereoFrameTopic;
+    let ipc = eatr_shm_schema::ipc::Ipc::with_node_name(
+        &sys.options,
+        &format!("{}.hil", sys.options.service_prefix),
+    )
+    .expect("node");
+    let mut frames = ipc.subscriber::<StereoFrameTopic>().expect("frames");
+    let (mut count, mut sizes, mut increasing, mut skew) = (0u64, true, true, 0u64);
+    let mut last_t = 0u64;
+    let deadline = std::time::Instant::now() + Duration::from_secs_f64(seconds);
+    while std::time::Instant::now() < deadline {
+        let _ = frames.for_each(|f| {
+            count += 1;
+            sizes &= (f.width_px, f.height_px) == (320, 240) && f.left().iter().any(|&b| b != 0);
+            increasing &= f.header.t_ns > last_t;
+            last_t = f.header.t_ns;
+            skew = skew.max(f.left_t_ns.abs_diff(f.right_t_ns));
+        });
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (count, sizes, increasing, skew)
+}
+
+fn capture_health(sys: &eatr_tests::TestSystem) -> Value {
+    let (_, status) = sys.status();
+    status["roles"]["capture"].clone()
+}
+
+fn sysfs_write(path: &str, value: &str) -> (bool, String) {
+    match std::fs::write(path, value) {
+        Ok(()) => (true, format!("{value} > {path}")),
+        Err(e) => (false, format!("{value} > {path}: {e}")),
+    }
+}
+
+fn camera(report: &mut Report) {
+    let seconds = env_f64("EATR_HIL_CAMERA_S", 10.0);
+    let patience = env_f64("EATR_HIL_PATIENCE", 8.0);
+    let devices = ["/dev/video0", "/dev/video1"];
+    let missing: Vec<&str> = devices
+        .iter()
+        .copied()
+        .filter(|d| !std::path::Path::new(d).exists())
+        .collect();
+    if !report.check(
+        "camera.setup",
+        missing.is_empty(),
+        format!("vivid devices present (missing: {missing:?})"),
+    ) {
+        return;
+    }
+    let wait = Duration::from_secs_f64(5.0 * patience);
+    // Side by side: one 640x360 frame holds both views (each 320x360, cropped to 4:3).
+    let sys = camera_system(
+        "hilcam-sbs",
+        "layout = \"side_by_side\"\ndevice = \"/dev/video0\"\ncapture_width_px = 640\ncapture_height_px = 360",
+    );
+    let up = wait_for(wait, || {
+        (capture_health(&sys)["state"] == "ok").then_some(())
+    });
+    report.check(
+        "camera.sbs.up",
+        up.is_some(),
+        format!("capture ok on /dev/video0: {}", capture_health(&sys)),
+    );
+    let (count, sizes, increasing, skew) = watch_frames(&sys, seconds);
+    let rate = count as f64 / seconds;
+    report.check(
+        "camera.sbs.frames",
+        count as f64 >= seconds && sizes && increasing && skew == 0,
+        format!("{count} frames in {seconds} s ({rate:.1} Hz), 320x240 non-black {sizes}, stamps increasing {increasing}, view skew {skew} ns"),
+    );
+    // Removal: unbind the driver from the first device, like a cable pull.
+    let (ok, what) = sysfs_write("/sys/bus/platform/drivers/vivid/unbind", "vivid.0");
+    report.check("camera.removal.unbind", ok, what);
+    let failed = wait_for(wait, || {
+        let h = capture_health(&sys);
+        (h["state"] == "failed").then_some(h)
+    });
+    report.check(
+        "camera.removal.error_state",
+        failed.as_ref().is_some_and(|h| {
+            h["detail"]
+                .as_str()
+                .is_some_and(|d| d.contains("/dev/video0"))
+        }),
+        format!(
+            "health after removal: {}",
+            failed.unwrap_or_else(|| capture_health(&sys))
+        ),
+    );
+    let (ok, what) = sysfs_write("/sys/bus/platform/drivers/vivid/bind", "vivid.0");
+    report.check("camera.removal.bind", ok, what);
+    let back = wait_for(wait * 2, || {
+        let h = capture_health(&sys);
+        (h["state"] == "ok" && h["counters"]["outages"].as_u64() >= Some(1)).then_some(h)
+    });
+    report.check(
+        "camera.removal.recovered",
+        back.is_some() && watch_frames(&sys, 2.0).0 > 0,
+        format!(
+            "health after return: {}",
+            back.unwrap_or_else(|| capture_health(&sys))
+        ),
+    );
+    drop(sys);
+    // Two devices paired by driver timestamp: vivid instances run their own clocks, so the
+    // tolerance is half a frame period.
+    let sys = camera_system(
+        "hilcam-dual",
+        "layout = \"dual\"\ndevice = \"/dev/video0\"\nright_device = \"/dev/video1\"\ncapture_width_px = 640\ncapture_height_px = 480\nsync_tolerance_ms = 20.0",
+    );
+    let up = wait_for(wait, || {
+        (capture_health(&sys)["state"] != "starting").then_some(())
+    });
+    report.check(
+        "camera.dual.up",
+        up.is_some(),
+        format!("{}", capture_health(&sys)),
+    );
+    let (count, sizes, increasing, skew) = watch_frames(&sys, seconds);
+    let health = capture_health(&sys);
+    report.check(
+        "camera.dual.pairs",
+        count as f64 >= seconds && sizes && increasing && skew <= 20_000_000,
+        format!(
+            "{count} pairs in {seconds} s, sizes {sizes}, increasing {increasing}, worst skew {:.1} ms, pairing failures {}",
+            skew as f64 / 1e6,
+            health["counters"]["pairing_failures"]
+        ),
+    );
+}
+
 fn main() {
     let mode = std::env::args().nth(1).unwrap_or_default();
-    if mode != "can" {
-        eprintln!("usage: eatr-hil can   (inside tests/hil/vm.sh, or with vcan0..vcan3 up)");
-        std::process::exit(2);
-    }
     let out_dir = std::env::var_os("EATR_HIL_OUT")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("."));
+    if mode == "camera" {
+        let mut report = Report::default();
+        camera(&mut report);
+        let _ = std::fs::write(
+            out_dir.join("camera-report.json"),
+            serde_json::to_string_pretty(&report.to_json()).unwrap_or_default(),
+        );
+        let passed = report.checks.iter().filter(|c| c.passed).count();
+        println!(
+            "eatr-hil camera: {passed}/{} checks passed",
+            report.checks.len()
+        );
+        std::process::exit(if report.all_passed() { 0 } else { 1 });
+    }
+    if mode != "can" {
+        eprintln!(
+            "usage: eatr-hil can | camera   (inside tests/hil/vm.sh, or where vcan / vivid exist)"
+        );
+        std::process::exit(2);
+    }
     let mut report = Report::default();
     let missing: Vec<&str> = INTERFACES
         .iter()
