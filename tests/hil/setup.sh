@@ -22,8 +22,9 @@ SUDO="${SUDO:-}"
 command -v apt-get >/dev/null || die "apt-get not found: this script supports Debian/Ubuntu hosts only"
 
 # ---- 1. host packages -------------------------------------------------------
-# systemd: `systemd-analyze verify` of the units (daemon/tests/systemd.rs).
-pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd)
+# systemd: `systemd-analyze verify` of the units (daemon/tests/systemd.rs). libclang-dev: the
+# `v4l` crate generates its V4L2 bindings with bindgen at build time.
+pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd libclang-dev)
 missing=()
 for p in "${pkgs[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
