@@ -440,3 +440,47 @@ pub fn decode_jpeg(data: &[u8], width: u32, height: u32, rgb: &mut Vec<u8>) -> R
     rgb.resize((width * height * 3) as usize, 0);
     decoder.decode_into(rgb).map_err(|e| format!("{e:?}"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_mjpeg_frame_decodes_to_rgb_and_a_wrong_size_is_named() {
+        // Left half red, right half blue, as a side-by-side camera would send it.
+        let (w, h) = (32u32, 16u32);
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                if i % w < w / 2 {
+                    [250, 10, 10]
+                } else {
+                    [10, 10, 250]
+                }
+            })
+            .collect();
+        let mut jpeg = Vec::new();
+        jpeg_encoder::Encoder::new(&mut jpeg, 95)
+            .encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        let mut decoded = Vec::new();
+        decode_jpeg(&jpeg, w, h, &mut decoded).unwrap();
+        let (left_map, right_map) = (
+            ViewMap::new(w, h, 0, 16, 8, 6),
+            ViewMap::new(w, h, 16, 16, 8, 6),
+        );
+        let (mut left, mut right) = (vec![0u8; 8 * 6 * 3], vec![0u8; 8 * 6 * 3]);
+        rgb_to_rgb(&decoded, w, &left_map, &mut left);
+        rgb_to_rgb(&decoded, w, &right_map, &mut right);
+        assert!(
+            left.chunks_exact(3).all(|p| p[0] > 200 && p[2] < 60),
+            "{left:?}"
+        );
+        assert!(
+            right.chunks_exact(3).all(|p| p[2] > 200 && p[0] < 60),
+            "{right:?}"
+        );
+        let err = decode_jpeg(&jpeg, 64, 16, &mut decoded).unwrap_err();
+        assert!(err.contains("JPEG is 32x16"), "{err}");
+        assert!(decode_jpeg(b"not a jpeg", w, h, &mut decoded).is_err());
+    }
+}
