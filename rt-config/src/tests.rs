@@ -280,3 +280,48 @@ fn model_paths_are_relative_to_the_config_file() {
         Some(std::path::PathBuf::from("/var/cache/x"))
     );
 }
+
+#[test]
+fn camera_settings_of_the_evaluation_and_of_v4l2_are_checked() {
+    let problems_of = |text: String| -> Vec<String> {
+        match Config::from_toml_str(&text, "t.toml") {
+            Err(ConfigError::Invalid { problems, .. }) => {
+                problems.iter().map(|p| p.to_string()).collect()
+            }
+            other => panic!("expected problems, got {other:?}"),
+        }
+    };
+    let dual = BUILTIN_CONFIG.replacen("layout = \"side_by_side\"", "layout = \"dual\"", 1);
+    assert!(problems_of(dual)
+        .iter()
+        .any(|p| p.starts_with("camera.v4l2.right_device: layout = \"dual\" needs")),);
+    let occlusion =
+        format!("{BUILTIN_CONFIG}\n[camera.sim.occlusion]\nstart_s = -1.0\nradius_m = 0.0\n");
+    let problems = problems_of(occlusion);
+    assert!(problems
+        .iter()
+        .any(|p| p.starts_with("camera.sim.occlusion.start_s")));
+    assert!(problems
+        .iter()
+        .any(|p| p.starts_with("camera.sim.occlusion.radius_m")));
+    let headless = BUILTIN_CONFIG
+        .replacen("head_motion = false", "head_motion = true", 1)
+        .replacen("name = \"head_yaw\"", "name = \"neck_yaw\"", 1);
+    assert!(problems_of(headless)
+        .iter()
+        .any(|p| p == "camera.sim.head_motion: needs a joint named \"head_yaw\" in robot.joints"));
+
+    let o = OcclusionConfig {
+        start_s: 2.0,
+        duration_s: 1.0,
+        distance_m: 0.14,
+        radius_m: 0.035,
+        offset_m: [0.0, 0.0],
+    };
+    assert!(!o.active(1.9) && o.active(2.0) && o.active(2.9) && !o.active(3.0));
+    let forever = OcclusionConfig {
+        duration_s: 0.0,
+        ..o
+    };
+    assert!(forever.active(1e6));
+}

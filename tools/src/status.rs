@@ -271,6 +271,9 @@ fn build(
                 }
                 if role == Role::Policy {
                     entry.insert("chunks".into(), json!(h.counter("chunks").unwrap_or(0)));
+                }
+                // The policy's inference, capture's capture-to-publish (V4L2) or render time.
+                if role == Role::Policy || h.latency_ms_p99 > 0.0 {
                     entry.insert(
                         "latency_ms_p50".into(),
                         json!(round(f64::from(h.latency_ms_p50), 3)),
@@ -421,6 +424,21 @@ pub fn role_details(name: &str, r: &Value) -> String {
                 buses.join(" "),
                 text(&c["reply_latency_us_p99"]),
                 text(&r["overruns"])
+            )
+        }
+        "capture" if !r["counters"]["frames_dropped"].is_null() => {
+            let c = &r["counters"];
+            format!(
+                "{} dropped={} duplicate={} stale={} pairing_failures={} decode_errors={} outages={} latency p50={}ms p99={}ms",
+                r["detail"].as_str().unwrap_or("-"),
+                text(&c["frames_dropped"]),
+                text(&c["frames_duplicate"]),
+                text(&c["frames_stale"]),
+                text(&c["pairing_failures"]),
+                text(&c["decode_errors"]),
+                text(&c["outages"]),
+                text(&r["latency_ms_p50"]),
+                text(&r["latency_ms_p99"])
             )
         }
         // Replaying roles (capture, proprio) say what they play and how far they are.

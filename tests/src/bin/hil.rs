@@ -322,10 +322,14 @@ fn camera(report: &mut Report) {
     );
     let (count, sizes, increasing, skew) = watch_frames(&sys, seconds);
     let rate = count as f64 / seconds;
+    let h = capture_health(&sys);
     report.check(
         "camera.sbs.frames",
         count as f64 >= seconds && sizes && increasing && skew == 0,
-        format!("{count} frames in {seconds} s ({rate:.1} Hz), 320x240 non-black {sizes}, stamps increasing {increasing}, view skew {skew} ns"),
+        format!(
+            "{count} frames in {seconds} s ({rate:.1} Hz), 320x240 non-black {sizes}, stamps increasing {increasing}, view skew {skew} ns; driver timestamp -> published p50 {} ms p99 {} ms, dropped {}",
+            h["latency_ms_p50"], h["latency_ms_p99"], h["counters"]["frames_dropped"]
+        ),
     );
     // Removal: unbind the driver from the first device, like a cable pull.
     let (ok, what) = sysfs_write("/sys/bus/platform/drivers/vivid/unbind", "vivid.0");
@@ -381,9 +385,11 @@ fn camera(report: &mut Report) {
         "camera.dual.pairs",
         count as f64 >= seconds && sizes && increasing && skew <= 20_000_000,
         format!(
-            "{count} pairs in {seconds} s, sizes {sizes}, increasing {increasing}, worst skew {:.1} ms, pairing failures {}",
+            "{count} pairs in {seconds} s, sizes {sizes}, increasing {increasing}, worst skew {:.1} ms, pairing failures {}; driver timestamp -> published p50 {} ms p99 {} ms",
             skew as f64 / 1e6,
-            health["counters"]["pairing_failures"]
+            health["counters"]["pairing_failures"],
+            health["latency_ms_p50"],
+            health["latency_ms_p99"]
         ),
     );
 }
