@@ -102,7 +102,7 @@ impl Report {
 
 /// `text` with the first `from` replaced; panics when the built-in config no longer has it (a
 /// silent no-op edit would test another setup than intended).
-fn replace_once(text: &str, from: &str, to: &str) -> String {
+pub fn replace_once(text: &str, from: &str, to: &str) -> String {
     assert!(
         text.contains(from),
         "the config has no {from:?}: update the scenario's config edits"
@@ -112,7 +112,7 @@ fn replace_once(text: &str, from: &str, to: &str) -> String {
 
 /// The config edits of `settings`: simulated camera, the chosen bus transport, rates and
 /// timeouts.
-fn edit_config(settings: &Settings, text: String) -> String {
+pub fn edit_config(settings: &Settings, text: String) -> String {
     let k = settings.patience;
     let cycle_ms = 1000.0 / settings.bus_rate_hz;
     let mut text = replace_once(&text, "source = \"v4l2\"", "source = \"sim\"");

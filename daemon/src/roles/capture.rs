@@ -359,6 +359,9 @@ impl ReplayCounters {
     }
 }
 
+/// How long capture reports `degraded` after it lost a frame (dropped, stale, unpaired).
+const LOSS_DEGRADED_NS: u64 = 2_000_000_000;
+
 /// The capture settings of `camera.v4l2`.
 fn v4l2_settings(camera: &eatr_rt_config::CameraConfig) -> V4l2Settings {
     let v = &camera.v4l2;
@@ -408,6 +411,8 @@ fn run_v4l2(ctx: RoleContext) -> Result<(), RoleError> {
     let mut latency = LatencyStats::default();
     let (width, height) = (camera.width_px, camera.height_px);
     let mut last_counts = CaptureHealth::default();
+    // When frames were last lost (dropped, stale, unpaired): degraded for a while after.
+    let mut last_loss_ns = 0u64;
     while !ctx.stop.is_raised() {
         health.loop_iteration();
         let now = monotonic_ns();
@@ -451,7 +456,7 @@ fn run_v4l2(ctx: RoleContext) -> Result<(), RoleError> {
                     &problem,
                     &last_counts,
                     &latency,
-                    (outages, send_failures),
+                    (outages, send_failures, last_loss_ns),
                 );
                 crate::timing::sleep_until_ns(now + 50_000_000);
                 continue;
@@ -473,7 +478,14 @@ fn run_v4l2(ctx: RoleContext) -> Result<(), RoleError> {
             Ok::<(), CaptureError>(())
         });
         let done = monotonic_ns();
-        last_counts = src.health().clone();
+        let counts = src.health();
+        let lost = |c: &CaptureHealth| {
+            c.devices.iter().map(|d| d.dropped + d.stale).sum::<u64>() + c.pairing_failures
+        };
+        if lost(counts) > lost(&last_counts) {
+            last_loss_ns = done;
+        }
+        last_counts = counts.clone();
         match sent {
             Ok(Ok(_)) => {
                 health.output(done);
@@ -505,7 +517,7 @@ fn run_v4l2(ctx: RoleContext) -> Result<(), RoleError> {
             &problem,
             &last_counts,
             &latency,
-            (outages, send_failures),
+            (outages, send_failures, last_loss_ns),
         );
     }
     health.publish_stopping();
@@ -518,12 +530,11 @@ fn publish_v4l2_health(
     problem: &str,
     counts: &CaptureHealth,
     latency: &LatencyStats,
-    (outages, send_failures): (u64, u64),
+    (outages, send_failures, last_loss_ns): (u64, u64, u64),
 ) {
     let state = if !problem.is_empty() {
         RoleState::Failed
-    } else if counts.devices.iter().any(|d| d.dropped + d.stale > 0) || counts.pairing_failures > 0
-    {
+    } else if last_loss_ns > 0 && now_ns.saturating_sub(last_loss_ns) < LOSS_DEGRADED_NS {
         RoleState::Degraded
     } else {
         RoleState::Ok

@@ -6,7 +6,9 @@
 //! `EATR_HIL_CAMERA_S` (10) seconds each — frames of the configured size, increasing
 //! timestamps, pairs within the sync tolerance — then a device removal (the driver unbound in
 //! sysfs, as a cable pull) gives an error state in health, and the device's return a
-//! recovery, without restarting the role. Writes `camera-report.json`.
+//! recovery, without restarting the role. Then the same pull in the running system: the other
+//! roles go on, the policy refuses stale frames, the executor drains, and RUNNING returns with
+//! the camera. Writes `camera-report.json`.
 //!
 //! `can`: the CAN run over real kernel SocketCAN (vcan0..vcan3 up):
 //!
@@ -244,11 +246,21 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
     );
 }
 
-/// The capture role alone on V4L2 with `v4l2` settings appended to the config.
-fn camera_system(tag: &str, v4l2: &str) -> eatr_tests::TestSystem {
-    let table = v4l2.to_string();
-    let mut sys =
-        eatr_tests::TestSystem::new(tag, move |t| format!("{t}\n[camera.v4l2]\n{table}\n"));
+/// Edits of the built-in config's `[camera.v4l2]` for a capture on vivid: each `(from, to)`
+/// replaces one line (the table exists in the config, so keys are edited, not appended).
+fn v4l2_edits(text: String, edits: &[(&str, &str)]) -> String {
+    let text = can_scenario::replace_once(&text, "source = \"v4l2\"", "source = \"v4l2\"");
+    edits.iter().fold(text, |t, (from, to)| {
+        can_scenario::replace_once(&t, from, to)
+    })
+}
+
+/// The capture role alone on V4L2.
+fn camera_system(
+    tag: &str,
+    edits: &'static [(&'static str, &'static str)],
+) -> eatr_tests::TestSystem {
+    let mut sys = eatr_tests::TestSystem::new(tag, |t| v4l2_edits(t, edits));
     sys.spawn_eatrd_logged(&["capture"]);
     sys
 }
@@ -276,6 +288,11 @@ fn watch_frames(sys: &eatr_tests::TestSystem, seconds: f64) -> (u64, bool, bool,
         std::thread::sleep(Duration::from_millis(5));
     }
     (count, sizes, increasing, skew)
+}
+
+/// Frames flow: ok, or degraded after a drop (the emulated machine is slow at times).
+fn flowing(h: &Value) -> bool {
+    (h["state"] == "ok" || h["state"] == "degraded") && h["outputs"].as_u64() > Some(0)
 }
 
 fn capture_health(sys: &eatr_tests::TestSystem) -> Value {
@@ -310,11 +327,9 @@ fn camera(report: &mut Report) {
     // Side by side: one 640x360 frame holds both views (each 320x360, cropped to 4:3).
     let sys = camera_system(
         "hilcam-sbs",
-        "layout = \"side_by_side\"\ndevice = \"/dev/video0\"\ncapture_width_px = 640\ncapture_height_px = 360",
+        &[("capture_height_px = 240", "capture_height_px = 360")],
     );
-    let up = wait_for(wait, || {
-        (capture_health(&sys)["state"] == "ok").then_some(())
-    });
+    let up = wait_for(wait, || flowing(&capture_health(&sys)).then_some(()));
     report.check(
         "camera.sbs.up",
         up.is_some(),
@@ -354,7 +369,7 @@ fn camera(report: &mut Report) {
     report.check("camera.removal.bind", ok, what);
     let back = wait_for(wait * 2, || {
         let h = capture_health(&sys);
-        (h["state"] == "ok" && h["counters"]["outages"].as_u64() >= Some(1)).then_some(h)
+        (flowing(&h) && h["counters"]["outages"].as_u64() >= Some(1)).then_some(h)
     });
     report.check(
         "camera.removal.recovered",
@@ -369,7 +384,15 @@ fn camera(report: &mut Report) {
     // tolerance is half a frame period.
     let sys = camera_system(
         "hilcam-dual",
-        "layout = \"dual\"\ndevice = \"/dev/video0\"\nright_device = \"/dev/video1\"\ncapture_width_px = 640\ncapture_height_px = 480\nsync_tolerance_ms = 20.0",
+        &[
+            ("layout = \"side_by_side\"", "layout = \"dual\""),
+            (
+                "# right_device = \"/dev/video2\"",
+                "right_device = \"/dev/video1\"",
+            ),
+            ("capture_height_px = 240", "capture_height_px = 480"),
+            ("sync_tolerance_ms = 5.0", "sync_tolerance_ms = 20.0"),
+        ],
     );
     let up = wait_for(wait, || {
         (capture_health(&sys)["state"] != "starting").then_some(())
@@ -394,6 +417,84 @@ fn camera(report: &mut Report) {
     );
 }
 
+/// A camera cable pull in the running system (simulated robot on the shared-memory buses, the
+/// replay policy, the executor, capture on vivid): the other roles go on, the policy refuses
+/// stale frames and the executor drains; the camera's return brings RUNNING back.
+fn camera_in_the_system(report: &mut Report) {
+    let patience = env_f64("EATR_HIL_PATIENCE", 8.0);
+    let settings = Settings {
+        transport: Transport::Sim,
+        nominal_s: 0.0,
+        bus_rate_hz: env_f64("EATR_HIL_BUS_RATE_HZ", 100.0),
+        patience,
+    };
+    let mut sys = eatr_tests::TestSystem::new("hilcam-sys", |t| {
+        let t = can_scenario::edit_config(&settings, t);
+        // edit_config simulates the camera: this run uses the real V4L2 path.
+        let t = can_scenario::replace_once(&t, "source = \"sim\"", "source = \"v4l2\"");
+        v4l2_edits(t, &[("capture_height_px = 240", "capture_height_px = 360")])
+    });
+    sys.spawn_eatrd_logged(&["up"]);
+    let wait = Duration::from_secs_f64(5.0 * patience);
+    let status = |sys: &eatr_tests::TestSystem| sys.status().1;
+    let running = wait_for(wait, || {
+        let s = status(&sys);
+        (s["roles"]["executor"]["mode"] == "running").then_some(s)
+    });
+    if !report.check(
+        "camera.system.running",
+        running.is_some(),
+        format!("executor running on vivid frames: {}", sys.log_tail(20)),
+    ) {
+        return;
+    }
+    let refused = |s: &Value| {
+        let c = &s["roles"]["policy"]["counters"];
+        c["refused_stale_frame"].as_u64().unwrap_or(0) + c["refused_no_frame"].as_u64().unwrap_or(0)
+    };
+    let before = refused(&running.unwrap());
+    let (ok, what) = sysfs_write("/sys/bus/platform/drivers/vivid/unbind", "vivid.0");
+    report.check("camera.system.unbind", ok, what);
+    let drained = wait_for(wait, || {
+        let s = status(&sys);
+        let mode = s["roles"]["executor"]["mode"]
+            .as_str()
+            .unwrap_or("")
+            .to_string();
+        (refused(&s) > before && (mode == "draining" || mode == "hold")).then_some(s)
+    });
+    let alive = drained.as_ref().is_some_and(|s| {
+        ["capture", "proprio", "policy", "executor", "simrobot"]
+            .iter()
+            .all(|r| s["roles"][r]["alive"] == true)
+    });
+    report.check(
+        "camera.system.drains",
+        drained.is_some() && alive,
+        match &drained {
+            Some(s) => format!(
+                "executor {}, policy refusals +{}, every role alive {alive}, capture: {}",
+                s["roles"]["executor"]["mode"],
+                refused(s) - before,
+                s["roles"]["capture"]["detail"]
+            ),
+            None => format!("no drain: {}", status(&sys)),
+        },
+    );
+    let (ok, what) = sysfs_write("/sys/bus/platform/drivers/vivid/bind", "vivid.0");
+    report.check("camera.system.bind", ok, what);
+    let back = wait_for(wait * 2, || {
+        let s = status(&sys);
+        (s["roles"]["executor"]["mode"] == "running" && s["roles"]["capture"]["state"] != "failed")
+            .then_some(())
+    });
+    report.check(
+        "camera.system.running_again",
+        back.is_some(),
+        format!("{}", status(&sys)["roles"]["executor"]["mode"]),
+    );
+}
+
 fn main() {
     let mode = std::env::args().nth(1).unwrap_or_default();
     let out_dir = std::env::var_os("EATR_HIL_OUT")
@@ -402,6 +503,9 @@ fn main() {
     if mode == "camera" {
         let mut report = Report::default();
         camera(&mut report);
+        if report.all_passed() {
+            camera_in_the_system(&mut report);
+        }
         let _ = std::fs::write(
             out_dir.join("camera-report.json"),
             serde_json::to_string_pretty(&report.to_json()).unwrap_or_default(),
