@@ -68,3 +68,85 @@ fn the_scheduled_occluder_hides_the_bottle_in_the_primary_view_for_its_duration(
     );
     assert!(seen[..first].iter().all(|&(l, _, _)| l > 50));
 }
+
+/// Mean column of the bottle's pixels in a view, if it shows.
+fn bottle_column(view: &[u8], width: usize) -> Option<f64> {
+    let (mut n, mut sum) = (0usize, 0.0);
+    for (i, p) in view.chunks_exact(3).enumerate() {
+        let (r, g, b) = (i32::from(p[0]), i32::from(p[1]), i32::from(p[2]));
+        if g > r + 40 && g > b + 20 {
+            n += 1;
+            sum += (i % width) as f64;
+        }
+    }
+    (n > 50).then(|| sum / n as f64)
+}
+
+#[test]
+fn with_head_motion_the_cameras_turn_with_the_measured_head() {
+    // A trajectory that holds every joint at home and turns the head 0.35 rad to the left.
+    let config = eatr_rt_config::Config::load(None).unwrap();
+    let names: Vec<&str> = config
+        .robot
+        .joints
+        .iter()
+        .map(|j| j.name.as_str())
+        .collect();
+    let row: Vec<String> = config
+        .robot
+        .joints
+        .iter()
+        .map(|j| {
+            format!(
+                "{}",
+                if j.name == "head_yaw" {
+                    0.35
+                } else {
+                    j.home_rad
+                }
+            )
+        })
+        .collect();
+    let mut csv = format!("{}\n", names.join(","));
+    for _ in 0..50 {
+        csv.push_str(&row.join(","));
+        csv.push('\n');
+    }
+    let mut sys = TestSystem::new("camera-head", |t| {
+        t.replacen("head_motion = false", "head_motion = true", 1)
+            .replacen(
+                "source = \"reach\"",
+                "source = \"file\"\nfile = \"head.csv\"",
+                1,
+            )
+    });
+    std::fs::write(sys.dir.join("head.csv"), csv).unwrap();
+    let ipc = Ipc::with_node_name(
+        &sys.options,
+        &format!("{}.test", sys.options.service_prefix),
+    )
+    .unwrap();
+    let mut frames = ipc.subscriber::<StereoFrameTopic>().unwrap();
+    sys.spawn_eatrd_logged(&["up", "--sim"]);
+    let width = config.camera.width_px as usize;
+    let column = |frames: &mut eatr_shm_schema::ipc::Subscriber<eatr_shm_schema::StereoFrame>| {
+        wait_for(Duration::from_secs(30), || {
+            frames
+                .with_latest(|f| bottle_column(f.left(), width))
+                .unwrap()
+                .flatten()
+        })
+    };
+    let ahead = column(&mut frames).unwrap_or_else(|| panic!("no frame:\n{}", sys.log_tail(20)));
+    // The executor follows the file, the simulated head turns, the cameras with it: the bottle
+    // (ahead) moves right in the image by about f * tan(0.35) * cos(pitch) = 45 px.
+    let turned = wait_for(Duration::from_secs(40), || {
+        column(&mut frames).filter(|&u| u > ahead + 25.0)
+    });
+    assert!(
+        turned.is_some(),
+        "the bottle stayed at column {ahead:.1} (last {:?}):\n{}",
+        column(&mut frames),
+        sys.log_tail(20)
+    );
+}
