@@ -76,6 +76,27 @@ pub fn sim_fault(config: &Config, faults: &FaultOptions, timeout: Duration) -> u
     )
 }
 
+/// An observer node on `config`'s system for one eatrctl call.
+pub fn observer(config: &Config) -> Result<Ipc, String> {
+    let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
+    let name = format!(
+        "{}.eatrctl-{}",
+        config.ipc.service_prefix,
+        std::process::id()
+    );
+    Ipc::observer(&options, &name).map_err(|e| e.to_string())
+}
+
+/// Exit code of a request that got no answer: 3 nothing serves it, 4 no answer in time, 2
+/// anything else.
+pub fn no_answer_code(e: &ControlError) -> u8 {
+    match e {
+        ControlError::NoServer(_) => 3,
+        ControlError::Timeout(_) => 4,
+        _ => 2,
+    }
+}
+
 fn request_on(
     config: &Config,
     service: Option<&str>,
@@ -83,15 +104,7 @@ fn request_on(
     text: &str,
     timeout: Duration,
 ) -> u8 {
-    let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
-    let name = format!(
-        "{}.eatrctl-{}",
-        config.ipc.service_prefix,
-        std::process::id()
-    );
-    let result = Ipc::observer(&options, &name)
-        .map_err(|e| e.to_string())
-        .and_then(|ipc| {
+    let result = observer(config).and_then(|ipc| {
             let mut client = match service {
                 None => ControlClient::new(&ipc),
                 Some(service) => ControlClient::on_service(&ipc, service),
@@ -104,17 +117,9 @@ fn request_on(
             eprintln!("eatrctl {kind}: {e}");
             2
         }
-        Ok(Err(e @ ControlError::NoServer(_))) => {
-            eprintln!("eatrctl {kind}: {e}");
-            3
-        }
-        Ok(Err(e @ ControlError::Timeout(_))) => {
-            eprintln!("eatrctl {kind}: {e}");
-            4
-        }
         Ok(Err(e)) => {
             eprintln!("eatrctl {kind}: {e}");
-            2
+            no_answer_code(&e)
         }
         Ok(Ok(response)) => {
             let mode = Mode::try_from(response.mode).map_or("unknown", Mode::as_str);

@@ -6,7 +6,6 @@
 
 use eatr_rt_config::Config;
 use eatr_shm_schema::control_port::ControlError;
-use eatr_shm_schema::ipc::{Ipc, IpcOptions};
 use eatr_shm_schema::task_port::TaskClient;
 use eatr_shm_schema::{TaskPhase, TaskProgressKind, CURRENT_SUBTASK};
 use std::time::Duration;
@@ -69,41 +68,29 @@ pub fn run(config: &Config, cmd: TaskCmd) -> u8 {
         );
         return 2;
     }
-    let options = IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix);
-    let name = format!(
-        "{}.eatrctl-{}",
-        config.ipc.service_prefix,
-        std::process::id()
-    );
-    let result = Ipc::observer(&options, &name)
-        .map_err(|e| e.to_string())
-        .and_then(|ipc| {
-            let mut client = TaskClient::new(&ipc).map_err(|e| e.to_string())?;
-            Ok(client.request(
-                kind,
-                subtask.unwrap_or(CURRENT_SUBTASK),
-                note,
-                Duration::from_millis(timeout_ms),
-            ))
-        });
+    let result = crate::control::observer(config).and_then(|ipc| {
+        let mut client = TaskClient::new(&ipc).map_err(|e| e.to_string())?;
+        Ok(client.request(
+            kind,
+            subtask.unwrap_or(CURRENT_SUBTASK),
+            note,
+            Duration::from_millis(timeout_ms),
+        ))
+    });
     match result {
         Err(e) => {
             eprintln!("eatrctl task {kind}: {e}");
             2
         }
-        Ok(Err(e @ ControlError::NoServer(_))) => {
-            eprintln!(
-                "eatrctl task {kind}: {e} (start one with `eatrd up --task FILE` or set task.file)"
-            );
-            3
-        }
-        Ok(Err(e @ ControlError::Timeout(_))) => {
-            eprintln!("eatrctl task {kind}: {e}");
-            4
-        }
         Ok(Err(e)) => {
-            eprintln!("eatrctl task {kind}: {e}");
-            2
+            let hint = match e {
+                ControlError::NoServer(_) => {
+                    " (start one with `eatrd up --task FILE` or set task.file)"
+                }
+                _ => "",
+            };
+            eprintln!("eatrctl task {kind}: {e}{hint}");
+            crate::control::no_answer_code(&e)
         }
         Ok(Ok(response)) => {
             let phase = TaskPhase::try_from(response.phase).map_or("unknown", TaskPhase::as_str);
