@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use crate::ipc::{ConnectError, Ipc};
 pub use crate::request_port::ControlError;
-use crate::request_port::{RequestClient, RequestPayload, RequestServer, ResponsePayload};
+use crate::request_port::{RequestClient, RequestServer, ResponsePayload};
 use crate::services::control_service_name;
 use crate::{ControlKind, ControlRequest, ControlResponse, Mode, SampleHeader};
 
@@ -28,19 +28,6 @@ pub struct ControlAnswer {
     pub epoch: u32,
     pub mode: Mode,
     pub message: String,
-}
-
-impl RequestPayload for ControlRequest {
-    fn header(&self) -> &SampleHeader {
-        &self.header
-    }
-    fn requester_pid(&self) -> u32 {
-        self.requester_pid
-    }
-    fn stamp(&mut self, header: SampleHeader, requester_pid: u32) {
-        self.header = header;
-        self.requester_pid = requester_pid;
-    }
 }
 
 impl ResponsePayload for ControlResponse {

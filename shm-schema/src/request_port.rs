@@ -29,6 +29,26 @@ pub trait RequestPayload: Debug + Copy + ZeroCopySend + ZeroValid + 'static {
     fn stamp(&mut self, header: SampleHeader, requester_pid: u32);
 }
 
+/// Implements [`RequestPayload`] for request payloads with `header` and `requester_pid` fields.
+macro_rules! request_payload {
+    ($($ty:ty),+) => {$(
+        impl $crate::request_port::RequestPayload for $ty {
+            fn header(&self) -> &$crate::SampleHeader {
+                &self.header
+            }
+            fn requester_pid(&self) -> u32 {
+                self.requester_pid
+            }
+            fn stamp(&mut self, header: $crate::SampleHeader, requester_pid: u32) {
+                self.header = header;
+                self.requester_pid = requester_pid;
+            }
+        }
+    )+};
+}
+
+request_payload!(crate::ControlRequest, crate::TaskProgressRequest);
+
 /// A response payload, written by the server from an `Answer`.
 pub trait ResponsePayload: Debug + Copy + ZeroCopySend + ZeroValid + 'static {
     /// What a handler decides; written into the loaned response by [`ResponsePayload::fill`].

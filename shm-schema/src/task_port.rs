@@ -19,9 +19,7 @@
 use std::time::Duration;
 
 use crate::ipc::{ConnectError, Ipc};
-use crate::request_port::{
-    ControlError, RequestClient, RequestPayload, RequestServer, ResponsePayload,
-};
+use crate::request_port::{ControlError, RequestClient, RequestServer, ResponsePayload};
 use crate::services::task_progress_service_name;
 use crate::{SampleHeader, TaskPhase, TaskProgressKind, TaskProgressRequest, TaskProgressResponse};
 
@@ -34,19 +32,6 @@ pub struct TaskAnswer {
     pub phase: TaskPhase,
     pub epoch: u32,
     pub message: String,
-}
-
-impl RequestPayload for TaskProgressRequest {
-    fn header(&self) -> &SampleHeader {
-        &self.header
-    }
-    fn requester_pid(&self) -> u32 {
-        self.requester_pid
-    }
-    fn stamp(&mut self, header: SampleHeader, requester_pid: u32) {
-        self.header = header;
-        self.requester_pid = requester_pid;
-    }
 }
 
 impl ResponsePayload for TaskProgressResponse {

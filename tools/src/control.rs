@@ -105,13 +105,13 @@ fn request_on(
     timeout: Duration,
 ) -> u8 {
     let result = observer(config).and_then(|ipc| {
-            let mut client = match service {
-                None => ControlClient::new(&ipc),
-                Some(service) => ControlClient::on_service(&ipc, service),
-            }
-            .map_err(|e| e.to_string())?;
-            Ok(client.request(kind, text, timeout))
-        });
+        let mut client = match service {
+            None => ControlClient::new(&ipc),
+            Some(service) => ControlClient::on_service(&ipc, service),
+        }
+        .map_err(|e| e.to_string())?;
+        Ok(client.request(kind, text, timeout))
+    });
     match result {
         Err(e) => {
             eprintln!("eatrctl {kind}: {e}");
