@@ -90,12 +90,18 @@ fn ycbcr_to_rgb(y: u8, cb: u8, cr: u8) -> [u8; 3] {
     ]
 }
 
-/// Converts a packed YUYV (YUY2) image of `source_width` pixels per row into an RGB8 view.
-///
-/// # Panics
-/// When `src` is shorter than the rows the map reads or `out` shorter than the view.
-pub fn yuyv_to_rgb(src: &[u8], source_width: u32, map: &ViewMap, out: &mut [u8]) {
-    let stride = source_width as usize * 2;
+/// Writes every output pixel of `map`'s view into `out`, from the source row it maps to
+/// (`bytes_per_pixel * source_width` bytes each) and its source column.
+#[inline]
+fn map_pixels(
+    src: &[u8],
+    source_width: u32,
+    bytes_per_pixel: usize,
+    map: &ViewMap,
+    out: &mut [u8],
+    mut pixel: impl FnMut(&[u8], usize, &mut [u8]),
+) {
+    let stride = source_width as usize * bytes_per_pixel;
     let out = &mut out[..map.out_bytes()];
     for (row_out, &sy) in out
         .chunks_exact_mut(map.out_width_px as usize * 3)
@@ -103,11 +109,21 @@ pub fn yuyv_to_rgb(src: &[u8], source_width: u32, map: &ViewMap, out: &mut [u8])
     {
         let row = &src[sy as usize * stride..(sy as usize + 1) * stride];
         for (px, &sx) in row_out.chunks_exact_mut(3).zip(&map.x_map) {
-            let pair = (sx as usize / 2) * 4;
-            let y = row[sx as usize * 2];
-            px.copy_from_slice(&ycbcr_to_rgb(y, row[pair + 1], row[pair + 3]));
+            pixel(row, sx as usize, px);
         }
     }
+}
+
+/// Converts a packed YUYV (YUY2) image of `source_width` pixels per row into an RGB8 view.
+///
+/// # Panics
+/// When `src` is shorter than the rows the map reads or `out` shorter than the view.
+pub fn yuyv_to_rgb(src: &[u8], source_width: u32, map: &ViewMap, out: &mut [u8]) {
+    map_pixels(src, source_width, 2, map, out, |row, sx, px| {
+        // Pixels come in pairs sharing Cb and Cr: Y0 Cb Y1 Cr.
+        let pair = (sx / 2) * 4;
+        px.copy_from_slice(&ycbcr_to_rgb(row[sx * 2], row[pair + 1], row[pair + 3]));
+    });
 }
 
 /// Copies an RGB8 image of `source_width` pixels per row (a decoded MJPEG frame) into a view.
@@ -115,17 +131,9 @@ pub fn yuyv_to_rgb(src: &[u8], source_width: u32, map: &ViewMap, out: &mut [u8])
 /// # Panics
 /// When `src` is shorter than the rows the map reads or `out` shorter than the view.
 pub fn rgb_to_rgb(src: &[u8], source_width: u32, map: &ViewMap, out: &mut [u8]) {
-    let stride = source_width as usize * 3;
-    let out = &mut out[..map.out_bytes()];
-    for (row_out, &sy) in out
-        .chunks_exact_mut(map.out_width_px as usize * 3)
-        .zip(&map.y_map)
-    {
-        let row = &src[sy as usize * stride..(sy as usize + 1) * stride];
-        for (px, &sx) in row_out.chunks_exact_mut(3).zip(&map.x_map) {
-            px.copy_from_slice(&row[sx as usize * 3..sx as usize * 3 + 3]);
-        }
-    }
+    map_pixels(src, source_width, 3, map, out, |row, sx, px| {
+        px.copy_from_slice(&row[sx * 3..sx * 3 + 3]);
+    });
 }
 
 #[cfg(test)]
