@@ -414,6 +414,14 @@ pub struct OcclusionConfig {
     pub offset_m: [f64; 2],
 }
 
+impl SimSceneConfig {
+    /// Whether the occluder is shown `t_s` seconds after capture started: always with
+    /// `occluder`, else while `occlusion` is active.
+    pub fn occluder_at(&self, t_s: f64) -> bool {
+        self.occluder || self.occlusion.as_ref().is_some_and(|o| o.active(t_s))
+    }
+}
+
 impl OcclusionConfig {
     /// Whether the occluder is there `t_s` seconds after capture started.
     pub fn active(&self, t_s: f64) -> bool {

@@ -41,15 +41,8 @@ pub fn run(config: &Config, args: &SceneArgs) -> Result<String, String> {
             },
         ));
     }
-    let occlusion = camera.sim.occlusion.as_ref();
-    let placement = occlusion.map_or_else(OccluderPlacement::default, |o| OccluderPlacement {
-        distance_m: o.distance_m,
-        radius_m: o.radius_m,
-        offset_m: o.offset_m,
-    });
-    let shown =
-        args.occluder || camera.sim.occluder || occlusion.is_some_and(|o| o.active(args.time_s));
-    scene.place_occluder(shown.then_some(placement));
+    let shown = args.occluder || camera.sim.occluder_at(args.time_s);
+    scene.place_occluder(shown.then_some(OccluderPlacement::configured(&camera.sim)));
     let n = scene.view_bytes();
     let (mut left, mut right) = (vec![0u8; n], vec![0u8; n]);
     scene.render(&mut left, &mut right);

@@ -30,12 +30,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let mut scene = SimStereoScene::new(camera);
     let upright = scene.pose();
     let mut head = HeadMotion::new(&ctx)?;
-    let occlusion = camera.sim.occlusion.clone();
-    let placement = occlusion.as_ref().map(|o| OccluderPlacement {
-        distance_m: o.distance_m,
-        radius_m: o.radius_m,
-        offset_m: o.offset_m,
-    });
+    let placement = OccluderPlacement::configured(&camera.sim);
     let started_ns = monotonic_ns();
     let mut publisher = ctx.ipc.publisher::<StereoFrameTopic>()?;
     let mut health = ctx.health()?;
@@ -62,9 +57,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 scene.set_pose(RigPose::following(&upright, &joints));
             }
         }
-        if let (Some(o), Some(p)) = (&occlusion, placement) {
+        // Without a schedule the occluder stays as the scene was made (always or never).
+        if camera.sim.occlusion.is_some() {
             let t_s = (capture_ns - started_ns) as f64 / 1e9;
-            let active = camera.sim.occluder || o.active(t_s);
+            let active = camera.sim.occluder_at(t_s);
             if active != scene.occluded() {
                 tracing::info!(
                     t_s,
@@ -72,7 +68,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                     if active { "in" } else { "out" }
                 );
             }
-            scene.place_occluder(active.then_some(p));
+            scene.place_occluder(active.then_some(placement));
         }
         let sent = publisher.send_with(capture_ns, |frame| {
             frame

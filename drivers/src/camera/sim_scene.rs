@@ -113,6 +113,19 @@ impl Default for OccluderPlacement {
     }
 }
 
+impl OccluderPlacement {
+    /// The placement `sim` configures: `[camera.sim.occlusion]`'s, else the default.
+    pub fn configured(sim: &eatr_rt_config::SimSceneConfig) -> Self {
+        sim.occlusion
+            .as_ref()
+            .map_or_else(Self::default, |o| OccluderPlacement {
+                distance_m: o.distance_m,
+                radius_m: o.radius_m,
+                offset_m: o.offset_m,
+            })
+    }
+}
+
 /// Orientation and optical centre of one pinhole camera.
 #[derive(Debug, Clone, Copy)]
 struct Camera {
@@ -267,7 +280,7 @@ impl SimStereoScene {
             noise_amplitude: sim.noise_std * 3f64.sqrt(),
             rng_state: 0x9E37_79B9_7F4A_7C15,
         };
-        scene.set_occluder(sim.occluder);
+        scene.place_occluder(sim.occluder.then(|| OccluderPlacement::configured(sim)));
         scene
     }
 
