@@ -901,6 +901,13 @@ impl Source {
     }
 
     /// Polls the status (and opens the topics of roles that came up).
+    /// What one frame needs: the status, then the samples of the topics it opened (they give
+    /// their newest sample at once).
+    fn poll_frame(&mut self, model: &mut WatchModel) -> Result<(), String> {
+        self.poll_status(model)?;
+        self.poll_samples(model)
+    }
+
     fn poll_status(&mut self, model: &mut WatchModel) -> Result<(), String> {
         // The first poll waits for each live role's first health sample (history gives it at
         // once); later ones do not wait, so a silent role cannot slow the refresh.
@@ -1106,9 +1113,7 @@ fn run_plain(
         source.poll_samples(&mut model)?;
         let now = monotonic_ns();
         if schedule.frame_due(now) {
-            source.poll_status(&mut model)?;
-            // Topics opened by that poll give their newest sample at once.
-            source.poll_samples(&mut model)?;
+            source.poll_frame(&mut model)?;
             let now = monotonic_ns();
             let text = render_plain(
                 &model.view(now),
@@ -1227,9 +1232,7 @@ fn run_terminal(
         source.poll_samples(&mut model)?;
         let now = monotonic_ns();
         if schedule.frame_due(now) {
-            source.poll_status(&mut model)?;
-            // Topics opened by that poll give their newest sample at once.
-            source.poll_samples(&mut model)?;
+            source.poll_frame(&mut model)?;
             let now = monotonic_ns();
             let view = model.view(now);
             terminal

@@ -1,21 +1,11 @@
 //! `eatrctl` without a running system and with bad input.
 
+mod common;
+
 use std::process::Command;
 
 fn config_with_prefix(prefix: &str) -> std::path::PathBuf {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../config/humanoid-33dof.toml"
-    ))
-    .unwrap()
-    .replacen(
-        "service_prefix = \"eatr\"",
-        &format!("service_prefix = \"{prefix}\""),
-        1,
-    );
-    let path = std::env::temp_dir().join(format!("{prefix}.toml"));
-    std::fs::write(&path, text).unwrap();
-    path
+    common::config_with_prefixes(prefix, None)
 }
 
 #[test]

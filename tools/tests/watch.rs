@@ -7,25 +7,11 @@ use common::eatrctl;
 
 /// The built-in config with a service and iceoryx2 prefix of its own, so no system is seen.
 fn lonely_config(tag: &str) -> std::path::PathBuf {
-    let prefix = format!("watch-{tag}-{}", std::process::id());
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../config/humanoid-33dof.toml"
-    ))
-    .unwrap()
-    .replacen(
-        "service_prefix = \"eatr\"",
-        &format!("service_prefix = \"{prefix}\""),
-        1,
+    let pid = std::process::id();
+    common::config_with_prefixes(
+        &format!("watch-{tag}-{pid}"),
+        Some(&format!("w{pid}{tag}_")),
     )
-    .replacen(
-        "iceoryx2_prefix = \"iox2_\"",
-        &format!("iceoryx2_prefix = \"w{}{tag}_\"", std::process::id()),
-        1,
-    );
-    let path = std::env::temp_dir().join(format!("{prefix}.toml"));
-    std::fs::write(&path, text).unwrap();
-    path
 }
 
 #[test]

@@ -249,7 +249,11 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
 /// Edits of the built-in config's `[camera.v4l2]` for a capture on vivid: each `(from, to)`
 /// replaces one line (the table exists in the config, so keys are edited, not appended).
 fn v4l2_edits(text: String, edits: &[(&str, &str)]) -> String {
-    let text = can_scenario::replace_once(&text, "source = \"v4l2\"", "source = \"v4l2\"");
+    // These edits tune V4L2 capture: the config must capture from V4L2 in the first place.
+    assert!(
+        text.contains("source = \"v4l2\""),
+        "the config's camera is not V4L2: update the camera HIL's config edits"
+    );
     edits.iter().fold(text, |t, (from, to)| {
         can_scenario::replace_once(&t, from, to)
     })

@@ -10,6 +10,31 @@ pub fn tool(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
 }
 
+/// The built-in config with its own service prefix (and iceoryx2 prefix, when given), written
+/// to a temporary file: a system nobody runs.
+pub fn config_with_prefixes(service_prefix: &str, iceoryx2_prefix: Option<&str>) -> PathBuf {
+    let mut text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/humanoid-33dof.toml"
+    ))
+    .unwrap()
+    .replacen(
+        "service_prefix = \"eatr\"",
+        &format!("service_prefix = \"{service_prefix}\""),
+        1,
+    );
+    if let Some(iceoryx2_prefix) = iceoryx2_prefix {
+        text = text.replacen(
+            "iceoryx2_prefix = \"iox2_\"",
+            &format!("iceoryx2_prefix = \"{iceoryx2_prefix}\""),
+            1,
+        );
+    }
+    let path = std::env::temp_dir().join(format!("{service_prefix}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 /// `tools/reference/eatr_ref.py`.
 pub fn reference() -> PathBuf {
     tool("reference/eatr_ref.py")
