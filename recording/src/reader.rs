@@ -98,10 +98,36 @@ impl Reader {
         &self.joint_names
     }
 
-    fn stream(&self) -> Result<mcap::MessageStream<'_>, ReadError> {
-        mcap::MessageStream::new(&self.data).map_err(|e| ReadError::Mcap {
+    /// Calls `visit` with every message of the file, in file order.
+    fn for_each_message(
+        &self,
+        mut visit: impl FnMut(&mcap::Message) -> Result<(), ReadError>,
+    ) -> Result<(), ReadError> {
+        let mcap_error = |e: mcap::McapError| ReadError::Mcap {
             path: self.path.clone(),
             message: e.to_string(),
+        };
+        for message in mcap::MessageStream::new(&self.data).map_err(mcap_error)? {
+            visit(&message.map_err(mcap_error)?)?;
+        }
+        Ok(())
+    }
+
+    /// `message`, the `index`-th of its channel, decoded as `T`.
+    fn decode<T: DeserializeOwned>(
+        &self,
+        message: &mcap::Message,
+        index: usize,
+    ) -> Result<Recorded<T>, ReadError> {
+        let decoded = serde_json::from_slice(&message.data).map_err(|e| ReadError::Message {
+            path: self.path.clone(),
+            channel: message.channel.topic.clone(),
+            index,
+            message: e.to_string(),
+        })?;
+        Ok(Recorded {
+            log_time_ns: message.log_time,
+            message: decoded,
         })
     }
 
@@ -109,27 +135,21 @@ impl Reader {
     /// every channel: the frame of a [`crate::replay::ReplaySchedule`].
     pub fn span_ns(&self) -> Result<Option<(u64, u64)>, ReadError> {
         let mut span: Option<(u64, u64)> = None;
-        for message in self.stream()? {
-            let message = message.map_err(|e| ReadError::Mcap {
-                path: self.path.clone(),
-                message: e.to_string(),
-            })?;
+        self.for_each_message(|message| {
             let t = message.publish_time;
             span = Some(span.map_or((t, t), |(a, b)| (a.min(t), b.max(t))));
-        }
+            Ok(())
+        })?;
         Ok(span)
     }
 
     /// Messages per channel.
     pub fn counts(&self) -> Result<BTreeMap<String, u64>, ReadError> {
         let mut counts = BTreeMap::new();
-        for message in self.stream()? {
-            let message = message.map_err(|e| ReadError::Mcap {
-                path: self.path.clone(),
-                message: e.to_string(),
-            })?;
+        self.for_each_message(|message| {
             *counts.entry(message.channel.topic.clone()).or_insert(0) += 1;
-        }
+            Ok(())
+        })?;
         Ok(counts)
     }
 
@@ -139,26 +159,12 @@ impl Reader {
         topic: &str,
     ) -> Result<Vec<Recorded<T>>, ReadError> {
         let mut out = Vec::new();
-        for message in self.stream()? {
-            let message = message.map_err(|e| ReadError::Mcap {
-                path: self.path.clone(),
-                message: e.to_string(),
-            })?;
-            if message.channel.topic != topic {
-                continue;
+        self.for_each_message(|message| {
+            if message.channel.topic == topic {
+                out.push(self.decode(message, out.len())?);
             }
-            let decoded =
-                serde_json::from_slice(&message.data).map_err(|e| ReadError::Message {
-                    path: self.path.clone(),
-                    channel: topic.to_string(),
-                    index: out.len(),
-                    message: e.to_string(),
-                })?;
-            out.push(Recorded {
-                log_time_ns: message.log_time,
-                message: decoded,
-            });
-        }
+            Ok(())
+        })?;
         Ok(out)
     }
 
@@ -185,9 +191,19 @@ impl Reader {
 
     /// The recorded stereo pairs (info and both views, paired in recording order).
     pub fn frames(&self) -> Result<Vec<RecordedFrame>, ReadError> {
-        let infos = self.messages::<StereoFrameInfo>(channel::CAMERA_INFO)?;
-        let lefts = self.messages::<CompressedImage>(channel::CAMERA_LEFT)?;
-        let rights = self.messages::<CompressedImage>(channel::CAMERA_RIGHT)?;
+        // One pass over the file for the three channels of a pair.
+        let mut infos: Vec<Recorded<StereoFrameInfo>> = Vec::new();
+        let mut lefts: Vec<Recorded<CompressedImage>> = Vec::new();
+        let mut rights: Vec<Recorded<CompressedImage>> = Vec::new();
+        self.for_each_message(|message| {
+            match message.channel.topic.as_str() {
+                channel::CAMERA_INFO => infos.push(self.decode(message, infos.len())?),
+                channel::CAMERA_LEFT => lefts.push(self.decode(message, lefts.len())?),
+                channel::CAMERA_RIGHT => rights.push(self.decode(message, rights.len())?),
+                _ => {}
+            }
+            Ok(())
+        })?;
         if infos.len() != lefts.len() || infos.len() != rights.len() {
             return Err(ReadError::Mcap {
                 path: self.path.clone(),
