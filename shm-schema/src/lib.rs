@@ -79,12 +79,19 @@ pub unsafe trait ZeroValid: Sized {
         }
     }
 
-    /// A copy of `self` on the heap (payloads are too large for the stack and not `Clone`).
+    /// Overwrites `self` with a bytewise copy of `other`, in place (payloads are too large for
+    /// the stack and not `Clone`).
+    fn copy_from(&mut self, other: &Self) {
+        // SAFETY: ZeroValid types are plain old data (trait contract: integers, floats and
+        // arrays of them, no Drop), so a bytewise copy is a valid value; `&mut self` and
+        // `&other` cannot overlap.
+        unsafe { std::ptr::copy_nonoverlapping(other, self, 1) };
+    }
+
+    /// A copy of `self` on the heap.
     fn boxed_copy(&self) -> Box<Self> {
         let mut copy = Self::zeroed_box();
-        // SAFETY: ZeroValid types are plain old data (trait contract: integers, floats and
-        // arrays of them, no Drop), so a bytewise copy is a valid value; the two do not overlap.
-        unsafe { std::ptr::copy_nonoverlapping(self, &mut *copy, 1) };
+        copy.copy_from(self);
         copy
     }
 

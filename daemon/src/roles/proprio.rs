@@ -651,8 +651,7 @@ fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
         let recorded = &states[index];
         match publisher.send_with(due, |s| {
             let header = s.header;
-            // SAFETY: ProprioState is plain old data (ZeroValid); distinct allocations.
-            unsafe { std::ptr::copy_nonoverlapping(&**recorded, s, 1) };
+            s.copy_from(recorded);
             s.header = header;
         }) {
             Ok(_) => health.output(due),

@@ -21,7 +21,9 @@ use eatr_shm_schema::control_port::ControlError;
 use eatr_shm_schema::ipc::{monotonic_ns, Ipc, IpcOptions};
 use eatr_shm_schema::services::{ExecutorStateTopic, StereoFrameTopic, TaskStateTopic};
 use eatr_shm_schema::task_port::TaskClient;
-use eatr_shm_schema::{ExecutorState, Mode, StereoFrame, TaskPhase, TaskProgressKind, TaskState};
+use eatr_shm_schema::{
+    ExecutorState, Mode, StereoFrame, TaskPhase, TaskProgressKind, TaskState, ZeroValid,
+};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -156,7 +158,7 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
     let mut task: Option<TaskState> = None;
     let mut executor: Option<ExecutorState> = None;
     // Frames are large: keep the newest in one heap buffer instead of copying each.
-    let mut frame = <StereoFrame as eatr_shm_schema::ZeroValid>::zeroed_box();
+    let mut frame = StereoFrame::zeroed_box();
     let mut frame_t_ns = 0u64;
     let started = Instant::now();
     loop {
@@ -177,9 +179,7 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
         }
         frames
             .with_latest(|f| {
-                // SAFETY: StereoFrame is plain old data (ZeroValid: repr(C) integers and
-                // arrays, no Drop); `frame` is a distinct heap allocation of one StereoFrame.
-                unsafe { std::ptr::copy_nonoverlapping(f, &mut *frame, 1) };
+                frame.copy_from(f);
                 frame_t_ns = f.header.t_ns;
             })
             .map_err(|e| e.to_string())?;
