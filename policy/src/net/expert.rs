@@ -8,6 +8,7 @@ use super::layers::{
     action_time_code, attend, attend_transposed, merge_heads, silu, split_heads, timestep_code,
     LayerNorm, Linear, Mlp,
 };
+use super::packed_linear::Activation;
 use super::tensors::{Init, Scope, WeightError};
 
 #[derive(Debug, Clone)]
@@ -113,7 +114,7 @@ impl ActionExpert {
         let flat = s.flatten_from(1)?;
         let state_token = self
             .state_fc2
-            .forward(&self.state_fc1.forward(&flat)?.relu()?)?
+            .forward(&self.state_fc1.forward_act(&flat, Activation::Relu)?)?
             .unsqueeze(1)?;
         let context_kv = self
             .blocks
@@ -187,7 +188,7 @@ impl ActionExpert {
         let hidden = self.out_2.forward(&hidden)?;
         let actions = hidden.narrow(1, 1, horizon)?;
         self.dec_fc2
-            .forward(&self.dec_fc1.forward(&actions)?.relu()?)
+            .forward(&self.dec_fc1.forward_act(&actions, Activation::Relu)?)
     }
 
     /// The Euler sampler: `x = noise`; for k in 0..steps: `tau = floor(1000 k / steps)`,

@@ -1,15 +1,25 @@
 //! Building blocks in POLICY-SPEC's conventions: `Linear(a->b)` in the PyTorch layout,
 //! `LN(n)` with eps 1e-5, `MLP(a->h->b)` with tanh-GELU, multi-head attention.
 
-use candle_core::{Module, Result, Tensor, D};
+use candle_core::{DType, Module, Result, Tensor, D};
+use std::sync::Arc;
+
+use super::packed_linear::{self, Activation, PackedWeights};
 
 use super::tensors::{Init, Scope, WeightError};
 
 /// `y = x W^T + b`, `W: (out, in)`.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    weight_t: Tensor,
-    bias: Tensor,
+    weights: LinearWeights,
+}
+
+#[derive(Debug, Clone)]
+enum LinearWeights {
+    /// Packed for the AVX-512 kernel ([`super::packed_linear`]), on CPUs that have it.
+    Packed(Arc<PackedWeights>),
+    /// Candle's matmul everywhere else.
+    Tensors { weight_t: Tensor, bias: Tensor },
 }
 
 impl Linear {
@@ -21,26 +31,66 @@ impl Linear {
         let bound = 1.0 / (in_dim as f32).sqrt();
         let weight = scope.get(&[out_dim, in_dim], "weight", Init::Uniform(bound))?;
         let bias = scope.get(&[out_dim], "bias", Init::Uniform(bound))?;
-        // A transposed view, not a copy: gemm reads the (out, in) layout directly, and on
-        // this CPU that packs faster than a materialised (in, out) copy.
-        let weight_t = weight.t().map_err(|source| WeightError::Candle {
-            name: scope.path("weight"),
-            source,
-        })?;
-        Ok(Self { weight_t, bias })
+        let candle = |name: &str| {
+            let name = scope.path(name);
+            move |source| WeightError::Candle { name, source }
+        };
+        if weight.device().is_cpu() && weight.dtype() == DType::F32 && packed_linear::available() {
+            let host_weight = weight
+                .flatten_all()
+                .and_then(|w| w.to_vec1::<f32>())
+                .map_err(candle("weight"))?;
+            let host_bias = bias.to_vec1::<f32>().map_err(candle("bias"))?;
+            if let Some(packed) = PackedWeights::pack(&host_weight, &host_bias, in_dim, out_dim) {
+                return Ok(Self {
+                    weights: LinearWeights::Packed(Arc::new(packed)),
+                });
+            }
+        }
+        // A contiguous (in, out) copy: gemm reads it without re-packing it per call.
+        let weight_t = weight
+            .t()
+            .and_then(|t| t.contiguous())
+            .map_err(candle("weight"))?;
+        Ok(Self {
+            weights: LinearWeights::Tensors { weight_t, bias },
+        })
+    }
+
+    /// `act(x W^T + b)`: on the packed kernel the activation is applied while the result is
+    /// in the cache.
+    pub fn forward_act(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
+        match &self.weights {
+            LinearWeights::Packed(packed) if x.device().is_cpu() && x.dtype() == DType::F32 => {
+                packed_linear::apply(x, packed, activation)
+            }
+            LinearWeights::Packed(_) => candle_core::bail!(
+                "packed weights are for f32 CPU tensors, got {:?} on {:?}",
+                x.dtype(),
+                x.device()
+            ),
+            LinearWeights::Tensors { weight_t, bias } => {
+                let y = match x.dims() {
+                    [b, t, k] => x
+                        .reshape((b * t, *k))?
+                        .matmul(weight_t)?
+                        .reshape((*b, *t, ()))?,
+                    _ => x.matmul(weight_t)?,
+                };
+                let y = y.broadcast_add(bias)?;
+                match activation {
+                    Activation::None => Ok(y),
+                    Activation::Gelu => super::fast_ops::gelu(&y),
+                    Activation::Relu => y.relu(),
+                }
+            }
+        }
     }
 }
 
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let y = match x.dims() {
-            [b, t, k] => x
-                .reshape((b * t, *k))?
-                .matmul(&self.weight_t)?
-                .reshape((*b, *t, ()))?,
-            _ => x.matmul(&self.weight_t)?,
-        };
-        y.broadcast_add(&self.bias)
+        self.forward_act(x, Activation::None)
     }
 }
 
@@ -118,7 +168,7 @@ impl Mlp {
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.fc2
-            .forward(&super::fast_ops::gelu(&self.fc1.forward(x)?)?)
+            .forward(&self.fc1.forward_act(x, Activation::Gelu)?)
     }
 }
 

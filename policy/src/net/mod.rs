@@ -36,6 +36,7 @@ pub mod fast_ops;
 pub mod file;
 pub mod layers;
 pub mod model;
+pub mod packed_linear;
 pub mod policy;
 pub mod pretrained;
 pub mod rng;

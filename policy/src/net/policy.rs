@@ -188,12 +188,11 @@ impl EatrPolicy {
         out: &mut [f32],
     ) -> Result<(), PolicyError> {
         let config = self.net.config();
-        let (k, ds, h, da, variant) = (
+        let (k, ds, h, da) = (
             config.history,
             config.state_dim,
             config.horizon,
             config.action_dim,
-            config.variant,
         );
         if history.len() != k || history.iter().any(|s| s.len() != ds) {
             return Err(PolicyError::Observation(format!(
@@ -215,6 +214,35 @@ impl EatrPolicy {
                 ))
             }
         };
+        // Inside candle's own thread pool: its workers stay warm across the step's hundreds
+        // of short parallel products instead of being woken for each one.
+        let device = self.device.clone();
+        let this = &mut *self;
+        let chunk = device.with_context(move || this.run_step(primary, auxiliary, l, history))?;
+        let norm = &self.normalisation;
+        for (i, (dst, v)) in out.iter_mut().zip(chunk).enumerate() {
+            let j = i % da;
+            *dst = v * norm.action_std[j] + norm.action_mean[j];
+        }
+        Ok(())
+    }
+
+    /// Backbone, context and sampler for one step; the chunk still normalised.
+    fn run_step(
+        &mut self,
+        primary: &Image<'_>,
+        auxiliary: &Image<'_>,
+        l: Tensor,
+        history: &[Vec<f32>],
+    ) -> Result<Vec<f32>, PolicyError> {
+        let config = self.net.config();
+        let (k, ds, h, da, variant) = (
+            config.history,
+            config.state_dim,
+            config.horizon,
+            config.action_dim,
+            config.variant,
+        );
         let (m, a) = if variant.wide_image() {
             let wide = side_by_side(primary, auxiliary);
             let image = Image::new(primary.width_px, primary.height_px, &wide)
@@ -248,16 +276,11 @@ impl EatrPolicy {
         };
         self.net.check(&obs).map_err(PolicyError::Observation)?;
         let ctx = self.net.step_context(&obs)?;
-        let chunk = self
+        Ok(self
             .net
             .sample(&ctx, &noise)?
             .flatten_all()?
-            .to_vec1::<f32>()?;
-        for (i, (dst, v)) in out.iter_mut().zip(chunk).enumerate() {
-            let j = i % da;
-            *dst = v * norm.action_std[j] + norm.action_mean[j];
-        }
-        Ok(())
+            .to_vec1::<f32>()?)
     }
 }
 
