@@ -16,32 +16,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let l = bb.encode_text("search for the bottle and put it in the red basket")?;
     let s = Tensor::zeros((1, 6, 37), DType::F32, &dev)?;
     let noise = Tensor::randn(0f32, 1.0, (1, 30, 33), &dev)?;
-    for round in 0..6 {
-        let t0 = Instant::now();
-        let m = bb.encode_image(&img)?;
-        let a = bb.encode_image(&img)?;
-        let t1 = Instant::now();
-        let ctx = net.step_context(&Observation {
-            m: &m,
-            a: &a,
-            l: &l,
-            s: &s,
-        })?;
-        let t2 = Instant::now();
-        let tau = Tensor::full(0f32, 1, &dev)?;
-        let _v = net.velocity(&ctx, &noise, &tau)?;
-        let t3 = Instant::now();
-        let _c = net.sample(&ctx, &noise)?;
-        let t4 = Instant::now();
-        if round > 0 {
-            println!(
+    // Inside candle's pool, as the policy role runs a step.
+    dev.clone()
+        .with_context(|| -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+            for round in 0..11 {
+                let t0 = Instant::now();
+                let m = bb.encode_image(&img)?;
+                let a = bb.encode_image(&img)?;
+                let t1 = Instant::now();
+                let ctx = net.step_context(&Observation {
+                    m: &m,
+                    a: &a,
+                    l: &l,
+                    s: &s,
+                })?;
+                let t2 = Instant::now();
+                let tau = Tensor::full(0f32, 1, &dev)?;
+                let _v = net.velocity(&ctx, &noise, &tau)?;
+                let t3 = Instant::now();
+                let _c = net.sample(&ctx, &noise)?;
+                let t4 = Instant::now();
+                if round > 0 {
+                    println!(
                 "backbone {:.1} ms, context {:.1} ms, one velocity {:.1} ms, sampler(4) {:.1} ms",
                 (t1 - t0).as_secs_f64() * 1e3,
                 (t2 - t1).as_secs_f64() * 1e3,
                 (t3 - t2).as_secs_f64() * 1e3,
                 (t4 - t3).as_secs_f64() * 1e3
             );
-        }
-    }
+                }
+            }
+            Ok(())
+        })
+        .map_err(|e| e.to_string())?;
     Ok(())
 }

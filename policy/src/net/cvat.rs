@@ -3,7 +3,8 @@
 
 use candle_core::{Module, Result, Tensor};
 
-use super::layers::{attend, merge_heads, split_heads, LayerNorm, Linear, Mlp};
+use super::attention::{attention, KeyValues};
+use super::layers::{LayerNorm, Linear, Mlp};
 use super::tensors::{Scope, WeightError};
 
 #[derive(Debug, Clone)]
@@ -45,10 +46,14 @@ impl Cvat {
     pub fn forward(&self, m: &Tensor, a: &Tensor) -> Result<Tensor> {
         let mq = self.ln_q.forward(m)?;
         let akv = self.ln_kv.forward(a)?;
-        let q = split_heads(&self.q.forward(&mq)?, self.heads)?;
-        let k = split_heads(&self.k.forward(&akv)?, self.heads)?;
-        let v = split_heads(&self.v.forward(&akv)?, self.heads)?;
-        let c0 = self.o.forward(&merge_heads(&attend(&q, &k, &v)?)?)?;
+        let q = self.q.forward(&mq)?;
+        let k = self.k.forward(&akv)?;
+        let v = self.v.forward(&akv)?;
+        let c0 = self.o.forward(&attention(
+            &q,
+            KeyValues::Merged { k: &k, v: &v },
+            self.heads,
+        )?)?;
         &c0 + self.ff.forward(&self.ln_ff.forward(&c0)?)?
     }
 }

@@ -4,10 +4,8 @@
 
 use candle_core::{DType, Module, Result, Tensor, D};
 
-use super::layers::{
-    action_time_code, attend, attend_transposed, merge_heads, silu, split_heads, timestep_code,
-    LayerNorm, Linear, Mlp,
-};
+use super::attention::{attention, KeyValues};
+use super::layers::{action_time_code, silu, split_heads, timestep_code, LayerNorm, Linear, Mlp};
 use super::packed_linear::Activation;
 use super::tensors::{Init, Scope, WeightError};
 
@@ -33,6 +31,8 @@ pub struct ExpertShape {
     pub action_dim: usize,
     pub history: usize,
     pub state_dim: usize,
+    /// The sampler's step count: its time buckets' conditioning is computed at load.
+    pub euler_steps: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -51,6 +51,22 @@ pub struct ActionExpert {
     dec_fc1: Linear,
     dec_fc2: Linear,
     shape: ExpertShape,
+    /// [`TimeConditioning`] of the sampler's buckets `floor(1000 k / euler_steps)`: it
+    /// depends on the weights and the bucket only, so no control step recomputes it.
+    sampler_conditioning: Vec<TimeConditioning>,
+}
+
+/// Everything the timestep decides: per block and for the output, the adaptive LayerNorm's
+/// `(1 + scale, shift)`, each `(B, 1, w)` (batch 1 broadcasts over any batch).
+#[derive(Debug, Clone)]
+struct TimeConditioning {
+    blocks: Vec<(Tensor, Tensor)>,
+    out: (Tensor, Tensor),
+}
+
+/// The sampler's time bucket of Euler step `k` of `steps`.
+fn bucket(k: usize, steps: usize) -> f32 {
+    ((1000 * k) / steps) as f32
 }
 
 /// What one control step computes once and every Euler step reuses: the state token and
@@ -83,7 +99,7 @@ impl ActionExpert {
                 })
             })
             .collect::<std::result::Result<_, WeightError>>()?;
-        Ok(Self {
+        let mut expert = Self {
             state_fc1: Linear::load(
                 &scope.pp("state_enc").pp("fc1"),
                 shape.history * shape.state_dim,
@@ -106,6 +122,45 @@ impl ActionExpert {
             dec_fc1: Linear::load(&scope.pp("dec").pp("fc1"), w, w)?,
             dec_fc2: Linear::load(&scope.pp("dec").pp("fc2"), w, shape.action_dim)?,
             shape,
+            sampler_conditioning: Vec::new(),
+        };
+        let device = expert.pos_embed.device().clone();
+        expert.sampler_conditioning = (0..shape.euler_steps)
+            .map(|k| {
+                let tau = Tensor::full(bucket(k, shape.euler_steps), 1, &device)?;
+                expert.time_conditioning(&tau)
+            })
+            .collect::<Result<_>>()
+            .map_err(|source| WeightError::Candle {
+                name: scope.path("time"),
+                source,
+            })?;
+        Ok(expert)
+    }
+
+    /// The adaptive LayerNorms' scales and shifts at time buckets `tau (B)` (f32).
+    fn time_conditioning(&self, tau: &Tensor) -> Result<TimeConditioning> {
+        let w = self.shape.width;
+        let temb = self
+            .time_2
+            .forward(&silu(&self.time_1.forward(&timestep_code(tau)?)?)?)?;
+        let temb_act = silu(&temb)?;
+        let blocks = self
+            .blocks
+            .iter()
+            .map(|block| {
+                let modulation = block.norm1.forward(&temb_act)?.unsqueeze(1)?;
+                let scale = (modulation.narrow(D::Minus1, 0, w)? + 1.0)?;
+                let shift = modulation.narrow(D::Minus1, w, w)?.contiguous()?;
+                Ok((scale, shift))
+            })
+            .collect::<Result<_>>()?;
+        let modulation = self.out_1.forward(&temb_act)?.unsqueeze(1)?;
+        let shift = modulation.narrow(D::Minus1, 0, w)?.contiguous()?;
+        let scale = (modulation.narrow(D::Minus1, w, w)? + 1.0)?;
+        Ok(TimeConditioning {
+            blocks,
+            out: (scale, shift),
         })
     }
 
@@ -138,11 +193,22 @@ impl ActionExpert {
     /// The velocity `v (B, H, D_a)` at actions `x (B, H, D_a)` and time buckets `tau (B)`
     /// (i64 or f32).
     pub fn velocity(&self, ctx: &ExpertContext, x: &Tensor, tau: &Tensor) -> Result<Tensor> {
+        let tau = tau.to_dtype(DType::F32)?;
+        let conditioning = self.time_conditioning(&tau)?;
+        self.velocity_conditioned(ctx, x, &tau, &conditioning)
+    }
+
+    fn velocity_conditioned(
+        &self,
+        ctx: &ExpertContext,
+        x: &Tensor,
+        tau: &Tensor,
+        conditioning: &TimeConditioning,
+    ) -> Result<Tensor> {
         let w = self.shape.width;
         let horizon = x.dim(1)?;
-        let tau = tau.to_dtype(DType::F32)?;
 
-        let enc = action_time_code(&tau, w)?.unsqueeze(1)?;
+        let enc = action_time_code(tau, w)?.unsqueeze(1)?;
         let u = self.act_w1.forward(x)?;
         let (b, _, _) = u.dims3()?;
         let enc = enc.broadcast_as((b, horizon, w))?.contiguous()?;
@@ -153,42 +219,40 @@ impl ActionExpert {
             .broadcast_add(&self.pos_embed.narrow(0, 0, horizon)?)?;
         let mut hidden = Tensor::cat(&[&ctx.state_token, &u], 1)?;
 
-        let temb = self
-            .time_2
-            .forward(&silu(&self.time_1.forward(&timestep_code(&tau)?)?)?)?;
-        let temb_act = silu(&temb)?;
         let ln = LayerNorm::plain(1e-5);
-        for (block, kv) in self.blocks.iter().zip(&ctx.context_kv) {
-            let modulation = block.norm1.forward(&temb_act)?.unsqueeze(1)?;
-            let scale = modulation.narrow(D::Minus1, 0, w)?;
-            let shift = modulation.narrow(D::Minus1, w, w)?;
+        for ((block, kv), (scale, shift)) in self
+            .blocks
+            .iter()
+            .zip(&ctx.context_kv)
+            .zip(&conditioning.blocks)
+        {
             let y = ln
                 .forward(&hidden)?
-                .broadcast_mul(&(scale + 1.0)?)?
-                .broadcast_add(&shift)?;
-            let q = split_heads(&block.to_q.forward(&y)?, self.shape.heads)?;
+                .broadcast_mul(scale)?
+                .broadcast_add(shift)?;
+            let q = block.to_q.forward(&y)?;
             let attended = match kv {
-                Some((k_t, v)) => attend_transposed(&q, k_t, v)?,
+                Some((k_t, v)) => attention(&q, KeyValues::Split { k_t, v }, self.shape.heads)?,
                 None => {
-                    let k = split_heads(&block.to_k.forward(&y)?, self.shape.heads)?;
-                    let v = split_heads(&block.to_v.forward(&y)?, self.shape.heads)?;
-                    attend(&q, &k, &v)?
+                    let k = block.to_k.forward(&y)?;
+                    let v = block.to_v.forward(&y)?;
+                    attention(&q, KeyValues::Merged { k: &k, v: &v }, self.shape.heads)?
                 }
             };
-            hidden = (hidden + block.to_out.forward(&merge_heads(&attended)?)?)?;
+            hidden = (hidden + block.to_out.forward(&attended)?)?;
             hidden = (&hidden + block.ff.forward(&ln.forward(&hidden)?)?)?;
         }
-        let modulation = self.out_1.forward(&temb_act)?.unsqueeze(1)?;
-        let shift = modulation.narrow(D::Minus1, 0, w)?;
-        let scale = modulation.narrow(D::Minus1, w, w)?;
+        let (scale, shift) = &conditioning.out;
         let hidden = LayerNorm::plain(1e-6)
             .forward(&hidden)?
-            .broadcast_mul(&(scale + 1.0)?)?
-            .broadcast_add(&shift)?;
+            .broadcast_mul(scale)?
+            .broadcast_add(shift)?;
         let hidden = self.out_2.forward(&hidden)?;
         let actions = hidden.narrow(1, 1, horizon)?;
-        self.dec_fc2
-            .forward(&self.dec_fc1.forward_act(&actions, Activation::Relu)?)
+        self.dec_fc2.forward_act(
+            &self.dec_fc1.forward_act(&actions, Activation::Relu)?,
+            Activation::None,
+        )
     }
 
     /// The Euler sampler: `x = noise`; for k in 0..steps: `tau = floor(1000 k / steps)`,
@@ -197,9 +261,12 @@ impl ActionExpert {
         let batch = noise.dim(0)?;
         let mut x = noise.clone();
         for k in 0..steps {
-            let bucket = ((1000 * k) / steps) as f32;
-            let tau = Tensor::full(bucket, batch, noise.device())?;
-            let v = self.velocity(ctx, &x, &tau)?;
+            let tau = Tensor::full(bucket(k, steps), batch, noise.device())?;
+            let v = if steps == self.shape.euler_steps {
+                self.velocity_conditioned(ctx, &x, &tau, &self.sampler_conditioning[k])?
+            } else {
+                self.velocity(ctx, &x, &tau)?
+            };
             x = (x + (v / steps as f64)?)?;
         }
         Ok(x)

@@ -28,6 +28,7 @@
 //! # Ok(()) }
 //! ```
 
+pub mod attention;
 pub mod backbone;
 pub mod config;
 pub mod cvat;

@@ -128,6 +128,7 @@ impl EatrStereo {
                 action_dim: config.action_dim,
                 history: config.history,
                 state_dim: config.state_dim,
+                euler_steps: config.euler_steps,
             },
         )?;
         Ok(Self {

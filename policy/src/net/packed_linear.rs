@@ -11,9 +11,10 @@
 //! or L1 instead of in two more passes over the output.
 //!
 //! Threads: the panels are split into as many contiguous ranges as candle uses threads
-//! (`RAYON_NUM_THREADS`), run on the current rayon pool — inside
-//! [`candle_core::Device::with_context`] that is candle's warm pool, so a split costs a
-//! work-steal, not a thread wake-up.
+//! (`CANDLE_NUM_THREADS`, else `RAYON_NUM_THREADS`), run on candle's barrier pool, whose
+//! workers spin for a while between calls: a step issues a product every few tens of µs,
+//! and a rayon pool put its idle workers to sleep in between (5800 context switches per
+//! second and a slower step than on one thread, measured).
 //!
 //! Elsewhere (no AVX-512, another device) [`PackedWeights::pack`] returns `None` and the
 //! caller keeps candle's matmul.
@@ -174,18 +175,16 @@ impl PackedWeights {
             unsafe { self.panel_range(x, rows, out, activation, 0, panels) };
             return;
         }
-        rayon::scope(|scope| {
-            for part in 1..parts {
+        let pool = candle_core::utils::barrier_pool();
+        let parts = parts.min(pool.n_workers() + 1);
+        pool.execute(|part| {
+            if part < parts {
                 let (start, end) = (panels * part / parts, panels * (part + 1) / parts);
-                scope.spawn(move |_| {
-                    // SAFETY: each part writes only the output columns of its own panels
-                    // [start, end); the parts' column ranges are disjoint and `y` outlives
-                    // the scope.
-                    unsafe { self.panel_range(x, rows, out, activation, start, end) }
-                });
+                // SAFETY: each part writes only the output columns of its own panels
+                // [start, end); the parts' column ranges are disjoint and `execute` returns
+                // only after every part has finished.
+                unsafe { self.panel_range(x, rows, out, activation, start, end) }
             }
-            // SAFETY: as above, for panels [0, panels / parts).
-            unsafe { self.panel_range(x, rows, out, activation, 0, panels / parts) };
         });
     }
 
