@@ -19,12 +19,35 @@ pub struct RtReport {
     pub warnings: Vec<String>,
 }
 
+/// Keeps freed heap memory in the process instead of handing it back to the kernel.
+///
+/// glibc serves allocations above its mmap threshold (128 KiB at first) with fresh
+/// mappings and trims the heap's top when it is freed, so a loop that allocates the same
+/// large buffers every cycle — the policy's tensors, a few MB per step — page-faults them in
+/// again every cycle (about 4 % of a `cpu`-preset step in kernel page-fault and page-clearing
+/// time, measured with perf), and under `mlockall(MCL_FUTURE)` every such mapping is
+/// populated eagerly. Raising both thresholds makes a steady-state loop reuse its heap.
+/// Process-wide; a no-op outside glibc.
+pub fn keep_heap_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const MMAP_THRESHOLD_BYTES: libc::c_int = 64 << 20;
+        const TRIM_THRESHOLD_BYTES: libc::c_int = 512 << 20;
+        // SAFETY: mallopt takes two integers and only changes the allocator's tunables.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES);
+        }
+    }
+}
+
 /// Locks memory (process-wide) and sets the calling thread's scheduling and affinity as
 /// `settings` asks. Warnings are logged and returned; nothing here fails.
 pub fn setup_current_thread(role: &str, settings: &RtRoleConfig) -> RtReport {
     let mut report = RtReport::default();
 
     if settings.lock_memory {
+        keep_heap_memory();
         // SAFETY: mlockall takes flags only and has no memory-safety preconditions.
         let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
         if rc == 0 {

@@ -350,6 +350,24 @@ fn test_view(width: usize, height: usize, phase: usize) -> Vec<u8> {
     rgb
 }
 
+/// The machine's total steal time (all CPUs) in clock ticks, from `/proc/stat`'s `cpu` line;
+/// `None` where there is no such file or field.
+fn vm_steal_ticks() -> Option<u64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    // cpu user nice system idle iowait irq softirq steal ...
+    stat.lines().next()?.split_whitespace().nth(8)?.parse().ok()
+}
+
+fn clock_ticks_per_s() -> f64 {
+    // SAFETY: sysconf takes a constant and has no memory-safety preconditions.
+    let ticks = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if ticks > 0 {
+        ticks as f64
+    } else {
+        100.0
+    }
+}
+
 fn percentile(sorted_ms: &[f64], q: f64) -> f64 {
     let i = ((sorted_ms.len() as f64 - 1.0) * q).round() as usize;
     sorted_ms[i.min(sorted_ms.len() - 1)]
@@ -379,6 +397,8 @@ fn bench(
             (path, Some(TempDir(dir)))
         }
     };
+    // As the policy role does (rt setup with lock_memory), so the bench sees its allocator.
+    eatr_rt_config::rt::keep_heap_memory();
     let mut policy = EatrPolicy::load(&path, 1, encoders).map_err(bad)?;
     let net = policy.config().clone();
     policy
@@ -400,14 +420,29 @@ fn bench(
             .map_err(failed)?;
     }
     let mut times_ms = Vec::with_capacity(steps);
+    // Steps during which the hypervisor ran someone else on one of our CPUs (steal time in
+    // /proc/stat), kept apart: on a shared VM they are the tail, whatever the network does.
+    let mut unstolen_ms = Vec::with_capacity(steps);
+    let (mut steal_ticks, mut stolen_steps) = (0u64, 0usize);
     for _ in 0..steps {
+        let steal_before = vm_steal_ticks();
         let start = Instant::now();
         policy
             .infer(&primary, &auxiliary, &history, &mut chunk)
             .map_err(failed)?;
-        times_ms.push(start.elapsed().as_secs_f64() * 1e3);
+        let elapsed_ms = start.elapsed().as_secs_f64() * 1e3;
+        times_ms.push(elapsed_ms);
+        match (steal_before, vm_steal_ticks()) {
+            (Some(before), Some(after)) if after > before => {
+                steal_ticks += after - before;
+                stolen_steps += 1;
+            }
+            _ => unstolen_ms.push(elapsed_ms),
+        }
     }
     times_ms.sort_by(f64::total_cmp);
+    unstolen_ms.sort_by(f64::total_cmp);
+    let steal_ms = steal_ticks as f64 * 1e3 / clock_ticks_per_s();
     let mean = times_ms.iter().sum::<f64>() / times_ms.len() as f64;
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| {
         std::thread::available_parallelism()
@@ -430,6 +465,10 @@ fn bench(
         "p99_ms": percentile(&times_ms, 0.99),
         "max_ms": times_ms[times_ms.len() - 1],
         "mean_ms": mean,
+        "vm_steal_ms": steal_ms,
+        "stolen_steps": stolen_steps,
+        "p50_unstolen_ms": (!unstolen_ms.is_empty()).then(|| percentile(&unstolen_ms, 0.5)),
+        "p99_unstolen_ms": (!unstolen_ms.is_empty()).then(|| percentile(&unstolen_ms, 0.99)),
     });
     if json {
         println!("{report}");
@@ -443,6 +482,14 @@ fn bench(
             report["max_ms"].as_f64().unwrap_or(0.0),
             mean
         );
+        if stolen_steps > 0 {
+            println!(
+                "the hypervisor took {steal_ms:.0} ms of CPU during {stolen_steps} of the {steps} steps (steal time); the other {}: p50 {:.2} ms, p99 {:.2} ms",
+                unstolen_ms.len(),
+                report["p50_unstolen_ms"].as_f64().unwrap_or(f64::NAN),
+                report["p99_unstolen_ms"].as_f64().unwrap_or(f64::NAN),
+            );
+        }
     }
     Ok(())
 }

@@ -167,6 +167,9 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         PolicyKind::Model => Engine::Model(Box::new(ModelEngine::load(config)?)),
     };
     ctx.apply_rt();
+    // The network allocates and frees a few MB of tensors per step: keep them in the heap
+    // instead of page-faulting them in again every step.
+    eatr_rt_config::rt::keep_heap_memory();
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // The model's matrix products use as many threads as this process may run on (its
         // CPU affinity), not as many as the machine has.

@@ -236,6 +236,8 @@ mod kernel {
     /// # Safety
     /// AVX-512F must be available (it is whenever a `PackedWeights` exists) and `y` must
     /// hold `rows x out_dim` values.
+    // AVX-512 here too, so the activation loops (inlined) are vectorised 16 wide.
+    #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn panel(
         weights: &PackedWeights,
         x: &[f32],
