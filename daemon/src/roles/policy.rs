@@ -160,22 +160,25 @@ impl ModelEngine {
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let config = &ctx.config;
+    // Affinity and thread count before the model is loaded: candle sizes its thread pools
+    // once, at their first use, from `RAYON_NUM_THREADS` — a pool sized for the whole
+    // machine would put a spinning worker on the executor's CPU.
+    ctx.apply_rt();
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // As many threads as this process may run on (its CPU affinity), not as many as the
+        // machine has.
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::env::set_var("RAYON_NUM_THREADS", cpus.to_string());
+    }
+    // The network allocates and frees a few MB of tensors per step: keep them in the heap
+    // instead of page-faulting them in again every step.
+    eatr_rt_config::rt::keep_heap_memory();
     let mut engine = match config.policy.kind {
         PolicyKind::Replay => Engine::Replay(
             Replay::from_config(config).map_err(|e| RoleError::Setup(format!("policy: {e}")))?,
         ),
         PolicyKind::Model => Engine::Model(Box::new(ModelEngine::load(config)?)),
     };
-    ctx.apply_rt();
-    // The network allocates and frees a few MB of tensors per step: keep them in the heap
-    // instead of page-faulting them in again every step.
-    eatr_rt_config::rt::keep_heap_memory();
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // The model's matrix products use as many threads as this process may run on (its
-        // CPU affinity), not as many as the machine has.
-        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-        std::env::set_var("RAYON_NUM_THREADS", cpus.to_string());
-    }
     let dof = config.robot.dof();
     let state_dim = config.robot.state_dim();
     let horizon = match &engine {
