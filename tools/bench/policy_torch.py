@@ -34,6 +34,7 @@ class Eatr:
                   if v.dtype != np.int64}
         self.c = config
         self.groups = [torch.tensor(g["state_indices"]) for g in config["groups"]]
+        self.time_cache = {}
 
     def lin(self, name, x):
         return F.linear(x, self.w[name + ".weight"], self.w[name + ".bias"])
@@ -81,6 +82,19 @@ class Eatr:
         st = self.lin("expert.state_enc.fc2", F.relu(self.lin("expert.state_enc.fc1", s.reshape(b, -1))))
         return {"c": c, "r": r, "h": h, "kv": kv, "st": st[:, None, :], "heads": heads_e}
 
+    def time_conditioning(self, tau):
+        # The adaptive LayerNorms' scales and shifts depend on the time bucket only; cached
+        # per bucket as eatr-policy computes them once at load, so both time the same work.
+        key = tuple(tau.tolist())
+        if key not in self.time_cache:
+            g = torch.exp(-math.log(10000.0) * torch.arange(128) / 127.0)
+            te = torch.cat([torch.cos(tau[:, None] * g), torch.sin(tau[:, None] * g)], -1)
+            temb = F.silu(self.lin("expert.time.linear_2", F.silu(self.lin("expert.time.linear_1", te))))
+            blocks = [self.lin(f"expert.blocks.{i}.norm1.linear", temb).chunk(2, -1)
+                      for i in range(self.c["expert_layers"])]
+            self.time_cache[key] = (blocks, self.lin("expert.out.proj_1", temb).chunk(2, -1))
+        return self.time_cache[key]
+
     def velocity(self, ctx, x, tau):
         big_d = self.c["expert_width"]
         b, horizon, _ = x.shape
@@ -92,12 +106,10 @@ class Eatr:
         u = F.silu(self.lin("expert.act_enc.w2", torch.cat([u, enc[:, None, :].expand(-1, horizon, -1)], -1)))
         u = self.lin("expert.act_enc.w3", u) + self.w["expert.pos_embed.weight"][:horizon]
         xs = torch.cat([ctx["st"], u], 1)
-        g = torch.exp(-math.log(10000.0) * torch.arange(128) / 127.0)
-        te = torch.cat([torch.cos(tau[:, None] * g), torch.sin(tau[:, None] * g)], -1)
-        temb = F.silu(self.lin("expert.time.linear_2", F.silu(self.lin("expert.time.linear_1", te))))
+        blocks_mod, out_mod = self.time_conditioning(tau)
         for i in range(self.c["expert_layers"]):
             p = f"expert.blocks.{i}"
-            scale, shift = self.lin(p + ".norm1.linear", temb).chunk(2, -1)
+            scale, shift = blocks_mod[i]
             y = F.layer_norm(xs, (big_d,)) * (1 + scale[:, None]) + shift[:, None]
             q = self.lin(p + ".attn.to_q", y)
             if i % 2 == 0:
@@ -106,7 +118,7 @@ class Eatr:
                 k, v = self.lin(p + ".attn.to_k", y), self.lin(p + ".attn.to_v", y)
             xs = xs + self.lin(p + ".attn.to_out", self.attn(q, k, v, ctx["heads"]))
             xs = xs + self.mlp(p + ".ff", F.layer_norm(xs, (big_d,)))
-        shift, scale = self.lin("expert.out.proj_1", temb).chunk(2, -1)
+        shift, scale = out_mod
         xs = F.layer_norm(xs, (big_d,), eps=1e-6) * (1 + scale[:, None]) + shift[:, None]
         xs = self.lin("expert.out.proj_2", xs)
         return self.lin("expert.dec.fc2", F.relu(self.lin("expert.dec.fc1", xs[:, 1:])))
@@ -123,6 +135,19 @@ def patch_tokens(image, projection, patch=16):
     # image (3, H, W) in [-0.5, 0.5] -> (1, N, d); the same work as the seeded backbone.
     cols = F.unfold(image[None], kernel_size=patch, stride=patch)  # (1, 3 p^2, N)
     return cols.transpose(1, 2) @ projection
+
+
+def pick_from(sorted_ms, q):
+    return sorted_ms[min(len(sorted_ms) - 1, round((len(sorted_ms) - 1) * q))]
+
+
+def vm_steal_ticks():
+    # The machine's steal time (all CPUs) in clock ticks, as `eatrctl model bench` reads it.
+    try:
+        with open("/proc/stat") as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def main():
@@ -157,20 +182,32 @@ def main():
         right = torch.rand(3, 240, 320) - 0.5
         l = torch.randn(1, 11, d)
         s = torch.zeros(1, config["history"], config["state_dim"])
-        times = []
+        times, unstolen, stolen_steps, steal_ticks = [], [], 0, 0
         for i in range(args.warmup + args.steps):
+            steal_before = vm_steal_ticks()
             start = time.perf_counter()
             m = patch_tokens(left, projection)
             a = patch_tokens(right, projection)
             ctx = net.context(m, a, l, s)
             net.sample(ctx, torch.randn(1, config["horizon"], config["action_dim"]))
             if i >= args.warmup:
-                times.append((time.perf_counter() - start) * 1e3)
+                elapsed = (time.perf_counter() - start) * 1e3
+                times.append(elapsed)
+                steal_after = vm_steal_ticks()
+                if steal_before is not None and steal_after is not None and steal_after > steal_before:
+                    stolen_steps += 1
+                    steal_ticks += steal_after - steal_before
+                else:
+                    unstolen.append(elapsed)
     times.sort()
-    pick = lambda q: times[min(len(times) - 1, round((len(times) - 1) * q))]
+    unstolen.sort()
+    pick = lambda q: pick_from(times, q)
     print(json.dumps({"torch": torch.__version__, "threads": args.threads, "preset": config.get("preset"),
                       "steps": args.steps, "p50_ms": round(pick(0.5), 2), "p99_ms": round(pick(0.99), 2),
-                      "max_ms": round(times[-1], 2), "mean_ms": round(sum(times) / len(times), 2)}))
+                      "max_ms": round(times[-1], 2), "mean_ms": round(sum(times) / len(times), 2),
+                      "vm_steal_ms": steal_ticks * 1000 / os.sysconf("SC_CLK_TCK"), "stolen_steps": stolen_steps,
+                      "p50_unstolen_ms": round(pick_from(unstolen, 0.5), 2) if unstolen else None,
+                      "p99_unstolen_ms": round(pick_from(unstolen, 0.99), 2) if unstolen else None}))
 
 
 if __name__ == "__main__":
