@@ -387,6 +387,10 @@ fn bench(
     if steps == 0 {
         return Err(bad("--steps must be at least 1"));
     }
+    // As the policy role sets up its process (before candle first runs: it sizes its pools
+    // then), so the bench sees the role's allocator and threads.
+    eatr_rt_config::rt::keep_heap_memory();
+    eatr_policy::net::set_thread_defaults();
     let (path, _temp) = match weights {
         Some(p) => (p.to_path_buf(), None),
         None => {
@@ -397,8 +401,6 @@ fn bench(
             (path, Some(TempDir(dir)))
         }
     };
-    // As the policy role does (rt setup with lock_memory), so the bench sees its allocator.
-    eatr_rt_config::rt::keep_heap_memory();
     let mut policy = EatrPolicy::load(&path, 1, encoders).map_err(bad)?;
     let net = policy.config().clone();
     policy
@@ -444,11 +446,7 @@ fn bench(
     unstolen_ms.sort_by(f64::total_cmp);
     let steal_ms = steal_ticks as f64 * 1e3 / clock_ticks_per_s();
     let mean = times_ms.iter().sum::<f64>() / times_ms.len() as f64;
-    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| {
-        std::thread::available_parallelism()
-            .map(|n| n.get().to_string())
-            .unwrap_or_else(|_| "?".into())
-    });
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "?".into());
     let stride = match backbone {
         BackboneConfig::Pretrained { stride, .. } => *stride,
         BackboneConfig::Seeded { patch_px, .. } => *patch_px,

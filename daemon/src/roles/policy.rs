@@ -161,15 +161,10 @@ impl ModelEngine {
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let config = &ctx.config;
     // Affinity and thread count before the model is loaded: candle sizes its thread pools
-    // once, at their first use, from `RAYON_NUM_THREADS` — a pool sized for the whole
-    // machine would put a spinning worker on the executor's CPU.
+    // once, at their first use, from the environment — a pool sized for the whole machine
+    // would put a spinning worker on the executor's CPU.
     ctx.apply_rt();
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // As many threads as this process may run on (its CPU affinity), not as many as the
-        // machine has.
-        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-        std::env::set_var("RAYON_NUM_THREADS", cpus.to_string());
-    }
+    eatr_policy::net::set_thread_defaults();
     // The network allocates and frees a few MB of tensors per step: keep them in the heap
     // instead of page-faulting them in again every step.
     eatr_rt_config::rt::keep_heap_memory();

@@ -45,6 +45,7 @@ pub mod router;
 pub mod state_encoder;
 pub mod stereo_fusion;
 pub mod tensors;
+pub mod threads;
 
 pub use backbone::{Backbone, BackboneConfig, Image, SeededBackbone};
 pub use config::{BodyGroup, NetConfig, Preset, Variant};
@@ -52,3 +53,4 @@ pub use file::{Normalisation, WeightsFile};
 pub use model::{BuildError, EatrStereo, Observation, StepContext};
 pub use policy::{init_weights, EatrPolicy, PolicyError};
 pub use tensors::{Scope, WeightError};
+pub use threads::set_thread_defaults;

@@ -1,0 +1,30 @@
+//! How many threads the network uses and how its idle workers wait, set once per process.
+//!
+//! candle sizes its pools at their first use from the environment, so these are environment
+//! defaults, applied by [`set_thread_defaults`] at process start (the policy role, `eatrctl
+//! model bench`) and overridable by the user:
+//!
+//! - `RAYON_NUM_THREADS`: the CPUs this process may run on (its affinity), not the machine's.
+//! - `CANDLE_BARRIER_POOL_SPIN_LIMIT`: [`SPIN_LIMIT`] instead of candle's 25000. A worker
+//!   spins this many rounds after a parallel product before it sleeps. candle's default
+//!   kept the second thread busy-waiting through the step's serial parts; on the 2-vCPU VM
+//!   the hypervisor then took both CPUs away for ~100 ms, 7–17 times per 200 steps (steal
+//!   time), so the two-thread p99 was ~130 ms. At 3000 the steal all but vanished (0–2
+//!   steps), p99 40–47 ms, p50 unchanged; at 1000 the wake-ups cost ~5 ms of p50
+//!   (BENCHMARKS.md).
+
+/// Barrier-pool spin rounds before a worker sleeps.
+pub const SPIN_LIMIT: u32 = 3000;
+
+/// Sets `RAYON_NUM_THREADS` and `CANDLE_BARRIER_POOL_SPIN_LIMIT` where the environment does
+/// not. Call it at process start, after the CPU affinity is set and before other threads
+/// exist or candle runs anything (changing the environment races with threads reading it).
+pub fn set_thread_defaults() {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        std::env::set_var("RAYON_NUM_THREADS", cpus.to_string());
+    }
+    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+        std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", SPIN_LIMIT.to_string());
+    }
+}
