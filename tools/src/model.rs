@@ -481,11 +481,18 @@ fn bench(
             mean
         );
         if stolen_steps > 0 {
+            let others = match (
+                report["p50_unstolen_ms"].as_f64(),
+                report["p99_unstolen_ms"].as_f64(),
+            ) {
+                (Some(p50), Some(p99)) => format!(
+                    "the other {}: p50 {p50:.2} ms, p99 {p99:.2} ms",
+                    unstolen_ms.len()
+                ),
+                _ => "no step was without it".to_string(),
+            };
             println!(
-                "the hypervisor took {steal_ms:.0} ms of CPU during {stolen_steps} of the {steps} steps (steal time); the other {}: p50 {:.2} ms, p99 {:.2} ms",
-                unstolen_ms.len(),
-                report["p50_unstolen_ms"].as_f64().unwrap_or(f64::NAN),
-                report["p99_unstolen_ms"].as_f64().unwrap_or(f64::NAN),
+                "the hypervisor took {steal_ms:.0} ms of CPU during {stolen_steps} of the {steps} steps (steal time); {others}"
             );
         }
     }
