@@ -63,7 +63,7 @@ pub fn attention(q: &Tensor, kv: KeyValues<'_>, heads: usize) -> Result<Tensor> 
 }
 
 fn available() -> bool {
-    super::packed_linear::available()
+    super::simd::avx512_available()
 }
 
 struct FusedAttention {
@@ -235,18 +235,9 @@ impl Scratch {
 
 #[cfg(target_arch = "x86_64")]
 mod kernel {
+    use super::super::simd::{lane_mask, LANES};
     use super::{Dims, Scratch, MAX_HEAD_WIDTH, QUERY_BLOCK};
     use std::arch::x86_64::*;
-
-    const LANES: usize = 16;
-
-    fn lane_mask(valid: usize) -> __mmask16 {
-        if valid >= LANES {
-            0xffff
-        } else {
-            ((1u32 << valid) - 1) as __mmask16
-        }
-    }
 
     /// Attention of one (batch, head) pair.
     ///
@@ -458,6 +449,7 @@ mod kernel {
 
 #[cfg(test)]
 mod tests {
+    use super::super::simd::max_abs_diff;
     use super::*;
     use candle_core::{Device, Tensor};
 
@@ -466,19 +458,6 @@ mod tests {
         let n = shape.iter().product();
         let values: Vec<f32> = (0..n).map(|_| rng.uniform_f32(-2.0, 2.0)).collect();
         Tensor::from_vec(values, shape, &Device::Cpu).unwrap()
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
     }
 
     /// Against candle's split-heads path, for merged and split key layouts, odd sizes
@@ -525,7 +504,10 @@ mod tests {
             )
             .unwrap();
             assert_eq!(merged.dims(), reference.dims());
-            let (dm, ds) = (max_diff(&merged, &reference), max_diff(&split, &reference));
+            let (dm, ds) = (
+                max_abs_diff(&merged, &reference),
+                max_abs_diff(&split, &reference),
+            );
             assert!(
                 dm < 1e-5 && ds < 1e-5,
                 "case {batch}x{tq}x{tk}x{heads}x{w}: {dm} {ds}"

@@ -295,21 +295,8 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::simd::max_abs_diff;
     use super::*;
-
-    /// `max |a - b|` over every element.
-    fn max_abs_diff(a: Tensor, b: Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-    }
 
     #[test]
     fn exp_matches_libm() {
@@ -354,7 +341,7 @@ mod tests {
             let ours = depthwise_conv2d(&x, &weight, stride).unwrap();
             let theirs = x.conv2d(&weight, 0, stride, 1, 6).unwrap();
             assert_eq!(ours.dims(), theirs.dims());
-            let diff = max_abs_diff(ours, theirs);
+            let diff = max_abs_diff(&ours, &theirs);
             assert!(diff < 1e-5, "k{kernel} s{stride}: max diff {diff}");
         }
     }
@@ -373,7 +360,7 @@ mod tests {
         let zeros = Tensor::zeros(37, candle_core::DType::F32, &device).unwrap();
         let plain_theirs = candle_nn::ops::layer_norm(&x, &ones, &zeros, 1e-6).unwrap();
         for (a, b) in [(ours, theirs), (plain, plain_theirs)] {
-            let diff = max_abs_diff(a, b);
+            let diff = max_abs_diff(&a, &b);
             assert!(diff < 1e-5, "max diff {diff}");
         }
     }
@@ -383,7 +370,7 @@ mod tests {
         let x = Tensor::randn(0f32, 3.0, (4, 7, 33), &candle_core::Device::Cpu).unwrap();
         let ours = softmax_last_dim(&x).unwrap();
         let theirs = candle_nn::ops::softmax_last_dim(&x).unwrap();
-        let diff = max_abs_diff(ours, theirs);
+        let diff = max_abs_diff(&ours, &theirs);
         assert!(diff < 1e-6, "max diff {diff}");
     }
 }

@@ -42,6 +42,7 @@ pub mod policy;
 pub mod pretrained;
 pub mod rng;
 pub mod router;
+pub mod simd;
 pub mod state_encoder;
 pub mod stereo_fusion;
 pub mod tensors;

@@ -92,14 +92,7 @@ impl std::fmt::Debug for PackedWeights {
 
 /// Whether this CPU runs the packed kernel.
 pub fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    super::simd::avx512_available()
 }
 
 impl PackedWeights {
@@ -224,10 +217,9 @@ unsafe impl Sync for OutPtr {}
 
 #[cfg(target_arch = "x86_64")]
 mod kernel {
+    use super::super::simd::{lane_mask, LANES};
     use super::{Activation, PackedWeights, PANEL, ROW_BLOCK};
     use std::arch::x86_64::*;
-
-    const LANES: usize = 16;
     /// How many k steps (128 bytes each) ahead the weights are prefetched.
     const PREFETCH_K: usize = 16;
 
@@ -298,14 +290,6 @@ mod kernel {
         n: usize,
         /// Valid columns of this panel (the last one may be partial).
         width: usize,
-    }
-
-    fn lane_mask(valid: usize) -> __mmask16 {
-        if valid >= LANES {
-            0xffff
-        } else {
-            ((1u32 << valid) - 1) as __mmask16
-        }
     }
 
     /// `R` input rows times one panel: 2R accumulators held in registers over all of k.
