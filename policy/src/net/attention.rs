@@ -14,6 +14,7 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
+use super::fast_ops::contiguous_f32;
 use super::layers::{attend, attend_transposed, merge_heads, split_heads};
 
 /// Queries scored together (one load of a key vector feeds this many products).
@@ -89,16 +90,6 @@ impl Dims {
     }
 }
 
-fn slice<'a>(storage: &'a CpuStorage, layout: &Layout, what: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(data) = storage else {
-        candle_core::bail!("fused attention: {what} must be f32");
-    };
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("fused attention: {what} must be contiguous");
-    };
-    Ok(&data[start..end])
-}
-
 impl CustomOp3 for FusedAttention {
     fn name(&self) -> &'static str {
         "eatr-fused-attention"
@@ -113,9 +104,9 @@ impl CustomOp3 for FusedAttention {
         v_storage: &CpuStorage,
         v_layout: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let q = slice(q_storage, q_layout, "Q")?;
-        let k = slice(k_storage, k_layout, "K")?;
-        let v = slice(v_storage, v_layout, "V")?;
+        let q = contiguous_f32(q_storage, q_layout, "fused attention (Q)")?;
+        let k = contiguous_f32(k_storage, k_layout, "fused attention (K)")?;
+        let v = contiguous_f32(v_storage, v_layout, "fused attention (V)")?;
         let &[batch, queries, width] = q_layout.shape().dims() else {
             candle_core::bail!("fused attention: Q must be (B, T, heads * w)");
         };

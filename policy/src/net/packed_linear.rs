@@ -336,13 +336,7 @@ impl CustomOp1 for PackedLinearOp<'_> {
     }
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let CpuStorage::F32(data) = storage else {
-            candle_core::bail!("{}: only f32 is supported", self.name());
-        };
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("{}: input must be contiguous", self.name());
-        };
-        let input = &data[start..end];
+        let input = super::fast_ops::contiguous_f32(storage, layout, self.name())?;
         let dims = layout.shape().dims();
         let in_dim = dims.last().copied().unwrap_or(0);
         if in_dim != self.weights.in_dim {
