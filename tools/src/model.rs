@@ -332,7 +332,11 @@ fn eval(
     outputs.insert("chunk".into(), net.sample(&ctx, noise).map_err(failed)?);
     write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
     let names: Vec<&String> = outputs.keys().collect();
-    println!("{}: {names:?}", out.display());
+    println!(
+        "{}: {names:?} (kernels: {})",
+        out.display(),
+        eatr_policy::net::simd::kernels_name()
+    );
     Ok(())
 }
 

@@ -86,6 +86,27 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                 "{variant} N={tokens}: {}",
                 report.lines().last().unwrap_or("")
             );
+            if *variant == "eatr" {
+                // The same network on candle's own ops (no AVX-512 kernels): the fallback
+                // every machine without AVX-512 runs.
+                let plain = d.join(format!("{variant}-{tokens}-candle-ops.safetensors"));
+                let said = run(eatrctl().env("EATR_POLICY_KERNELS", "candle").args([
+                    "model",
+                    "eval",
+                    "--weights",
+                    weights.to_str().unwrap(),
+                    "--inputs",
+                    inputs.to_str().unwrap(),
+                    "--out",
+                    plain.to_str().unwrap(),
+                ]));
+                assert!(said.contains("(kernels: candle)"), "{said}");
+                let report = compare(&theirs, &plain, "1e-4");
+                println!(
+                    "{variant} N={tokens}, EATR_POLICY_KERNELS=candle: {}",
+                    report.lines().last().unwrap_or("")
+                );
+            }
         }
     }
 }

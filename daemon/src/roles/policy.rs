@@ -103,7 +103,14 @@ impl ModelEngine {
                 config.executor.horizon
             )));
         }
-        tracing::info!(model = policy.model_id(), backbone = %policy.backbone_name(), path = %path.display(), "policy: model loaded");
+        tracing::info!(
+            model = policy.model_id(),
+            backbone = %policy.backbone_name(),
+            kernels = eatr_policy::net::simd::kernels_name(),
+            threads = candle_threads(),
+            path = %path.display(),
+            "policy: model loaded"
+        );
         let chunk_len = net.horizon * net.action_dim;
         Ok(Self {
             policy,
@@ -156,6 +163,11 @@ impl ModelEngine {
         }
         Ok(())
     }
+}
+
+/// The thread count candle runs the network with (`RAYON_NUM_THREADS`, set at start).
+fn candle_threads() -> String {
+    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "?".into())
 }
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
