@@ -47,11 +47,9 @@ impl Linear {
                 });
             }
         }
-        // A contiguous (in, out) copy: gemm reads it without re-packing it per call.
-        let weight_t = weight
-            .t()
-            .and_then(|t| t.contiguous())
-            .map_err(candle("weight"))?;
+        // A transposed view, not a copy: gemm's AVX2 kernel (the machines without AVX-512
+        // that end up here) packed it faster than a materialised (in, out) copy, measured.
+        let weight_t = weight.t().map_err(candle("weight"))?;
         Ok(Self {
             weights: LinearWeights::Tensors { weight_t, bias },
         })
