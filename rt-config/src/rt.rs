@@ -41,6 +41,24 @@ pub fn keep_heap_memory() {
     }
 }
 
+/// The machine's total steal time (all CPUs) in ms, from `/proc/stat`: time a hypervisor ran
+/// something else while one of this VM's CPUs wanted to run. `None` where there is no such
+/// file or field. A rise during a measurement means the machine, not the code, was stalled.
+pub fn vm_steal_ms() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    // cpu user nice system idle iowait irq softirq steal ...
+    let ticks: u64 = stat
+        .lines()
+        .next()?
+        .split_whitespace()
+        .nth(8)?
+        .parse()
+        .ok()?;
+    // SAFETY: sysconf takes a constant and has no memory-safety preconditions.
+    let per_s = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    Some(ticks as f64 * 1e3 / if per_s > 0 { per_s as f64 } else { 100.0 })
+}
+
 /// Locks memory (process-wide) and sets the calling thread's scheduling and affinity as
 /// `settings` asks. Warnings are logged and returned; nothing here fails.
 pub fn setup_current_thread(role: &str, settings: &RtRoleConfig) -> RtReport {

@@ -10,6 +10,7 @@ use eatr_policy::net::{
     init_weights, BackboneConfig, EatrPolicy, EatrStereo, Image, NetConfig, Observation, Preset,
     Scope, Variant,
 };
+use eatr_rt_config::rt::vm_steal_ms;
 use eatr_rt_config::Config;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -354,24 +355,6 @@ fn test_view(width: usize, height: usize, phase: usize) -> Vec<u8> {
     rgb
 }
 
-/// The machine's total steal time (all CPUs) in clock ticks, from `/proc/stat`'s `cpu` line;
-/// `None` where there is no such file or field.
-fn vm_steal_ticks() -> Option<u64> {
-    let stat = std::fs::read_to_string("/proc/stat").ok()?;
-    // cpu user nice system idle iowait irq softirq steal ...
-    stat.lines().next()?.split_whitespace().nth(8)?.parse().ok()
-}
-
-fn clock_ticks_per_s() -> f64 {
-    // SAFETY: sysconf takes a constant and has no memory-safety preconditions.
-    let ticks = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    if ticks > 0 {
-        ticks as f64
-    } else {
-        100.0
-    }
-}
-
 fn percentile(sorted_ms: &[f64], q: f64) -> f64 {
     let i = ((sorted_ms.len() as f64 - 1.0) * q).round() as usize;
     sorted_ms[i.min(sorted_ms.len() - 1)]
@@ -429,18 +412,18 @@ fn bench(
     // Steps during which the hypervisor ran someone else on one of our CPUs (steal time in
     // /proc/stat), kept apart: on a shared VM they are the tail, whatever the network does.
     let mut unstolen_ms = Vec::with_capacity(steps);
-    let (mut steal_ticks, mut stolen_steps) = (0u64, 0usize);
+    let (mut steal_ms, mut stolen_steps) = (0f64, 0usize);
     for _ in 0..steps {
-        let steal_before = vm_steal_ticks();
+        let steal_before = vm_steal_ms();
         let start = Instant::now();
         policy
             .infer(&primary, &auxiliary, &history, &mut chunk)
             .map_err(failed)?;
         let elapsed_ms = start.elapsed().as_secs_f64() * 1e3;
         times_ms.push(elapsed_ms);
-        match (steal_before, vm_steal_ticks()) {
+        match (steal_before, vm_steal_ms()) {
             (Some(before), Some(after)) if after > before => {
-                steal_ticks += after - before;
+                steal_ms += after - before;
                 stolen_steps += 1;
             }
             _ => unstolen_ms.push(elapsed_ms),
@@ -448,7 +431,6 @@ fn bench(
     }
     times_ms.sort_by(f64::total_cmp);
     unstolen_ms.sort_by(f64::total_cmp);
-    let steal_ms = steal_ticks as f64 * 1e3 / clock_ticks_per_s();
     let mean = times_ms.iter().sum::<f64>() / times_ms.len() as f64;
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "?".into());
     let stride = match backbone {
