@@ -7,7 +7,20 @@ mod common;
 
 use common::{compare, eatrctl, reference, run, temp_dir};
 use eatr_rt_config::MODEL_VARIANTS as VARIANTS;
+use std::path::Path;
 use std::process::Command;
+
+/// `eatrctl model eval` with `EATR_POLICY_KERNELS=kernels`; returns what it printed.
+fn model_eval(weights: &Path, inputs: &Path, out: &Path, kernels: &str) -> String {
+    run(eatrctl()
+        .env("EATR_POLICY_KERNELS", kernels)
+        .args(["model", "eval", "--weights"])
+        .arg(weights)
+        .arg("--inputs")
+        .arg(inputs)
+        .arg("--out")
+        .arg(out))
+}
 
 #[test]
 fn candle_matches_the_numpy_reference_for_every_variant() {
@@ -49,16 +62,7 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
             let inputs = d.join(format!("in-{tokens}.safetensors"));
             let ours = d.join(format!("{variant}-{tokens}-candle.safetensors"));
             let theirs = d.join(format!("{variant}-{tokens}-numpy.safetensors"));
-            run(eatrctl().args([
-                "model",
-                "eval",
-                "--weights",
-                weights.to_str().unwrap(),
-                "--inputs",
-                inputs.to_str().unwrap(),
-                "--out",
-                ours.to_str().unwrap(),
-            ]));
+            model_eval(&weights, &inputs, &ours, "auto");
             run(Command::new("python3").arg(reference()).args([
                 "eval",
                 "--weights",
@@ -90,16 +94,7 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                 // The same network on candle's own ops (no AVX-512 kernels): the fallback
                 // every machine without AVX-512 runs.
                 let plain = d.join(format!("{variant}-{tokens}-candle-ops.safetensors"));
-                let said = run(eatrctl().env("EATR_POLICY_KERNELS", "candle").args([
-                    "model",
-                    "eval",
-                    "--weights",
-                    weights.to_str().unwrap(),
-                    "--inputs",
-                    inputs.to_str().unwrap(),
-                    "--out",
-                    plain.to_str().unwrap(),
-                ]));
+                let said = model_eval(&weights, &inputs, &plain, "candle");
                 assert!(said.contains("(kernels: candle)"), "{said}");
                 let report = compare(&theirs, &plain, "1e-4");
                 println!(
