@@ -432,7 +432,7 @@ fn bench(
     times_ms.sort_by(f64::total_cmp);
     unstolen_ms.sort_by(f64::total_cmp);
     let mean = times_ms.iter().sum::<f64>() / times_ms.len() as f64;
-    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "?".into());
+    let threads = eatr_policy::net::threads::thread_count_label();
     let stride = match backbone {
         BackboneConfig::Pretrained { stride, .. } => *stride,
         BackboneConfig::Seeded { patch_px, .. } => *patch_px,

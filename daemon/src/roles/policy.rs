@@ -107,7 +107,7 @@ impl ModelEngine {
             model = policy.model_id(),
             backbone = %policy.backbone_name(),
             kernels = eatr_policy::net::simd::kernels_name(),
-            threads = candle_threads(),
+            threads = eatr_policy::net::threads::thread_count_label(),
             path = %path.display(),
             "policy: model loaded"
         );
@@ -163,11 +163,6 @@ impl ModelEngine {
         }
         Ok(())
     }
-}
-
-/// The thread count candle runs the network with (`RAYON_NUM_THREADS`, set at start).
-fn candle_threads() -> String {
-    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "?".into())
 }
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {

@@ -42,7 +42,7 @@ pub fn attention(q: &Tensor, kv: KeyValues<'_>, heads: usize) -> Result<Tensor> 
         KeyValues::Merged { k, v } => (k, v, false),
         KeyValues::Split { k_t, v } => (k_t, v, true),
     };
-    let fused = available()
+    let fused = super::simd::avx512_available()
         && head_width <= MAX_HEAD_WIDTH
         && heads * head_width == width
         && [q, k, v]
@@ -61,10 +61,6 @@ pub fn attention(q: &Tensor, kv: KeyValues<'_>, heads: usize) -> Result<Tensor> 
         attend(&q, &split_heads(k, heads)?, &split_heads(v, heads)?)?
     };
     merge_heads(&attended)
-}
-
-fn available() -> bool {
-    super::simd::avx512_available()
 }
 
 struct FusedAttention {
@@ -508,7 +504,7 @@ mod tests {
 
     #[test]
     fn mismatched_keys_are_an_error_naming_the_shapes() {
-        if !available() {
+        if !super::super::simd::avx512_available() {
             return;
         }
         let q = random(&[1, 4, 32], 1);

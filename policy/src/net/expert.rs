@@ -249,10 +249,8 @@ impl ActionExpert {
             .broadcast_add(shift)?;
         let hidden = self.out_2.forward(&hidden)?;
         let actions = hidden.narrow(1, 1, horizon)?;
-        self.dec_fc2.forward_act(
-            &self.dec_fc1.forward_act(&actions, Activation::Relu)?,
-            Activation::None,
-        )
+        self.dec_fc2
+            .forward(&self.dec_fc1.forward_act(&actions, Activation::Relu)?)
     }
 
     /// The Euler sampler: `x = noise`; for k in 0..steps: `tau = floor(1000 k / steps)`,

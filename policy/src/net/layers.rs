@@ -35,7 +35,10 @@ impl Linear {
             let name = scope.path(name);
             move |source| WeightError::Candle { name, source }
         };
-        if weight.device().is_cpu() && weight.dtype() == DType::F32 && packed_linear::available() {
+        if weight.device().is_cpu()
+            && weight.dtype() == DType::F32
+            && super::simd::avx512_available()
+        {
             let host_weight = weight
                 .flatten_all()
                 .and_then(|w| w.to_vec1::<f32>())

@@ -90,16 +90,11 @@ impl std::fmt::Debug for PackedWeights {
     }
 }
 
-/// Whether this CPU runs the packed kernel.
-pub fn available() -> bool {
-    super::simd::avx512_available()
-}
-
 impl PackedWeights {
     /// Packs `weight (out_dim, in_dim)` (row-major, PyTorch's layout) and `bias (out_dim)`;
     /// `None` where the CPU lacks AVX-512 or the sizes do not match.
     pub fn pack(weight: &[f32], bias: &[f32], in_dim: usize, out_dim: usize) -> Option<Self> {
-        if !available()
+        if !super::simd::avx512_available()
             || in_dim == 0
             || out_dim == 0
             || weight.len() != in_dim * out_dim
@@ -124,14 +119,6 @@ impl PackedWeights {
             in_dim,
             out_dim,
         })
-    }
-
-    pub fn in_dim(&self) -> usize {
-        self.in_dim
-    }
-
-    pub fn out_dim(&self) -> usize {
-        self.out_dim
     }
 
     fn panel_count(&self) -> usize {

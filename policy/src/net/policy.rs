@@ -214,8 +214,9 @@ impl EatrPolicy {
                 ))
             }
         };
-        // Inside candle's own thread pool: its workers stay warm across the step's hundreds
-        // of short parallel products instead of being woken for each one.
+        // Inside candle's own rayon pool: the products still left to candle's matmul (the
+        // backbone's) split over rayon, and from a worker of that pool a split is a steal,
+        // not a wake-up of a sleeping pool. (The network's own kernels use the barrier pool.)
         let device = self.device.clone();
         let this = &mut *self;
         let chunk = device.with_context(move || this.run_step(primary, auxiliary, l, history))?;

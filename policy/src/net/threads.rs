@@ -16,6 +16,12 @@
 /// Barrier-pool spin rounds before a worker sleeps.
 pub const SPIN_LIMIT: u32 = 3000;
 
+/// The thread count candle runs with (`RAYON_NUM_THREADS`), for logs and reports; `?` when
+/// it is not set (before [`set_thread_defaults`]).
+pub fn thread_count_label() -> String {
+    std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "?".into())
+}
+
 /// Sets `RAYON_NUM_THREADS` and `CANDLE_BARRIER_POOL_SPIN_LIMIT` where the environment does
 /// not. Call it at process start, after the CPU affinity is set and before other threads
 /// exist or candle runs anything (changing the environment races with threads reading it).
