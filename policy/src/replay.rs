@@ -477,7 +477,7 @@ mod tests {
     #[test]
     fn csv_with_header_maps_columns_by_name() {
         let robot = config().robot;
-        let mut names: Vec<&str> = robot.joints.iter().map(|j| j.name.as_str()).collect();
+        let mut names = robot.joint_names();
         names.reverse();
         let values: Vec<String> = (0..33)
             .map(|i| format!("{}", 0.001 * (32 - i) as f64))

@@ -15,6 +15,11 @@ impl RobotConfig {
         self.joints.len()
     }
 
+    /// The joint names in config order (the order of every per-joint array).
+    pub fn joint_names(&self) -> Vec<&str> {
+        self.joints.iter().map(|j| j.name.as_str()).collect()
+    }
+
     /// Width of the policy's state vector: every joint position plus the base quaternion.
     pub fn state_dim(&self) -> usize {
         self.joints.len() + 4

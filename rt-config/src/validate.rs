@@ -507,12 +507,7 @@ fn validate_camera(camera: &CameraConfig, p: &mut Problems) {
         }
     }
     if let Some(o) = &camera.sim.occlusion {
-        if !(o.start_s.is_finite() && o.start_s >= 0.0) {
-            p.push(
-                "camera.sim.occlusion.start_s",
-                format!("must be >= 0, got {}", o.start_s),
-            );
-        }
+        p.non_negative("camera.sim.occlusion.start_s", o.start_s);
         if !(o.duration_s.is_finite() && o.duration_s >= 0.0) {
             p.push(
                 "camera.sim.occlusion.duration_s",

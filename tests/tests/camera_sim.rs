@@ -86,12 +86,7 @@ fn bottle_column(view: &[u8], width: usize) -> Option<f64> {
 fn with_head_motion_the_cameras_turn_with_the_measured_head() {
     // A trajectory that holds every joint at home and turns the head 0.35 rad to the left.
     let config = eatr_rt_config::Config::load(None).unwrap();
-    let names: Vec<&str> = config
-        .robot
-        .joints
-        .iter()
-        .map(|j| j.name.as_str())
-        .collect();
+    let names = config.robot.joint_names();
     let row: Vec<String> = config
         .robot
         .joints

@@ -1004,12 +1004,7 @@ impl Source {
 
 /// `eatrctl watch`: returns the exit code.
 pub fn run(config: &Config, args: &WatchArgs) -> u8 {
-    let names: Vec<&str> = config
-        .robot
-        .joints
-        .iter()
-        .map(|j| j.name.as_str())
-        .collect();
+    let names = config.robot.joint_names();
     let joint = match find_joint(&names, args.joint.as_deref()) {
         Ok(j) => j,
         Err(e) => {
