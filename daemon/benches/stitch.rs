@@ -107,6 +107,7 @@ fn transition(c: &mut Criterion) {
         all_valid: true,
         q_rad: &q,
         dq_rad_s: &dq,
+        hold_since_ns: 0,
     };
     core.step(0, 0, Some(proprio));
     let mut msg = ActionChunk::zeroed_box();

@@ -66,6 +66,7 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
                 all_valid: true,
                 q_rad: &q,
                 dq_rad_s: &dq,
+                hold_since_ns: 0,
             };
             // A new chunk every other tick, moving every joint a little.
             if tick % 2 == 0 {
@@ -80,7 +81,8 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
             }
             core.step(tick, tick * tick_ns, Some(proprio));
             for sub in 1..core.substeps() {
-                core.substep(sub);
+                let sub_ns = tick * tick_ns + u64::from(sub) * tick_ns / 5;
+                core.substep(sub, sub_ns, Some(proprio));
             }
         }
     };
@@ -96,6 +98,7 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
             all_valid: true,
             q_rad: &q,
             dq_rad_s: &dq,
+            hold_since_ns: 0,
         };
         core.step(tick, tick * tick_ns, Some(proprio));
     }

@@ -53,7 +53,7 @@ pub use text::*;
 
 /// Version of this schema. Bump it on any change of a payload's layout or meaning; roles of
 /// different versions refuse to talk to each other instead of misreading samples.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 /// Most joints a sample can carry.
 pub const MAX_DOF: usize = 64;
@@ -135,7 +135,7 @@ macro_rules! assert_layout {
 assert_layout!(StereoFrame, 24 + 16 + 24 + 2 * MAX_VIEW_BYTES, 8);
 assert_layout!(
     ProprioState,
-    24 + 16 + 4 * 4 * MAX_DOF + 16 + 8 + MAX_BUSES * 48,
+    24 + 16 + 16 + 4 * 4 * MAX_DOF + 16 + 8 + MAX_BUSES * 48,
     8
 );
 assert_layout!(

@@ -41,6 +41,13 @@ pub struct ProprioState {
     /// Bit i set: joint i's values are from a reply younger than the joint timeout. A joint
     /// without a valid reply keeps its last value here and its bit clear; never zero-filled.
     pub valid_mask: u64,
+    /// Bit i set: the bridge sent joint i a damping hold (zero stiffness, aimed at its
+    /// measured position) this cycle instead of the executor's command.
+    pub held_mask: u64,
+    /// When the bridge began its current damping hold of one or more joints, in ns; 0 while
+    /// it follows the executor's command on every joint. An executor that sees a hold begun
+    /// after its commands did knows the robot was damped and re-anchors at its pose.
+    pub hold_since_ns: u64,
     /// Joint positions, in rad, config joint order.
     pub q_rad: [f32; MAX_DOF],
     /// Joint velocities, in rad/s.

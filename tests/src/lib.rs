@@ -2,6 +2,7 @@
 //! iceoryx2 prefixes, so parallel tests never meet), the built binaries, and polling with a
 //! deadline on observable state.
 
+pub mod bus_tap;
 pub mod can_scenario;
 
 use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, shm_entries, IpcOptions};

@@ -17,6 +17,20 @@
 //! Every way out of SAFE and ESTOP re-anchors to the measured pose and starts a new epoch, so a
 //! stale target is never followed.
 //!
+//! **The command invariant** (checked where commands leave, in [`ExecutorCore::step`] and
+//! [`ExecutorCore::substep`]): between two consecutive commands the actuator receives, each
+//! joint's target moves at most its velocity limit times one command period, and stays inside
+//! its position limits minus the margin, whatever the wall time between them. The allowance
+//! never grows with elapsed time. What the actuator last received is the previous stiff
+//! command — unless the executor damped since (SAFE, ESTOP, no state yet) or the CAN bridge
+//! held the robot in damping (the executor was silent for the bridge's `command_timeout_ms`,
+//! or the state's `hold_since_ns` says so): then it is the measured pose.
+//!
+//! **Gaps**: when the executor has not commanded for longer than one command period (its own
+//! stall, a bridge hold), it re-anchors at the measured pose: HOLD and STARTING hold where the
+//! robot is; RUNNING and DRAINING ramp from there back onto the trajectory over
+//! `startup_ramp_s`, as after start-up.
+//!
 //! ```
 //! use eatr_daemon::executor::core::{ExecutorCore, ProprioInput};
 //! use eatr_shm_schema::{ActionChunk, Mode, ZeroValid};
@@ -24,7 +38,7 @@
 //! let mut core = ExecutorCore::new(&config);
 //! let q: Vec<f32> = config.robot.joints.iter().map(|j| j.home_rad as f32).collect();
 //! let dq = vec![0f32; 33];
-//! let proprio = ProprioInput { t_ns: 0, all_valid: true, q_rad: &q, dq_rad_s: &dq };
+//! let proprio = ProprioInput { t_ns: 0, all_valid: true, q_rad: &q, dq_rad_s: &dq, hold_since_ns: 0 };
 //! assert_eq!(core.step(0, 0, Some(proprio)).mode, Mode::Starting);
 //! let mut chunk = ActionChunk::zeroed_box();
 //! chunk.horizon = 30; chunk.dof = 33; chunk.epoch = core.epoch();
@@ -52,6 +66,9 @@ pub struct ProprioInput<'a> {
     pub q_rad: &'a [f32],
     /// Joint velocities, rad/s.
     pub dq_rad_s: &'a [f32],
+    /// When the CAN bridge began holding one or more joints in damping instead of following
+    /// the executor's command, ns (0 while it follows every joint).
+    pub hold_since_ns: u64,
 }
 
 /// Why a chunk was not taken.
@@ -86,6 +103,10 @@ pub struct CoreCounters {
     pub deadline_misses: u64,
     pub safety_trips: u64,
     pub mode_changes: u64,
+    /// Re-anchors at the measured pose after a gap in the commands (a stall, a bridge hold).
+    pub gap_reanchors: u64,
+    /// Times the bridge was seen holding the robot in damping while the executor commanded.
+    pub bridge_holds: u64,
 }
 
 /// The command of one tick (or one upsampled step between ticks).
@@ -143,6 +164,9 @@ pub struct ExecutorCore {
     hold_decel_rad: Vec<f64>,
     trip_speed_rad_s: Vec<f64>,
     substeps: u32,
+    /// Command periods of silence after which the bridge has certainly damped the robot
+    /// (`proprio.command_timeout_ms` and one period more).
+    bridge_timeout_subticks: u64,
 
     stitcher: Stitcher,
     safety: SafetyChain,
@@ -159,9 +183,19 @@ pub struct ExecutorCore {
     latched_trip: bool,
     measured_rad: Vec<f64>,
     measured_fresh: bool,
-    /// Last commanded target and when it was sent, in sub-ticks.
+    /// Last stiff target and when it was sent, in sub-ticks; `None` after a damping command.
     last_sent: Vec<f64>,
     last_sent_subtick: Option<u64>,
+    /// `last_sent` before the last command, restored when that command was not delivered.
+    before_last_sent: Vec<f64>,
+    before_last_sent_subtick: Option<u64>,
+    /// The step reference of this command: what the actuator holds now.
+    reference_rad: Vec<f64>,
+    /// `now_ns` of the first stiff command of the current unbroken run of them.
+    stiff_since_ns: Option<u64>,
+    /// The bridge held the robot in damping during the current run of stiff commands.
+    bridge_held: bool,
+    now_ns: u64,
     tick: u64,
     last_chunk_ns: Option<u64>,
     last_transition_tick: Option<u64>,
@@ -187,6 +221,8 @@ impl ExecutorCore {
             })
             .collect();
         let zeros = vec![0.0; dof];
+        let substeps = (exec.command_rate_hz / exec.rate_hz).round().max(1.0) as u32;
+        let command_period_ms = 1000.0 / (exec.rate_hz * f64::from(substeps));
         Self {
             dof,
             dt_s,
@@ -204,7 +240,13 @@ impl ExecutorCore {
                 .iter()
                 .map(|j| j.limits.vel_rad_s * exec.trip_velocity_factor)
                 .collect(),
-            substeps: (exec.command_rate_hz / exec.rate_hz).round().max(1.0) as u32,
+            substeps,
+            // A gap a full period longer than the bridge's timeout certainly ended in its
+            // damping hold; a shorter one did only if the state's `hold_since_ns` says so.
+            bridge_timeout_subticks: (config.proprio.command_timeout_ms / command_period_ms - 1e-9)
+                .ceil()
+                .max(0.0) as u64
+                + 1,
             stitcher: Stitcher::new(StitchGeometry {
                 commit_ticks: exec.commit_ticks,
                 blend_steps: exec.blend_steps,
@@ -224,6 +266,12 @@ impl ExecutorCore {
             measured_fresh: false,
             last_sent: zeros.clone(),
             last_sent_subtick: None,
+            before_last_sent: zeros.clone(),
+            before_last_sent_subtick: None,
+            reference_rad: zeros.clone(),
+            stiff_since_ns: None,
+            bridge_held: false,
+            now_ns: 0,
             tick: 0,
             last_chunk_ns: None,
             last_transition_tick: None,
@@ -256,6 +304,11 @@ impl ExecutorCore {
 
     pub fn clamps(&self) -> &ClampCounters {
         self.safety.counters()
+    }
+
+    /// The command computed last.
+    pub fn output(&self) -> &TickOutput {
+        &self.output
     }
 
     /// Commands per tick (`command_rate_hz / rate_hz`).
@@ -420,8 +473,9 @@ impl ExecutorCore {
         }
         let anchor = self.anchor.to_vec_fixed();
         self.plan.reset(tick, &anchor[..self.dof]);
-        self.last_sent.copy_from_slice(&self.anchor);
-        self.last_sent_subtick = None;
+        // What the actuator last received stays the step reference: after damping that is the
+        // measured pose (the anchor), while stiff it is the last target, which the commands
+        // then leave at no more than the velocity limit.
         self.anchored = true;
         self.ramp_start_tick = None;
         self.last_chunk_ns = None;
@@ -475,17 +529,22 @@ impl ExecutorCore {
     /// Computes the command for tick `tick` at `now_ns` (the first command of the tick when
     /// upsampling).
     pub fn step(&mut self, tick: u64, now_ns: u64, proprio: Option<ProprioInput>) -> &TickOutput {
+        self.step_at(tick, 0, now_ns, proprio)
+    }
+
+    /// Starts tick `tick` and computes its command `sub` (of [`Self::substeps`]): what the loop
+    /// calls when it wakes late into a tick, past its first command. Only the command sent
+    /// counts as sent.
+    pub fn step_at(
+        &mut self,
+        tick: u64,
+        sub: u32,
+        now_ns: u64,
+        proprio: Option<ProprioInput>,
+    ) -> &TickOutput {
         self.tick = tick;
-        let fresh = proprio.filter(|p| {
-            p.all_valid
-                && p.q_rad.len() >= self.dof
-                && now_ns.saturating_sub(p.t_ns) <= self.proprio_timeout_ns
-        });
-        self.measured_fresh = fresh.is_some();
+        let fresh = self.observe(now_ns, proprio);
         if let Some(p) = fresh {
-            for j in 0..self.dof {
-                self.measured_rad[j] = f64::from(p.q_rad[j]);
-            }
             let tripped = (0..self.dof.min(p.dq_rad_s.len()))
                 .any(|j| f64::from(p.dq_rad_s[j]).abs() > self.trip_speed_rad_s[j]);
             if tripped && !matches!(self.mode, Mode::Estop) && !self.latched_trip {
@@ -531,15 +590,78 @@ impl ExecutorCore {
             self.extend_plan_to(tick);
         }
         self.plan.drop_before(tick.saturating_sub(HISTORY_TICKS));
-        self.emit(0);
+        self.emit(sub.min(self.substeps.saturating_sub(1)));
         &self.output
     }
 
     /// The command `sub` of `substeps()` steps after the current tick, sampled between the
     /// planned rows (a Catmull-Rom curve through them, exact at the ticks).
-    pub fn substep(&mut self, sub: u32) -> &TickOutput {
+    /// `proprio` is the newest state, if any: a fresh one is where a command after damping or
+    /// a gap starts from (the mode changes it causes wait for the next tick's [`Self::step`]).
+    pub fn substep(&mut self, sub: u32, now_ns: u64, proprio: Option<ProprioInput>) -> &TickOutput {
+        self.observe(now_ns, proprio);
         self.emit(sub.min(self.substeps.saturating_sub(1)));
         &self.output
+    }
+
+    /// Takes the measured state if it is fresh and valid (and notes a bridge hold begun during
+    /// the current run of stiff commands); returns it then.
+    fn observe<'p>(
+        &mut self,
+        now_ns: u64,
+        proprio: Option<ProprioInput<'p>>,
+    ) -> Option<ProprioInput<'p>> {
+        self.now_ns = now_ns;
+        let fresh = proprio.filter(|p| {
+            p.all_valid
+                && p.q_rad.len() >= self.dof
+                && now_ns.saturating_sub(p.t_ns) <= self.proprio_timeout_ns
+        });
+        self.measured_fresh = fresh.is_some();
+        if let Some(p) = fresh {
+            for j in 0..self.dof {
+                self.measured_rad[j] = f64::from(p.q_rad[j]);
+            }
+            // A hold that began after this run of stiff commands did: the robot was damped
+            // (it may have sagged), so the commands start again from where it is.
+            if p.hold_since_ns != 0
+                && self
+                    .stiff_since_ns
+                    .is_some_and(|since| p.hold_since_ns > since)
+                && !self.bridge_held
+            {
+                self.bridge_held = true;
+                self.counters.bridge_holds += 1;
+            }
+        }
+        fresh
+    }
+
+    /// The last command was not delivered (the send failed): the actuator still holds the one
+    /// before, so that is the reference of the next.
+    pub fn command_not_delivered(&mut self) {
+        self.last_sent.copy_from_slice(&self.before_last_sent);
+        self.last_sent_subtick = self.before_last_sent_subtick;
+    }
+
+    /// After a gap in the commands: the robot may be anywhere near where it was held, so
+    /// start again from where it is. HOLD and STARTING hold there; RUNNING and DRAINING ramp
+    /// from there onto the trajectory.
+    fn re_anchor_after_gap(&mut self, tick: u64) {
+        self.counters.gap_reanchors += 1;
+        for j in 0..self.dof {
+            self.anchor[j] =
+                self.measured_rad[j].clamp(self.safety.min_rad()[j], self.safety.max_rad()[j]);
+        }
+        let following =
+            matches!(self.mode, Mode::Running | Mode::Draining) && self.plan.row(tick).is_some();
+        if following {
+            self.ramp_start_tick = Some(tick);
+        } else {
+            let anchor = self.anchor.to_vec_fixed();
+            self.plan.reset(tick, &anchor[..self.dof]);
+            self.ramp_start_tick = None;
+        }
     }
 
     fn emit(&mut self, sub: u32) {
@@ -548,10 +670,58 @@ impl ExecutorCore {
         let frac = f64::from(sub) / f64::from(self.substeps);
         let subtick = tick * u64::from(self.substeps) + u64::from(sub);
         let damping = matches!(self.mode, Mode::Safe | Mode::Estop) || !self.anchored;
-        let elapsed = self
+        self.output.mode = self.mode;
+        self.output.epoch = self.epoch;
+        self.output.last_chunk_obs_tick = self.last_chunk_obs_tick;
+        self.before_last_sent.copy_from_slice(&self.last_sent);
+        self.before_last_sent_subtick = self.last_sent_subtick;
+        if damping {
+            for j in 0..dof {
+                // Damping only: the target is where the robot is, in case a controller uses it.
+                self.output.q_target_rad[j] = self.measured_rad[j];
+                self.output.dq_ff_rad_s[j] = 0.0;
+                self.output.kp_nm_per_rad[j] = 0.0;
+                self.output.kd_nm_s_per_rad[j] = self.safe_kd_nm_s_per_rad;
+            }
+            // No spring holds the robot any more: the next stiff command starts from its pose.
+            self.last_sent_subtick = None;
+            self.stiff_since_ns = None;
+            self.bridge_held = false;
+            self.output.buffer_depth_ticks = 0;
+            return;
+        }
+
+        // What the actuator holds now, the reference of this command's step.
+        // A command recomputed for the same sub-tick follows the one sent for it.
+        let consecutive = self
             .last_sent_subtick
-            .map_or(1.0, |last| subtick.saturating_sub(last).max(1) as f64)
-            / f64::from(self.substeps);
+            .is_some_and(|last| subtick <= last + 1);
+        let gap = match self.last_sent_subtick {
+            Some(_) => !consecutive || self.bridge_held,
+            // The first command after damping: anchored just now, at the measured pose.
+            None => false,
+        };
+        let actuator_damped = match self.last_sent_subtick {
+            None => true,
+            Some(last) => {
+                self.bridge_held || subtick.saturating_sub(last) >= self.bridge_timeout_subticks
+            }
+        };
+        if gap {
+            self.re_anchor_after_gap(tick);
+        }
+        for j in 0..dof {
+            self.reference_rad[j] = if actuator_damped {
+                self.measured_rad[j].clamp(self.safety.min_rad()[j], self.safety.max_rad()[j])
+            } else {
+                self.last_sent[j]
+            };
+        }
+        if gap || self.last_sent_subtick.is_none() {
+            self.stiff_since_ns = Some(self.now_ns);
+            self.bridge_held = false;
+        }
+
         let ramp = self.ramp_start_tick.map(|start| {
             let x = ((tick as f64 + frac - start as f64) / self.ramp_ticks).clamp(0.0, 1.0);
             x * x * (3.0 - 2.0 * x)
@@ -559,17 +729,10 @@ impl ExecutorCore {
         if ramp == Some(1.0) {
             self.ramp_start_tick = None;
         }
+        let command_period_ticks = 1.0 / f64::from(self.substeps);
         for j in 0..dof {
-            if damping {
-                // Damping only: the target is where the robot is, in case a controller uses it.
-                self.output.q_target_rad[j] = self.measured_rad[j];
-                self.output.dq_ff_rad_s[j] = 0.0;
-                self.output.kp_nm_per_rad[j] = 0.0;
-                self.output.kd_nm_s_per_rad[j] = self.safe_kd_nm_s_per_rad;
-                continue;
-            }
             let row = |t: u64| self.plan.row(t).map(|r| r[j]);
-            let p1 = row(tick).unwrap_or(self.last_sent[j]);
+            let p1 = row(tick).unwrap_or(self.reference_rad[j]);
             let mut target = if sub == 0 {
                 p1
             } else {
@@ -582,16 +745,15 @@ impl ExecutorCore {
                 target = self.anchor[j] + w * (target - self.anchor[j]);
             }
             // Last line of defence: whatever the plan says, a command stays inside the limits
-            // and never steps faster than the velocity limit.
+            // and steps at most one command period of the velocity limit from what the
+            // actuator holds — however long ago that was sent.
             target = self.safety.clamp_position(j, target);
-            if self.last_sent_subtick.is_some() {
-                target = self
-                    .safety
-                    .clamp_step(j, self.last_sent[j], target, elapsed);
-            }
+            target = self
+                .safety
+                .clamp_step(j, self.reference_rad[j], target, command_period_ticks);
             let moving = matches!(self.mode, Mode::Running | Mode::Draining | Mode::Hold);
-            self.output.dq_ff_rad_s[j] = if moving && self.last_sent_subtick.is_some() {
-                (target - self.last_sent[j]) / (elapsed * self.dt_s)
+            self.output.dq_ff_rad_s[j] = if moving && consecutive && !gap {
+                (target - self.reference_rad[j]) / (command_period_ticks * self.dt_s)
             } else {
                 0.0
             };
@@ -600,12 +762,8 @@ impl ExecutorCore {
             self.output.kd_nm_s_per_rad[j] = self.kd_nm_s_per_rad[j];
             self.last_sent[j] = target;
         }
-        if !damping {
-            self.last_sent_subtick = Some(subtick);
-        }
+        self.last_sent_subtick = Some(subtick);
         self.output.mode = self.mode;
-        self.output.epoch = self.epoch;
-        self.output.last_chunk_obs_tick = self.last_chunk_obs_tick;
         self.output.buffer_depth_ticks = if matches!(self.mode, Mode::Running | Mode::Draining) {
             self.plan.end_tick().saturating_sub(tick) as usize
         } else {

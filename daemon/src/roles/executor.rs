@@ -122,26 +122,27 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         // same work `send` does for every publisher here, and only when a subscriber appears.
         let _ = instructions.update_connections();
 
+        // Read: the newest state every command (a command after damping or a gap starts
+        // from it), chunks once per tick.
+        if let Ok(Some(state)) = proprio_in.latest() {
+            *proprio = state;
+            have_proprio = true;
+            q_measured.copy_from_slice(&proprio.q_rad[..dof]);
+            dq_measured.copy_from_slice(&proprio.dq_rad_s[..dof]);
+        }
+        let input = have_proprio.then(|| ProprioInput {
+            t_ns: proprio.header.t_ns,
+            all_valid: proprio.all_valid() && proprio.n_joints as usize == dof,
+            q_rad: &q_measured,
+            dq_rad_s: &dq_measured,
+            hold_since_ns: proprio.hold_since_ns,
+        });
         let out = if last_stepped_tick != Some(tick) {
-            // A new tick. Read.
-            if let Ok(Some(state)) = proprio_in.latest() {
-                *proprio = state;
-                have_proprio = true;
-            }
+            // A new tick.
             let mut new_chunk = false;
             let _ = chunks.for_each(|c| {
                 *chunk = *c;
                 new_chunk = true;
-            });
-            if have_proprio {
-                q_measured.copy_from_slice(&proprio.q_rad[..dof]);
-                dq_measured.copy_from_slice(&proprio.dq_rad_s[..dof]);
-            }
-            let input = have_proprio.then(|| ProprioInput {
-                t_ns: proprio.header.t_ns,
-                all_valid: proprio.all_valid() && proprio.n_joints as usize == dof,
-                q_rad: &q_measured,
-                dq_rad_s: &dq_measured,
             });
             // Update.
             if new_chunk {
@@ -160,17 +161,14 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 }
             }
             last_stepped_tick = Some(tick);
-            let out = core.step(tick, now, input);
-            if sub == 0 {
-                out
-            } else {
-                core.substep(sub)
-            }
+            core.step_at(tick, sub, now, input)
         } else {
-            core.substep(sub)
+            core.substep(sub, now, input)
         };
         let mode = out.mode;
         let epoch = out.epoch;
+        let depth = out.buffer_depth_ticks as u32;
+        let obs_tick = out.last_chunk_obs_tick;
 
         // Write.
         let scheduled = wake.scheduled_ns;
@@ -190,12 +188,12 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         match sent {
             Ok(_) => health.output(monotonic_ns()),
             Err(_) => {
+                // The actuator still holds the command before: the next one steps from it.
+                core.command_not_delivered();
                 send_failures += 1;
                 log.push(RtEvent::CommandSendFailed { tick });
             }
         }
-        let depth = out.buffer_depth_ticks as u32;
-        let obs_tick = out.last_chunk_obs_tick;
         if sub == 0 {
             let _ = state_out.send_with(scheduled, |s| {
                 s.tick = tick;
@@ -239,6 +237,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             h.push_counter("rows_skipped", counters.rows_skipped);
             h.push_counter("safety_trips", counters.safety_trips);
             h.push_counter("mode_changes", counters.mode_changes);
+            h.push_counter("gap_reanchors", counters.gap_reanchors);
+            h.push_counter("bridge_holds", counters.bridge_holds);
             h.push_counter("command_send_failures", send_failures);
             h.push_counter("control_requests", control_requests);
             h.push_counter("instruction_id", u64::from(instruction_id));

@@ -5,11 +5,16 @@
 //! 1. **read** the newest `<prefix>/executor/command`;
 //! 2. **write** every joint its MIT-mode target on its bus — or, before the first command and
 //!    whenever the executor has been silent for `command_timeout_ms`, a damping hold (zero
-//!    stiffness, `executor.safe_damping`), never a jump;
+//!    stiffness, `executor.safe_damping`), never a jump. Every executor command passes the
+//!    [`CommandGuard`] first (the executor's limits once more, against what each actuator
+//!    holds); a clamp there is the executor breaking its invariant, counted and logged as an
+//!    error;
 //! 3. **collect** the replies the receive threads decoded, until every joint of the cycle has
 //!    answered or `reply_window_ms` has passed;
 //! 4. **publish** `<prefix>/proprio/state` with per-joint age and valid bits: a joint without a
-//!    reply younger than `joint_timeout_ms` is invalid (its last value kept, never zero-filled).
+//!    reply younger than `joint_timeout_ms` is invalid (its last value kept, never zero-filled),
+//!    and which joints were held in damping since when (`held_mask`, `hold_since_ns`), so the
+//!    executor knows when the robot was not following it.
 //!
 //! One receive thread per bus decodes replies and IMU frames and hands them over a bounded
 //! lock-free channel. A bus that goes bus-off or whose interface goes down stops transmitting,
@@ -24,7 +29,8 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender};
 use eatr_drivers::can::bridge::BusTransition;
 use eatr_drivers::can::{
-    open_bus, BusMonitor, CanBus, CanLayout, CanTx, Decoded, RxFilter, SpecialFrame, StateAssembler,
+    open_bus, BusMonitor, CanBus, CanLayout, CanTx, CommandGuard, Decoded, GuardLimits, RxFilter,
+    SpecialFrame, StateAssembler,
 };
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::{JointCommandTopic, ProprioStateTopic};
@@ -53,6 +59,9 @@ enum RxKind {
 
 /// Events a cycle can buffer; at 200 Hz a cycle sees about 40.
 const RX_CHANNEL_CAPACITY: usize = 8192;
+
+/// How long the role reports itself degraded after a guard clamp, ns.
+const GUARD_DEGRADED_NS: u64 = 10_000_000_000;
 
 /// How long a receive thread blocks before it checks the stop flag.
 const RX_POLL: Duration = Duration::from_millis(50);
@@ -241,6 +250,16 @@ struct Bridge {
     command_timeout_ns: u64,
     reply_window: Duration,
     hold_kd: f64,
+    guard: CommandGuard,
+    /// Joints sent a damping hold in the last transmission, and since when (0 = none).
+    held_mask: u64,
+    hold_since_ns: u64,
+    /// Guard clamps already logged (the log says when the count grows).
+    guard_clamps_logged: u64,
+    last_guard_log_ns: u64,
+    /// When the guard last had to clamp (0 = never), and its count then.
+    last_guard_clamp_ns: u64,
+    guard_clamps_seen: u64,
     // Counters.
     commands_received: u64,
     commands_wrong_dof: u64,
@@ -286,6 +305,13 @@ impl Bridge {
             command_timeout_ns: (config.proprio.command_timeout_ms * 1e6) as u64,
             reply_window: Duration::from_secs_f64(config.proprio.reply_window_ms / 1000.0),
             hold_kd: config.executor.safe_damping_nm_s_per_rad,
+            guard: CommandGuard::new(GuardLimits::from_config(config)),
+            held_mask: 0,
+            hold_since_ns: 0,
+            guard_clamps_logged: 0,
+            last_guard_log_ns: 0,
+            last_guard_clamp_ns: 0,
+            guard_clamps_seen: 0,
             commands_received: 0,
             commands_wrong_dof: 0,
             hold_cycles: 0,
@@ -307,6 +333,12 @@ impl Bridge {
         let mut transmit_cost = LatencyStats::default();
         let mut published = 0u64;
         let mut cycle_replies: Vec<u64> = Vec::with_capacity(4 * dof);
+        let guard_names: Vec<String> = config
+            .robot
+            .joints
+            .iter()
+            .map(|j| format!("guard_clamp.{}", j.name))
+            .collect();
         tracing::info!(
             dof,
             buses = self.layout.buses.len(),
@@ -320,18 +352,21 @@ impl Bridge {
             health.loop_iteration();
             let cycle_start = Instant::now();
 
-            // Read.
+            // Read. Every command passes the guard in the order it was sent, so two arriving
+            // in one cycle are each measured from the one before.
             let _ = executor_commands
                 .for_each(|cmd| {
                     self.commands_received += 1;
                     if cmd.n_joints as usize == dof {
                         *self.command = *cmd;
+                        guard_command(&mut self.guard, &mut self.command, &self.assembler, dof);
                         self.command_rx_ns = monotonic_ns();
                     } else {
                         self.commands_wrong_dof += 1;
                     }
                 })
                 .map_err(|e| tracing::warn!("proprio: {e}"));
+            self.log_guard_clamps();
 
             // Write.
             let send_ns = monotonic_ns();
@@ -376,8 +411,11 @@ impl Bridge {
             let layout = &self.layout;
             let assembler = &self.assembler;
             let monitors = &mut self.monitors;
+            let (held_mask, hold_since_ns) = (self.held_mask, self.hold_since_ns);
             let sent = state_out.send_with(now, |state| {
                 valid_mask = assembler.fill(now, state);
+                state.held_mask = held_mask;
+                state.hold_since_ns = hold_since_ns;
                 state.n_buses = layout.buses.len() as u32;
                 for (b, bus) in layout.buses.iter().enumerate() {
                     for slot in &bus.joints {
@@ -405,7 +443,10 @@ impl Bridge {
 
             timer.finished();
             let schedule = timer.schedule();
-            let role_state = if all_valid {
+            // A guard clamp keeps the role degraded for a while: someone must look.
+            let recent_clamp = self.last_guard_clamp_ns != 0
+                && now.saturating_sub(self.last_guard_clamp_ns) < GUARD_DEGRADED_NS;
+            let role_state = if all_valid && !recent_clamp {
                 RoleState::Ok
             } else {
                 RoleState::Degraded
@@ -420,6 +461,14 @@ impl Bridge {
                 h.push_counter("hold_cycles", self.hold_cycles);
                 h.push_counter("out_of_range_fields", self.out_of_range_fields);
                 h.push_counter("non_finite_holds", self.non_finite_holds);
+                h.push_counter("guard_clamps", self.guard.total_clamps());
+                h.push_counter("guard_refused", self.guard.refused());
+                for (j, name) in guard_names.iter().enumerate() {
+                    let n = self.guard.clamps(j);
+                    if n > 0 {
+                        h.push_counter(name, n);
+                    }
+                }
                 h.push_counter("rx_queue_overflow", overflow);
                 h.push_counter("valid_joints", u64::from(valid_mask.count_ones()));
                 // Cycle = read + transmit + wait for replies + publish; transmit = encoding and
@@ -462,6 +511,7 @@ impl Bridge {
     /// expect.
     fn transmit(&mut self, fresh: bool, now_ns: u64) -> usize {
         let mut expected = 0;
+        let mut held = 0u64;
         for b in 0..self.layout.buses.len() {
             let monitor = &mut self.monitors[b];
             if !monitor.should_transmit(now_ns) {
@@ -499,6 +549,10 @@ impl Bridge {
                 );
                 self.out_of_range_fields += u64::from(out_of_range);
                 self.non_finite_holds += u64::from(non_finite);
+                if command.is_none() || non_finite {
+                    self.guard.held(slot.joint_index);
+                    held |= 1u64 << slot.joint_index;
+                }
                 match tx.send(&frame) {
                     Ok(()) => {
                         monitor.sent(8);
@@ -519,7 +573,35 @@ impl Bridge {
                 }
             }
         }
+        if held == 0 {
+            self.hold_since_ns = 0;
+        } else if self.hold_since_ns == 0 {
+            self.hold_since_ns = now_ns.max(1);
+        }
+        self.held_mask = held;
         expected
+    }
+
+    /// Logs, as an error and at most once a second, that the guard had to clamp: the executor
+    /// sent a command outside its own limits.
+    fn log_guard_clamps(&mut self) {
+        let total = self.guard.total_clamps();
+        let now = monotonic_ns();
+        if total > self.guard_clamps_seen {
+            self.guard_clamps_seen = total;
+            self.last_guard_clamp_ns = now;
+        }
+        if total > self.guard_clamps_logged && now - self.last_guard_log_ns >= 1_000_000_000 {
+            tracing::error!(
+                clamps = total,
+                new = total - self.guard_clamps_logged,
+                "proprio: command guard clamped executor targets (a step beyond the velocity \
+                 limit or a target outside the position limits): the executor broke its \
+                 invariant; see guard_clamp.<joint> in `eatrctl status --json`"
+            );
+            self.guard_clamps_logged = total;
+            self.last_guard_log_ns = now;
+        }
     }
 
     /// Takes one receive event; `true` when it was a joint reply.
@@ -566,6 +648,25 @@ impl Bridge {
                 tracing::warn!(bus = name, "proprio: bus recovered; re-entering its motors")
             }
         }
+    }
+}
+
+/// Passes `command` through the guard, joint by joint; a joint the guard cannot check gets a
+/// non-finite target, which the bridge damps.
+fn guard_command(
+    guard: &mut CommandGuard,
+    command: &mut JointCommand,
+    assembler: &StateAssembler,
+    dof: usize,
+) {
+    for j in 0..dof {
+        let limited = guard.limit(
+            j,
+            f64::from(command.q_target_rad[j]),
+            f64::from(command.kp_nm_per_rad[j]),
+            assembler.q_rad(j),
+        );
+        command.q_target_rad[j] = limited.map_or(f32::NAN, |q| q as f32);
     }
 }
 

@@ -6,6 +6,7 @@
 
 pub mod bridge;
 pub mod frame;
+pub mod guard;
 pub mod mit;
 pub mod sim_actuators;
 pub mod sim_bus;
@@ -14,6 +15,7 @@ pub mod transport;
 
 pub use bridge::{BusLayout, BusMonitor, BusState, CanLayout, Decoded, StateAssembler};
 pub use frame::{BusError, BusItem, CanFrame, Received};
+pub use guard::{CommandGuard, GuardLimits};
 pub use mit::{ActuatorRanges, DecodeError, ImuFrame, MitCommand, MitReply, SpecialFrame};
 pub use sim_actuators::{apply_fault_spec, FaultSettings, SimActuators};
 pub use sim_bus::SimCanBus;

@@ -40,6 +40,7 @@ impl Rig {
             all_valid: true,
             q_rad: &self.q,
             dq_rad_s: &self.dq,
+            hold_since_ns: 0,
         };
         self.core.step(tick, tick * TICK_NS, Some(p)).clone()
     }
@@ -338,6 +339,9 @@ fn upsampled_commands_pass_through_the_ticks_and_lie_between_them() {
     .unwrap();
     for tick in 0..5 {
         rig.step(tick);
+        for sub in 1..5 {
+            rig.core.substep(sub, tick * TICK_NS, None);
+        }
     }
     for tick in 5..20 {
         let at_tick = rig.step(tick).q_target_rad[j];
@@ -345,7 +349,7 @@ fn upsampled_commands_pass_through_the_ticks_and_lie_between_them() {
         let next = rig.core.planned(tick + 1).unwrap()[j];
         let mut previous = at_tick;
         for sub in 1..5 {
-            let v = rig.core.substep(sub).q_target_rad[j];
+            let v = rig.core.substep(sub, tick * TICK_NS, None).q_target_rad[j];
             assert!(
                 v >= previous - 1e-12 && v <= next + 1e-12,
                 "tick {tick} sub {sub}: {v}"
