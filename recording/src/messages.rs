@@ -129,6 +129,12 @@ pub struct Proprio {
     pub base_quat_wxyz: [f32; 4],
     pub imu_age_us: u32,
     pub imu_valid: u32,
+    /// Joints the bridge held in damping that cycle, and since when (recordings before
+    /// schema 4 have neither: read as 0).
+    #[serde(default)]
+    pub held_mask: u64,
+    #[serde(default)]
+    pub hold_since_ns: u64,
 }
 
 impl Proprio {
@@ -146,6 +152,8 @@ impl Proprio {
             base_quat_wxyz: s.base_quat_wxyz,
             imu_age_us: s.imu_age_us,
             imu_valid: s.imu_valid,
+            held_mask: s.held_mask,
+            hold_since_ns: s.hold_since_ns,
         }
     }
 
@@ -174,6 +182,8 @@ impl Proprio {
         s.base_quat_wxyz = self.base_quat_wxyz;
         s.imu_age_us = self.imu_age_us;
         s.imu_valid = self.imu_valid;
+        s.held_mask = self.held_mask;
+        s.hold_since_ns = self.hold_since_ns;
         Ok(())
     }
 
@@ -186,7 +196,9 @@ impl Proprio {
             "tau_nm": number_array("measured torque per joint, N m"),
             "joint_age_us": number_array("age of each joint's last reply, us"),
             "base_quat_wxyz": number_array("base orientation from the IMU"),
-            "imu_age_us": {"type": "integer"}, "imu_valid": {"type": "integer"}}})
+            "imu_age_us": {"type": "integer"}, "imu_valid": {"type": "integer"},
+            "held_mask": {"type": "integer", "description": "bit i: the bridge held joint i in damping instead of the executor's command"},
+            "hold_since_ns": {"type": "integer", "description": "when the bridge's current damping hold began, ns; 0 while it follows the executor"}}})
     }
 }
 

@@ -361,7 +361,7 @@ pub fn text(v: &Value) -> String {
 pub fn role_details(name: &str, r: &Value) -> String {
     match name {
         "executor" if !r["tick"].is_null() => format!(
-            "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{}",
+            "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{} reanchors={}",
             text(&r["mode"]),
             text(&r["tick"]),
             text(&r["epoch"]),
@@ -370,7 +370,8 @@ pub fn role_details(name: &str, r: &Value) -> String {
             text(&r["jitter_us_p99"]),
             text(&r["counters"]["clamps_pos"]),
             text(&r["counters"]["clamps_vel"]),
-            text(&r["counters"]["clamps_acc"])
+            text(&r["counters"]["clamps_acc"]),
+            text(&r["counters"]["gap_reanchors"])
         ),
         "policy" if !r["chunks"].is_null() => format!(
             "{} chunks={} latency p50={}ms p99={}ms refused={}",
@@ -418,8 +419,14 @@ pub fn role_details(name: &str, r: &Value) -> String {
                     Some(format!("can{b}={word}/{errors}"))
                 })
                 .collect();
+            // A guard clamp is the executor breaking its invariant: loud, not a count among
+            // many.
+            let guard = match c["guard_clamps"].as_u64() {
+                Some(n) if n > 0 => format!(" GUARD_CLAMPS={n} (executor broke its limits)"),
+                _ => String::new(),
+            };
             format!(
-                "valid={} buses(state/decode_errors) {} reply p99={}us overruns={}",
+                "valid={} buses(state/decode_errors) {} reply p99={}us overruns={}{guard}",
                 text(&c["valid_joints"]),
                 buses.join(" "),
                 text(&c["reply_latency_us_p99"]),

@@ -754,6 +754,10 @@ fn run_replay(ctx: RoleContext) -> Result<(), RoleError> {
             let header = s.header;
             s.copy_from(recorded);
             s.header = header;
+            // The recorded bridge's holds are stamped on another run's clock, and no bridge
+            // here holds anything.
+            s.held_mask = 0;
+            s.hold_since_ns = 0;
         }) {
             Ok(_) => health.output(due),
             Err(e) => {
