@@ -233,7 +233,8 @@ mod tests {
         assert_eq!(g.limit(0, 0.1, 30.0, 0.0), Some(0.1));
         g.held(0);
         // The arm sagged to -0.8 while damped: a command back to 0.1 is a jump of 0.9 rad.
-        assert_eq!(g.limit(0, 0.1, 30.0, -0.8), Some(-0.6));
+        let first = g.limit(0, 0.1, 30.0, -0.8).unwrap();
+        assert!((first - -0.6).abs() < 1e-12, "{first}");
         assert_eq!(g.clamps(0), 1);
         // A damping command from the executor resets it the same way.
         assert_eq!(g.limit(0, 0.4, 0.0, -0.6), Some(0.4));
