@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::executor::core::ChunkRejected;
+use eatr_executor::core::ChunkRejected;
 use crate::runtime::StopFlag;
 
 /// What a real-time loop reports. `Copy` and small: pushing never allocates.

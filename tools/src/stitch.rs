@@ -4,7 +4,7 @@
 //! Exit codes: 0 computed (whether or not the chunk was accepted); 2 unreadable or malformed
 //! input (the message names the field).
 
-use eatr_daemon::executor::case::{StitchCase, StitchOutcome};
+use eatr_executor::case::{StitchCase, StitchOutcome};
 use plotters::prelude::*;
 use std::io::Read;
 use std::path::Path;

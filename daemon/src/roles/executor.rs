@@ -1,33 +1,28 @@
-//! `executor`: the 10 Hz loop. Each tick, in order: **read** the newest chunk and
-//! proprioception; **update** the pure [`ExecutorCore`]; **write** the command to
-//! `<prefix>/executor/command` and the tick, epoch and mode to `<prefix>/executor/state`.
-//! The schedule is absolute (`clock_nanosleep`, `TIMER_ABSTIME`); late wake-ups are counted as
-//! overruns with their missed ticks, which are skipped.
+//! `executor`: the 10 Hz loop on the runtime. Each cycle: **read** operator requests, the
+//! newest proprioception and (once per tick) the newest chunk; **update** the pure
+//! [`ExecutorCore`]; **write** the command to `<prefix>/executor/command` and, at the tick's
+//! first command, the tick, epoch and mode to `<prefix>/executor/state`.
 //!
 //! The loop neither allocates per tick nor logs synchronously: records leave through
 //! [`RtLog`], counter names are built once. Operator requests (rare) build their answer text.
 
+use eatr_executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
+use eatr_executor::safety::ClampKind;
+use eatr_executor::ExecutorParams;
 use eatr_shm_schema::control_port::{ControlAnswer, ControlServer};
-use eatr_shm_schema::ipc::monotonic_ns;
-use eatr_shm_schema::ipc::Publisher;
+use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{
     ActionChunkTopic, ExecutorStateTopic, JointCommandTopic, ProprioStateTopic,
     TaskInstructionTopic,
 };
 use eatr_shm_schema::{
-    ActionChunk, ControlKind, ControlRequest, Mode, ProprioState, RoleState, TaskInstruction,
-    ZeroValid,
+    ActionChunk, ControlKind, ControlRequest, ExecutorState, JointCommand, Mode, ProprioState,
+    RoleState, TaskInstruction, ZeroValid,
 };
 
-use crate::executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
-use crate::executor::safety::ClampKind;
 use crate::rt_log::{RtEvent, RtLog};
-use crate::runtime::{report_loop_timing, RoleContext, RoleError};
-use crate::timing::{LatencyStats, PeriodicTimer};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth};
 use std::sync::Arc;
-
-/// Warnings about late wake-ups are throttled to one per this many ns.
-const OVERRUN_WARNING_INTERVAL_NS: u64 = 5_000_000_000;
 
 /// Log records the loop can queue before the log thread catches up.
 const LOG_QUEUE_CAPACITY: usize = 256;
@@ -36,147 +31,237 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let log = Arc::new(RtLog::new(LOG_QUEUE_CAPACITY));
     let log_thread = log.spawn_writer("executor", ctx.stop.clone());
     ctx.apply_rt();
-    let config = &ctx.config;
-    let dof = config.robot.dof();
-    // Counter names, built once: `clamps_<kind>` and `clamp_<kind>.<joint>`.
-    let clamp_total_names: Vec<String> = ClampKind::ALL
-        .iter()
-        .map(|k| format!("clamps_{}", k.short()))
-        .collect();
-    let clamp_joint_names: Vec<Vec<String>> = ClampKind::ALL
-        .iter()
-        .map(|k| {
-            config
-                .robot
-                .joints
-                .iter()
-                .map(|j| format!("clamp_{}.{}", k.short(), j.name))
-                .collect()
-        })
-        .collect();
-    let mut core = ExecutorCore::new(config);
-    let substeps = u64::from(core.substeps());
-    let mut chunks = ctx.ipc.subscriber::<ActionChunkTopic>()?;
-    let mut proprio_in = ctx.ipc.subscriber::<ProprioStateTopic>()?;
-    let mut commands = ctx.ipc.publisher::<JointCommandTopic>()?;
-    let mut state_out = ctx.ipc.publisher::<ExecutorStateTopic>()?;
-    let mut health = ctx.health()?;
-    let mut control = ControlServer::new(&ctx.ipc)?;
-    let mut instructions = ctx.ipc.publisher::<TaskInstructionTopic>()?;
-    let mut instruction_id = 0u32;
-    let mut control_requests = 0u64;
-
-    let mut timer = PeriodicTimer::new(config.executor.command_rate_hz);
-    let tick_period_ns = timer.schedule().period_ns() * substeps;
-    let mut jitter = LatencyStats::default();
-    let mut proprio: Box<ProprioState> = ProprioState::zeroed_box();
-    let mut have_proprio = false;
-    let mut chunk: Box<ActionChunk> = ActionChunk::zeroed_box();
-    let mut q_measured = vec![0f32; dof];
-    let mut dq_measured = vec![0f32; dof];
-    let mut last_chunk_seq = 0u64;
-    let mut last_mode = core.mode();
-    let mut last_stepped_tick: Option<u64> = None;
-    let mut last_overrun_warning_ns = 0u64;
-    let mut send_failures = 0u64;
+    let mut role = Executor::new(&ctx, Arc::clone(&log))?;
     tracing::info!(
-        rate_hz = config.executor.rate_hz,
-        command_rate_hz = config.executor.command_rate_hz,
-        dof,
+        rate_hz = ctx.config.executor.rate_hz,
+        command_rate_hz = ctx.config.executor.command_rate_hz,
+        dof = role.dof,
         "executor: started"
     );
+    let pace = Pace::Periodic {
+        rate_hz: ctx.config.executor.command_rate_hz,
+    };
+    let result = runtime::run(&ctx, pace, &mut role);
+    let _ = log_thread.join();
+    result
+}
 
-    while !ctx.stop.is_raised() {
-        let wake = timer.wait();
-        // Ticks follow the schedule: a skipped period is a skipped tick.
-        let tick = wake.cycle / substeps;
-        let sub = (wake.cycle % substeps) as u32;
-        let now = monotonic_ns();
-        jitter.record_ns(wake.lateness_ns);
-        health.loop_iteration();
-        if wake.missed > 0 && now - last_overrun_warning_ns > OVERRUN_WARNING_INTERVAL_NS {
-            last_overrun_warning_ns = now;
-            log.push(RtEvent::Overrun {
-                tick,
-                missed: wake.missed,
-                overruns: timer.schedule().overruns(),
-            });
+/// Counter names, built once: `clamps_<kind>` and `clamp_<kind>.<joint>`.
+struct ClampNames {
+    total: Vec<String>,
+    per_joint: Vec<Vec<String>>,
+}
+
+impl ClampNames {
+    fn new(config: &eatr_rt_config::Config) -> Self {
+        Self {
+            total: ClampKind::ALL
+                .iter()
+                .map(|k| format!("clamps_{}", k.short()))
+                .collect(),
+            per_joint: ClampKind::ALL
+                .iter()
+                .map(|k| {
+                    config
+                        .robot
+                        .joints
+                        .iter()
+                        .map(|j| format!("clamp_{}.{}", k.short(), j.name))
+                        .collect()
+                })
+                .collect(),
         }
+    }
+}
 
+/// What the latest command was, for the state sample and health.
+#[derive(Debug, Clone, Copy)]
+struct Sent {
+    tick: u64,
+    sub: u32,
+    mode: Mode,
+    epoch: u32,
+    depth_ticks: u32,
+    obs_tick: u64,
+}
+
+struct Executor {
+    dof: usize,
+    substeps: u64,
+    tick_period_ns: u64,
+    core: ExecutorCore,
+    log: Arc<RtLog>,
+    names: ClampNames,
+    chunks: Subscriber<ActionChunk>,
+    proprio_in: Subscriber<ProprioState>,
+    commands: Publisher<JointCommand>,
+    state_out: Publisher<ExecutorState>,
+    control: ControlServer,
+    instructions: Publisher<TaskInstruction>,
+    instruction_id: u32,
+    control_requests: u64,
+    proprio: Box<ProprioState>,
+    have_proprio: bool,
+    chunk: Box<ActionChunk>,
+    new_chunk: bool,
+    q_measured: Vec<f32>,
+    dq_measured: Vec<f32>,
+    last_chunk_seq: u64,
+    last_mode: Mode,
+    last_stepped_tick: Option<u64>,
+    send_failures: u64,
+    sent: Sent,
+}
+
+impl Executor {
+    fn new(ctx: &RoleContext, log: Arc<RtLog>) -> Result<Self, RoleError> {
+        let config = &ctx.config;
+        let dof = config.robot.dof();
+        let core = ExecutorCore::new(&ExecutorParams::from_config(config));
+        let substeps = u64::from(core.substeps());
+        let command_period_ns = (1e9 / config.executor.command_rate_hz).round() as u64;
+        Ok(Self {
+            dof,
+            substeps,
+            tick_period_ns: command_period_ns * substeps,
+            last_mode: core.mode(),
+            core,
+            log,
+            names: ClampNames::new(config),
+            chunks: ctx.ipc.subscriber::<ActionChunkTopic>()?,
+            proprio_in: ctx.ipc.subscriber::<ProprioStateTopic>()?,
+            commands: ctx.ipc.publisher::<JointCommandTopic>()?,
+            state_out: ctx.ipc.publisher::<ExecutorStateTopic>()?,
+            control: ControlServer::new(&ctx.ipc)?,
+            instructions: ctx.ipc.publisher::<TaskInstructionTopic>()?,
+            instruction_id: 0,
+            control_requests: 0,
+            proprio: ProprioState::zeroed_box(),
+            have_proprio: false,
+            chunk: ActionChunk::zeroed_box(),
+            new_chunk: false,
+            q_measured: vec![0f32; dof],
+            dq_measured: vec![0f32; dof],
+            last_chunk_seq: 0,
+            last_stepped_tick: None,
+            send_failures: 0,
+            sent: Sent {
+                tick: 0,
+                sub: 0,
+                mode: Mode::Starting,
+                epoch: 0,
+                depth_ticks: 0,
+                obs_tick: 0,
+            },
+        })
+    }
+
+    /// Tick and sub-step of `cycle`: ticks follow the schedule, a skipped period is a skipped
+    /// tick.
+    fn tick_of(&self, cycle: &Cycle) -> (u64, u32) {
+        (
+            cycle.index / self.substeps,
+            (cycle.index % self.substeps) as u32,
+        )
+    }
+
+    fn offer_chunk(&mut self, tick: u64, now_ns: u64) {
+        match self.core.on_chunk(tick, now_ns, &self.chunk) {
+            Ok(transition) => {
+                self.last_chunk_seq = self.chunk.header.seq;
+                if transition.clamps > 0 {
+                    self.log.push(RtEvent::ChunkClamped {
+                        tick,
+                        clamps: transition.clamps,
+                    });
+                }
+            }
+            Err(ChunkRejected::NotAccepting(_)) => {}
+            Err(reason) => self.log.push(RtEvent::ChunkDropped { tick, reason }),
+        }
+    }
+}
+
+impl Role for Executor {
+    fn name(&self) -> &'static str {
+        "executor"
+    }
+
+    fn read(&mut self, cycle: &Cycle) -> Result<(), RoleError> {
         // Operator requests take effect in this very cycle.
-        let served = control.serve(|request| {
-            handle_control(
-                &mut core,
-                request,
-                &mut instructions,
-                &mut instruction_id,
-                now,
-                &log,
-            )
-        });
-        if let Ok(n) = served {
-            control_requests += n as u64;
+        let (core, instructions, instruction_id, log) = (
+            &mut self.core,
+            &mut self.instructions,
+            &mut self.instruction_id,
+            &*self.log,
+        );
+        if let Ok(n) = self.control.serve(|request| {
+            handle_control(core, request, instructions, instruction_id, cycle.now_ns, log)
+        }) {
+            self.control_requests += n as u64;
         }
         // Instructions are sent rarely: hand the one in force to subscribers that joined
         // since (a restarted policy, a recorder). Connecting one opens its shared memory — the
         // same work `send` does for every publisher here, and only when a subscriber appears.
-        let _ = instructions.update_connections();
-
-        // Read: the newest state every command (a command after damping or a gap starts
-        // from it), chunks once per tick.
-        if let Ok(Some(state)) = proprio_in.latest() {
-            *proprio = state;
-            have_proprio = true;
-            q_measured.copy_from_slice(&proprio.q_rad[..dof]);
-            dq_measured.copy_from_slice(&proprio.dq_rad_s[..dof]);
+        let _ = self.instructions.update_connections();
+        // The newest state every command (a command after damping or a gap starts from it),
+        // chunks once per tick.
+        if let Ok(Some(state)) = self.proprio_in.latest() {
+            *self.proprio = state;
+            self.have_proprio = true;
+            self.q_measured
+                .copy_from_slice(&self.proprio.q_rad[..self.dof]);
+            self.dq_measured
+                .copy_from_slice(&self.proprio.dq_rad_s[..self.dof]);
         }
-        let input = have_proprio.then(|| ProprioInput {
-            t_ns: proprio.header.t_ns,
-            all_valid: proprio.all_valid() && proprio.n_joints as usize == dof,
-            q_rad: &q_measured,
-            dq_rad_s: &dq_measured,
-            hold_since_ns: proprio.hold_since_ns,
-        });
-        let out = if last_stepped_tick != Some(tick) {
-            // A new tick.
-            let mut new_chunk = false;
-            let _ = chunks.for_each(|c| {
-                *chunk = *c;
-                new_chunk = true;
+        let (tick, _) = self.tick_of(cycle);
+        self.new_chunk = false;
+        if self.last_stepped_tick != Some(tick) {
+            let (chunk, new_chunk) = (&mut self.chunk, &mut self.new_chunk);
+            let _ = self.chunks.for_each(|c| {
+                **chunk = *c;
+                *new_chunk = true;
             });
-            // Update.
-            if new_chunk {
-                match core.on_chunk(tick, now, &chunk) {
-                    Ok(transition) => {
-                        last_chunk_seq = chunk.header.seq;
-                        if transition.clamps > 0 {
-                            log.push(RtEvent::ChunkClamped {
-                                tick,
-                                clamps: transition.clamps,
-                            });
-                        }
-                    }
-                    Err(ChunkRejected::NotAccepting(_)) => {}
-                    Err(reason) => log.push(RtEvent::ChunkDropped { tick, reason }),
-                }
-            }
-            last_stepped_tick = Some(tick);
-            core.step_at(tick, sub, now, input)
-        } else {
-            core.substep(sub, now, input)
-        };
-        let mode = out.mode;
-        let epoch = out.epoch;
-        let depth = out.buffer_depth_ticks as u32;
-        let obs_tick = out.last_chunk_obs_tick;
+        }
+        Ok(())
+    }
 
-        // Write.
-        let scheduled = wake.scheduled_ns;
-        let sent = commands.send_with(scheduled, |cmd| {
-            cmd.tick = tick;
-            cmd.sub_tick = sub;
-            cmd.epoch = epoch;
-            cmd.mode = mode.into();
+    fn update(&mut self, cycle: &Cycle) {
+        let (tick, sub) = self.tick_of(cycle);
+        let input = self.have_proprio.then(|| ProprioInput {
+            t_ns: self.proprio.header.t_ns,
+            all_valid: self.proprio.all_valid() && self.proprio.n_joints as usize == self.dof,
+            q_rad: &self.q_measured,
+            dq_rad_s: &self.dq_measured,
+            hold_since_ns: self.proprio.hold_since_ns,
+        });
+        let out = if self.last_stepped_tick != Some(tick) {
+            if self.new_chunk {
+                self.offer_chunk(tick, cycle.now_ns);
+            }
+            self.last_stepped_tick = Some(tick);
+            self.core.step_at(tick, sub, cycle.now_ns, input)
+        } else {
+            self.core.substep(sub, cycle.now_ns, input)
+        };
+        self.sent = Sent {
+            tick,
+            sub,
+            mode: out.mode,
+            epoch: out.epoch,
+            depth_ticks: out.buffer_depth_ticks as u32,
+            obs_tick: out.last_chunk_obs_tick,
+        };
+    }
+
+    fn write(&mut self, cycle: &Cycle, outputs: &mut Outputs) {
+        let sent = self.sent;
+        let (dof, out) = (self.dof, self.core.output());
+        let result = self.commands.send_with(cycle.scheduled_ns, |cmd| {
+            cmd.tick = sent.tick;
+            cmd.sub_tick = sent.sub;
+            cmd.epoch = sent.epoch;
+            cmd.mode = sent.mode.into();
             cmd.n_joints = dof as u32;
             for j in 0..dof {
                 cmd.q_target_rad[j] = out.q_target_rad[j] as f32;
@@ -185,81 +270,87 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 cmd.kd_nm_s_per_rad[j] = out.kd_nm_s_per_rad[j] as f32;
             }
         });
-        match sent {
-            Ok(_) => health.output(monotonic_ns()),
+        match result {
+            Ok(_) => outputs.sent(monotonic_ns()),
             Err(_) => {
                 // The actuator still holds the command before: the next one steps from it.
-                core.command_not_delivered();
-                send_failures += 1;
-                log.push(RtEvent::CommandSendFailed { tick });
+                self.core.command_not_delivered();
+                self.send_failures += 1;
+                self.log
+                    .push(RtEvent::CommandSendFailed { tick: sent.tick });
             }
         }
-        if sub == 0 {
-            let _ = state_out.send_with(scheduled, |s| {
-                s.tick = tick;
+        if sent.sub == 0 {
+            let (tick_period_ns, last_chunk_seq) = (self.tick_period_ns, self.last_chunk_seq);
+            let _ = self.state_out.send_with(cycle.scheduled_ns, |s| {
+                s.tick = sent.tick;
                 s.tick_period_ns = tick_period_ns;
-                s.epoch = epoch;
-                s.mode = mode.into();
-                s.buffer_depth_ticks = depth;
-                s.last_chunk_obs_tick = obs_tick;
+                s.epoch = sent.epoch;
+                s.mode = sent.mode.into();
+                s.buffer_depth_ticks = sent.depth_ticks;
+                s.last_chunk_obs_tick = sent.obs_tick;
                 s.last_chunk_seq = last_chunk_seq;
             });
         }
-        if mode != last_mode {
-            log.push(RtEvent::ModeChange {
-                tick,
-                from: last_mode,
-                to: mode,
+        if sent.mode != self.last_mode {
+            self.log.push(RtEvent::ModeChange {
+                tick: sent.tick,
+                from: self.last_mode,
+                to: sent.mode,
             });
-            last_mode = mode;
+            self.last_mode = sent.mode;
         }
+    }
 
-        timer.finished();
-        let schedule = timer.schedule();
-        let counters = core.counters();
-        let clamps = core.clamps();
-        let role_state = match mode {
-            Mode::Running | Mode::Starting => RoleState::Ok,
-            _ => RoleState::Degraded,
-        };
-        health.maybe_publish(monotonic_ns(), role_state, |h| {
-            h.mode = mode.into();
-            h.tick = tick;
-            h.epoch = epoch;
-            report_loop_timing(h, schedule, &jitter);
-            h.deadline_misses = counters.deadline_misses;
-            h.push_counter("buffer_depth_ticks", u64::from(depth));
-            h.push_counter("chunks_accepted", counters.chunks_accepted);
-            h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);
-            h.push_counter("chunks_invalid", counters.chunks_invalid);
-            h.push_counter("chunks_too_late", counters.chunks_too_late);
-            h.push_counter("chunks_too_soon", counters.chunks_too_soon);
-            h.push_counter("rows_skipped", counters.rows_skipped);
-            h.push_counter("safety_trips", counters.safety_trips);
-            h.push_counter("mode_changes", counters.mode_changes);
-            h.push_counter("gap_reanchors", counters.gap_reanchors);
-            h.push_counter("bridge_holds", counters.bridge_holds);
-            h.push_counter("command_send_failures", send_failures);
-            h.push_counter("control_requests", control_requests);
-            h.push_counter("instruction_id", u64::from(instruction_id));
-            h.push_counter("log_records_dropped", log.dropped());
-            for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
-                h.push_counter(&clamp_total_names[k], clamps.total(kind));
-            }
-            // Per joint and kind, where a clamp happened.
-            for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
-                for (j, name) in clamp_joint_names[k].iter().enumerate() {
-                    let n = clamps.count(j, kind);
-                    if n > 0 {
-                        h.push_counter(name, n);
-                    }
+    fn report(&self, h: &mut RoleHealth) -> RoleState {
+        let sent = self.sent;
+        let counters = self.core.counters();
+        let clamps = self.core.clamps();
+        h.mode = sent.mode.into();
+        h.tick = sent.tick;
+        h.epoch = sent.epoch;
+        h.deadline_misses = counters.deadline_misses;
+        h.push_counter("buffer_depth_ticks", u64::from(sent.depth_ticks));
+        h.push_counter("chunks_accepted", counters.chunks_accepted);
+        h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);
+        h.push_counter("chunks_invalid", counters.chunks_invalid);
+        h.push_counter("chunks_too_late", counters.chunks_too_late);
+        h.push_counter("chunks_too_soon", counters.chunks_too_soon);
+        h.push_counter("rows_skipped", counters.rows_skipped);
+        h.push_counter("safety_trips", counters.safety_trips);
+        h.push_counter("mode_changes", counters.mode_changes);
+        h.push_counter("gap_reanchors", counters.gap_reanchors);
+        h.push_counter("bridge_holds", counters.bridge_holds);
+        h.push_counter("command_send_failures", self.send_failures);
+        h.push_counter("control_requests", self.control_requests);
+        h.push_counter("instruction_id", u64::from(self.instruction_id));
+        h.push_counter("log_records_dropped", self.log.dropped());
+        for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
+            h.push_counter(&self.names.total[k], clamps.total(kind));
+        }
+        // Per joint and kind, where a clamp happened.
+        for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
+            for (j, name) in self.names.per_joint[k].iter().enumerate() {
+                let n = clamps.count(j, kind);
+                if n > 0 {
+                    h.push_counter(name, n);
                 }
             }
+        }
+        match sent.mode {
+            Mode::Running | Mode::Starting => RoleState::Ok,
+            _ => RoleState::Degraded,
+        }
+    }
+
+    fn overrun(&mut self, cycle: &Cycle, overruns: u64) {
+        let (tick, _) = self.tick_of(cycle);
+        self.log.push(RtEvent::Overrun {
+            tick,
+            missed: cycle.missed,
+            overruns,
         });
     }
-    health.publish_stopping();
-    let _ = log_thread.join();
-    Ok(())
 }
 
 /// Applies one operator request to the core and says what happened.

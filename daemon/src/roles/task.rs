@@ -13,7 +13,7 @@ use eatr_shm_schema::{ControlKind, RoleState, TaskPhase, TaskProgressKind};
 use std::time::Duration;
 
 use crate::runtime::{report_loop_timing, RoleContext, RoleError};
-use crate::sequencer::{Sequencer, Signal};
+use eatr_executor::sequencer::{Sequencer, Signal};
 use crate::timing::{LatencyStats, PeriodicTimer};
 
 /// Longest wait for the executor's answer to an instruction; the loop serves nothing else

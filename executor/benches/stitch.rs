@@ -7,9 +7,9 @@
 //! the same transition written with scipy.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use eatr_daemon::executor::core::{ExecutorCore, ProprioInput};
-use eatr_daemon::executor::safety::SafetyChain;
-use eatr_daemon::executor::stitch::{window_reference, StitchGeometry, Stitcher};
+use eatr_executor::core::{ExecutorCore, ProprioInput};
+use eatr_executor::safety::SafetyChain;
+use eatr_executor::stitch::{window_reference, StitchGeometry, StitchInput, Stitcher};
 use eatr_shm_schema::{ActionChunk, ZeroValid};
 use std::hint::black_box;
 
@@ -47,31 +47,35 @@ fn transition(c: &mut Criterion) {
         b.iter(|| {
             stitcher
                 .stitch(
-                    black_box(104),
-                    &prev2,
-                    &prev1,
-                    101,
-                    black_box(&chunk),
-                    ROWS,
-                    DOF,
+                    &StitchInput {
+                        start_tick: black_box(104),
+                        committed_prev2: &prev2,
+                        committed_prev1: &prev1,
+                        obs_tick: 101,
+                        chunk: black_box(&chunk),
+                        rows: ROWS,
+                        dof: DOF,
+                    },
                     &mut out,
                 )
                 .unwrap()
         })
     });
 
-    let mut chain = SafetyChain::from_config(&config);
+    let mut chain = SafetyChain::from_params(&eatr_executor::ExecutorParams::from_config(&config));
     c.bench_function("stitch_and_safety_33_joints", |b| {
         b.iter(|| {
             let rows = stitcher
                 .stitch(
-                    black_box(104),
-                    &prev2,
-                    &prev1,
-                    101,
-                    black_box(&chunk),
-                    ROWS,
-                    DOF,
+                    &StitchInput {
+                        start_tick: black_box(104),
+                        committed_prev2: &prev2,
+                        committed_prev1: &prev1,
+                        obs_tick: 101,
+                        chunk: black_box(&chunk),
+                        rows: ROWS,
+                        dof: DOF,
+                    },
                     &mut out,
                 )
                 .unwrap();
@@ -94,7 +98,7 @@ fn transition(c: &mut Criterion) {
     });
 
     // The executor's whole on_chunk on a running core.
-    let mut core = ExecutorCore::new(&config);
+    let mut core = ExecutorCore::new(&eatr_executor::ExecutorParams::from_config(&config));
     let q: Vec<f32> = config
         .robot
         .joints

@@ -1,7 +1,7 @@
 //! Properties of chunk transitions on cases nobody hand-picked: random smooth committed
 //! trajectories and chunks (sums of sines with offsets), random timing.
 
-use eatr_daemon::executor::case::{CaseLimits, StitchCase};
+use eatr_executor::case::{CaseLimits, StitchCase};
 use proptest::prelude::*;
 
 const DOF: usize = 3;

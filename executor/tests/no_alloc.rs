@@ -1,7 +1,7 @@
 //! The executor core allocates nothing per tick: transitions, steps and upsampled steps run
 //! on buffers allocated at construction. A counting global allocator proves it.
 
-use eatr_daemon::executor::core::{ExecutorCore, ProprioInput};
+use eatr_executor::core::{ExecutorCore, ProprioInput};
 use eatr_shm_schema::{ActionChunk, Mode, ZeroValid};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -47,7 +47,7 @@ fn ticks_transitions_and_substeps_do_not_allocate() {
     let mut config = eatr_rt_config::Config::load(None).unwrap();
     config.executor.command_rate_hz = 50.0;
     config.executor.accel_limit_rad_s2 = Some(40.0);
-    let mut core = ExecutorCore::new(&config);
+    let mut core = ExecutorCore::new(&eatr_executor::ExecutorParams::from_config(&config));
     let q: Vec<f32> = config
         .robot
         .joints

@@ -23,18 +23,35 @@
 //! small matrix-vector product per joint, with no allocation.
 //!
 //! ```
-//! use eatr_daemon::executor::stitch::{StitchGeometry, Stitcher};
+//! use eatr_executor::stitch::{StitchGeometry, StitchInput, Stitcher};
 //! let stitcher = Stitcher::new(StitchGeometry { commit_ticks: 1, blend_steps: 8, waypoints: 8 });
 //! // One joint: committed at rest at 0.0; the chunk (observed at tick 10) sits at 0.1.
 //! let chunk = vec![0.1; 30];
 //! let mut out = vec![0.0; 64];
-//! let rows = stitcher.stitch(12, &[0.0], &[0.0], 10, &chunk, 30, 1, &mut out).unwrap();
+//! let rows = stitcher.stitch(&StitchInput { start_tick: 12, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 10, chunk: &chunk, rows: 30, dof: 1 }, &mut out).unwrap();
 //! assert_eq!(rows, 28);                      // ticks 12..40
 //! assert!(out[0] > 0.0 && out[0] < 0.02);    // the window starts gently from the seam
 //! assert_eq!(out[8], 0.1);                   // from tick e = 20 on: the chunk, unchanged
 //! ```
 
 use nalgebra::{DMatrix, DVector};
+
+/// What a transition joins: the committed seam and the new chunk.
+#[derive(Debug, Clone, Copy)]
+pub struct StitchInput<'a> {
+    /// `s`: the first tick the transition may change (`now + commit_ticks`).
+    pub start_tick: u64,
+    /// The committed rows at ticks `s - 2` and `s - 1` (the same row twice when there is no
+    /// history: zero seam velocity).
+    pub committed_prev2: &'a [f64],
+    pub committed_prev1: &'a [f64],
+    /// Row k of `chunk` targets tick `obs_tick + k`.
+    pub obs_tick: u64,
+    /// `rows` rows of `dof` values, row-major.
+    pub chunk: &'a [f64],
+    pub rows: usize,
+    pub dof: usize,
+}
 
 /// Shape of a transition.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -100,25 +117,19 @@ impl Stitcher {
         self.geometry
     }
 
-    /// Builds the trajectory from tick `s` (the first uncommitted tick) to the chunk's last
-    /// row into `out` (row-major, `dof` values per tick, row r = tick `s + r`); returns the
-    /// number of rows written.
-    ///
-    /// `committed_prev2` and `committed_prev1` are the committed rows at ticks `s-2` and
-    /// `s-1` (pass the same row twice when there is no history: zero seam velocity). `chunk`
-    /// holds `chunk_rows` rows of `dof` values, row k for tick `obs_tick + k`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn stitch(
-        &self,
-        s: u64,
-        committed_prev2: &[f64],
-        committed_prev1: &[f64],
-        obs_tick: u64,
-        chunk: &[f64],
-        chunk_rows: usize,
-        dof: usize,
-        out: &mut [f64],
-    ) -> Result<usize, StitchReject> {
+    /// Builds the trajectory from tick `input.start_tick` (`s`, the first uncommitted tick)
+    /// to the chunk's last row into `out` (row-major, `dof` values per tick, row r = tick
+    /// `s + r`); returns the number of rows written.
+    pub fn stitch(&self, input: &StitchInput, out: &mut [f64]) -> Result<usize, StitchReject> {
+        let StitchInput {
+            start_tick: s,
+            committed_prev2,
+            committed_prev1,
+            obs_tick,
+            chunk,
+            rows: chunk_rows,
+            dof,
+        } = *input;
         let b = self.geometry.blend_steps as u64;
         let window_end = s + b;
         let last_tick = obs_tick + chunk_rows as u64 - 1;
@@ -282,16 +293,7 @@ mod tests {
         let chunk = &x[2..];
         let mut out = vec![0.0; 64];
         let rows = stitcher
-            .stitch(
-                s,
-                &x[0..1],
-                &x[1..2],
-                s - 1,
-                chunk,
-                chunk.len(),
-                1,
-                &mut out,
-            )
+            .stitch(&StitchInput { start_tick: s, committed_prev2: &x[0..1], committed_prev1: &x[1..2], obs_tick: s - 1, chunk, rows: chunk.len(), dof: 1 }, &mut out)
             .unwrap();
         assert_eq!(rows, chunk.len() - 1);
         for (k, r) in reference.iter().enumerate() {
@@ -309,16 +311,7 @@ mod tests {
         let chunk: Vec<f64> = (0..30).map(|k| line(obs + k)).collect();
         let mut out = vec![0.0; 64];
         stitcher
-            .stitch(
-                s,
-                &[line(s - 2)],
-                &[line(s - 1)],
-                obs,
-                &chunk,
-                30,
-                1,
-                &mut out,
-            )
+            .stitch(&StitchInput { start_tick: s, committed_prev2: &[line(s - 2)], committed_prev1: &[line(s - 1)], obs_tick: obs, chunk: &chunk, rows: 30, dof: 1 }, &mut out)
             .unwrap();
         for k in 0..8 {
             assert!(
@@ -336,7 +329,7 @@ mod tests {
         let chunk: Vec<f64> = (0..30).map(|k| 0.5 + 0.02 * k as f64).collect();
         let mut out = vec![0.0; 64];
         stitcher
-            .stitch(s, &[0.0], &[0.0], 9, &chunk, 30, 1, &mut out)
+            .stitch(&StitchInput { start_tick: s, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 9, chunk: &chunk, rows: 30, dof: 1 }, &mut out)
             .unwrap();
         // Starts from rest at 0: the first step is small.
         assert!(out[0].abs() < 0.05, "{}", out[0]);
@@ -356,14 +349,14 @@ mod tests {
         let chunk = vec![0.0; 30];
         let mut out = vec![0.0; 64];
         assert_eq!(
-            stitcher.stitch(30, &[0.0], &[0.0], 0, &chunk, 30, 1, &mut out),
+            stitcher.stitch(&StitchInput { start_tick: 30, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 0, chunk: &chunk, rows: 30, dof: 1 }, &mut out),
             Err(StitchReject::TooLate {
                 last_tick: 29,
                 window_end: 38
             })
         );
         assert_eq!(
-            stitcher.stitch(30, &[0.0], &[0.0], 31, &chunk, 30, 1, &mut out),
+            stitcher.stitch(&StitchInput { start_tick: 30, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 31, chunk: &chunk, rows: 30, dof: 1 }, &mut out),
             Err(StitchReject::FromTheFuture {
                 obs_tick: 31,
                 window_start: 30

@@ -5,7 +5,7 @@
 //! joint and kind.
 //!
 //! ```
-//! use eatr_daemon::executor::safety::{ClampKind, SafetyChain};
+//! use eatr_executor::safety::{ClampKind, SafetyChain};
 //! // One joint in [-1, 1] rad with 0.1 rad margin, 2 rad/s at 10 Hz (0.2 rad per tick).
 //! let mut chain = SafetyChain::new(&[-1.0], &[1.0], &[2.0], 0.1, None, 0.1);
 //! let mut rows = vec![0.5, 5.0];
@@ -100,26 +100,18 @@ impl SafetyChain {
         }
     }
 
-    /// The chain of a config's robot and executor.
-    pub fn from_config(config: &eatr_rt_config::Config) -> Self {
-        let joints = &config.robot.joints;
-        let exec = &config.executor;
+    /// The chain of the executor's parameters.
+    pub fn from_params(params: &crate::params::ExecutorParams) -> Self {
+        let pick = |f: fn(&crate::params::JointParams) -> f64| -> Vec<f64> {
+            params.joints.iter().map(f).collect()
+        };
         Self::new(
-            &joints
-                .iter()
-                .map(|j| j.limits.pos_min_rad)
-                .collect::<Vec<_>>(),
-            &joints
-                .iter()
-                .map(|j| j.limits.pos_max_rad)
-                .collect::<Vec<_>>(),
-            &joints
-                .iter()
-                .map(|j| j.limits.vel_rad_s)
-                .collect::<Vec<_>>(),
-            exec.limit_margin_rad,
-            exec.accel_limit_rad_s2,
-            1.0 / exec.rate_hz,
+            &pick(|j| j.pos_min_rad),
+            &pick(|j| j.pos_max_rad),
+            &pick(|j| j.vel_rad_s),
+            params.limit_margin_rad,
+            params.accel_limit_rad_s2,
+            params.tick_s(),
         )
     }
 

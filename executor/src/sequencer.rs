@@ -8,7 +8,7 @@
 //! switch bumps the epoch exactly as `eatrctl instruct` does.
 //!
 //! ```
-//! use eatr_daemon::sequencer::{Sequencer, Signal};
+//! use eatr_executor::sequencer::{Sequencer, Signal};
 //! use eatr_rt_config::task::TaskFile;
 //! use eatr_shm_schema::{TaskPhase, CURRENT_SUBTASK};
 //! let task = TaskFile::from_toml_str(

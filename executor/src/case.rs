@@ -2,7 +2,7 @@
 //! executor's own [`Stitcher`] and [`SafetyChain`].
 //!
 //! ```
-//! use eatr_daemon::executor::case::StitchCase;
+//! use eatr_executor::case::StitchCase;
 //! let case: StitchCase = serde_json::from_str(r#"{
 //!     "dt": 0.1, "commit_ticks": 1, "blend_steps": 8, "waypoints": 8, "now_tick": 103,
 //!     "committed_start_tick": 100, "committed": [[0.0], [0.0], [0.0], [0.0]],
@@ -18,8 +18,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::safety::SafetyChain;
-use super::stitch::{StitchGeometry, Stitcher};
+use crate::safety::SafetyChain;
+use crate::stitch::{StitchGeometry, StitchInput, Stitcher};
 
 /// Joint limits of a case (rad, rad/s, rad/s²).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -214,16 +214,7 @@ impl StitchCase {
         });
         let flat: Vec<f64> = self.chunk.iter().flatten().copied().collect();
         let mut out = vec![0.0; (self.chunk.len() + self.blend_steps + 1) * dof];
-        let rows = match stitcher.stitch(
-            s,
-            &prev2,
-            &prev1,
-            self.chunk_obs_tick,
-            &flat,
-            self.chunk.len(),
-            dof,
-            &mut out,
-        ) {
+        let rows = match stitcher.stitch(&StitchInput { start_tick: s, committed_prev2: &prev2, committed_prev1: &prev1, obs_tick: self.chunk_obs_tick, chunk: &flat, rows: self.chunk.len(), dof }, &mut out) {
             Ok(rows) => rows,
             Err(reason) => return Ok(refuse(reason.to_string())),
         };

@@ -12,7 +12,7 @@
 //! upsampling, against a model of the CAN bridge and the robot (the bridge's real
 //! [`CommandGuard`] included: it must never have to clamp).
 
-use eatr_daemon::executor::core::{ExecutorCore, ProprioInput, TickOutput};
+use eatr_executor::core::{ExecutorCore, ProprioInput, TickOutput};
 use eatr_drivers::can::{CommandGuard, GuardLimits};
 use eatr_rt_config::Config;
 use eatr_shm_schema::{ActionChunk, Mode, ZeroValid};
@@ -223,7 +223,7 @@ impl Drive {
         config.executor.command_rate_hz =
             config.executor.rate_hz * f64::from(command_rate_multiple);
         config.executor.accel_limit_rad_s2 = accel;
-        let core = ExecutorCore::new(&config);
+        let core = ExecutorCore::new(&eatr_executor::ExecutorParams::from_config(&config));
         let world = World::new(&config);
         let dof = config.robot.dof();
         Self {

@@ -1,4 +1,5 @@
 use super::*;
+use eatr_rt_config::Config;
 use eatr_shm_schema::ZeroValid;
 
 const TICK_NS: u64 = 100_000_000;
@@ -18,7 +19,7 @@ impl Rig {
     fn with(edit: impl FnOnce(&mut Config)) -> Self {
         let mut config = Config::load(None).unwrap();
         edit(&mut config);
-        let core = ExecutorCore::new(&config);
+        let core = ExecutorCore::new(&ExecutorParams::from_config(&config));
         let q = config
             .robot
             .joints
@@ -309,13 +310,13 @@ fn commands_never_leave_the_limits_or_step_faster_than_the_velocity_limit() {
     assert!(
         rig.core
             .clamps()
-            .total(crate::executor::safety::ClampKind::Velocity)
+            .total(crate::safety::ClampKind::Velocity)
             > 0
     );
     assert!(
         rig.core
             .clamps()
-            .total(crate::executor::safety::ClampKind::Position)
+            .total(crate::safety::ClampKind::Position)
             > 0
     );
 }

@@ -32,10 +32,10 @@
 //! `startup_ramp_s`, as after start-up.
 //!
 //! ```
-//! use eatr_daemon::executor::core::{ExecutorCore, ProprioInput};
+//! use eatr_executor::{ExecutorCore, ExecutorParams, ProprioInput};
 //! use eatr_shm_schema::{ActionChunk, Mode, ZeroValid};
 //! let config = eatr_rt_config::Config::load(None).unwrap();
-//! let mut core = ExecutorCore::new(&config);
+//! let mut core = ExecutorCore::new(&ExecutorParams::from_config(&config));
 //! let q: Vec<f32> = config.robot.joints.iter().map(|j| j.home_rad as f32).collect();
 //! let dq = vec![0f32; 33];
 //! let proprio = ProprioInput { t_ns: 0, all_valid: true, q_rad: &q, dq_rad_s: &dq, hold_since_ns: 0 };
@@ -48,12 +48,12 @@
 //! assert_eq!(core.step(1, 100_000_000, Some(later)).mode, Mode::Running);
 //! ```
 
-use eatr_rt_config::Config;
+use crate::params::ExecutorParams;
 use eatr_shm_schema::{ActionChunk, Mode, MAX_DOF, MAX_HORIZON};
 
-use super::safety::{ClampCounters, SafetyChain};
-use super::stitch::{StitchGeometry, StitchReject, Stitcher};
-use super::trajectory::{Trajectory, HISTORY_TICKS};
+use crate::safety::{ClampCounters, SafetyChain};
+use crate::stitch::{StitchGeometry, StitchInput, StitchReject, Stitcher};
+use crate::plan::{TickPlan, HISTORY_TICKS};
 
 /// What the shell knows of the measured state this tick.
 #[derive(Debug, Clone, Copy)]
@@ -170,7 +170,7 @@ pub struct ExecutorCore {
 
     stitcher: Stitcher,
     safety: SafetyChain,
-    plan: Trajectory,
+    plan: TickPlan,
     chunk_rows: Vec<f64>,
     stitched: Vec<f64>,
 
@@ -205,55 +205,54 @@ pub struct ExecutorCore {
 }
 
 impl ExecutorCore {
-    pub fn new(config: &Config) -> Self {
-        let robot = &config.robot;
-        let exec = &config.executor;
-        let dof = robot.dof();
-        let dt_s = 1.0 / exec.rate_hz;
-        let hold_decel_rad = robot
+    pub fn new(params: &ExecutorParams) -> Self {
+        let dof = params.dof();
+        let dt_s = params.tick_s();
+        let hold_decel_rad = params
             .joints
             .iter()
             .map(|j| {
-                let accel = exec
+                let accel = params
                     .accel_limit_rad_s2
-                    .unwrap_or(j.limits.vel_rad_s / exec.hold_stop_s);
+                    .unwrap_or(j.vel_rad_s / params.hold_stop_s);
                 accel * dt_s * dt_s
             })
             .collect();
         let zeros = vec![0.0; dof];
-        let substeps = (exec.command_rate_hz / exec.rate_hz).round().max(1.0) as u32;
-        let command_period_ms = 1000.0 / (exec.rate_hz * f64::from(substeps));
+        let substeps = (params.command_rate_hz / params.rate_hz).round().max(1.0) as u32;
+        let command_period_ms = 1000.0 / (params.rate_hz * f64::from(substeps));
         Self {
             dof,
             dt_s,
-            commit_ticks: exec.commit_ticks as u64,
-            min_ticks_between_transitions: exec.min_ticks_between_transitions as u64,
-            chunk_deadline_ns: (exec.chunk_deadline_ms * 1e6) as u64,
-            proprio_timeout_ns: (exec.proprio_timeout_ms * 1e6) as u64,
-            ramp_ticks: (exec.startup_ramp_s / dt_s).max(1.0),
-            kp_nm_per_rad: robot.joints.iter().map(|j| j.kp_nm_per_rad).collect(),
-            kd_nm_s_per_rad: robot.joints.iter().map(|j| j.kd_nm_s_per_rad).collect(),
-            safe_kd_nm_s_per_rad: exec.safe_damping_nm_s_per_rad,
+            commit_ticks: params.commit_ticks as u64,
+            min_ticks_between_transitions: params.min_ticks_between_transitions as u64,
+            chunk_deadline_ns: (params.chunk_deadline_ms * 1e6) as u64,
+            proprio_timeout_ns: (params.proprio_timeout_ms * 1e6) as u64,
+            ramp_ticks: (params.startup_ramp_s / dt_s).max(1.0),
+            kp_nm_per_rad: params.joints.iter().map(|j| j.kp_nm_per_rad).collect(),
+            kd_nm_s_per_rad: params.joints.iter().map(|j| j.kd_nm_s_per_rad).collect(),
+            safe_kd_nm_s_per_rad: params.safe_damping_nm_s_per_rad,
             hold_decel_rad,
-            trip_speed_rad_s: robot
+            trip_speed_rad_s: params
                 .joints
                 .iter()
-                .map(|j| j.limits.vel_rad_s * exec.trip_velocity_factor)
+                .map(|j| j.vel_rad_s * params.trip_velocity_factor)
                 .collect(),
             substeps,
             // A gap a full period longer than the bridge's timeout certainly ended in its
             // damping hold; a shorter one did only if the state's `hold_since_ns` says so.
-            bridge_timeout_subticks: (config.proprio.command_timeout_ms / command_period_ms - 1e-9)
+            bridge_timeout_subticks: (params.bridge_command_timeout_ms / command_period_ms
+                - 1e-9)
                 .ceil()
                 .max(0.0) as u64
                 + 1,
             stitcher: Stitcher::new(StitchGeometry {
-                commit_ticks: exec.commit_ticks,
-                blend_steps: exec.blend_steps,
-                waypoints: exec.waypoints,
+                commit_ticks: params.commit_ticks,
+                blend_steps: params.blend_steps,
+                waypoints: params.waypoints,
             }),
-            safety: SafetyChain::from_config(config),
-            plan: Trajectory::new(dof),
+            safety: SafetyChain::from_params(params),
+            plan: TickPlan::new(dof),
             chunk_rows: vec![0.0; MAX_HORIZON * MAX_DOF],
             stitched: vec![0.0; (MAX_HORIZON + 1) * MAX_DOF],
             mode: Mode::Starting,
@@ -400,16 +399,7 @@ impl ExecutorCore {
         self.extend_plan_to(s - 1);
         let prev1 = self.plan.row(s - 1).expect("extended").to_vec_fixed();
         let prev2 = self.plan.row(s - 2).map_or(prev1, |r| r.to_vec_fixed());
-        let written = self.stitcher.stitch(
-            s,
-            &prev2[..dof],
-            &prev1[..dof],
-            chunk.obs_tick,
-            &self.chunk_rows[..rows * dof],
-            rows,
-            dof,
-            &mut self.stitched,
-        )?;
+        let written = self.stitcher.stitch(&StitchInput { start_tick: s, committed_prev2: &prev2[..dof], committed_prev1: &prev1[..dof], obs_tick: chunk.obs_tick, chunk: &self.chunk_rows[..rows * dof], rows, dof }, &mut self.stitched)?;
         let clamps = self.safety.apply(
             &prev2[..dof],
             &prev1[..dof],

@@ -1,4 +1,4 @@
-//! The executor's tick-indexed trajectory: one row of joint targets per tick, from a few
+//! The executor's tick-indexed plan: one row of joint targets per tick, from a few
 //! ticks of history (the seam velocity of the next transition) to the end of the plan.
 //! Fixed capacity, allocated once; nothing allocates per tick.
 
@@ -12,14 +12,14 @@ pub const CAPACITY_ROWS: usize = HISTORY_TICKS as usize + 2 * MAX_HORIZON + 8;
 
 /// Planned joint targets by tick.
 #[derive(Debug, Clone)]
-pub struct Trajectory {
+pub struct TickPlan {
     dof: usize,
     start_tick: u64,
     rows: usize,
     data: Vec<f64>,
 }
 
-impl Trajectory {
+impl TickPlan {
     pub fn new(dof: usize) -> Self {
         assert!(dof <= MAX_DOF);
         Self {
@@ -107,7 +107,7 @@ mod tests {
 
     #[test]
     fn rows_are_found_by_tick() {
-        let mut t = Trajectory::new(2);
+        let mut t = TickPlan::new(2);
         t.reset(10, &[1.0, 2.0]);
         t.push(&[3.0, 4.0]);
         assert_eq!(t.row(11), Some(&[3.0, 4.0][..]));
@@ -124,7 +124,7 @@ mod tests {
 
     #[test]
     fn a_full_buffer_drops_its_oldest_rows() {
-        let mut t = Trajectory::new(1);
+        let mut t = TickPlan::new(1);
         t.reset(0, &[0.0]);
         for i in 1..(CAPACITY_ROWS as u64 + 10) {
             t.push(&[i as f64]);
