@@ -19,8 +19,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use eatr_executor::core::ChunkRejected;
 use crate::runtime::StopFlag;
+use eatr_executor::core::ChunkRejected;
 
 /// What a real-time loop reports. `Copy` and small: pushing never allocates.
 #[derive(Debug, Clone, Copy, PartialEq)]

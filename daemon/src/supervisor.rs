@@ -197,10 +197,11 @@ fn start_and_watch(
             } else {
                 RoleState::Degraded
             };
-            reporter.maybe_publish(now, state, |h| {
+            reporter.maybe_publish(now, |h| {
                 for (entry, name) in running.iter().zip(&restart_names) {
                     h.push_counter(name, entry.tracker.total_restarts);
                 }
+                state
             });
         }
         std::thread::sleep(Duration::from_millis(20));

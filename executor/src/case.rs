@@ -214,7 +214,18 @@ impl StitchCase {
         });
         let flat: Vec<f64> = self.chunk.iter().flatten().copied().collect();
         let mut out = vec![0.0; (self.chunk.len() + self.blend_steps + 1) * dof];
-        let rows = match stitcher.stitch(&StitchInput { start_tick: s, committed_prev2: &prev2, committed_prev1: &prev1, obs_tick: self.chunk_obs_tick, chunk: &flat, rows: self.chunk.len(), dof }, &mut out) {
+        let rows = match stitcher.stitch(
+            &StitchInput {
+                start_tick: s,
+                committed_prev2: &prev2,
+                committed_prev1: &prev1,
+                obs_tick: self.chunk_obs_tick,
+                chunk: &flat,
+                rows: self.chunk.len(),
+                dof,
+            },
+            &mut out,
+        ) {
             Ok(rows) => rows,
             Err(reason) => return Ok(refuse(reason.to_string())),
         };

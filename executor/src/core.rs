@@ -51,9 +51,9 @@
 use crate::params::ExecutorParams;
 use eatr_shm_schema::{ActionChunk, Mode, MAX_DOF, MAX_HORIZON};
 
+use crate::plan::{TickPlan, HISTORY_TICKS};
 use crate::safety::{ClampCounters, SafetyChain};
 use crate::stitch::{StitchGeometry, StitchInput, StitchReject, Stitcher};
-use crate::plan::{TickPlan, HISTORY_TICKS};
 
 /// What the shell knows of the measured state this tick.
 #[derive(Debug, Clone, Copy)]
@@ -241,8 +241,7 @@ impl ExecutorCore {
             substeps,
             // A gap a full period longer than the bridge's timeout certainly ended in its
             // damping hold; a shorter one did only if the state's `hold_since_ns` says so.
-            bridge_timeout_subticks: (params.bridge_command_timeout_ms / command_period_ms
-                - 1e-9)
+            bridge_timeout_subticks: (params.bridge_command_timeout_ms / command_period_ms - 1e-9)
                 .ceil()
                 .max(0.0) as u64
                 + 1,
@@ -399,7 +398,18 @@ impl ExecutorCore {
         self.extend_plan_to(s - 1);
         let prev1 = self.plan.row(s - 1).expect("extended").to_vec_fixed();
         let prev2 = self.plan.row(s - 2).map_or(prev1, |r| r.to_vec_fixed());
-        let written = self.stitcher.stitch(&StitchInput { start_tick: s, committed_prev2: &prev2[..dof], committed_prev1: &prev1[..dof], obs_tick: chunk.obs_tick, chunk: &self.chunk_rows[..rows * dof], rows, dof }, &mut self.stitched)?;
+        let written = self.stitcher.stitch(
+            &StitchInput {
+                start_tick: s,
+                committed_prev2: &prev2[..dof],
+                committed_prev1: &prev1[..dof],
+                obs_tick: chunk.obs_tick,
+                chunk: &self.chunk_rows[..rows * dof],
+                rows,
+                dof,
+            },
+            &mut self.stitched,
+        )?;
         let clamps = self.safety.apply(
             &prev2[..dof],
             &prev1[..dof],

@@ -293,7 +293,18 @@ mod tests {
         let chunk = &x[2..];
         let mut out = vec![0.0; 64];
         let rows = stitcher
-            .stitch(&StitchInput { start_tick: s, committed_prev2: &x[0..1], committed_prev1: &x[1..2], obs_tick: s - 1, chunk, rows: chunk.len(), dof: 1 }, &mut out)
+            .stitch(
+                &StitchInput {
+                    start_tick: s,
+                    committed_prev2: &x[0..1],
+                    committed_prev1: &x[1..2],
+                    obs_tick: s - 1,
+                    chunk,
+                    rows: chunk.len(),
+                    dof: 1,
+                },
+                &mut out,
+            )
             .unwrap();
         assert_eq!(rows, chunk.len() - 1);
         for (k, r) in reference.iter().enumerate() {
@@ -311,7 +322,18 @@ mod tests {
         let chunk: Vec<f64> = (0..30).map(|k| line(obs + k)).collect();
         let mut out = vec![0.0; 64];
         stitcher
-            .stitch(&StitchInput { start_tick: s, committed_prev2: &[line(s - 2)], committed_prev1: &[line(s - 1)], obs_tick: obs, chunk: &chunk, rows: 30, dof: 1 }, &mut out)
+            .stitch(
+                &StitchInput {
+                    start_tick: s,
+                    committed_prev2: &[line(s - 2)],
+                    committed_prev1: &[line(s - 1)],
+                    obs_tick: obs,
+                    chunk: &chunk,
+                    rows: 30,
+                    dof: 1,
+                },
+                &mut out,
+            )
             .unwrap();
         for k in 0..8 {
             assert!(
@@ -329,7 +351,18 @@ mod tests {
         let chunk: Vec<f64> = (0..30).map(|k| 0.5 + 0.02 * k as f64).collect();
         let mut out = vec![0.0; 64];
         stitcher
-            .stitch(&StitchInput { start_tick: s, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 9, chunk: &chunk, rows: 30, dof: 1 }, &mut out)
+            .stitch(
+                &StitchInput {
+                    start_tick: s,
+                    committed_prev2: &[0.0],
+                    committed_prev1: &[0.0],
+                    obs_tick: 9,
+                    chunk: &chunk,
+                    rows: 30,
+                    dof: 1,
+                },
+                &mut out,
+            )
             .unwrap();
         // Starts from rest at 0: the first step is small.
         assert!(out[0].abs() < 0.05, "{}", out[0]);
@@ -349,14 +382,36 @@ mod tests {
         let chunk = vec![0.0; 30];
         let mut out = vec![0.0; 64];
         assert_eq!(
-            stitcher.stitch(&StitchInput { start_tick: 30, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 0, chunk: &chunk, rows: 30, dof: 1 }, &mut out),
+            stitcher.stitch(
+                &StitchInput {
+                    start_tick: 30,
+                    committed_prev2: &[0.0],
+                    committed_prev1: &[0.0],
+                    obs_tick: 0,
+                    chunk: &chunk,
+                    rows: 30,
+                    dof: 1
+                },
+                &mut out
+            ),
             Err(StitchReject::TooLate {
                 last_tick: 29,
                 window_end: 38
             })
         );
         assert_eq!(
-            stitcher.stitch(&StitchInput { start_tick: 30, committed_prev2: &[0.0], committed_prev1: &[0.0], obs_tick: 31, chunk: &chunk, rows: 30, dof: 1 }, &mut out),
+            stitcher.stitch(
+                &StitchInput {
+                    start_tick: 30,
+                    committed_prev2: &[0.0],
+                    committed_prev1: &[0.0],
+                    obs_tick: 31,
+                    chunk: &chunk,
+                    rows: 30,
+                    dof: 1
+                },
+                &mut out
+            ),
             Err(StitchReject::FromTheFuture {
                 obs_tick: 31,
                 window_start: 30

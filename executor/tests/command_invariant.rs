@@ -12,8 +12,8 @@
 //! upsampling, against a model of the CAN bridge and the robot (the bridge's real
 //! [`CommandGuard`] included: it must never have to clamp).
 
-use eatr_executor::core::{ExecutorCore, ProprioInput, TickOutput};
 use eatr_drivers::can::{CommandGuard, GuardLimits};
+use eatr_executor::core::{ExecutorCore, ProprioInput, TickOutput};
 use eatr_rt_config::Config;
 use eatr_shm_schema::{ActionChunk, Mode, ZeroValid};
 use proptest::prelude::*;

@@ -1,10 +1,12 @@
 //! eatr's policies, free of IPC. The `policy` role of `eatr-daemon` stamps their output with
 //! executor ticks and publishes it.
 //!
+//! - [`gate`]: whether the inputs make an observation, and the executor tick it stands for.
 //! - [`replay`]: chunks from a trajectory file or a generated reaching motion, for running the
 //!   robot loop without a model.
 //! - [`net`]: the EATR-Stereo network (POLICY-SPEC) in candle, its frozen backbones and the
 //!   weights-file format.
 
+pub mod gate;
 pub mod net;
 pub mod replay;

@@ -196,7 +196,14 @@ impl Role for Executor {
             &*self.log,
         );
         if let Ok(n) = self.control.serve(|request| {
-            handle_control(core, request, instructions, instruction_id, cycle.now_ns, log)
+            handle_control(
+                core,
+                request,
+                instructions,
+                instruction_id,
+                cycle.now_ns,
+                log,
+            )
         }) {
             self.control_requests += n as u64;
         }
@@ -228,6 +235,10 @@ impl Role for Executor {
 
     fn update(&mut self, cycle: &Cycle) {
         let (tick, sub) = self.tick_of(cycle);
+        let new_tick = self.last_stepped_tick != Some(tick);
+        if new_tick && self.new_chunk {
+            self.offer_chunk(tick, cycle.now_ns);
+        }
         let input = self.have_proprio.then(|| ProprioInput {
             t_ns: self.proprio.header.t_ns,
             all_valid: self.proprio.all_valid() && self.proprio.n_joints as usize == self.dof,
@@ -235,10 +246,7 @@ impl Role for Executor {
             dq_rad_s: &self.dq_measured,
             hold_since_ns: self.proprio.hold_since_ns,
         });
-        let out = if self.last_stepped_tick != Some(tick) {
-            if self.new_chunk {
-                self.offer_chunk(tick, cycle.now_ns);
-            }
+        let out = if new_tick {
             self.last_stepped_tick = Some(tick);
             self.core.step_at(tick, sub, cycle.now_ns, input)
         } else {

@@ -19,8 +19,9 @@ use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::sim_fault_service_name;
 use eatr_shm_schema::{ControlKind, Mode, RoleState};
 
-use crate::runtime::{report_loop_timing, RoleContext, RoleError, StopFlag};
-use crate::timing::{LatencyStats, PeriodicTimer};
+use crate::runtime::{
+    self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth, StopFlag,
+};
 
 /// How long a device thread blocks before it checks the stop flag and due bus errors.
 const DEVICE_POLL: Duration = Duration::from_millis(10);
@@ -40,7 +41,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let buses: Vec<Arc<dyn CanBus>> = (0..layout.buses.len())
         .map(|b| Arc::from(open_bus(config, ctx.ipc.options(), b)))
         .collect();
-    let mut imu_tx = buses[layout.imu_bus]
+    let imu_tx = buses[layout.imu_bus]
         .open_tx()
         .map_err(|e| RoleError::Setup(format!("simrobot: IMU bus: {e}")))?;
     let devices = Arc::new(Mutex::new(SimActuators::new(config, layout.clone())));
@@ -75,19 +76,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         }
     }
 
-    let mut faults = ControlServer::on_service(
+    let faults = ControlServer::on_service(
         &ctx.ipc,
         &sim_fault_service_name(&ctx.ipc.options().service_prefix),
     )?;
-    let mut health = ctx.health()?;
-    let mut timer = PeriodicTimer::new(sim.physics_rate_hz);
-    let mut jitter = LatencyStats::default();
-    let dt_s = 1.0 / sim.physics_rate_hz;
-    let imu_period_ns = (1e9 / config.proprio.imu_rate_hz) as u64;
-    let mut next_imu_ns = monotonic_ns();
-    let mut imu_frames = 0u64;
-    let mut imu_send_errors = 0u64;
-    let mut fault_requests = 0u64;
     tracing::info!(
         dof = layout.dof,
         rate_hz = sim.physics_rate_hz,
@@ -95,51 +87,66 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         transport = %buses[0].describe(),
         "simrobot: simulated actuators and IMU on CAN"
     );
+    let mut role = SimRobotRole {
+        config: ctx.config.clone(),
+        devices,
+        imu_tx,
+        faults,
+        dt_s: 1.0 / sim.physics_rate_hz,
+        imu_period_ns: (1e9 / config.proprio.imu_rate_hz) as u64,
+        next_imu_ns: monotonic_ns(),
+        imu_frames: 0,
+        imu_send_errors: 0,
+        fault_requests: 0,
+        imu_this_cycle: false,
+        threads,
+        stop_flag: ctx.stop.clone(),
+    };
+    let pace = Pace::Periodic {
+        rate_hz: sim.physics_rate_hz,
+    };
+    runtime::run(&ctx, pace, &mut role)
+}
 
-    while !ctx.stop.is_raised() {
-        let wake = timer.wait();
-        jitter.record_ns(wake.lateness_ns);
-        health.loop_iteration();
-        let now = monotonic_ns();
-        let imu = {
-            let mut d = lock(&devices);
-            d.step(dt_s);
-            if now >= next_imu_ns {
-                next_imu_ns += imu_period_ns;
-                if next_imu_ns < now {
-                    next_imu_ns = now + imu_period_ns;
-                }
-                d.imu_frame(now)
-            } else {
-                None
-            }
-        };
-        if let Some(frame) = imu {
-            match imu_tx.send(&frame).and_then(|()| imu_tx.flush()) {
-                Ok(()) => imu_frames += 1,
-                Err(e) => {
-                    imu_send_errors += 1;
-                    tracing::debug!("simrobot: IMU frame not sent: {e}");
-                }
-            }
-            health.output(now);
-        }
-        let _ = faults
+/// The physics loop: integrates the joints, sends the IMU frame when due, serves faults.
+struct SimRobotRole {
+    config: eatr_rt_config::Config,
+    devices: Arc<Mutex<SimActuators>>,
+    imu_tx: Box<dyn CanTx>,
+    faults: ControlServer,
+    dt_s: f64,
+    imu_period_ns: u64,
+    next_imu_ns: u64,
+    imu_frames: u64,
+    imu_send_errors: u64,
+    fault_requests: u64,
+    /// An IMU frame was due this cycle.
+    imu_this_cycle: bool,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    /// Raised when the loop ends for any reason, so the bus threads end too.
+    stop_flag: StopFlag,
+}
+
+impl SimRobotRole {
+    fn serve_faults(&mut self) {
+        let (config, devices, fault_requests) =
+            (&self.config, &self.devices, &mut self.fault_requests);
+        let _ = self
+            .faults
             .serve(|request| {
-                fault_requests += 1;
+                *fault_requests += 1;
                 let text = request.text().unwrap_or("");
                 let accepted_kind = matches!(request.kind(), Ok(ControlKind::SimFault));
-                let mut d = lock(&devices);
+                let mut d = lock(devices);
                 let outcome = if accepted_kind {
-                    apply_fault_spec(text, &ctx.config, &mut d.faults, monotonic_ns())
+                    apply_fault_spec(text, config, &mut d.faults, monotonic_ns())
                         .map_err(|e| e.to_string())
                 } else {
                     Err("the simulated robot only serves sim-fault requests".into())
                 };
                 let message = match &outcome {
                     Ok(()) => {
-                        let now = monotonic_ns();
-                        let summary = d.faults.describe(&ctx.config, now);
+                        let summary = d.faults.describe(config, monotonic_ns());
                         tracing::warn!(request = text, "simrobot: faults now {summary}");
                         summary
                     }
@@ -153,27 +160,69 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 }
             })
             .map_err(|e| tracing::warn!("simrobot: {e}"));
-        timer.finished();
-        let schedule = timer.schedule();
-        let counters = lock(&devices).counters;
-        health.maybe_publish(now, RoleState::Ok, |h| {
-            report_loop_timing(h, schedule, &jitter);
-            h.push_counter("commands", counters.commands);
-            h.push_counter("special_frames", counters.specials);
-            h.push_counter("replies", counters.replies);
-            h.push_counter("replies_dropped", counters.dropped);
-            h.push_counter("replies_corrupted", counters.corrupted);
-            h.push_counter("frames_undecodable", counters.undecodable);
-            h.push_counter("imu_frames", imu_frames);
-            h.push_counter("imu_send_errors", imu_send_errors);
-            h.push_counter("fault_requests", fault_requests);
-        });
     }
-    for thread in threads {
-        let _ = thread.join();
+}
+
+impl Role for SimRobotRole {
+    fn name(&self) -> &'static str {
+        "simrobot"
     }
-    health.publish_stopping();
-    Ok(())
+
+    fn update(&mut self, cycle: &Cycle) {
+        let now = cycle.now_ns;
+        let imu = {
+            let mut d = lock(&self.devices);
+            d.step(self.dt_s);
+            if now >= self.next_imu_ns {
+                self.next_imu_ns += self.imu_period_ns;
+                if self.next_imu_ns < now {
+                    self.next_imu_ns = now + self.imu_period_ns;
+                }
+                d.imu_frame(now)
+            } else {
+                None
+            }
+        };
+        self.imu_this_cycle = imu.is_some();
+        if let Some(frame) = imu {
+            match self.imu_tx.send(&frame).and_then(|()| self.imu_tx.flush()) {
+                Ok(()) => self.imu_frames += 1,
+                Err(e) => {
+                    self.imu_send_errors += 1;
+                    tracing::debug!("simrobot: IMU frame not sent: {e}");
+                }
+            }
+        }
+        self.serve_faults();
+    }
+
+    fn write(&mut self, cycle: &Cycle, out: &mut Outputs) {
+        // The IMU frame is the role's own output; the replies go out from the bus threads.
+        if self.imu_this_cycle {
+            out.sent(cycle.now_ns);
+        }
+    }
+
+    fn report(&self, h: &mut RoleHealth) -> RoleState {
+        let counters = lock(&self.devices).counters;
+        h.push_counter("commands", counters.commands);
+        h.push_counter("special_frames", counters.specials);
+        h.push_counter("replies", counters.replies);
+        h.push_counter("replies_dropped", counters.dropped);
+        h.push_counter("replies_corrupted", counters.corrupted);
+        h.push_counter("frames_undecodable", counters.undecodable);
+        h.push_counter("imu_frames", self.imu_frames);
+        h.push_counter("imu_send_errors", self.imu_send_errors);
+        h.push_counter("fault_requests", self.fault_requests);
+        RoleState::Ok
+    }
+
+    fn stop(&mut self) {
+        self.stop_flag.raise();
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+    }
 }
 
 /// Answers the frames of one bus.

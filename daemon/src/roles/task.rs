@@ -1,20 +1,22 @@
-//! `task`: the task sequencer. Each cycle, in order: **read** `task/progress` requests (from a
-//! completion monitor or `eatrctl task`), the newest `task/instruction` and `executor/state`;
-//! **update** the pure [`Sequencer`]; **write** the current subtask's instruction to the
-//! executor when it is due (through `eatr/control`, so every switch bumps the epoch) and
-//! `task/state`. Not real-time: it runs at `task.rate_hz` (10 Hz) with normal scheduling.
+//! `task`: the task sequencer on the runtime. Each cycle: **read** `task/progress` requests
+//! (from a completion monitor or `eatrctl task`), the newest `task/instruction` and
+//! `executor/state`; **update** the pure [`Sequencer`] and, when due, ask the executor to put
+//! the current subtask's instruction in force (through `eatr/control`, so every switch bumps
+//! the epoch); **write** `task/state`. Not real-time: it runs at `task.rate_hz` (10 Hz) with
+//! normal scheduling.
 
+use eatr_executor::sequencer::{Sequencer, Signal};
 use eatr_rt_config::task::TaskFile;
 use eatr_shm_schema::control_port::ControlClient;
-use eatr_shm_schema::ipc::monotonic_ns;
+use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{ExecutorStateTopic, TaskInstructionTopic, TaskStateTopic};
 use eatr_shm_schema::task_port::{TaskAnswer, TaskServer};
-use eatr_shm_schema::{ControlKind, RoleState, TaskPhase, TaskProgressKind};
+use eatr_shm_schema::{
+    ControlKind, ExecutorState, RoleState, TaskInstruction, TaskPhase, TaskProgressKind, TaskState,
+};
 use std::time::Duration;
 
-use crate::runtime::{report_loop_timing, RoleContext, RoleError};
-use eatr_executor::sequencer::{Sequencer, Signal};
-use crate::timing::{LatencyStats, PeriodicTimer};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth};
 
 /// Longest wait for the executor's answer to an instruction; the loop serves nothing else
 /// meanwhile, so it is short (the executor answers within one tick, 100 ms).
@@ -37,31 +39,101 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         file = %path.display(),
         "task: sequencer ready"
     );
-    let mut sequencer = Sequencer::new(task, config.task.retry_ms * 1_000_000);
-    let mut server = TaskServer::new(&ctx.ipc)?;
-    let mut executor = ControlClient::new(&ctx.ipc)?;
-    let mut instructions = ctx.ipc.subscriber::<TaskInstructionTopic>()?;
-    let mut executor_state = ctx.ipc.subscriber::<ExecutorStateTopic>()?;
-    let mut state_out = ctx.ipc.publisher::<TaskStateTopic>()?;
-    let mut health = ctx.health()?;
-    let mut timer = PeriodicTimer::new(config.task.rate_hz);
-    let mut jitter = LatencyStats::default();
-    let (mut requests, mut refused_requests) = (0u64, 0u64);
-    let (mut instruction_requests, mut instruction_refusals) = (0u64, 0u64);
-    let mut last_problem = String::new();
-    let mut receive_errors = 0u64;
+    let mut role = TaskRole {
+        sequencer: Sequencer::new(task, config.task.retry_ms * 1_000_000),
+        server: TaskServer::new(&ctx.ipc)?,
+        executor: ControlClient::new(&ctx.ipc)?,
+        instructions: ctx.ipc.subscriber::<TaskInstructionTopic>()?,
+        executor_state: ctx.ipc.subscriber::<ExecutorStateTopic>()?,
+        state_out: ctx.ipc.publisher::<TaskStateTopic>()?,
+        counts: Counts::default(),
+        last_problem: String::new(),
+    };
+    let pace = Pace::Periodic {
+        rate_hz: config.task.rate_hz,
+    };
+    runtime::run(&ctx, pace, &mut role)
+}
 
-    while !ctx.stop.is_raised() {
-        let wake = timer.wait();
-        jitter.record_ns(wake.lateness_ns);
-        health.loop_iteration();
-        let now_ns = monotonic_ns();
+#[derive(Debug, Default, Clone, Copy)]
+struct Counts {
+    requests: u64,
+    refused_requests: u64,
+    instruction_requests: u64,
+    instruction_refusals: u64,
+    receive_errors: u64,
+}
 
-        // Read.
-        let served = server.serve(|request| {
-            requests += 1;
+struct TaskRole {
+    sequencer: Sequencer,
+    server: TaskServer,
+    executor: ControlClient,
+    instructions: Subscriber<TaskInstruction>,
+    executor_state: Subscriber<ExecutorState>,
+    state_out: Publisher<TaskState>,
+    counts: Counts,
+    /// Why the executor did not take the current instruction (empty: it did).
+    last_problem: String,
+}
+
+impl TaskRole {
+    /// Asks the executor to put the current subtask's instruction in force, when due.
+    fn put_instruction_in_force(&mut self, now_ns: u64) {
+        if !self.executor.has_server() {
+            return;
+        }
+        let Some(text) = self.sequencer.instruction_due(now_ns).map(str::to_string) else {
+            return;
+        };
+        self.counts.instruction_requests += 1;
+        match self.executor.request(
+            ControlKind::SetInstruction,
+            &text,
+            INSTRUCTION_ANSWER_TIMEOUT,
+        ) {
+            Ok(answer) if answer.accepted == 1 => {
+                self.sequencer
+                    .instruction_accepted(answer.epoch, monotonic_ns());
+                self.last_problem.clear();
+                tracing::info!(
+                    subtask = self.sequencer.current(),
+                    name = self.sequencer.subtask_name(),
+                    epoch = answer.epoch,
+                    "task: instruction {text:?} in force"
+                );
+            }
+            Ok(answer) => {
+                self.counts.instruction_refusals += 1;
+                self.last_problem = format!(
+                    "executor refused the instruction: {}",
+                    answer.message().unwrap_or("<unreadable>")
+                );
+                tracing::warn!("task: {}", self.last_problem);
+            }
+            Err(e) => {
+                self.counts.instruction_refusals += 1;
+                self.last_problem = format!("executor did not take the instruction: {e}");
+                tracing::warn!("task: {}", self.last_problem);
+            }
+        }
+    }
+
+    fn waiting_for_executor(&self) -> bool {
+        self.sequencer.phase() == TaskPhase::Pending && !self.last_problem.is_empty()
+    }
+}
+
+impl Role for TaskRole {
+    fn name(&self) -> &'static str {
+        "task"
+    }
+
+    fn read(&mut self, _cycle: &Cycle) -> Result<(), RoleError> {
+        let (sequencer, counts) = (&mut self.sequencer, &mut self.counts);
+        let served = self.server.serve(|request| {
+            counts.requests += 1;
             let answer = match request.kind() {
-                Err(e) => refusal(&sequencer, format!("refused: {e}")),
+                Err(e) => refusal(sequencer, format!("refused: {e}")),
                 Ok(TaskProgressKind::Query) => sequencer.query(),
                 Ok(kind) => {
                     let signal = match kind {
@@ -82,12 +154,12 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
                 }
             };
             if !answer.accepted {
-                refused_requests += 1;
+                counts.refused_requests += 1;
             }
             answer
         });
-        let state = executor_state.latest();
-        let published = instructions.for_each(|i| {
+        let state = self.executor_state.latest();
+        let published = self.instructions.for_each(|i| {
             if let Some(text) = i.text() {
                 sequencer.instruction_published(i.epoch, i.id, text);
             }
@@ -98,57 +170,31 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             .into_iter()
             .flatten()
         {
-            receive_errors += 1;
+            counts.receive_errors += 1;
             tracing::warn!("task: {error}");
         }
         if let Ok(Some(state)) = state {
             sequencer.executor_epoch(state.epoch);
         }
-        let phase_before = sequencer.phase();
+        Ok(())
+    }
 
-        // Update and write: the instruction, when due and the executor is there to take it.
-        if executor.has_server() {
-            if let Some(text) = sequencer.instruction_due(now_ns).map(str::to_string) {
-                instruction_requests += 1;
-                match executor.request(
-                    ControlKind::SetInstruction,
-                    &text,
-                    INSTRUCTION_ANSWER_TIMEOUT,
-                ) {
-                    Ok(answer) if answer.accepted == 1 => {
-                        sequencer.instruction_accepted(answer.epoch, monotonic_ns());
-                        last_problem.clear();
-                        tracing::info!(
-                            subtask = sequencer.current(),
-                            name = sequencer.subtask_name(),
-                            epoch = answer.epoch,
-                            "task: instruction {text:?} in force"
-                        );
-                    }
-                    Ok(answer) => {
-                        instruction_refusals += 1;
-                        last_problem = format!(
-                            "executor refused the instruction: {}",
-                            answer.message().unwrap_or("<unreadable>")
-                        );
-                        tracing::warn!("task: {last_problem}");
-                    }
-                    Err(e) => {
-                        instruction_refusals += 1;
-                        last_problem = format!("executor did not take the instruction: {e}");
-                        tracing::warn!("task: {last_problem}");
-                    }
-                }
-            }
-        }
-        if sequencer.phase() != phase_before && sequencer.phase() == TaskPhase::Overridden {
+    fn update(&mut self, cycle: &Cycle) {
+        let phase_before = self.sequencer.phase();
+        self.put_instruction_in_force(cycle.now_ns);
+        if self.sequencer.phase() != phase_before && self.sequencer.phase() == TaskPhase::Overridden
+        {
             tracing::warn!(
                 "task: another instruction was set (eatrctl instruct?); waiting for done, skip \
                  or restart before setting the next subtask's instruction"
             );
         }
+    }
+
+    fn write(&mut self, _cycle: &Cycle, out: &mut Outputs) {
         let done_ns = monotonic_ns();
-        let sent = state_out.send_with(done_ns, |s| {
+        let sequencer = &self.sequencer;
+        let sent = self.state_out.send_with(done_ns, |s| {
             s.subtask = sequencer.current();
             s.subtask_count = sequencer.subtask_count();
             s.phase = sequencer.phase().into();
@@ -159,47 +205,46 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             s.set_names(&sequencer.task().name, sequencer.subtask_name());
         });
         if sent.is_ok() {
-            health.output(done_ns);
+            out.sent(done_ns);
         }
-        timer.finished();
-        let schedule = timer.schedule();
+    }
+
+    fn report(&self, h: &mut RoleHealth) -> RoleState {
+        let sequencer = &self.sequencer;
+        let now_ns = monotonic_ns();
+        let running_s = if sequencer.subtask_started_ns() > 0 {
+            now_ns.saturating_sub(sequencer.subtask_started_ns()) as f64 / 1e9
+        } else {
+            0.0
+        };
+        let mut detail = format!(
+            "{}: {}/{} {} {} {:.1} s",
+            sequencer.task().name,
+            sequencer.current(),
+            sequencer.subtask_count(),
+            sequencer.subtask_name(),
+            sequencer.phase(),
+            running_s
+        );
+        if self.waiting_for_executor() {
+            detail = format!("{detail}; {}", self.last_problem);
+        }
+        h.set_detail(&detail);
+        let c = self.counts;
+        h.push_counter("subtask", u64::from(sequencer.current()));
+        h.push_counter("switches", sequencer.switches());
+        h.push_counter("progress_requests", c.requests);
+        h.push_counter("progress_refused", c.refused_requests);
+        h.push_counter("instruction_requests", c.instruction_requests);
+        h.push_counter("instruction_refusals", c.instruction_refusals);
+        h.push_counter("receive_errors", c.receive_errors);
         // Degraded while the executor does not take the current instruction.
-        let role_state = if sequencer.phase() == TaskPhase::Pending && !last_problem.is_empty() {
+        if self.waiting_for_executor() {
             RoleState::Degraded
         } else {
             RoleState::Ok
-        };
-        health.maybe_publish(done_ns, role_state, |h| {
-            report_loop_timing(h, schedule, &jitter);
-            let running_s = if sequencer.subtask_started_ns() > 0 {
-                done_ns.saturating_sub(sequencer.subtask_started_ns()) as f64 / 1e9
-            } else {
-                0.0
-            };
-            let mut detail = format!(
-                "{}: {}/{} {} {} {:.1} s",
-                sequencer.task().name,
-                sequencer.current(),
-                sequencer.subtask_count(),
-                sequencer.subtask_name(),
-                sequencer.phase(),
-                running_s
-            );
-            if sequencer.phase() == TaskPhase::Pending && !last_problem.is_empty() {
-                detail = format!("{detail}; {last_problem}");
-            }
-            h.set_detail(&detail);
-            h.push_counter("subtask", u64::from(sequencer.current()));
-            h.push_counter("switches", sequencer.switches());
-            h.push_counter("progress_requests", requests);
-            h.push_counter("progress_refused", refused_requests);
-            h.push_counter("instruction_requests", instruction_requests);
-            h.push_counter("instruction_refusals", instruction_refusals);
-            h.push_counter("receive_errors", receive_errors);
-        });
+        }
     }
-    health.publish_stopping();
-    Ok(())
 }
 
 fn refusal(sequencer: &Sequencer, message: String) -> TaskAnswer {

@@ -127,4 +127,3 @@ impl RoleContext {
         HealthReporter::new(self)
     }
 }
-

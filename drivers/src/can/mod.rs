@@ -1,22 +1,30 @@
 //! CAN (DESIGN §6): the MIT-mode codec and the IMU frame ([`mit`]), frames in Linux's encoding
 //! ([`frame`]), one transport interface ([`transport`]) with two implementations — kernel
 //! SocketCAN ([`socketcan`]) and the shared-memory simulation bus ([`sim_bus`]) — the bridge's
-//! logic ([`bridge`]) and the simulated actuators ([`sim_actuators`]). Codec, bridge and
-//! actuator logic are pure; only the two transports do I/O.
+//! logic (the layout and decoding in [`bridge`], the state [`assembler`], each bus's
+//! [`monitor`], the [`guard`] on every command, one bus cycle in [`cycle`]) and the simulated
+//! actuators ([`sim_actuators`]). Codec, bridge and actuator logic are pure; only the two
+//! transports do I/O.
 
+pub mod assembler;
 pub mod bridge;
+pub mod cycle;
 pub mod frame;
 pub mod guard;
 pub mod mit;
+pub mod monitor;
 pub mod sim_actuators;
 pub mod sim_bus;
 pub mod socketcan;
 pub mod transport;
 
-pub use bridge::{BusLayout, BusMonitor, BusState, CanLayout, Decoded, StateAssembler};
+pub use assembler::StateAssembler;
+pub use bridge::{BusLayout, CanLayout, Decoded, InvalidFrame, JointSlot};
+pub use cycle::{BridgeCounters, BridgeCycle, BusPlan};
 pub use frame::{BusError, BusItem, CanFrame, Received};
 pub use guard::{CommandGuard, GuardLimits};
 pub use mit::{ActuatorRanges, DecodeError, ImuFrame, MitCommand, MitReply, SpecialFrame};
+pub use monitor::{BusMonitor, BusState, BusTransition};
 pub use sim_actuators::{apply_fault_spec, FaultSettings, SimActuators};
 pub use sim_bus::SimCanBus;
 pub use socketcan::SocketCanBus;

@@ -307,18 +307,8 @@ fn commands_never_leave_the_limits_or_step_faster_than_the_velocity_limit() {
             previous[j] = target;
         }
     }
-    assert!(
-        rig.core
-            .clamps()
-            .total(crate::safety::ClampKind::Velocity)
-            > 0
-    );
-    assert!(
-        rig.core
-            .clamps()
-            .total(crate::safety::ClampKind::Position)
-            > 0
-    );
+    assert!(rig.core.clamps().total(crate::safety::ClampKind::Velocity) > 0);
+    assert!(rig.core.clamps().total(crate::safety::ClampKind::Position) > 0);
 }
 
 #[test]

@@ -1,0 +1,345 @@
+//! `policy`: assembles an observation at `policy.rate_hz` (newest stereo frame, newest
+//! proprioception, the executor's tick and epoch, the current instruction), refuses stale
+//! inputs, runs the configured policy and publishes the chunk on `<prefix>/policy/chunk`,
+//! stamped with `obs_tick`, epoch and the sequence numbers of the inputs used.
+//!
+//! Two kinds: `model` runs the EATR-Stereo network (`eatr_policy::net`) on the newest stereo
+//! pair, the last K states sampled at the policy rate and the current instruction;
+//! `replay` needs no model and exercises the robot loop exactly as a model would.
+
+use eatr_policy::gate::{ExecutorStamp, GateLimits, ObservationGate, ObservationStamp, Refusal};
+use eatr_policy::net::policy::state_vector;
+use eatr_policy::replay::Replay;
+use eatr_rt_config::PolicyKind;
+use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
+use eatr_shm_schema::services::{
+    ActionChunkTopic, ExecutorStateTopic, ProprioStateTopic, StereoFrameTopic, TaskInstructionTopic,
+};
+use eatr_shm_schema::{
+    write_text, ActionChunk, ExecutorState, ProprioState, RoleState, StereoFrame, TaskInstruction,
+    ZeroValid,
+};
+
+use crate::runtime::{
+    self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth,
+};
+use crate::timing::{sleep_until_ns, LatencyStats};
+
+mod engine;
+use engine::{burn_cpu, Engine, ModelEngine};
+
+pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
+    let config = &ctx.config;
+    // Affinity and thread count before the model is loaded: candle sizes its thread pools
+    // once, at their first use, from the environment — a pool sized for the whole machine
+    // would put a spinning worker on the executor's CPU.
+    ctx.apply_rt();
+    eatr_policy::net::set_thread_defaults();
+    // The network allocates and frees a few MB of tensors per step: keep them in the heap
+    // instead of page-faulting them in again every step.
+    eatr_rt_config::rt::keep_heap_memory();
+    let engine = match config.policy.kind {
+        PolicyKind::Replay => Engine::Replay(
+            Replay::from_config(config).map_err(|e| RoleError::Setup(format!("policy: {e}")))?,
+        ),
+        PolicyKind::Model => Engine::Model(Box::new(ModelEngine::load(config)?)),
+    };
+    let mut role = PolicyRole::new(&ctx, engine)?;
+    tracing::info!(kind = %role.model_id, rate_hz = config.policy.rate_hz, "policy: started");
+    let pace = Pace::Periodic {
+        rate_hz: config.policy.rate_hz,
+    };
+    runtime::run(&ctx, pace, &mut role)
+}
+
+/// What the last cycle produced.
+#[derive(Debug, Clone, Copy)]
+struct Step {
+    t_obs_ns: u64,
+    t_ready_ns: u64,
+    stamp: ObservationStamp,
+}
+
+struct PolicyRole {
+    engine: Engine,
+    robot: eatr_rt_config::RobotConfig,
+    gate: ObservationGate,
+    frames: Subscriber<StereoFrame>,
+    proprio_in: Subscriber<ProprioState>,
+    executor_in: Subscriber<ExecutorState>,
+    instructions: Subscriber<TaskInstruction>,
+    chunks_out: Publisher<ActionChunk>,
+    latency: LatencyStats,
+    period_ns: u64,
+    replay_latency_ns: u64,
+    replay_compute_ns: u64,
+    dof: usize,
+    horizon: usize,
+    /// `(seq, capture t_ns)` of the newest frame.
+    frame_meta: Option<(u64, u64)>,
+    proprio: Box<ProprioState>,
+    have_proprio: bool,
+    executor: Option<ExecutorState>,
+    instruction_id: u32,
+    instruction: String,
+    last_state_seq: Option<u64>,
+    measured: Vec<f64>,
+    targets: Vec<f64>,
+    refusals: [u64; Refusal::ALL.len()],
+    deadline_misses: u64,
+    model_id: String,
+    detail: String,
+    /// This cycle's computed chunk, not yet published.
+    step: Option<Step>,
+    published_last: bool,
+}
+
+impl PolicyRole {
+    fn new(ctx: &RoleContext, engine: Engine) -> Result<Self, RoleError> {
+        let config = &ctx.config;
+        let dof = config.robot.dof();
+        let horizon = match &engine {
+            Engine::Replay(replay) => replay.horizon(),
+            Engine::Model(model) => model.policy.config().horizon,
+        };
+        let (model_id, detail) = match &engine {
+            Engine::Replay(replay) => (
+                replay.name().to_string(),
+                format!("replay {}", replay.name()),
+            ),
+            Engine::Model(model) => (
+                model.policy.model_id().to_string(),
+                format!(
+                    "{} {}",
+                    model.policy.model_id(),
+                    model.policy.backbone_name()
+                ),
+            ),
+        };
+        Ok(Self {
+            engine,
+            robot: config.robot.clone(),
+            gate: ObservationGate::new(GateLimits::from_config(config)),
+            frames: ctx.ipc.subscriber::<StereoFrameTopic>()?,
+            proprio_in: ctx.ipc.subscriber::<ProprioStateTopic>()?,
+            executor_in: ctx.ipc.subscriber::<ExecutorStateTopic>()?,
+            instructions: ctx.ipc.subscriber::<TaskInstructionTopic>()?,
+            chunks_out: ctx.ipc.publisher::<ActionChunkTopic>()?,
+            latency: LatencyStats::default(),
+            period_ns: (1e9 / config.policy.rate_hz).round() as u64,
+            replay_latency_ns: (config.policy.replay.latency_ms * 1e6) as u64,
+            replay_compute_ns: (config.policy.replay.compute_ms * 1e6) as u64,
+            dof,
+            horizon,
+            frame_meta: None,
+            proprio: ProprioState::zeroed_box(),
+            have_proprio: false,
+            executor: None,
+            instruction_id: 0,
+            instruction: config.policy.instruction.clone(),
+            last_state_seq: None,
+            measured: vec![0f64; dof],
+            targets: vec![0f64; horizon * dof],
+            refusals: [0; Refusal::ALL.len()],
+            deadline_misses: 0,
+            model_id,
+            detail,
+            step: None,
+            published_last: false,
+        })
+    }
+
+    /// The newest frame's stamp; the model also copies its pixels out of shared memory, once
+    /// per policy tick.
+    fn read_frame(&mut self) {
+        let newest = match &mut self.engine {
+            Engine::Replay(_) => self.frames.with_latest(|f| (f.header.seq, f.header.t_ns)),
+            Engine::Model(model) => self.frames.with_latest(|f| {
+                let bytes = f.view_bytes();
+                model.left.clear();
+                model.left.extend_from_slice(&f.left[..bytes]);
+                model.right.clear();
+                model.right.extend_from_slice(&f.right[..bytes]);
+                model.view_px = (f.width_px as usize, f.height_px as usize);
+                (f.header.seq, f.header.t_ns)
+            }),
+        };
+        if let Ok(Some(meta)) = newest {
+            self.frame_meta = Some(meta);
+        }
+    }
+
+    /// The network's history holds one state per policy tick (the rate it was trained at).
+    fn push_history(&mut self, now_ns: u64) {
+        let Engine::Model(model) = &mut self.engine else {
+            return;
+        };
+        if self.have_proprio
+            && self.last_state_seq != Some(self.proprio.header.seq)
+            && self.gate.state_fresh(now_ns, self.proprio.header.t_ns)
+        {
+            self.last_state_seq = Some(self.proprio.header.seq);
+            let mut state = vec![0f32; self.robot.state_dim()];
+            state_vector(
+                &self.robot,
+                &self.proprio.q_rad[..self.dof],
+                self.proprio.base_quat_wxyz,
+                &mut state,
+            );
+            model.push_state(state);
+        }
+    }
+
+    /// Runs the engine for `stamp`; `false` when inference failed (logged and counted).
+    fn compute(&mut self, t_obs: u64, stamp: ObservationStamp) -> bool {
+        for (m, q) in self
+            .measured
+            .iter_mut()
+            .zip(&self.proprio.q_rad[..self.dof])
+        {
+            *m = f64::from(*q);
+        }
+        match &mut self.engine {
+            Engine::Replay(replay) => {
+                replay.chunk(
+                    stamp.obs_tick,
+                    stamp.epoch,
+                    &self.measured,
+                    &mut self.targets,
+                );
+                if self.replay_compute_ns > 0 {
+                    burn_cpu(t_obs + self.replay_compute_ns);
+                }
+                if self.replay_latency_ns > 0 {
+                    sleep_until_ns(t_obs + self.replay_latency_ns);
+                }
+                true
+            }
+            Engine::Model(model) => match model.infer(&self.instruction, &mut self.targets) {
+                Ok(()) => true,
+                Err(e) => {
+                    model.inference_errors += 1;
+                    if model.inference_errors.is_power_of_two() {
+                        tracing::error!(
+                            count = model.inference_errors,
+                            "policy: inference failed: {e}"
+                        );
+                    }
+                    false
+                }
+            },
+        }
+    }
+}
+
+impl Role for PolicyRole {
+    fn name(&self) -> &'static str {
+        "policy"
+    }
+
+    fn read(&mut self, cycle: &Cycle) -> Result<(), RoleError> {
+        self.read_frame();
+        if let Ok(Some(state)) = self.proprio_in.latest() {
+            *self.proprio = state;
+            self.have_proprio = true;
+        }
+        self.push_history(cycle.now_ns);
+        if let Ok(Some(state)) = self.executor_in.latest() {
+            self.executor = Some(state);
+        }
+        if let Ok(Some(latest)) = self.instructions.latest() {
+            self.instruction_id = latest.id;
+            if let Some(text) = latest.text() {
+                if text != self.instruction {
+                    self.instruction = text.to_string();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn update(&mut self, cycle: &Cycle) {
+        let t_obs = cycle.now_ns;
+        self.step = None;
+        let executor = self.executor.map(|e| ExecutorStamp {
+            tick: e.tick,
+            t_ns: e.header.t_ns,
+            tick_period_ns: e.tick_period_ns,
+            epoch: e.epoch,
+        });
+        let state_t = self.have_proprio.then_some(self.proprio.header.t_ns);
+        let frame_t = self.frame_meta.map(|(_, t)| t);
+        match self.gate.check(t_obs, executor, state_t, frame_t) {
+            Err(reason) => self.refusals[reason as usize] += 1,
+            Ok(stamp) => {
+                if self.compute(t_obs, stamp) {
+                    self.step = Some(Step {
+                        t_obs_ns: t_obs,
+                        t_ready_ns: monotonic_ns(),
+                        stamp,
+                    });
+                }
+            }
+        }
+    }
+
+    fn write(&mut self, _cycle: &Cycle, out: &mut Outputs) {
+        self.published_last = false;
+        let Some(step) = self.step else {
+            return;
+        };
+        let (frame_seq, _) = self.frame_meta.expect("checked by the gate");
+        let state_seq = self.proprio.header.seq;
+        let (dof, horizon, instruction_id) = (self.dof, self.horizon, self.instruction_id);
+        let (model_id, targets) = (&self.model_id, &self.targets);
+        let sent = self.chunks_out.send_with(step.t_ready_ns, |c| {
+            c.obs_tick = step.stamp.obs_tick;
+            c.t_obs_ns = step.t_obs_ns;
+            c.t_ready_ns = step.t_ready_ns;
+            c.frame_seq = frame_seq;
+            c.state_seq = state_seq;
+            c.epoch = step.stamp.epoch;
+            c.instruction_id = instruction_id;
+            c.horizon = horizon as u32;
+            c.dof = dof as u32;
+            write_text(&mut c.model_id, model_id);
+            for (k, row) in targets.chunks_exact(dof).enumerate() {
+                for (dst, src) in c.targets_rad[k].iter_mut().zip(row) {
+                    *dst = *src as f32;
+                }
+            }
+        });
+        match sent {
+            Ok(_) => {
+                self.published_last = true;
+                out.sent(step.t_ready_ns);
+                let took = step.t_ready_ns - step.t_obs_ns;
+                self.latency.record_ns(took);
+                if took > self.period_ns {
+                    self.deadline_misses += 1;
+                }
+            }
+            Err(e) => tracing::warn!("policy: {e}"),
+        }
+    }
+
+    fn report(&self, h: &mut RoleHealth) -> RoleState {
+        report_latency(h, &self.latency);
+        h.deadline_misses = self.deadline_misses;
+        h.epoch = self.executor.map_or(0, |e| e.epoch);
+        h.push_counter("chunks", self.chunks_out.next_seq() - 1);
+        for reason in Refusal::ALL {
+            h.push_counter(reason.counter(), self.refusals[reason as usize]);
+        }
+        h.set_detail(&self.detail);
+        if let Engine::Model(model) = &self.engine {
+            h.push_counter("instruction_changes", model.instruction_changes);
+            h.push_counter("inference_errors", model.inference_errors);
+        }
+        if self.published_last {
+            RoleState::Ok
+        } else {
+            RoleState::Degraded
+        }
+    }
+}
