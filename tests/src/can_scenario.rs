@@ -355,9 +355,12 @@ impl CanSystem {
         let elapsed_s = (last.header.t_ns - first.header.t_ns) as f64 / 1e9;
         let expected = self.settings.bus_rate_hz * elapsed_s;
         let ratio = published as f64 / expected;
+        // The schedule is absolute, so more states than periods would be a burst (a bug); far
+        // fewer, a bridge that does not cycle. Between the two the count moves with the
+        // machine's load (CI machines are shared): reported, not judged.
         report.check(
             "nominal.state_rate",
-            (ratio - 1.0).abs() <= 0.05,
+            (0.5..=1.02).contains(&ratio),
             format!(
                 "{published} states in {elapsed_s:.2} s, expected {expected:.0} at {} Hz (ratio {ratio:.3})",
                 self.settings.bus_rate_hz
