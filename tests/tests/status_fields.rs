@@ -33,7 +33,10 @@ const ROLE_FIELDS: &[&str] = &[
 /// Further top-level fields by role.
 const EXTRA_FIELDS: &[(&str, &[&str])] = &[
     ("executor", &["epoch", "mode", "tick"]),
-    ("policy", &["chunks", "detail", "latency_ms_p50", "latency_ms_p99"]),
+    (
+        "policy",
+        &["chunks", "detail", "latency_ms_p50", "latency_ms_p99"],
+    ),
     ("capture", &["latency_ms_p50", "latency_ms_p99"]),
     ("task", &["detail"]),
 ];
@@ -147,15 +150,26 @@ fn keys(value: &Value) -> BTreeSet<String> {
 
 #[test]
 fn status_json_keeps_every_field_scripts_read() {
-    let task = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/tasks/bottle-to-basket.toml");
+    let task = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/tasks/bottle-to-basket.toml"
+    );
     let mut sys = TestSystem::new("fields", |t| t);
     sys.spawn_eatrd_logged(&["up", "--sim", "--task", task]);
     let json = wait_for(Duration::from_secs(60), || {
         let (_, json) = sys.status();
         let roles = &json["roles"];
-        let all = ["capture", "executor", "policy", "proprio", "simrobot", "task", "supervisor"]
-            .iter()
-            .all(|r| roles[r]["state"] == "ok" || roles[r]["state"] == "degraded");
+        let all = [
+            "capture",
+            "executor",
+            "policy",
+            "proprio",
+            "simrobot",
+            "task",
+            "supervisor",
+        ]
+        .iter()
+        .all(|r| roles[r]["state"] == "ok" || roles[r]["state"] == "degraded");
         (all && roles["executor"]["mode"] == "running").then_some(json)
     })
     .unwrap_or_else(|| panic!("not running: {:?}\n{}", sys.status(), sys.log_tail(40)));
@@ -194,14 +208,19 @@ fn status_json_keeps_every_field_scripts_read() {
             }
         }
         if role == "supervisor" {
-            for child in ["capture", "executor", "policy", "proprio", "simrobot", "task"] {
+            for child in [
+                "capture", "executor", "policy", "proprio", "simrobot", "task",
+            ] {
                 if !counters.contains(&format!("restarts.{child}")) {
                     missing.push(format!("roles.supervisor.counters.restarts.{child}"));
                 }
             }
         }
     }
-    assert!(missing.is_empty(), "fields gone from status --json: {missing:#?}");
+    assert!(
+        missing.is_empty(),
+        "fields gone from status --json: {missing:#?}"
+    );
     // Per-joint clamp counters appear under the documented pattern when there are any.
     for name in keys(&json["roles"]["executor"]["counters"]) {
         if name.contains('.') {

@@ -8,7 +8,10 @@ use eatr_policy::replay::Replay;
 use eatr_shm_schema::ipc::monotonic_ns;
 use std::collections::VecDeque;
 
+use eatr_policy::gate::ObservationStamp;
+
 use crate::runtime::RoleError;
+use crate::timing::sleep_until_ns;
 
 /// What computes the chunks.
 pub(super) enum Engine {
@@ -120,8 +123,55 @@ impl ModelEngine {
     }
 }
 
+/// What the replay policy pretends to cost (`policy.replay.latency_ms`, `compute_ms`).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ReplayTiming {
+    pub latency_ns: u64,
+    pub compute_ns: u64,
+}
+
+impl Engine {
+    /// One chunk of targets for `stamp` (observed at `t_obs`) into `targets` (horizon x dof);
+    /// `false` when inference failed (logged and counted).
+    pub(super) fn compute(
+        &mut self,
+        t_obs: u64,
+        stamp: ObservationStamp,
+        measured: &[f64],
+        instruction: &str,
+        targets: &mut [f64],
+        timing: ReplayTiming,
+    ) -> bool {
+        match self {
+            Engine::Replay(replay) => {
+                replay.chunk(stamp.obs_tick, stamp.epoch, measured, targets);
+                if timing.compute_ns > 0 {
+                    burn_cpu(t_obs + timing.compute_ns);
+                }
+                if timing.latency_ns > 0 {
+                    sleep_until_ns(t_obs + timing.latency_ns);
+                }
+                true
+            }
+            Engine::Model(model) => match model.infer(instruction, targets) {
+                Ok(()) => true,
+                Err(e) => {
+                    model.inference_errors += 1;
+                    if model.inference_errors.is_power_of_two() {
+                        tracing::error!(
+                            count = model.inference_errors,
+                            "policy: inference failed: {e}"
+                        );
+                    }
+                    false
+                }
+            },
+        }
+    }
+}
+
 /// Keeps the CPU busy until `until_ns`, the way a model's inference would.
-pub(super) fn burn_cpu(until_ns: u64) {
+fn burn_cpu(until_ns: u64) {
     let mut x = 0x9E37_79B9_7F4A_7C15u64;
     while monotonic_ns() < until_ns {
         for _ in 0..1000 {

@@ -23,10 +23,10 @@ use eatr_shm_schema::{
 use crate::runtime::{
     self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth,
 };
-use crate::timing::{sleep_until_ns, LatencyStats};
+use crate::timing::LatencyStats;
 
 mod engine;
-use engine::{burn_cpu, Engine, ModelEngine};
+use engine::{Engine, ModelEngine, ReplayTiming};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let config = &ctx.config;
@@ -71,8 +71,7 @@ struct PolicyRole {
     chunks_out: Publisher<ActionChunk>,
     latency: LatencyStats,
     period_ns: u64,
-    replay_latency_ns: u64,
-    replay_compute_ns: u64,
+    replay_timing: ReplayTiming,
     dof: usize,
     horizon: usize,
     /// `(seq, capture t_ns)` of the newest frame.
@@ -127,8 +126,10 @@ impl PolicyRole {
             chunks_out: ctx.ipc.publisher::<ActionChunkTopic>()?,
             latency: LatencyStats::default(),
             period_ns: (1e9 / config.policy.rate_hz).round() as u64,
-            replay_latency_ns: (config.policy.replay.latency_ms * 1e6) as u64,
-            replay_compute_ns: (config.policy.replay.compute_ms * 1e6) as u64,
+            replay_timing: ReplayTiming {
+                latency_ns: (config.policy.replay.latency_ms * 1e6) as u64,
+                compute_ns: (config.policy.replay.compute_ms * 1e6) as u64,
+            },
             dof,
             horizon,
             frame_meta: None,
@@ -189,47 +190,6 @@ impl PolicyRole {
             model.push_state(state);
         }
     }
-
-    /// Runs the engine for `stamp`; `false` when inference failed (logged and counted).
-    fn compute(&mut self, t_obs: u64, stamp: ObservationStamp) -> bool {
-        for (m, q) in self
-            .measured
-            .iter_mut()
-            .zip(&self.proprio.q_rad[..self.dof])
-        {
-            *m = f64::from(*q);
-        }
-        match &mut self.engine {
-            Engine::Replay(replay) => {
-                replay.chunk(
-                    stamp.obs_tick,
-                    stamp.epoch,
-                    &self.measured,
-                    &mut self.targets,
-                );
-                if self.replay_compute_ns > 0 {
-                    burn_cpu(t_obs + self.replay_compute_ns);
-                }
-                if self.replay_latency_ns > 0 {
-                    sleep_until_ns(t_obs + self.replay_latency_ns);
-                }
-                true
-            }
-            Engine::Model(model) => match model.infer(&self.instruction, &mut self.targets) {
-                Ok(()) => true,
-                Err(e) => {
-                    model.inference_errors += 1;
-                    if model.inference_errors.is_power_of_two() {
-                        tracing::error!(
-                            count = model.inference_errors,
-                            "policy: inference failed: {e}"
-                        );
-                    }
-                    false
-                }
-            },
-        }
-    }
 }
 
 impl Role for PolicyRole {
@@ -272,7 +232,22 @@ impl Role for PolicyRole {
         match self.gate.check(t_obs, executor, state_t, frame_t) {
             Err(reason) => self.refusals[reason as usize] += 1,
             Ok(stamp) => {
-                if self.compute(t_obs, stamp) {
+                for (m, q) in self
+                    .measured
+                    .iter_mut()
+                    .zip(&self.proprio.q_rad[..self.dof])
+                {
+                    *m = f64::from(*q);
+                }
+                let computed = self.engine.compute(
+                    t_obs,
+                    stamp,
+                    &self.measured,
+                    &self.instruction,
+                    &mut self.targets,
+                    self.replay_timing,
+                );
+                if computed {
                     self.step = Some(Step {
                         t_obs_ns: t_obs,
                         t_ready_ns: monotonic_ns(),

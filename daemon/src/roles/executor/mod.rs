@@ -7,21 +7,24 @@
 //! [`RtLog`], counter names are built once. Operator requests (rare) build their answer text.
 
 use eatr_executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
-use eatr_executor::safety::ClampKind;
 use eatr_executor::ExecutorParams;
-use eatr_shm_schema::control_port::{ControlAnswer, ControlServer};
+use eatr_shm_schema::control_port::ControlServer;
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{
     ActionChunkTopic, ExecutorStateTopic, JointCommandTopic, ProprioStateTopic,
     TaskInstructionTopic,
 };
 use eatr_shm_schema::{
-    ActionChunk, ControlKind, ControlRequest, ExecutorState, JointCommand, Mode, ProprioState,
-    RoleState, TaskInstruction, ZeroValid,
+    ActionChunk, ExecutorState, JointCommand, Mode, ProprioState, RoleState, TaskInstruction,
+    ZeroValid,
 };
 
 use crate::rt_log::{RtEvent, RtLog};
+
+mod control;
+mod health;
 use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth};
+use control::handle_control;
 use std::sync::Arc;
 
 /// Log records the loop can queue before the log thread catches up.
@@ -46,34 +49,6 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     result
 }
 
-/// Counter names, built once: `clamps_<kind>` and `clamp_<kind>.<joint>`.
-struct ClampNames {
-    total: Vec<String>,
-    per_joint: Vec<Vec<String>>,
-}
-
-impl ClampNames {
-    fn new(config: &eatr_rt_config::Config) -> Self {
-        Self {
-            total: ClampKind::ALL
-                .iter()
-                .map(|k| format!("clamps_{}", k.short()))
-                .collect(),
-            per_joint: ClampKind::ALL
-                .iter()
-                .map(|k| {
-                    config
-                        .robot
-                        .joints
-                        .iter()
-                        .map(|j| format!("clamp_{}.{}", k.short(), j.name))
-                        .collect()
-                })
-                .collect(),
-        }
-    }
-}
-
 /// What the latest command was, for the state sample and health.
 #[derive(Debug, Clone, Copy)]
 struct Sent {
@@ -91,7 +66,7 @@ struct Executor {
     tick_period_ns: u64,
     core: ExecutorCore,
     log: Arc<RtLog>,
-    names: ClampNames,
+    names: health::ClampNames,
     chunks: Subscriber<ActionChunk>,
     proprio_in: Subscriber<ProprioState>,
     commands: Publisher<JointCommand>,
@@ -127,7 +102,7 @@ impl Executor {
             last_mode: core.mode(),
             core,
             log,
-            names: ClampNames::new(config),
+            names: health::ClampNames::new(config),
             chunks: ctx.ipc.subscriber::<ActionChunkTopic>()?,
             proprio_in: ctx.ipc.subscriber::<ProprioStateTopic>()?,
             commands: ctx.ipc.publisher::<JointCommandTopic>()?,
@@ -178,6 +153,21 @@ impl Executor {
             }
             Err(ChunkRejected::NotAccepting(_)) => {}
             Err(reason) => self.log.push(RtEvent::ChunkDropped { tick, reason }),
+        }
+    }
+}
+
+impl Executor {
+    fn extra(&self) -> health::Extra {
+        health::Extra {
+            tick: self.sent.tick,
+            mode: self.sent.mode,
+            epoch: self.sent.epoch,
+            depth_ticks: self.sent.depth_ticks,
+            send_failures: self.send_failures,
+            control_requests: self.control_requests,
+            instruction_id: self.instruction_id,
+            log_records_dropped: self.log.dropped(),
         }
     }
 }
@@ -311,44 +301,7 @@ impl Role for Executor {
     }
 
     fn report(&self, h: &mut RoleHealth) -> RoleState {
-        let sent = self.sent;
-        let counters = self.core.counters();
-        let clamps = self.core.clamps();
-        h.mode = sent.mode.into();
-        h.tick = sent.tick;
-        h.epoch = sent.epoch;
-        h.deadline_misses = counters.deadline_misses;
-        h.push_counter("buffer_depth_ticks", u64::from(sent.depth_ticks));
-        h.push_counter("chunks_accepted", counters.chunks_accepted);
-        h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);
-        h.push_counter("chunks_invalid", counters.chunks_invalid);
-        h.push_counter("chunks_too_late", counters.chunks_too_late);
-        h.push_counter("chunks_too_soon", counters.chunks_too_soon);
-        h.push_counter("rows_skipped", counters.rows_skipped);
-        h.push_counter("safety_trips", counters.safety_trips);
-        h.push_counter("mode_changes", counters.mode_changes);
-        h.push_counter("gap_reanchors", counters.gap_reanchors);
-        h.push_counter("bridge_holds", counters.bridge_holds);
-        h.push_counter("command_send_failures", self.send_failures);
-        h.push_counter("control_requests", self.control_requests);
-        h.push_counter("instruction_id", u64::from(self.instruction_id));
-        h.push_counter("log_records_dropped", self.log.dropped());
-        for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
-            h.push_counter(&self.names.total[k], clamps.total(kind));
-        }
-        // Per joint and kind, where a clamp happened.
-        for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
-            for (j, name) in self.names.per_joint[k].iter().enumerate() {
-                let n = clamps.count(j, kind);
-                if n > 0 {
-                    h.push_counter(name, n);
-                }
-            }
-        }
-        match sent.mode {
-            Mode::Running | Mode::Starting => RoleState::Ok,
-            _ => RoleState::Degraded,
-        }
+        health::report(h, &self.core, &self.names, &self.extra())
     }
 
     fn overrun(&mut self, cycle: &Cycle, overruns: u64) {
@@ -358,77 +311,5 @@ impl Role for Executor {
             missed: cycle.missed,
             overruns,
         });
-    }
-}
-
-/// Applies one operator request to the core and says what happened.
-fn handle_control(
-    core: &mut ExecutorCore,
-    request: &ControlRequest,
-    instructions: &mut Publisher<TaskInstruction>,
-    instruction_id: &mut u32,
-    now_ns: u64,
-    log: &RtLog,
-) -> ControlAnswer {
-    let (accepted, message) = match request.kind() {
-        Err(e) => (false, format!("refused: {e}")),
-        Ok(ControlKind::Estop) => {
-            core.estop();
-            (true, "e-stop engaged: damping until resume".to_string())
-        }
-        Ok(ControlKind::Resume) => match core.resume() {
-            Ok(()) => (
-                true,
-                "resumed: holding the measured pose, waiting for a chunk".to_string(),
-            ),
-            Err(e) => (false, format!("refused: {e}")),
-        },
-        Ok(ControlKind::Reset) => match core.reset() {
-            Ok(()) => (
-                true,
-                "reset: holding the measured pose, waiting for a chunk".to_string(),
-            ),
-            Err(e) => (false, format!("refused: {e}")),
-        },
-        Ok(ControlKind::SimFault) => (
-            false,
-            "refused: fault injection goes to the simulated robot (eatr/sim/robot/faults)"
-                .to_string(),
-        ),
-        Ok(ControlKind::SetInstruction) => match request.text() {
-            None => (
-                false,
-                "refused: the instruction is not valid UTF-8".to_string(),
-            ),
-            Some(text) if text.trim().is_empty() => {
-                (false, "refused: the instruction is empty".to_string())
-            }
-            Some(text) => {
-                core.bump_epoch();
-                *instruction_id += 1;
-                let (id, epoch) = (*instruction_id, core.epoch());
-                match instructions.send_with(now_ns, |i| {
-                    i.epoch = epoch;
-                    i.id = id;
-                    i.set_text(text);
-                }) {
-                    Ok(_) => (true, format!("instruction {id} set: {text:?}")),
-                    Err(e) => (false, format!("refused: {e}")),
-                }
-            }
-        },
-    };
-    log.push(RtEvent::Control {
-        kind: request.kind().ok(),
-        accepted,
-        epoch: core.epoch(),
-        mode: core.mode(),
-        pid: request.requester_pid,
-    });
-    ControlAnswer {
-        accepted,
-        epoch: core.epoch(),
-        mode: core.mode(),
-        message,
     }
 }
