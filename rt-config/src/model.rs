@@ -970,6 +970,11 @@ pub struct RtConfig {
     pub executor: RtRoleConfig,
     #[serde(default)]
     pub simrobot: RtRoleConfig,
+    #[serde(default)]
+    pub task: RtRoleConfig,
+    /// `eatrd up` itself.
+    #[serde(default)]
+    pub supervisor: RtRoleConfig,
 }
 
 /// Real-time settings of one role.

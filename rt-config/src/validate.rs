@@ -7,21 +7,17 @@
 
 use crate::busload;
 use crate::model::*;
+use eatr_shm_schema::Role;
 use std::collections::{HashMap, HashSet};
 use std::fmt;
 
-/// Capacity limits of the shared-memory schema; a config that exceeds them cannot be served.
-pub const MAX_DOF: usize = 64;
-/// Longest state vector a sample can carry.
-pub const MAX_STATE: usize = 64;
-/// Longest chunk a sample can carry.
-pub const MAX_HORIZON: usize = 64;
+/// Capacity limits of the shared-memory schema, defined there once: a config that exceeds
+/// them cannot be served.
+pub use eatr_shm_schema::{MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_STATE};
 /// Largest view the frame sample can carry, in pixels.
-pub const MAX_VIEW_WIDTH_PX: u32 = 640;
+pub const MAX_VIEW_WIDTH_PX: u32 = eatr_shm_schema::MAX_VIEW_WIDTH_PX as u32;
 /// Largest view the frame sample can carry, in pixels.
-pub const MAX_VIEW_HEIGHT_PX: u32 = 480;
-/// Most CAN buses a proprio sample reports.
-pub const MAX_BUSES: usize = 8;
+pub const MAX_VIEW_HEIGHT_PX: u32 = eatr_shm_schema::MAX_VIEW_HEIGHT_PX as u32;
 
 /// One thing wrong with a config, at a field path like `robot.joints[4].limits.vel_rad_s`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -863,14 +859,22 @@ fn validate_rt(rt: &RtConfig, p: &mut Problems) {
 }
 
 impl RtConfig {
+    /// The settings of `role`. A role added to [`Role`] must be added here: the match is
+    /// exhaustive, so no role silently gets the defaults.
+    pub fn role(&self, role: Role) -> &RtRoleConfig {
+        match role {
+            Role::Capture => &self.capture,
+            Role::Proprio => &self.proprio,
+            Role::Policy => &self.policy,
+            Role::Executor => &self.executor,
+            Role::Simrobot => &self.simrobot,
+            Role::Task => &self.task,
+            Role::Supervisor => &self.supervisor,
+        }
+    }
+
     /// `(role name, settings)` for every role.
-    pub fn roles(&self) -> [(&'static str, &RtRoleConfig); 5] {
-        [
-            ("capture", &self.capture),
-            ("proprio", &self.proprio),
-            ("policy", &self.policy),
-            ("executor", &self.executor),
-            ("simrobot", &self.simrobot),
-        ]
+    pub fn roles(&self) -> impl Iterator<Item = (&'static str, &RtRoleConfig)> {
+        Role::ALL.iter().map(|&r| (r.as_str(), self.role(r)))
     }
 }

@@ -105,14 +105,7 @@ impl RoleContext {
 
     /// Applies the config's real-time settings of this role to the calling thread.
     pub fn apply_rt(&self) {
-        let settings = self
-            .config
-            .rt
-            .roles()
-            .into_iter()
-            .find(|(name, _)| *name == self.role.as_str())
-            .map(|(_, s)| s.clone())
-            .unwrap_or_default();
+        let settings = self.config.rt.role(self.role).clone();
         let report = eatr_rt_config::rt::setup_current_thread(self.role.as_str(), &settings);
         tracing::info!(
             memory_locked = report.memory_locked,
