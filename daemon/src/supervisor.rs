@@ -11,9 +11,9 @@
 //! or config.
 
 use eatr_rt_config::{Config, RestartPolicy};
-use eatr_shm_schema::ipc::{cleanup_domain, monotonic_ns, Ipc, IpcOptions, Subscriber};
-use eatr_shm_schema::services::{health_service_name, HEALTH_QOS};
-use eatr_shm_schema::{HealthReport, Role, RoleState};
+use eatr_shm_schema::health::{SupervisorHealth, ROLE_SLOTS};
+use eatr_shm_schema::ipc::{cleanup_domain, monotonic_ns, Ipc, IpcOptions};
+use eatr_shm_schema::{HealthSubscriber, Role, RoleState};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus};
 use std::time::Duration;
@@ -51,7 +51,7 @@ struct Running {
     role: Role,
     /// `None` while the role is dead and waiting for its restart.
     child: Option<Child>,
-    health: Subscriber<HealthReport>,
+    health: HealthSubscriber,
     tracker: RestartTracker,
     policy: RestartPolicy,
     /// When the pending restart is due, ns.
@@ -129,8 +129,7 @@ fn start_and_watch(
         if stop.is_raised() {
             return UpOutcome::Stopped;
         }
-        let service = health_service_name(&config.ipc.service_prefix, role);
-        let health = match ipc.subscriber_on::<HealthReport>(&service, HEALTH_QOS) {
+        let health = match HealthSubscriber::new(ipc, &config.ipc.service_prefix, role) {
             Ok(s) => s,
             Err(e) => return UpOutcome::RoleFailed(format!("{role}: {e}")),
         };
@@ -156,17 +155,13 @@ fn start_and_watch(
     }
     tracing::info!(roles = running.len(), "up: all roles running");
 
-    let mut reporter = match HealthReporter::for_role(ipc, config, Role::Supervisor) {
+    let mut reporter = match HealthReporter::<SupervisorHealth>::on(ipc, config) {
         Ok(r) => Some(r),
         Err(e) => {
             tracing::warn!("up: no supervisor health: {e}");
             None
         }
     };
-    let restart_names: Vec<String> = running
-        .iter()
-        .map(|r| format!("restarts.{}", r.role.as_str()))
-        .collect();
     let ipc_opts = ipc_options(config);
     let ready_timeout_ns = options.ready_timeout.as_nanos() as u64;
     let started = monotonic_ns();
@@ -198,8 +193,12 @@ fn start_and_watch(
                 RoleState::Degraded
             };
             reporter.maybe_publish(now, |h| {
-                for (entry, name) in running.iter().zip(&restart_names) {
-                    h.push_counter(name, entry.tracker.total_restarts);
+                for entry in running.iter() {
+                    let slot = u32::from(entry.role) as usize;
+                    if slot < ROLE_SLOTS {
+                        h.counters.running_mask |= 1 << slot;
+                        h.counters.restarts[slot] = entry.tracker.total_restarts;
+                    }
                 }
                 state
             });
@@ -250,7 +249,9 @@ fn watch(
     // Health: drain, and note a restarted child's first sample (by its pid, so a last sample
     // of the dead process cannot count).
     let mut ready_pid = None;
-    let _ = entry.health.for_each(|h| ready_pid = Some(h.pid));
+    if let Ok(Some(h)) = entry.health.latest() {
+        ready_pid = Some(h.common().pid);
+    }
     if let (Some(deadline), Some(pid)) = (entry.ready_deadline_ns, entry.pid()) {
         if ready_pid == Some(pid) {
             entry.ready_deadline_ns = None;

@@ -459,7 +459,6 @@ has_header!(
     crate::ControlRequest,
     crate::ControlResponse,
     crate::TaskState,
-    crate::HealthReport,
     crate::SimCanBatch
 );
 

@@ -28,7 +28,7 @@ mod enums;
 pub mod event;
 mod executor_state;
 mod header;
-mod health;
+pub mod health;
 pub mod ipc;
 mod proprio;
 pub mod request_port;
@@ -45,7 +45,7 @@ pub use control::*;
 pub use enums::*;
 pub use executor_state::*;
 pub use header::*;
-pub use health::*;
+pub use health::{AnyHealth, HealthCommon, HealthNames, HealthSubscriber, RoleHealthPayload};
 pub use proprio::*;
 pub use sim::*;
 pub use task::*;
@@ -53,7 +53,7 @@ pub use text::*;
 
 /// Version of this schema. Bump it on any change of a payload's layout or meaning; roles of
 /// different versions refuse to talk to each other instead of misreading samples.
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 /// Most joints a sample can carry.
 pub const MAX_DOF: usize = 64;
@@ -116,7 +116,6 @@ unsafe impl ZeroValid for ControlResponse {}
 unsafe impl ZeroValid for TaskProgressRequest {}
 unsafe impl ZeroValid for TaskProgressResponse {}
 unsafe impl ZeroValid for TaskState {}
-unsafe impl ZeroValid for HealthReport {}
 unsafe impl ZeroValid for SimCanBatch {}
 
 macro_rules! assert_layout {
@@ -152,10 +151,12 @@ assert_layout!(TaskProgressRequest, 24 + 16 + MAX_TASK_NOTE_BYTES, 8);
 assert_layout!(TaskProgressResponse, 24 + 24 + MAX_TASK_NOTE_BYTES, 8);
 assert_layout!(TaskState, 24 + 32 + 16 + 2 * MAX_TASK_NAME_BYTES, 8);
 assert_layout!(
-    HealthReport,
-    24 + 16 + 32 + 8 + 32 + 8 + 20 + 4 + 4 + DETAIL_BYTES + 4 + MAX_COUNTERS * 48,
+    health::ExecutorHealth,
+    24 + HEALTH_COMMON_BYTES + 18 * 8 + 3 * 8 * MAX_DOF,
     8
 );
 assert_layout!(SimCanBatch, 24 + 16 + 16 * MAX_SIM_CAN_BATCH, 8);
 const _: () = assert!(std::mem::size_of::<BusCounters>() == 48);
-const _: () = assert!(std::mem::size_of::<Counter>() == COUNTER_NAME_BYTES + 8);
+/// Size of [`HealthCommon`], the part every health payload shares.
+const HEALTH_COMMON_BYTES: usize = 16 + 4 * 8 + 8 + 4 * 8 + 8 + 6 * 4 + health::DETAIL_BYTES;
+const _: () = assert!(std::mem::size_of::<HealthCommon>() == HEALTH_COMMON_BYTES);

@@ -126,8 +126,18 @@ fn control_response() {
 }
 
 #[test]
-fn health_report() {
-    round_trip::<HealthReport>("HealthReport", 9);
+fn executor_health() {
+    round_trip::<health::ExecutorHealth>("ExecutorHealth", 9);
+}
+
+#[test]
+fn proprio_health() {
+    round_trip::<health::ProprioHealth>("ProprioHealth", 11);
+}
+
+#[test]
+fn capture_health() {
+    round_trip::<health::CaptureHealth>("CaptureHealth", 12);
 }
 
 #[test]

@@ -4,11 +4,9 @@
 //! 2 bad arguments or config; 3 no eatr process runs.
 
 use eatr_rt_config::Config;
-use eatr_shm_schema::ipc::{
-    cleanup_domain, list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo, Subscriber,
-};
-use eatr_shm_schema::services::{health_service_name, node_name, HEALTH_QOS};
-use eatr_shm_schema::{HealthReport, Mode, Role, RoleState};
+use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, monotonic_ns, Ipc, IpcOptions, NodeInfo};
+use eatr_shm_schema::services::node_name;
+use eatr_shm_schema::{AnyHealth, HealthNames, HealthSubscriber, Mode, Role, RoleState};
 use serde_json::{json, Map, Value};
 use std::time::Duration;
 
@@ -35,11 +33,13 @@ pub struct Monitor {
     robot: String,
     /// This process's observer node, which must not count as a running eatr process.
     own_node: String,
+    /// Joint and bus names the health counters are shown with.
+    names: HealthNames,
     ipc: Option<Ipc>,
-    subscribers: Vec<(Role, Subscriber<HealthReport>)>,
+    subscribers: Vec<(Role, HealthSubscriber)>,
     /// The newest health sample of each live role (a role publishes every
     /// `ipc.health_period_ms`, so a poll between two samples shows the previous one).
-    reports: Vec<(Role, HealthReport)>,
+    reports: Vec<(Role, AnyHealth)>,
     /// Disconnected from a stopped system; its last segment may still have to go.
     release_pending: bool,
 }
@@ -52,6 +52,15 @@ impl Monitor {
             own_node: format!("{prefix}.eatrctl-{}", std::process::id()),
             prefix,
             robot: config.robot.name.clone(),
+            names: HealthNames {
+                joints: config.robot.joints.iter().map(|j| j.name.clone()).collect(),
+                buses: config
+                    .proprio
+                    .buses
+                    .iter()
+                    .map(|b| b.name.clone())
+                    .collect(),
+            },
             ipc: None,
             subscribers: Vec::new(),
             reports: Vec::new(),
@@ -100,7 +109,7 @@ impl Monitor {
             .iter()
             .map(|&r| node_of(&nodes, &prefix, r).is_some_and(|n| n.alive))
             .collect();
-        let mut reports: Vec<Option<HealthReport>> = shown_roles
+        let mut reports: Vec<Option<AnyHealth>> = shown_roles
             .iter()
             .zip(&alive)
             .map(|(&role, &alive)| {
@@ -124,12 +133,8 @@ impl Monitor {
             let ipc = self.ipc.as_ref().expect("connected above");
             for (&role, _) in shown_roles.iter().zip(&alive).filter(|(_, &a)| a) {
                 if !self.subscribers.iter().any(|(r, _)| *r == role) {
-                    let subscriber = ipc
-                        .subscriber_on::<HealthReport>(
-                            &health_service_name(&prefix, role),
-                            HEALTH_QOS,
-                        )
-                        .map_err(|e| e.to_string())?;
+                    let subscriber =
+                        HealthSubscriber::new(ipc, &prefix, role).map_err(|e| e.to_string())?;
                     self.subscribers.push((role, subscriber));
                 }
             }
@@ -163,6 +168,7 @@ impl Monitor {
         Ok(build(
             &prefix,
             &self.robot,
+            &self.names,
             &nodes,
             &shown_roles,
             &reports,
@@ -185,9 +191,10 @@ fn node_of<'a>(nodes: &'a [NodeInfo], prefix: &str, role: Role) -> Option<&'a No
 fn build(
     prefix: &str,
     robot: &str,
+    names: &HealthNames,
     nodes: &[NodeInfo],
     shown_roles: &[Role],
-    reports: &[Option<HealthReport>],
+    reports: &[Option<AnyHealth>],
     any_alive: bool,
 ) -> Status {
     let now = monotonic_ns();
@@ -201,7 +208,7 @@ fn build(
         entry.insert(
             "pid".into(),
             report
-                .map(|h| json!(h.pid))
+                .map(|h| json!(h.common().pid))
                 .or_else(|| node.and_then(|n| n.pid).map(|p| json!(p)))
                 .unwrap_or(Value::Null),
         );
@@ -215,7 +222,8 @@ fn build(
                     entry.insert(key.into(), Value::Null);
                 }
             }
-            Some(h) => {
+            Some(sample) => {
+                let h = sample.common();
                 let state = h.state().map_or("unknown", RoleState::as_str);
                 if alive && matches!(h.state(), Ok(RoleState::Ok | RoleState::Degraded)) {
                     healthy += usize::from(REQUIRED_ROLES.contains(&role));
@@ -235,7 +243,10 @@ fn build(
                 );
                 entry.insert(
                     "health_age_ms".into(),
-                    json!(round(now.saturating_sub(h.header.t_ns) as f64 / 1e6, 1)),
+                    json!(round(
+                        now.saturating_sub(sample.header().t_ns) as f64 / 1e6,
+                        1
+                    )),
                 );
                 entry.insert("loop_count".into(), json!(h.loop_count));
                 entry.insert("outputs".into(), json!(h.output_count));
@@ -269,8 +280,12 @@ fn build(
                 if let Some(detail) = h.detail().filter(|d| !d.is_empty()) {
                     entry.insert("detail".into(), json!(detail));
                 }
+                let counters = sample.counters_json(names);
                 if role == Role::Policy {
-                    entry.insert("chunks".into(), json!(h.counter("chunks").unwrap_or(0)));
+                    entry.insert(
+                        "chunks".into(),
+                        counters.get("chunks").cloned().unwrap_or(json!(0)),
+                    );
                 }
                 // The policy's inference, capture's capture-to-publish (V4L2) or render time.
                 if role == Role::Policy || h.latency_ms_p99 > 0.0 {
@@ -283,10 +298,6 @@ fn build(
                         json!(round(f64::from(h.latency_ms_p99), 3)),
                     );
                 }
-                let counters: Map<String, Value> = h
-                    .counters()
-                    .map(|(k, v)| (k.to_string(), json!(v)))
-                    .collect();
                 entry.insert("counters".into(), Value::Object(counters));
             }
         }

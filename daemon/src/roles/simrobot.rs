@@ -19,9 +19,8 @@ use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::sim_fault_service_name;
 use eatr_shm_schema::{ControlKind, Mode, RoleState};
 
-use crate::runtime::{
-    self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth, StopFlag,
-};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, StopFlag};
+use eatr_shm_schema::health::SimrobotHealth;
 
 /// How long a device thread blocks before it checks the stop flag and due bus errors.
 const DEVICE_POLL: Duration = Duration::from_millis(10);
@@ -164,6 +163,8 @@ impl SimRobotRole {
 }
 
 impl Role for SimRobotRole {
+    type Health = SimrobotHealth;
+
     fn name(&self) -> &'static str {
         "simrobot"
     }
@@ -203,17 +204,17 @@ impl Role for SimRobotRole {
         }
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
+    fn report(&self, h: &mut SimrobotHealth) -> RoleState {
         let counters = lock(&self.devices).counters;
-        h.push_counter("commands", counters.commands);
-        h.push_counter("special_frames", counters.specials);
-        h.push_counter("replies", counters.replies);
-        h.push_counter("replies_dropped", counters.dropped);
-        h.push_counter("replies_corrupted", counters.corrupted);
-        h.push_counter("frames_undecodable", counters.undecodable);
-        h.push_counter("imu_frames", self.imu_frames);
-        h.push_counter("imu_send_errors", self.imu_send_errors);
-        h.push_counter("fault_requests", self.fault_requests);
+        h.counters.commands = counters.commands;
+        h.counters.special_frames = counters.specials;
+        h.counters.replies = counters.replies;
+        h.counters.replies_dropped = counters.dropped;
+        h.counters.replies_corrupted = counters.corrupted;
+        h.counters.frames_undecodable = counters.undecodable;
+        h.counters.imu_frames = self.imu_frames;
+        h.counters.imu_send_errors = self.imu_send_errors;
+        h.counters.fault_requests = self.fault_requests;
         RoleState::Ok
     }
 

@@ -16,7 +16,8 @@ use eatr_shm_schema::{
 };
 use std::time::Duration;
 
-use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
+use eatr_shm_schema::health::TaskHealth;
 
 /// Longest wait for the executor's answer to an instruction; the loop serves nothing else
 /// meanwhile, so it is short (the executor answers within one tick, 100 ms).
@@ -124,6 +125,8 @@ impl TaskRole {
 }
 
 impl Role for TaskRole {
+    type Health = TaskHealth;
+
     fn name(&self) -> &'static str {
         "task"
     }
@@ -209,7 +212,7 @@ impl Role for TaskRole {
         }
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
+    fn report(&self, h: &mut TaskHealth) -> RoleState {
         let sequencer = &self.sequencer;
         let now_ns = monotonic_ns();
         let running_s = if sequencer.subtask_started_ns() > 0 {
@@ -229,15 +232,15 @@ impl Role for TaskRole {
         if self.waiting_for_executor() {
             detail = format!("{detail}; {}", self.last_problem);
         }
-        h.set_detail(&detail);
+        h.common.set_detail(&detail);
         let c = self.counts;
-        h.push_counter("subtask", u64::from(sequencer.current()));
-        h.push_counter("switches", sequencer.switches());
-        h.push_counter("progress_requests", c.requests);
-        h.push_counter("progress_refused", c.refused_requests);
-        h.push_counter("instruction_requests", c.instruction_requests);
-        h.push_counter("instruction_refusals", c.instruction_refusals);
-        h.push_counter("receive_errors", c.receive_errors);
+        h.counters.subtask = u64::from(sequencer.current());
+        h.counters.switches = sequencer.switches();
+        h.counters.progress_requests = c.requests;
+        h.counters.progress_refused = c.refused_requests;
+        h.counters.instruction_requests = c.instruction_requests;
+        h.counters.instruction_refusals = c.instruction_refusals;
+        h.counters.receive_errors = c.receive_errors;
         // Degraded while the executor does not take the current instruction.
         if self.waiting_for_executor() {
             RoleState::Degraded

@@ -116,7 +116,9 @@ impl RoleContext {
     }
 
     /// The health publisher of this role.
-    pub fn health(&self) -> Result<HealthReporter, RoleError> {
+    pub fn health<H: eatr_shm_schema::RoleHealthPayload>(
+        &self,
+    ) -> Result<HealthReporter<H>, RoleError> {
         HealthReporter::new(self)
     }
 }

@@ -4,19 +4,15 @@
 use eatr_rt_config::Config;
 use eatr_shm_schema::ipc::{monotonic_ns, Ipc, Publisher};
 use eatr_shm_schema::services::{health_service_name, HEALTH_QOS};
-use eatr_shm_schema::{HealthReport, Role, RoleState};
+use eatr_shm_schema::{HealthCommon, RoleHealthPayload, RoleState};
 
 use super::context::{RoleContext, RoleError};
 use crate::timing::{LatencyStats, Schedule};
 
-/// The health sample a role fills in [`super::Role::report`].
-pub type RoleHealth = HealthReport;
-
-/// Publishes the role's [`HealthReport`] every `ipc.health_period_ms`, with the output rate
-/// measured over the last period.
-pub struct HealthReporter {
-    publisher: Publisher<HealthReport>,
-    role: Role,
+/// Publishes the role's typed health sample `H` every `ipc.health_period_ms`, with the
+/// output rate measured over the last ~2 s.
+pub struct HealthReporter<H: RoleHealthPayload> {
+    publisher: Publisher<H>,
     pid: u32,
     started_ns: u64,
     period_ns: u64,
@@ -34,19 +30,18 @@ pub struct HealthReporter {
 /// Reports kept for the output-rate window.
 const RATE_WINDOW_REPORTS: usize = 11;
 
-impl HealthReporter {
+impl<H: RoleHealthPayload> HealthReporter<H> {
     pub(super) fn new(ctx: &RoleContext) -> Result<Self, RoleError> {
-        Self::for_role(&ctx.ipc, &ctx.config, ctx.role)
+        Self::on(&ctx.ipc, &ctx.config)
     }
 
-    /// The reporter of `role` on `ipc` (the supervisor reports without a [`RoleContext`]).
-    pub fn for_role(ipc: &Ipc, config: &Config, role: Role) -> Result<Self, RoleError> {
-        let service = health_service_name(&config.ipc.service_prefix, role);
-        let publisher = ipc.publisher_on::<HealthReport>(&service, HEALTH_QOS)?;
+    /// The reporter of `H`'s role on `ipc` (the supervisor reports without a [`RoleContext`]).
+    pub fn on(ipc: &Ipc, config: &Config) -> Result<Self, RoleError> {
+        let service = health_service_name(&config.ipc.service_prefix, H::ROLE);
+        let publisher = ipc.publisher_on::<H>(&service, HEALTH_QOS)?;
         let now = monotonic_ns();
         Ok(Self {
             publisher,
-            role,
             pid: std::process::id(),
             started_ns: now,
             period_ns: config.ipc.health_period_ms * 1_000_000,
@@ -80,11 +75,7 @@ impl HealthReporter {
 
     /// Publishes a report if one is due; `fill` adds the role's own fields and counters.
     /// Returns whether one was sent.
-    pub fn maybe_publish(
-        &mut self,
-        now_ns: u64,
-        fill: impl FnOnce(&mut HealthReport) -> RoleState,
-    ) -> bool {
+    pub fn maybe_publish(&mut self, now_ns: u64, fill: impl FnOnce(&mut H) -> RoleState) -> bool {
         if now_ns < self.next_due_ns {
             return false;
         }
@@ -100,8 +91,7 @@ impl HealthReporter {
                 self.rate_hz = (n1 - n0) as f64 / ((t1 - t0) as f64 / 1e9);
             }
         }
-        let (role, pid, started, loops, outputs, last, rate) = (
-            self.role,
+        let (pid, started, loops, outputs, last, rate) = (
             self.pid,
             self.started_ns,
             self.loop_count,
@@ -110,15 +100,16 @@ impl HealthReporter {
             self.rate_hz,
         );
         let sent = self.publisher.send_with(now_ns, |h| {
-            h.role = role.into();
-            h.pid = pid;
-            h.started_t_ns = started;
-            h.loop_count = loops;
-            h.output_count = outputs;
-            h.last_output_t_ns = last;
-            h.output_rate_hz = rate;
+            let c = h.common_mut();
+            c.role = H::ROLE.into();
+            c.pid = pid;
+            c.started_t_ns = started;
+            c.loop_count = loops;
+            c.output_count = outputs;
+            c.last_output_t_ns = last;
+            c.output_rate_hz = rate;
             let state = fill(h);
-            h.state = state.into();
+            h.common_mut().state = state.into();
         });
         match sent {
             // The first health sample is the role's readiness, for the supervisor and systemd.
@@ -138,13 +129,13 @@ impl HealthReporter {
 
 /// Fills the loop-timing fields of a health report: overruns and missed periods of the
 /// loop's schedule, and the percentiles of its wake-up lateness.
-pub fn report_loop_timing(h: &mut HealthReport, schedule: &Schedule, lateness: &LatencyStats) {
+pub fn report_loop_timing(h: &mut HealthCommon, schedule: &Schedule, lateness: &LatencyStats) {
     fill_loop_timing(h, schedule.overruns(), schedule.missed_total(), lateness);
 }
 
 /// Fills the loop-timing fields: `overruns` late wake-ups, `missed` periods skipped, and the
 /// percentiles of the wake-up lateness.
-pub fn fill_loop_timing(h: &mut HealthReport, overruns: u64, missed: u64, lateness: &LatencyStats) {
+pub fn fill_loop_timing(h: &mut HealthCommon, overruns: u64, missed: u64, lateness: &LatencyStats) {
     h.overruns = overruns;
     h.missed_ticks = missed;
     h.jitter_us_p50 = lateness.quantile_us(0.5) as f32;
@@ -154,7 +145,7 @@ pub fn fill_loop_timing(h: &mut HealthReport, overruns: u64, missed: u64, latene
 }
 
 /// Fills the main-output latency fields of a health report, in ms.
-pub fn report_latency(h: &mut HealthReport, latency: &LatencyStats) {
+pub fn report_latency(h: &mut HealthCommon, latency: &LatencyStats) {
     h.latency_ms_p50 = (latency.quantile_us(0.5) / 1000.0) as f32;
     h.latency_ms_p99 = (latency.quantile_us(0.99) / 1000.0) as f32;
 }

@@ -12,5 +12,5 @@ pub mod health;
 mod role_loop;
 
 pub use context::{init_logging, ipc_options, load_config, RoleContext, RoleError, StopFlag};
-pub use health::{report_latency, report_loop_timing, HealthReporter, RoleHealth};
+pub use health::{report_latency, report_loop_timing, HealthReporter};
 pub use role_loop::{run, run_cycle, Cycle, Outputs, Pace, Paced, Role};

@@ -14,15 +14,20 @@
 //! Only this loop pets the systemd watchdog: a role whose loop stops iterating is restarted.
 //!
 //! ```
-//! use eatr_daemon::runtime::{Cycle, Outputs, Pace, Role, RoleHealth};
+//! use eatr_daemon::runtime::{Cycle, Outputs, Pace, Role};
+//! use eatr_shm_schema::health::TaskHealth;
 //! use eatr_shm_schema::RoleState;
 //! /// Counts to three, once per cycle.
 //! struct Counter { n: u32 }
 //! impl Role for Counter {
+//!     type Health = TaskHealth;
 //!     fn name(&self) -> &'static str { "counter" }
 //!     fn update(&mut self, _cycle: &Cycle) { self.n += 1; }
 //!     fn write(&mut self, cycle: &Cycle, out: &mut Outputs) { out.sent(cycle.now_ns); }
-//!     fn report(&self, _health: &mut RoleHealth) -> RoleState { RoleState::Ok }
+//!     fn report(&self, health: &mut TaskHealth) -> RoleState {
+//!         health.counters.subtask = u64::from(self.n);
+//!         RoleState::Ok
+//!     }
 //!     fn done(&self) -> bool { self.n == 3 }
 //! }
 //! let mut role = Counter { n: 0 };
@@ -41,8 +46,9 @@ use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::RoleState;
 
 use super::context::{RoleContext, RoleError, StopFlag};
-use super::health::{fill_loop_timing, RoleHealth};
+use super::health::fill_loop_timing;
 use crate::timing::{LatencyStats, PeriodicTimer};
+use eatr_shm_schema::RoleHealthPayload;
 
 /// What starts a cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,6 +102,9 @@ impl Outputs {
 
 /// A role: what it does in each phase of a cycle.
 pub trait Role {
+    /// The role's typed health sample (`eatr_shm_schema::health`).
+    type Health: RoleHealthPayload;
+
     /// The role's name in logs (`executor`, `proprio`, ...).
     fn name(&self) -> &'static str;
 
@@ -124,7 +133,7 @@ pub trait Role {
     }
 
     /// Fills the role's fields of its health sample and says how the role is.
-    fn report(&self, health: &mut RoleHealth) -> RoleState;
+    fn report(&self, health: &mut Self::Health) -> RoleState;
 
     /// A periodic cycle came late: `cycle.missed` periods were skipped, `overruns` so far
     /// (called at most once per 5 s). The default logs a warning through `tracing`, which may
@@ -171,7 +180,7 @@ impl Pace {
 
 impl Paced {
     /// Waits for the next cycle.
-    pub fn wait(&mut self, role: &mut dyn Role, stop: &StopFlag) -> Cycle {
+    pub fn wait<R: Role + ?Sized>(&mut self, role: &mut R, stop: &StopFlag) -> Cycle {
         match self {
             Paced::Periodic(timer) => {
                 let wake = timer.wait();
@@ -225,7 +234,11 @@ impl Paced {
 }
 
 /// Runs read → update → write of one cycle.
-pub fn run_cycle(role: &mut dyn Role, cycle: &Cycle, out: &mut Outputs) -> Result<(), RoleError> {
+pub fn run_cycle<R: Role + ?Sized>(
+    role: &mut R,
+    cycle: &Cycle,
+    out: &mut Outputs,
+) -> Result<(), RoleError> {
     role.read(cycle)?;
     role.update(cycle);
     role.write(cycle, out);
@@ -238,8 +251,8 @@ const OVERRUN_WARNING_INTERVAL_NS: u64 = 5_000_000_000;
 /// Runs `role` at `pace` until the stop signal (or the role is done), publishing its health.
 /// The context's real-time settings must already be applied on this thread (roles apply them
 /// after opening their devices, before starting helper threads that inherit them).
-pub fn run(ctx: &RoleContext, pace: Pace, role: &mut dyn Role) -> Result<(), RoleError> {
-    let mut health = ctx.health()?;
+pub fn run<R: Role>(ctx: &RoleContext, pace: Pace, role: &mut R) -> Result<(), RoleError> {
+    let mut health = ctx.health::<R::Health>()?;
     let mut paced = pace.start();
     let mut lateness = LatencyStats::default();
     let mut outputs = Outputs::default();
@@ -267,7 +280,7 @@ pub fn run(ctx: &RoleContext, pace: Pace, role: &mut dyn Role) -> Result<(), Rol
         paced.finished();
         let (overruns, missed) = paced.overruns();
         health.maybe_publish(monotonic_ns(), |h| {
-            fill_loop_timing(h, overruns, missed, &lateness);
+            fill_loop_timing(h.common_mut(), overruns, missed, &lateness);
             role.report(h)
         });
     };

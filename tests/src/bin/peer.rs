@@ -68,7 +68,9 @@ fn main() {
         "TaskInstruction" => echo::<TaskInstruction>(&ipc, type_name, &done),
         "ControlRequest" => echo::<ControlRequest>(&ipc, type_name, &done),
         "ControlResponse" => echo::<ControlResponse>(&ipc, type_name, &done),
-        "HealthReport" => echo::<HealthReport>(&ipc, type_name, &done),
+        "ExecutorHealth" => echo::<health::ExecutorHealth>(&ipc, type_name, &done),
+        "ProprioHealth" => echo::<health::ProprioHealth>(&ipc, type_name, &done),
+        "CaptureHealth" => echo::<health::CaptureHealth>(&ipc, type_name, &done),
         "SimCanBatch" => echo::<SimCanBatch>(&ipc, type_name, &done),
         other => {
             eprintln!("unknown type {other}");

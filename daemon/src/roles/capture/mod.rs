@@ -10,9 +10,10 @@ use eatr_shm_schema::services::StereoFrameTopic;
 use eatr_shm_schema::{RoleState, StereoFrame};
 
 use crate::runtime::{
-    self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth, StopFlag,
+    self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, StopFlag,
 };
 use crate::timing::LatencyStats;
+use eatr_shm_schema::health::CaptureHealth;
 
 mod replay;
 mod sim;
@@ -70,7 +71,7 @@ pub trait StereoSource {
     ) -> Result<PairStamps, PairError>;
 
     /// The source's fields of the health sample and how it is.
-    fn report(&self, now_ns: u64, h: &mut RoleHealth) -> RoleState;
+    fn report(&self, now_ns: u64, h: &mut CaptureHealth) -> RoleState;
 
     /// The latency this source reports (render, decode, or exposure to publish), ms.
     fn latency_kind(&self) -> &'static str;
@@ -114,6 +115,8 @@ struct Capture {
 }
 
 impl Role for Capture {
+    type Health = CaptureHealth;
+
     fn name(&self) -> &'static str {
         "capture"
     }
@@ -160,10 +163,10 @@ impl Role for Capture {
         }
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
-        report_latency(h, &self.latency);
-        h.push_counter("frames_sent", self.publisher.next_seq() - 1);
-        h.push_counter("send_failures", self.send_failures);
+    fn report(&self, h: &mut CaptureHealth) -> RoleState {
+        report_latency(&mut h.common, &self.latency);
+        h.counters.frames_sent = self.publisher.next_seq() - 1;
+        h.counters.send_failures = self.send_failures;
         self.source.report(monotonic_ns(), h)
     }
 }

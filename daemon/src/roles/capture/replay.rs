@@ -14,7 +14,8 @@ use std::time::Duration;
 
 use super::{PairError, PairStamps, StereoSource};
 use crate::replay::{open as open_recording, wait_until};
-use crate::runtime::{Pace, RoleContext, RoleError, RoleHealth, StopFlag};
+use crate::runtime::{Pace, RoleContext, RoleError, StopFlag};
+use eatr_shm_schema::health::{CaptureHealth, CaptureSourceKind};
 
 /// How long the finished replay sleeps between health samples.
 const FINISHED_WAIT_NS: u64 = 200_000_000;
@@ -177,12 +178,13 @@ impl StereoSource for ReplaySource {
         })
     }
 
-    fn report(&self, _now_ns: u64, h: &mut RoleHealth) -> RoleState {
+    fn report(&self, _now_ns: u64, h: &mut CaptureHealth) -> RoleState {
         let end = if self.finished { ": finished" } else { "" };
-        h.set_detail(&format!("replay {}{end}", self.name));
-        h.push_counter("frames_skipped_late", self.player.skipped());
-        h.push_counter("decode_errors", self.decode_errors);
-        h.push_counter("laps", self.player.laps());
+        h.common.set_detail(&format!("replay {}{end}", self.name));
+        h.counters.source = CaptureSourceKind::Replay as u64;
+        h.counters.frames_skipped_late = self.player.skipped();
+        h.counters.decode_errors = self.decode_errors;
+        h.counters.laps = self.player.laps();
         if self.finished {
             RoleState::Degraded
         } else {

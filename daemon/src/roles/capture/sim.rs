@@ -9,7 +9,8 @@ use eatr_shm_schema::services::ProprioStateTopic;
 use eatr_shm_schema::{ProprioState, RoleState};
 
 use super::{PairError, PairStamps, StereoSource};
-use crate::runtime::{Pace, RoleContext, RoleError, RoleHealth};
+use crate::runtime::{Pace, RoleContext, RoleError};
+use eatr_shm_schema::health::{CaptureHealth, CaptureSourceKind};
 
 pub struct SimSource {
     camera: CameraConfig,
@@ -76,8 +77,9 @@ impl StereoSource for SimSource {
         })
     }
 
-    fn report(&self, _now_ns: u64, h: &mut RoleHealth) -> RoleState {
-        h.push_counter("occluded", u64::from(self.scene.occluded()));
+    fn report(&self, _now_ns: u64, h: &mut CaptureHealth) -> RoleState {
+        h.counters.source = CaptureSourceKind::Sim as u64;
+        h.counters.occluded = u64::from(self.scene.occluded());
         RoleState::Ok
     }
 

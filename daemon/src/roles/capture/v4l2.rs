@@ -5,7 +5,7 @@
 //! returns.
 
 use eatr_drivers::camera::v4l2::{
-    CaptureError, CaptureHealth, Layout, PixelFormat, V4l2Settings, V4l2Stereo,
+    CaptureError, CaptureHealth as DeviceCounts, Layout, PixelFormat, V4l2Settings, V4l2Stereo,
 };
 use eatr_drivers::camera::FrameHealth;
 use eatr_rt_config::{CameraConfig, V4l2Layout, V4l2PixelFormat};
@@ -14,8 +14,9 @@ use eatr_shm_schema::RoleState;
 use std::time::Duration;
 
 use super::{PairError, PairStamps, StereoSource};
-use crate::runtime::{Pace, RoleHealth, StopFlag};
+use crate::runtime::{Pace, StopFlag};
 use crate::timing::sleep_until_ns;
+use eatr_shm_schema::health::{CaptureHealth, CaptureSourceKind};
 
 /// How long capture reports `degraded` after it lost a frame (dropped, stale, unpaired).
 const LOSS_DEGRADED_NS: u64 = 2_000_000_000;
@@ -32,7 +33,7 @@ pub struct V4l2Source {
     next_open_ns: u64,
     lost_at_ns: Option<u64>,
     outages: u64,
-    last_counts: CaptureHealth,
+    last_counts: DeviceCounts,
     /// When frames were last lost (dropped, stale, unpaired): degraded for a while after.
     last_loss_ns: u64,
 }
@@ -47,7 +48,7 @@ impl V4l2Source {
             next_open_ns: 0,
             lost_at_ns: None,
             outages: 0,
-            last_counts: CaptureHealth::default(),
+            last_counts: DeviceCounts::default(),
             last_loss_ns: 0,
         }
     }
@@ -118,7 +119,7 @@ impl StereoSource for V4l2Source {
         let device = self.device.as_mut().expect("ready");
         let captured = device.capture(left, right, monotonic_ns);
         let counts = device.health().clone();
-        let lost = |c: &CaptureHealth| {
+        let lost = |c: &DeviceCounts| {
             c.devices.iter().map(|d| d.dropped + d.stale).sum::<u64>() + c.pairing_failures
         };
         let done = monotonic_ns();
@@ -154,20 +155,21 @@ impl StereoSource for V4l2Source {
         }
     }
 
-    fn report(&self, now_ns: u64, h: &mut RoleHealth) -> RoleState {
-        h.set_detail(if self.problem.is_empty() {
+    fn report(&self, now_ns: u64, h: &mut CaptureHealth) -> RoleState {
+        h.common.set_detail(if self.problem.is_empty() {
             "v4l2"
         } else {
             &self.problem
         });
         let counts = &self.last_counts;
         let sum = |f: fn(&FrameHealth) -> u64| -> u64 { counts.devices.iter().map(f).sum() };
-        h.push_counter("frames_dropped", sum(|d| d.dropped));
-        h.push_counter("frames_duplicate", sum(|d| d.duplicates));
-        h.push_counter("frames_stale", sum(|d| d.stale));
-        h.push_counter("pairing_failures", counts.pairing_failures);
-        h.push_counter("decode_errors", counts.decode_errors);
-        h.push_counter("outages", self.outages);
+        h.counters.source = CaptureSourceKind::V4l2 as u64;
+        h.counters.frames_dropped = sum(|d| d.dropped);
+        h.counters.frames_duplicate = sum(|d| d.duplicates);
+        h.counters.frames_stale = sum(|d| d.stale);
+        h.counters.pairing_failures = counts.pairing_failures;
+        h.counters.decode_errors = counts.decode_errors;
+        h.counters.outages = self.outages;
         if !self.problem.is_empty() {
             RoleState::Failed
         } else if self.last_loss_ns > 0

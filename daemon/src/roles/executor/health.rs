@@ -2,37 +2,9 @@
 
 use eatr_executor::core::ExecutorCore;
 use eatr_executor::safety::ClampKind;
-use eatr_shm_schema::{Mode, RoleState};
+use eatr_shm_schema::{Mode, RoleState, MAX_DOF};
 
-use crate::runtime::RoleHealth;
-
-/// Counter names, built once: `clamps_<kind>` and `clamp_<kind>.<joint>`.
-pub(super) struct ClampNames {
-    total: Vec<String>,
-    per_joint: Vec<Vec<String>>,
-}
-
-impl ClampNames {
-    pub(super) fn new(config: &eatr_rt_config::Config) -> Self {
-        Self {
-            total: ClampKind::ALL
-                .iter()
-                .map(|k| format!("clamps_{}", k.short()))
-                .collect(),
-            per_joint: ClampKind::ALL
-                .iter()
-                .map(|k| {
-                    config
-                        .robot
-                        .joints
-                        .iter()
-                        .map(|j| format!("clamp_{}.{}", k.short(), j.name))
-                        .collect()
-                })
-                .collect(),
-        }
-    }
-}
+use eatr_shm_schema::health::ExecutorHealth;
 
 /// What the shell knows beyond the core.
 pub(super) struct Extra {
@@ -48,42 +20,38 @@ pub(super) struct Extra {
 
 /// Fills the executor's fields and counters; its state (ok while starting or running).
 pub(super) fn report(
-    h: &mut RoleHealth,
+    h: &mut ExecutorHealth,
     core: &ExecutorCore,
-    names: &ClampNames,
+    dof: usize,
     x: &Extra,
 ) -> RoleState {
     let counters = core.counters();
     let clamps = core.clamps();
-    h.mode = x.mode.into();
-    h.tick = x.tick;
-    h.epoch = x.epoch;
-    h.deadline_misses = counters.deadline_misses;
-    h.push_counter("buffer_depth_ticks", u64::from(x.depth_ticks));
-    h.push_counter("chunks_accepted", counters.chunks_accepted);
-    h.push_counter("chunks_stale_epoch", counters.chunks_stale_epoch);
-    h.push_counter("chunks_invalid", counters.chunks_invalid);
-    h.push_counter("chunks_too_late", counters.chunks_too_late);
-    h.push_counter("chunks_too_soon", counters.chunks_too_soon);
-    h.push_counter("rows_skipped", counters.rows_skipped);
-    h.push_counter("safety_trips", counters.safety_trips);
-    h.push_counter("mode_changes", counters.mode_changes);
-    h.push_counter("gap_reanchors", counters.gap_reanchors);
-    h.push_counter("bridge_holds", counters.bridge_holds);
-    h.push_counter("command_send_failures", x.send_failures);
-    h.push_counter("control_requests", x.control_requests);
-    h.push_counter("instruction_id", u64::from(x.instruction_id));
-    h.push_counter("log_records_dropped", x.log_records_dropped);
-    for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
-        h.push_counter(&names.total[k], clamps.total(kind));
-    }
-    // Per joint and kind, where a clamp happened.
-    for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
-        for (j, name) in names.per_joint[k].iter().enumerate() {
-            let n = clamps.count(j, kind);
-            if n > 0 {
-                h.push_counter(name, n);
-            }
+    h.common.mode = x.mode.into();
+    h.common.tick = x.tick;
+    h.common.epoch = x.epoch;
+    h.common.deadline_misses = counters.deadline_misses;
+    h.counters.buffer_depth_ticks = u64::from(x.depth_ticks);
+    h.counters.chunks_accepted = counters.chunks_accepted;
+    h.counters.chunks_stale_epoch = counters.chunks_stale_epoch;
+    h.counters.chunks_invalid = counters.chunks_invalid;
+    h.counters.chunks_too_late = counters.chunks_too_late;
+    h.counters.chunks_too_soon = counters.chunks_too_soon;
+    h.counters.rows_skipped = counters.rows_skipped;
+    h.counters.safety_trips = counters.safety_trips;
+    h.counters.mode_changes = counters.mode_changes;
+    h.counters.gap_reanchors = counters.gap_reanchors;
+    h.counters.bridge_holds = counters.bridge_holds;
+    h.counters.command_send_failures = x.send_failures;
+    h.counters.control_requests = x.control_requests;
+    h.counters.instruction_id = u64::from(x.instruction_id);
+    h.counters.log_records_dropped = x.log_records_dropped;
+    h.counters.clamps_pos = clamps.total(ClampKind::Position);
+    h.counters.clamps_vel = clamps.total(ClampKind::Velocity);
+    h.counters.clamps_acc = clamps.total(ClampKind::Acceleration);
+    for j in 0..dof.min(MAX_DOF) {
+        for (k, kind) in ClampKind::ALL.into_iter().enumerate() {
+            h.counters.clamps_by_joint[j][k] = clamps.count(j, kind);
         }
     }
     match x.mode {

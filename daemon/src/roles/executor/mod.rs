@@ -23,8 +23,9 @@ use crate::rt_log::{RtEvent, RtLog};
 
 mod control;
 mod health;
-use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
 use control::handle_control;
+use eatr_shm_schema::health::ExecutorHealth;
 use std::sync::Arc;
 
 /// Log records the loop can queue before the log thread catches up.
@@ -66,7 +67,6 @@ struct Executor {
     tick_period_ns: u64,
     core: ExecutorCore,
     log: Arc<RtLog>,
-    names: health::ClampNames,
     chunks: Subscriber<ActionChunk>,
     proprio_in: Subscriber<ProprioState>,
     commands: Publisher<JointCommand>,
@@ -102,7 +102,6 @@ impl Executor {
             last_mode: core.mode(),
             core,
             log,
-            names: health::ClampNames::new(config),
             chunks: ctx.ipc.subscriber::<ActionChunkTopic>()?,
             proprio_in: ctx.ipc.subscriber::<ProprioStateTopic>()?,
             commands: ctx.ipc.publisher::<JointCommandTopic>()?,
@@ -173,6 +172,8 @@ impl Executor {
 }
 
 impl Role for Executor {
+    type Health = ExecutorHealth;
+
     fn name(&self) -> &'static str {
         "executor"
     }
@@ -300,8 +301,8 @@ impl Role for Executor {
         }
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
-        health::report(h, &self.core, &self.names, &self.extra())
+    fn report(&self, h: &mut ExecutorHealth) -> RoleState {
+        health::report(h, &self.core, self.dof, &self.extra())
     }
 
     fn overrun(&mut self, cycle: &Cycle, overruns: u64) {

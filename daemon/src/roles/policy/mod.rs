@@ -20,10 +20,9 @@ use eatr_shm_schema::{
     ZeroValid,
 };
 
-use crate::runtime::{
-    self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth,
-};
+use crate::runtime::{self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
 use crate::timing::LatencyStats;
+use eatr_shm_schema::health::PolicyHealth;
 
 mod engine;
 use engine::{Engine, ModelEngine, ReplayTiming};
@@ -193,6 +192,8 @@ impl PolicyRole {
 }
 
 impl Role for PolicyRole {
+    type Health = PolicyHealth;
+
     fn name(&self) -> &'static str {
         "policy"
     }
@@ -298,18 +299,24 @@ impl Role for PolicyRole {
         }
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
-        report_latency(h, &self.latency);
-        h.deadline_misses = self.deadline_misses;
-        h.epoch = self.executor.map_or(0, |e| e.epoch);
-        h.push_counter("chunks", self.chunks_out.next_seq() - 1);
-        for reason in Refusal::ALL {
-            h.push_counter(reason.counter(), self.refusals[reason as usize]);
-        }
-        h.set_detail(&self.detail);
+    fn report(&self, h: &mut PolicyHealth) -> RoleState {
+        report_latency(&mut h.common, &self.latency);
+        h.common.deadline_misses = self.deadline_misses;
+        h.common.epoch = self.executor.map_or(0, |e| e.epoch);
+        h.counters.chunks = self.chunks_out.next_seq() - 1;
+        let count = |r: Refusal| self.refusals[r as usize];
+        let c = &mut h.counters;
+        c.refused_no_executor_state = count(Refusal::NoExecutor);
+        c.refused_no_state = count(Refusal::NoState);
+        c.refused_no_frame = count(Refusal::NoFrame);
+        c.refused_stale_state = count(Refusal::StaleState);
+        c.refused_stale_frame = count(Refusal::StaleFrame);
+        c.refused_frame_state_skew = count(Refusal::Skew);
+        h.common.set_detail(&self.detail);
         if let Engine::Model(model) = &self.engine {
-            h.push_counter("instruction_changes", model.instruction_changes);
-            h.push_counter("inference_errors", model.inference_errors);
+            h.counters.model = 1;
+            h.counters.instruction_changes = model.instruction_changes;
+            h.counters.inference_errors = model.inference_errors;
         }
         if self.published_last {
             RoleState::Ok

@@ -1,69 +1,13 @@
-//! The bridge's health: counter names built once, the cycle's timing statistics, the guard's
-//! error log, and what goes into the health sample.
+//! The bridge's health: the cycle's timing statistics, the guard's error log, and what goes
+//! into the health sample.
 
-use eatr_drivers::can::{BridgeCycle, CanLayout};
-use eatr_rt_config::Config;
-use eatr_shm_schema::RoleState;
-
-use crate::runtime::RoleHealth;
 use crate::timing::LatencyStats;
+use eatr_drivers::can::BridgeCycle;
+use eatr_shm_schema::health::{BusHealth, ProprioHealth};
+use eatr_shm_schema::{RoleState, MAX_DOF};
 
 /// How long the role reports itself degraded after a guard clamp, ns.
 const GUARD_DEGRADED_NS: u64 = 10_000_000_000;
-
-/// Counter names of one bus, built once.
-struct BusNames {
-    frames_tx: String,
-    frames_rx: String,
-    error_frames: String,
-    decode_errors: String,
-    reply_timeouts: String,
-    load_permille: String,
-    bus_state: String,
-    recoveries: String,
-    tx_queue_full: String,
-}
-
-impl BusNames {
-    fn new(bus: &str) -> Self {
-        let name = |what: &str| format!("{bus}.{what}");
-        Self {
-            frames_tx: name("frames_tx"),
-            frames_rx: name("frames_rx"),
-            error_frames: name("error_frames"),
-            decode_errors: name("decode_errors"),
-            reply_timeouts: name("reply_timeouts"),
-            load_permille: name("load_permille"),
-            bus_state: name("bus_state"),
-            recoveries: name("recoveries"),
-            tx_queue_full: name("tx_queue_full"),
-        }
-    }
-}
-
-/// Every counter name of the role that depends on the config.
-pub(super) struct Names {
-    buses: Vec<BusNames>,
-    guard: Vec<String>,
-}
-
-impl Names {
-    pub fn new(config: &Config, layout: &CanLayout) -> Self {
-        Self {
-            buses: layout
-                .buses
-                .iter()
-                .map(|b| BusNames::new(&b.name))
-                .collect(),
-            guard: config
-                .robot
-                .joints
-                .iter()
-                .map(|j| format!("guard_clamp.{}", j.name))
-                .collect(),
-        }
-    }
-}
 
 /// The cycle's timing and what the last state said.
 #[derive(Default)]
@@ -114,65 +58,45 @@ impl Stats {
 
 /// Fills the bridge's counters into `h`; the role's state.
 pub(super) fn report(
-    h: &mut RoleHealth,
+    h: &mut ProprioHealth,
     cycle: &BridgeCycle,
     stats: &Stats,
-    names: &Names,
     rx_overflow: u64,
 ) -> RoleState {
     let c = cycle.counters();
     let guard = cycle.guard();
-    h.push_counter("states_published", stats.published);
-    h.push_counter("commands_received", c.commands_received);
-    h.push_counter("commands_wrong_dof", c.commands_wrong_dof);
-    h.push_counter("hold_cycles", c.hold_cycles);
-    h.push_counter("out_of_range_fields", c.out_of_range_fields);
-    h.push_counter("non_finite_holds", c.non_finite_holds);
-    h.push_counter("guard_clamps", guard.total_clamps());
-    h.push_counter("guard_refused", guard.refused());
-    for (j, name) in names.guard.iter().enumerate() {
-        let n = guard.clamps(j);
-        if n > 0 {
-            h.push_counter(name, n);
-        }
+    h.counters.states_published = stats.published;
+    h.counters.commands_received = c.commands_received;
+    h.counters.commands_wrong_dof = c.commands_wrong_dof;
+    h.counters.hold_cycles = c.hold_cycles;
+    h.counters.out_of_range_fields = c.out_of_range_fields;
+    h.counters.non_finite_holds = c.non_finite_holds;
+    h.counters.guard_clamps = guard.total_clamps();
+    h.counters.guard_refused = guard.refused();
+    for j in 0..cycle.layout().dof.min(MAX_DOF) {
+        h.counters.guard_clamps_by_joint[j] = guard.clamps(j);
     }
-    h.push_counter("rx_queue_overflow", rx_overflow);
-    h.push_counter("valid_joints", u64::from(stats.valid_mask.count_ones()));
-    h.push_counter(
-        "cycle_cost_us_p50",
-        stats.cycle_cost.quantile_us(0.5) as u64,
-    );
-    h.push_counter(
-        "cycle_cost_us_p99",
-        stats.cycle_cost.quantile_us(0.99) as u64,
-    );
-    h.push_counter(
-        "transmit_us_p50",
-        stats.transmit_cost.quantile_us(0.5) as u64,
-    );
-    h.push_counter(
-        "transmit_us_p99",
-        stats.transmit_cost.quantile_us(0.99) as u64,
-    );
-    h.push_counter(
-        "reply_latency_us_p50",
-        stats.reply_latency.quantile_us(0.5) as u64,
-    );
-    h.push_counter(
-        "reply_latency_us_p99",
-        stats.reply_latency.quantile_us(0.99) as u64,
-    );
-    for (monitor, names) in cycle.monitors().iter().zip(&names.buses) {
+    h.counters.rx_queue_overflow = rx_overflow;
+    h.counters.valid_joints = u64::from(stats.valid_mask.count_ones());
+    h.counters.cycle_cost_us_p50 = stats.cycle_cost.quantile_us(0.5) as u64;
+    h.counters.cycle_cost_us_p99 = stats.cycle_cost.quantile_us(0.99) as u64;
+    h.counters.transmit_us_p50 = stats.transmit_cost.quantile_us(0.5) as u64;
+    h.counters.transmit_us_p99 = stats.transmit_cost.quantile_us(0.99) as u64;
+    h.counters.reply_latency_us_p50 = stats.reply_latency.quantile_us(0.5) as u64;
+    h.counters.reply_latency_us_p99 = stats.reply_latency.quantile_us(0.99) as u64;
+    for (bus, monitor) in h.counters.buses.iter_mut().zip(cycle.monitors()) {
         let c = &monitor.counters;
-        h.push_counter(&names.frames_tx, c.frames_tx);
-        h.push_counter(&names.frames_rx, c.frames_rx);
-        h.push_counter(&names.error_frames, c.error_frames);
-        h.push_counter(&names.decode_errors, c.decode_errors);
-        h.push_counter(&names.reply_timeouts, c.reply_timeouts);
-        h.push_counter(&names.load_permille, u64::from(c.load_permille));
-        h.push_counter(&names.bus_state, u64::from(c.bus_state));
-        h.push_counter(&names.recoveries, monitor.recoveries);
-        h.push_counter(&names.tx_queue_full, monitor.tx_queue_full);
+        *bus = BusHealth {
+            frames_tx: c.frames_tx,
+            frames_rx: c.frames_rx,
+            error_frames: c.error_frames,
+            decode_errors: c.decode_errors,
+            reply_timeouts: c.reply_timeouts,
+            load_permille: u64::from(c.load_permille),
+            bus_state: u64::from(c.bus_state),
+            recoveries: monitor.recoveries,
+            tx_queue_full: monitor.tx_queue_full,
+        };
     }
     if stats.all_valid && !stats.recent_guard_clamp(eatr_shm_schema::ipc::monotonic_ns()) {
         RoleState::Ok

@@ -32,8 +32,9 @@ use eatr_shm_schema::services::{JointCommandTopic, ProprioStateTopic};
 use eatr_shm_schema::{JointCommand, ProprioState, RoleState};
 
 use crate::runtime::{
-    self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth, StopFlag,
+    self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError, StopFlag,
 };
+use eatr_shm_schema::health::ProprioHealth;
 
 mod health;
 mod receive;
@@ -103,7 +104,6 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     );
     let mut role = Bridge {
         cycle: BridgeCycle::with_layout(config, Arc::clone(&layout), monotonic_ns()),
-        names: health::Names::new(config, &layout),
         buses,
         transmitters,
         events: events_rx,
@@ -125,7 +125,6 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
 
 struct Bridge {
     cycle: BridgeCycle,
-    names: health::Names,
     buses: Vec<Arc<dyn CanBus>>,
     transmitters: Vec<Option<Box<dyn CanTx>>>,
     events: Receiver<RxEvent>,
@@ -261,6 +260,8 @@ impl Bridge {
 }
 
 impl Role for Bridge {
+    type Health = ProprioHealth;
+
     fn name(&self) -> &'static str {
         "proprio"
     }
@@ -306,10 +307,10 @@ impl Role for Bridge {
             .record_ns(cycle_start.elapsed().as_nanos() as u64);
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
-        report_latency(h, &self.stats.reply_latency);
+    fn report(&self, h: &mut ProprioHealth) -> RoleState {
+        report_latency(&mut h.common, &self.stats.reply_latency);
         let overflow = self.rx_overflow.load(Ordering::Relaxed);
-        health::report(h, &self.cycle, &self.stats, &self.names, overflow)
+        health::report(h, &self.cycle, &self.stats, overflow)
     }
 
     fn stop(&mut self) {

@@ -11,9 +11,8 @@ use eatr_shm_schema::{ProprioState, RoleState, ZeroValid};
 use std::time::Duration;
 
 use crate::replay::wait_until;
-use crate::runtime::{
-    self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, RoleHealth, StopFlag,
-};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, StopFlag};
+use eatr_shm_schema::health::ProprioHealth;
 
 /// How long the finished replay sleeps between health samples, ns.
 const FINISHED_WAIT_NS: u64 = 200_000_000;
@@ -72,6 +71,8 @@ struct ProprioReplay {
 }
 
 impl Role for ProprioReplay {
+    type Health = ProprioHealth;
+
     fn name(&self) -> &'static str {
         "proprio"
     }
@@ -116,13 +117,14 @@ impl Role for ProprioReplay {
         }
     }
 
-    fn report(&self, h: &mut RoleHealth) -> RoleState {
+    fn report(&self, h: &mut ProprioHealth) -> RoleState {
+        h.counters.replaying = 1;
         let end = if self.finished { ": finished" } else { "" };
-        h.set_detail(&format!("replay {}{end}", self.name));
-        h.push_counter("states_sent", self.publisher.next_seq() - 1);
-        h.push_counter("states_skipped_late", self.player.skipped());
-        h.push_counter("send_failures", self.send_failures);
-        h.push_counter("laps", self.player.laps());
+        h.common.set_detail(&format!("replay {}{end}", self.name));
+        h.counters.states_sent = self.publisher.next_seq() - 1;
+        h.counters.states_skipped_late = self.player.skipped();
+        h.counters.send_failures = self.send_failures;
+        h.counters.laps = self.player.laps();
         if self.finished {
             RoleState::Degraded
         } else {
