@@ -174,7 +174,80 @@ fn validate_robot(config: &Config, p: &mut Problems) {
     if robot.name.trim().is_empty() {
         p.push("robot.name", "must not be empty");
     }
+    let group_names = validate_groups(robot, p);
+    let models = validate_actuator_models(robot, p);
+    if robot.joints.is_empty() {
+        p.push("robot.joints", "must list at least one joint");
+    }
+    if robot.joints.len() > MAX_DOF {
+        p.push(
+            "robot.joints",
+            format!(
+                "{} joints exceed the schema capacity MAX_DOF = {MAX_DOF}",
+                robot.joints.len()
+            ),
+        );
+    }
 
+    let mut check = JointCheck {
+        config,
+        group_names: &group_names,
+        models: &models,
+        bus_names: config
+            .proprio
+            .buses
+            .iter()
+            .map(|b| b.name.as_str())
+            .collect(),
+        joint_names: HashSet::new(),
+        motor_ids: HashMap::new(),
+        index_owner: HashMap::new(),
+        state_dim: robot.joints.len() + 4,
+    };
+    for (i, joint) in robot.joints.iter().enumerate() {
+        check.joint(i, joint, p);
+    }
+    let (mut index_owner, state_dim) = (check.index_owner, check.state_dim);
+    if !group_names.contains(robot.pose.group.as_str()) {
+        p.push(
+            "robot.pose.group",
+            format!(
+                "unknown group {:?}; robot.groups lists {:?}",
+                robot.pose.group, robot.groups
+            ),
+        );
+    }
+    for (k, &index) in robot.pose.state_index_wxyz.iter().enumerate() {
+        claim_state_index(
+            &mut index_owner,
+            index,
+            state_dim,
+            &format!("robot.pose.state_index_wxyz[{k}]"),
+            p,
+        );
+    }
+    if state_dim > MAX_STATE {
+        p.push(
+            "robot.joints",
+            format!(
+                "state vector of {state_dim} exceeds the schema capacity MAX_STATE = {MAX_STATE}"
+            ),
+        );
+    }
+
+    for (g, group) in robot.groups.iter().enumerate() {
+        let used = robot.joints.iter().any(|j| &j.group == group) || &robot.pose.group == group;
+        if !used {
+            p.push(
+                format!("robot.groups[{g}]"),
+                format!("group {group:?} has no joint and is not the pose group"),
+            );
+        }
+    }
+}
+
+/// `robot.groups`: named, unique, at least one; the set of names.
+fn validate_groups<'a>(robot: &'a RobotConfig, p: &mut Problems) -> HashSet<&'a str> {
     let mut group_names = HashSet::new();
     for (i, group) in robot.groups.iter().enumerate() {
         p.name(format!("robot.groups[{i}]"), group);
@@ -189,6 +262,14 @@ fn validate_robot(config: &Config, p: &mut Problems) {
         p.push("robot.groups", "must list at least one body group");
     }
 
+    group_names
+}
+
+/// `robot.actuator_models`: named, unique, positive ranges; the models by name.
+fn validate_actuator_models<'a>(
+    robot: &'a RobotConfig,
+    p: &mut Problems,
+) -> HashMap<&'a str, &'a ActuatorModel> {
     let mut models = HashMap::new();
     for (i, model) in robot.actuator_models.iter().enumerate() {
         let path = format!("robot.actuator_models[{i}]");
@@ -209,32 +290,41 @@ fn validate_robot(config: &Config, p: &mut Problems) {
         );
     }
 
-    if robot.joints.is_empty() {
-        p.push("robot.joints", "must list at least one joint");
+    models
+}
+
+/// What the checks of one joint need of the others.
+struct JointCheck<'a> {
+    config: &'a Config,
+    group_names: &'a HashSet<&'a str>,
+    models: &'a HashMap<&'a str, &'a ActuatorModel>,
+    bus_names: HashSet<&'a str>,
+    joint_names: HashSet<&'a str>,
+    motor_ids: HashMap<(&'a str, u16), usize>,
+    /// Which entry claims each state index: a joint `robot.joints[i]` or the pose.
+    index_owner: HashMap<usize, String>,
+    state_dim: usize,
+}
+
+impl<'a> JointCheck<'a> {
+    /// `robot.joints[i]`: every field, and against the others.
+    fn joint(&mut self, i: usize, joint: &'a JointConfig, p: &mut Problems) {
+        let path = format!("robot.joints[{i}]");
+        self.identity(i, joint, p);
+        self.limits_and_gains(&path, joint, p);
+        self.bus_and_motor(i, &path, joint, p);
+        self.actuator_ranges(&path, joint, p);
     }
-    if robot.joints.len() > MAX_DOF {
-        p.push(
-            "robot.joints",
-            format!(
-                "{} joints exceed the schema capacity MAX_DOF = {MAX_DOF}",
-                robot.joints.len()
-            ),
+
+    /// Name, group and state index.
+    fn identity(&mut self, i: usize, joint: &'a JointConfig, p: &mut Problems) {
+        let robot = &self.config.robot;
+        let (group_names, joint_names, index_owner, state_dim) = (
+            self.group_names,
+            &mut self.joint_names,
+            &mut self.index_owner,
+            self.state_dim,
         );
-    }
-
-    let bus_names: HashSet<&str> = config
-        .proprio
-        .buses
-        .iter()
-        .map(|b| b.name.as_str())
-        .collect();
-    let mut joint_names = HashSet::new();
-    let mut motor_ids: HashMap<(&str, u16), usize> = HashMap::new();
-    // Which entry claims each state index: a joint `robot.joints[i]` or the pose.
-    let mut index_owner: HashMap<usize, String> = HashMap::new();
-    let state_dim = robot.joints.len() + 4;
-
-    for (i, joint) in robot.joints.iter().enumerate() {
         let path = format!("robot.joints[{i}]");
         p.name(format!("{path}.name"), &joint.name);
         if !joint_names.insert(joint.name.as_str()) {
@@ -253,13 +343,17 @@ fn validate_robot(config: &Config, p: &mut Problems) {
             );
         }
         claim_state_index(
-            &mut index_owner,
+            index_owner,
             joint.state_index,
             state_dim,
             &format!("{path}.state_index"),
             p,
         );
+    }
 
+    /// Position and speed limits, the home pose, the gains.
+    fn limits_and_gains(&self, path: &str, joint: &JointConfig, p: &mut Problems) {
+        let config = self.config;
         let limits = &joint.limits;
         let lpath = format!("{path}.limits");
         p.finite(format!("{lpath}.pos_min_rad"), limits.pos_min_rad);
@@ -307,7 +401,11 @@ fn validate_robot(config: &Config, p: &mut Problems) {
         }
         p.non_negative(format!("{path}.kp_nm_per_rad"), joint.kp_nm_per_rad);
         p.non_negative(format!("{path}.kd_nm_s_per_rad"), joint.kd_nm_s_per_rad);
+    }
 
+    /// The bus and a motor id unique on it, clear of the feedback and IMU ids.
+    fn bus_and_motor(&mut self, i: usize, path: &str, joint: &'a JointConfig, p: &mut Problems) {
+        let (config, bus_names, motor_ids) = (self.config, &self.bus_names, &mut self.motor_ids);
         if !bus_names.contains(joint.bus.as_str()) {
             p.push(
                 format!("{path}.bus"),
@@ -319,12 +417,12 @@ fn validate_robot(config: &Config, p: &mut Problems) {
         }
         if joint.motor_id == 0 || joint.motor_id > 0xFF {
             p.push(
-                format!("{path}.motor_id"),
-                format!(
-                    "must be in 1..=255 (a CAN id, and the one byte a reply names its motor with), got {}",
-                    joint.motor_id
-                ),
-            );
+            format!("{path}.motor_id"),
+            format!(
+                "must be in 1..=255 (a CAN id, and the one byte a reply names its motor with), got {}",
+                joint.motor_id
+            ),
+        );
         } else if joint.motor_id == config.proprio.feedback_id {
             p.push(
                 format!("{path}.motor_id"),
@@ -351,7 +449,12 @@ fn validate_robot(config: &Config, p: &mut Problems) {
                 ),
             );
         }
+    }
 
+    /// Limits and gains inside the actuator model's encodable ranges.
+    fn actuator_ranges(&self, path: &str, joint: &JointConfig, p: &mut Problems) {
+        let (models, limits) = (self.models, &joint.limits);
+        let lpath = format!("{path}.limits");
         match models.get(joint.actuator.as_str()) {
             None => p.push(
                 format!("{path}.actuator"),
@@ -365,12 +468,12 @@ fn validate_robot(config: &Config, p: &mut Problems) {
                 let pos_extent = limits.pos_min_rad.abs().max(limits.pos_max_rad.abs());
                 if pos_extent > model.pos_range_rad {
                     p.push(
-                        lpath.clone(),
-                        format!(
-                            "position limits reach {pos_extent} rad, beyond actuator model {:?} range ±{}",
-                            model.name, model.pos_range_rad
-                        ),
-                    );
+                    lpath.clone(),
+                    format!(
+                        "position limits reach {pos_extent} rad, beyond actuator model {:?} range ±{}",
+                        model.name, model.pos_range_rad
+                    ),
+                );
                 }
                 if limits.vel_rad_s > model.vel_range_rad_s {
                     p.push(
@@ -409,43 +512,6 @@ fn validate_robot(config: &Config, p: &mut Problems) {
                     );
                 }
             }
-        }
-    }
-
-    if !group_names.contains(robot.pose.group.as_str()) {
-        p.push(
-            "robot.pose.group",
-            format!(
-                "unknown group {:?}; robot.groups lists {:?}",
-                robot.pose.group, robot.groups
-            ),
-        );
-    }
-    for (k, &index) in robot.pose.state_index_wxyz.iter().enumerate() {
-        claim_state_index(
-            &mut index_owner,
-            index,
-            state_dim,
-            &format!("robot.pose.state_index_wxyz[{k}]"),
-            p,
-        );
-    }
-    if state_dim > MAX_STATE {
-        p.push(
-            "robot.joints",
-            format!(
-                "state vector of {state_dim} exceeds the schema capacity MAX_STATE = {MAX_STATE}"
-            ),
-        );
-    }
-
-    for (g, group) in robot.groups.iter().enumerate() {
-        let used = robot.joints.iter().any(|j| &j.group == group) || &robot.pose.group == group;
-        if !used {
-            p.push(
-                format!("robot.groups[{g}]"),
-                format!("group {group:?} has no joint and is not the pose group"),
-            );
         }
     }
 }
