@@ -5,6 +5,9 @@
 //!   robot loop without a model.
 //! - [`net`]: the EATR-Stereo network (POLICY-SPEC) in candle, its frozen backbones and the
 //!   weights-file format.
+//! - [`robot`]: a robot config's network shape, normalisation, weights and encoder
+//!   locations, and its state vector (the glue `eatrctl` and the policy role share).
 
 pub mod net;
 pub mod replay;
+pub mod robot;

@@ -2,10 +2,9 @@
 //! robot: deterministic for a noise seed, instruction tokenised once per change, outputs in
 //! the robot's units around the home pose, bad observations refused with a reason.
 
-use eatr_policy::net::policy::{
-    init_weights, robot_net_config, robot_normalisation, state_vector, EatrPolicy,
-};
+use eatr_policy::net::policy::{init_weights, EatrPolicy};
 use eatr_policy::net::{BackboneConfig, Image, Preset, Variant, WeightsFile};
+use eatr_policy::robot::{robot_net_config, robot_normalisation, state_vector};
 use eatr_rt_config::Config;
 use std::path::PathBuf;
 

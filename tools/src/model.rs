@@ -4,12 +4,11 @@
 use candle_core::{DType, Device, Tensor};
 use clap::{Args, Subcommand};
 use eatr_policy::net::file::{write_tensors, WeightsFile};
-use eatr_policy::net::policy::{robot_net_config, robot_normalisation};
-use eatr_policy::net::pretrained::encoders_dir;
 use eatr_policy::net::{
-    init_weights, BackboneConfig, EatrPolicy, EatrStereo, Image, NetConfig, Observation, Preset,
-    Scope, Variant,
+    init_weights, kernels, BackboneConfig, EatrPolicy, EatrStereo, Image, NetConfig, Observation,
+    Preset, Scope, Variant,
 };
+use eatr_policy::robot::{encoders_dir, robot_net_config, robot_normalisation};
 use eatr_rt_config::rt::vm_steal_ms;
 use eatr_rt_config::Config;
 use std::collections::BTreeMap;
@@ -269,6 +268,8 @@ fn eval(
     inputs: &Path,
     out: &Path,
 ) -> CmdResult {
+    // EATR_POLICY_KERNELS before anything else: a bad value is the error to report.
+    let path = kernels::selected().map_err(bad)?;
     let device = Device::Cpu;
     let file = WeightsFile::read(weights, &device).map_err(bad)?;
     let config = match (variant, preset, &file.network) {
@@ -333,11 +334,7 @@ fn eval(
     outputs.insert("chunk".into(), net.sample(&ctx, noise).map_err(failed)?);
     write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
     let names: Vec<&String> = outputs.keys().collect();
-    println!(
-        "{}: {names:?} (kernels: {})",
-        out.display(),
-        eatr_policy::net::simd::kernels_name()
-    );
+    println!("{}: {names:?} (kernels: {path})", out.display());
     Ok(())
 }
 
@@ -378,6 +375,7 @@ fn bench(
     // then), so the bench sees the role's allocator and threads.
     eatr_rt_config::rt::keep_heap_memory();
     eatr_policy::net::set_thread_defaults();
+    kernels::selected().map_err(bad)?;
     let (path, _temp) = match weights {
         Some(p) => (p.to_path_buf(), None),
         None => {
@@ -443,6 +441,8 @@ fn bench(
         "backbone": policy.backbone_name(),
         "visual_tokens_per_view": tokens,
         "threads": threads,
+        "kernels": policy.kernels().name(),
+        "cpu": cpu_model(),
         "steps": steps,
         "warmup": warmup,
         "p50_ms": percentile(&times_ms, 0.5),
@@ -458,9 +458,11 @@ fn bench(
         println!("{report}");
     } else {
         println!(
-            "{} ({}), 2 x {tokens} visual tokens, {threads} threads: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, mean {:.2} ms over {steps} steps after {warmup} warm-up",
+            "{} ({}), 2 x {tokens} visual tokens, {threads} threads, kernels {}, {}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, mean {:.2} ms over {steps} steps after {warmup} warm-up",
             policy.model_id(),
             policy.backbone_name(),
+            policy.kernels(),
+            cpu_model(),
             report["p50_ms"].as_f64().unwrap_or(0.0),
             report["p99_ms"].as_f64().unwrap_or(0.0),
             report["max_ms"].as_f64().unwrap_or(0.0),
@@ -483,6 +485,19 @@ fn bench(
         }
     }
     Ok(())
+}
+
+/// The CPU's model name (`/proc/cpuinfo`), so a recorded number says what it ran on.
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name") || l.starts_with("Model"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, name)| name.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }
 
 struct TempDir(PathBuf);

@@ -12,7 +12,7 @@ use std::process::Command;
 
 /// Where `tools/fetch-encoders.sh` put the encoders: the same lookup as the policy's.
 fn encoders() -> PathBuf {
-    let dir = eatr_policy::net::pretrained::encoders_dir(None);
+    let dir = eatr_policy::robot::encoders_dir(None);
     assert!(
         dir.join("efficientnet-lite0.safetensors").exists()
             && dir.join("all-minilm-l6-v2/model.safetensors").exists(),

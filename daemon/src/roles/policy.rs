@@ -7,8 +7,7 @@
 //! pair, the last K states sampled at the policy rate and the current instruction;
 //! `replay` needs no model and exercises the robot loop exactly as a model would.
 
-use eatr_policy::net::policy::{state_vector, weights_for_config};
-use eatr_policy::net::pretrained::encoders_dir;
+use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config};
 use eatr_policy::net::{EatrPolicy, Image};
 use eatr_policy::replay::Replay;
 use eatr_rt_config::PolicyKind;
@@ -106,7 +105,7 @@ impl ModelEngine {
         tracing::info!(
             model = policy.model_id(),
             backbone = %policy.backbone_name(),
-            kernels = eatr_policy::net::simd::kernels_name(),
+            kernels = policy.kernels().name(),
             threads = eatr_policy::net::threads::thread_count_label(),
             path = %path.display(),
             "policy: model loaded"

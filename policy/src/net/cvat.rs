@@ -3,7 +3,7 @@
 
 use candle_core::{Module, Result, Tensor};
 
-use super::attention::{attention, KeyValues};
+use super::kernels::attention::{attention, KeyValues};
 use super::layers::{LayerNorm, Linear, Mlp};
 use super::tensors::{Scope, WeightError};
 

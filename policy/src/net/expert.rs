@@ -4,9 +4,9 @@
 
 use candle_core::{DType, Module, Result, Tensor, D};
 
-use super::attention::{attention, KeyValues};
+use super::kernels::attention::{attention, KeyValues};
+use super::kernels::linear::Activation;
 use super::layers::{action_time_code, silu, split_heads, timestep_code, LayerNorm, Linear, Mlp};
-use super::packed_linear::Activation;
 use super::tensors::{Init, Scope, WeightError};
 
 #[derive(Debug, Clone)]

@@ -4,7 +4,9 @@
 use candle_core::{DType, Module, Result, Tensor, D};
 use std::sync::Arc;
 
-use super::packed_linear::{self, Activation, PackedWeights};
+use super::kernels::KernelPath;
+
+use super::kernels::linear::{self as packed_linear, Activation, PackedWeights};
 
 use super::tensors::{Init, Scope, WeightError};
 
@@ -16,7 +18,8 @@ pub struct Linear {
 
 #[derive(Debug, Clone)]
 enum LinearWeights {
-    /// Packed for the AVX-512 kernel ([`super::packed_linear`]), on CPUs that have it.
+    /// Packed for the hand-written kernels ([`super::kernels::linear`]) of the selected
+    /// path ([`super::kernels::selected`]).
     Packed(Arc<PackedWeights>),
     /// Candle's matmul everywhere else.
     Tensors { weight_t: Tensor, bias: Tensor },
@@ -35,23 +38,25 @@ impl Linear {
             let name = scope.path(name);
             move |source| WeightError::Candle { name, source }
         };
-        if weight.device().is_cpu()
-            && weight.dtype() == DType::F32
-            && super::simd::avx512_available()
-        {
+        // The one check of EATR_POLICY_KERNELS: a bad value fails every load here, with
+        // the variable's own error, before any weight is packed.
+        let path = super::kernels::selected().map_err(WeightError::Kernels)?;
+        if weight.device().is_cpu() && weight.dtype() == DType::F32 && path != KernelPath::Candle {
             let host_weight = weight
                 .flatten_all()
                 .and_then(|w| w.to_vec1::<f32>())
                 .map_err(candle("weight"))?;
             let host_bias = bias.to_vec1::<f32>().map_err(candle("bias"))?;
-            if let Some(packed) = PackedWeights::pack(&host_weight, &host_bias, in_dim, out_dim) {
+            if let Some(packed) =
+                PackedWeights::pack(&host_weight, &host_bias, in_dim, out_dim, path)
+            {
                 return Ok(Self {
                     weights: LinearWeights::Packed(Arc::new(packed)),
                 });
             }
         }
-        // A transposed view, not a copy: gemm's AVX2 kernel (the machines without AVX-512
-        // that end up here) packed it faster than a materialised (in, out) copy, measured.
+        // A transposed view, not a copy: gemm's AVX2 kernel packed it faster than a
+        // materialised (in, out) copy, measured (`candle` path, other devices).
         let weight_t = weight.t().map_err(candle("weight"))?;
         Ok(Self {
             weights: LinearWeights::Tensors { weight_t, bias },
@@ -81,7 +86,7 @@ impl Linear {
                 let y = y.broadcast_add(bias)?;
                 match activation {
                     Activation::None => Ok(y),
-                    Activation::Gelu => super::fast_ops::gelu(&y),
+                    Activation::Gelu => super::kernels::elementwise::gelu(&y),
                     Activation::Relu => y.relu(),
                 }
             }
@@ -141,7 +146,7 @@ impl Module for LayerNorm {
             .as_ref()
             .map(|(w, b)| (w.as_slice(), b.as_slice()));
         let tensors = self.weight.as_ref().zip(self.bias.as_ref());
-        super::fast_ops::layer_norm(x, affine, tensors, self.eps)
+        super::kernels::elementwise::layer_norm(x, affine, tensors, self.eps)
     }
 }
 
@@ -197,7 +202,7 @@ pub fn attend(q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
 pub fn attend_transposed(q: &Tensor, k_t: &Tensor, v: &Tensor) -> Result<Tensor> {
     let width = q.dim(D::Minus1)?;
     let scores = (q.matmul(k_t)? * (1.0 / (width as f64).sqrt()))?;
-    super::fast_ops::softmax_last_dim(&scores)?.matmul(v)
+    super::kernels::elementwise::softmax_last_dim(&scores)?.matmul(v)
 }
 
 /// `x * sigmoid(x)`.

@@ -5,7 +5,10 @@
 //! (body-segmented and flat), [`router`], [`stereo_fusion`] (StereoPolicy-style fusion for
 //! two of the baselines), [`expert`] (the flow-matching action expert), assembled by
 //! [`model`] for each of the nine [`Variant`]s. [`backbone`] holds the frozen encoders,
-//! [`file`] the weights-file format, [`policy`] the whole observation → chunk path.
+//! [`file`] the weights-file format, [`policy`] the whole observation → chunk path,
+//! [`kernels`] the hand-written CPU kernels and the choice among them. The robot glue
+//! (a robot config's network shape, normalisation and file locations) is
+//! [`crate::robot`], outside `net`.
 //!
 //! ```
 //! use candle_core::{Device, Tensor};
@@ -28,21 +31,18 @@
 //! # Ok(()) }
 //! ```
 
-pub mod attention;
 pub mod backbone;
 pub mod config;
 pub mod cvat;
 pub mod expert;
-pub mod fast_ops;
 pub mod file;
+pub mod kernels;
 pub mod layers;
 pub mod model;
-pub mod packed_linear;
 pub mod policy;
 pub mod pretrained;
 pub mod rng;
 pub mod router;
-pub mod simd;
 pub mod state_encoder;
 pub mod stereo_fusion;
 pub mod tensors;
@@ -51,6 +51,7 @@ pub mod threads;
 pub use backbone::{Backbone, BackboneConfig, Image, SeededBackbone};
 pub use config::{BodyGroup, NetConfig, Preset, Variant};
 pub use file::{Normalisation, WeightsFile};
+pub use kernels::{KernelPath, KernelsError};
 pub use model::{BuildError, EatrStereo, Observation, StepContext};
 pub use policy::{init_weights, EatrPolicy, PolicyError};
 pub use tensors::{Scope, WeightError};

@@ -9,12 +9,15 @@ use std::path::Path;
 use super::backbone::{side_by_side, Backbone, BackboneConfig, Image, SeededBackbone};
 use super::config::NetConfig;
 use super::file::{FileError, Normalisation, WeightsFile, BACKBONE_KEY, NETWORK_KEY};
+use super::kernels::KernelPath;
 use super::model::{BuildError, EatrStereo, Observation};
 use super::rng::SplitMix64;
 use super::tensors::Scope;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PolicyError {
+    #[error(transparent)]
+    Kernels(#[from] super::kernels::KernelsError),
     #[error(transparent)]
     File(#[from] FileError),
     #[error("{path}: {source}")]
@@ -79,12 +82,15 @@ pub struct EatrPolicy {
     text: Option<(String, Tensor)>,
     device: Device,
     model_id: String,
+    kernels: KernelPath,
 }
 
 impl EatrPolicy {
     /// Loads a weights file with its metadata; `noise_seed` seeds the sampler's noise;
     /// `encoders_dir` holds the pretrained encoders (used only by a `pretrained` backbone).
     pub fn load(path: &Path, noise_seed: u64, encoders_dir: &Path) -> Result<Self, PolicyError> {
+        // First: a bad EATR_POLICY_KERNELS is the error, not a tensor that failed to load.
+        let kernels = super::kernels::selected()?;
         let device = Device::Cpu;
         let file = WeightsFile::read(path, &device)?;
         let shown = path.display().to_string();
@@ -152,12 +158,18 @@ impl EatrPolicy {
             text: None,
             device,
             model_id,
+            kernels,
         })
     }
 
     /// `<variant>-<preset>`, for health and chunk stamps.
     pub fn model_id(&self) -> &str {
         &self.model_id
+    }
+
+    /// The kernels the network runs on (for the start-up log and status).
+    pub fn kernels(&self) -> KernelPath {
+        self.kernels
     }
 
     pub fn backbone_name(&self) -> String {
@@ -282,131 +294,5 @@ impl EatrPolicy {
             .sample(&ctx, &noise)?
             .flatten_all()?
             .to_vec1::<f32>()?)
-    }
-}
-
-/// The preset's widths with the robot's body groups, state width and action width.
-pub fn robot_net_config(
-    variant: super::config::Variant,
-    preset: super::config::Preset,
-    robot: &eatr_rt_config::RobotConfig,
-) -> NetConfig {
-    let mut config = NetConfig::preset(variant, preset);
-    config.state_dim = robot.state_dim();
-    config.action_dim = robot.dof();
-    config.groups = robot
-        .body_groups()
-        .into_iter()
-        .map(|g| super::config::BodyGroup {
-            name: g.name,
-            state_indices: g.state_indices,
-        })
-        .collect();
-    config
-}
-
-/// Statistics for a network that has seen no data: states and actions centred on the home
-/// pose. State joints are scaled by half their range, the quaternion by 1; actions by a
-/// tenth of the half range, so an untrained network moves gently around home (the executor
-/// still clamps everything to the limits).
-pub fn robot_normalisation(robot: &eatr_rt_config::RobotConfig) -> Normalisation {
-    let mut norm = Normalisation::identity(robot.state_dim(), robot.dof());
-    for (j, joint) in robot.joints.iter().enumerate() {
-        let half_range = ((joint.limits.pos_max_rad - joint.limits.pos_min_rad) / 2.0).max(1e-3);
-        norm.state_mean[joint.state_index] = joint.home_rad as f32;
-        norm.state_std[joint.state_index] = half_range as f32;
-        norm.action_mean[j] = joint.home_rad as f32;
-        norm.action_std[j] = (0.1 * half_range) as f32;
-    }
-    let [w, ..] = robot.pose.state_index_wxyz;
-    norm.state_mean[w] = 1.0;
-    norm
-}
-
-/// Where a config's network lives: `policy.model.weights`, or a cached file initialised from
-/// `policy.model.seed` (written on first use, so every run with that seed uses the same
-/// network). Returns the path and whether it was just written.
-pub fn weights_for_config(
-    config: &eatr_rt_config::Config,
-) -> Result<(std::path::PathBuf, bool), PolicyError> {
-    let model = &config.policy.model;
-    if let Some(path) = &model.weights {
-        return Ok((path.clone(), false));
-    }
-    let variant: super::config::Variant = model
-        .variant
-        .parse()
-        .map_err(|e| PolicyError::Observation(format!("policy.model.variant: {e}")))?;
-    let preset: super::config::Preset = model
-        .preset
-        .parse()
-        .map_err(|e| PolicyError::Observation(format!("policy.model.preset: {e}")))?;
-    let (backbone, backbone_tag) = match model.backbone {
-        eatr_rt_config::BackboneKind::Seeded => (BackboneConfig::seeded(model.seed), String::new()),
-        eatr_rt_config::BackboneKind::Pretrained => (
-            BackboneConfig::Pretrained {
-                stride: model.feature_stride,
-                max_text_tokens: 32,
-            },
-            format!("-pretrained{}", model.feature_stride),
-        ),
-    };
-    let dir = cache_dir(model.cache_dir.as_deref()).join("models");
-    let path = dir.join(format!(
-        "{variant}-{preset}{backbone_tag}-seed{}.safetensors",
-        model.seed
-    ));
-    if path.exists() {
-        return Ok((path, false));
-    }
-    std::fs::create_dir_all(&dir).map_err(|source| {
-        PolicyError::File(FileError::Write {
-            path: dir.clone(),
-            source,
-        })
-    })?;
-    let net = robot_net_config(variant, preset, &config.robot);
-    let weights = init_weights(
-        &net,
-        &backbone,
-        &robot_normalisation(&config.robot),
-        model.seed,
-    )?;
-    WeightsFile::write(&path, &weights.tensors, &weights.metadata)?;
-    Ok((path, true))
-}
-
-/// `configured`, else `$EATR_CACHE_DIR`, else `$XDG_CACHE_HOME/eatr`, else `~/.cache/eatr`,
-/// else `/tmp/eatr-cache`.
-pub fn cache_dir(configured: Option<&Path>) -> std::path::PathBuf {
-    if let Some(dir) = configured {
-        return dir.to_path_buf();
-    }
-    let env = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
-    if let Some(dir) = env("EATR_CACHE_DIR") {
-        return dir.into();
-    }
-    if let Some(dir) = env("XDG_CACHE_HOME") {
-        return std::path::PathBuf::from(dir).join("eatr");
-    }
-    if let Some(home) = env("HOME") {
-        return std::path::PathBuf::from(home).join(".cache").join("eatr");
-    }
-    std::env::temp_dir().join("eatr-cache")
-}
-
-/// The policy's state vector from joint positions (config joint order) and the base
-/// quaternion.
-pub fn state_vector(
-    robot: &eatr_rt_config::RobotConfig,
-    q_rad: &[f32],
-    quat_wxyz: [f32; 4],
-    out: &mut [f32],
-) {
-    for (joint, q) in robot.joints.iter().zip(q_rad) {
-        out[joint.state_index] = *q;
-    }
-    for (index, v) in robot.pose.state_index_wxyz.iter().zip(quat_wxyz) {
-        out[*index] = v;
     }
 }

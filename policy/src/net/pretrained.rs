@@ -125,7 +125,7 @@ impl ConvBn {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let x = same_pad(x, self.kernel, self.stride)?;
         let y = if self.groups > 1 {
-            super::fast_ops::depthwise_conv2d(&x, &self.weight, self.stride)?
+            super::kernels::elementwise::depthwise_conv2d(&x, &self.weight, self.stride)?
         } else {
             x.conv2d(&self.weight, 0, self.stride, 1, 1)?
         };
@@ -354,18 +354,6 @@ impl MiniLm {
         let ids = Tensor::from_vec(ids, (1, count), &self.device)?;
         let types = ids.zeros_like()?;
         self.bert.forward(&ids, &types, None)
-    }
-}
-
-/// Where the encoders live: `configured`, else `$EATR_ENCODERS_DIR`, else
-/// `<cache>/encoders`.
-pub fn encoders_dir(configured: Option<&Path>) -> PathBuf {
-    if let Some(dir) = configured {
-        return dir.to_path_buf();
-    }
-    match std::env::var_os("EATR_ENCODERS_DIR").filter(|v| !v.is_empty()) {
-        Some(dir) => dir.into(),
-        None => super::policy::cache_dir(None).join("encoders"),
     }
 }
 

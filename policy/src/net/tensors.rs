@@ -23,6 +23,9 @@ pub enum WeightError {
     },
     #[error("tensor `{name}` has dtype {found:?}; float tensors must be f32 (or f16/bf16/f64, converted on load)")]
     WrongDtype { name: String, found: DType },
+    /// `EATR_POLICY_KERNELS` is unusable: no network loads.
+    #[error(transparent)]
+    Kernels(#[from] super::kernels::KernelsError),
     #[error("tensor `{name}`: {source}")]
     Candle {
         name: String,

@@ -3,8 +3,45 @@
 //! `cpu`-preset step. The exponential here is a range-reduced degree-6 polynomial (relative
 //! error below 3e-7 over f32's range), well inside POLICY-SPEC's parity tolerance. Other
 //! devices use candle's own ops.
+//!
+//! The build targets plain x86-64 (SSE2, 4 lanes), so on the AVX2 and AVX-512 paths each
+//! op's loop runs in a copy compiled with AVX2+FMA ([`multiversion!`]): 8 lanes. The
+//! reductions run over eight explicit lanes and Rust never contracts `a * b + c` into an
+//! FMA, so both copies give the same bits.
 
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
+
+/// Whether the AVX2+FMA copies run: on the AVX2 and AVX-512 kernel paths (so `candle`
+/// keeps what a CPU without the kernels runs).
+#[cfg(target_arch = "x86_64")]
+fn avx2_copies() -> bool {
+    matches!(
+        super::selected(),
+        Ok(super::KernelPath::Avx2 | super::KernelPath::Avx512)
+    )
+}
+
+/// `fn $name(args)` calling `$body(args)`, through a copy of `$body` compiled with
+/// AVX2+FMA where [`avx2_copies`] says so. `$body` must be `#[inline(always)]`, so the copy
+/// really holds its loops.
+macro_rules! multiversion {
+    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
+        $(#[$meta])*
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            if avx2_copies() {
+                #[target_feature(enable = "avx2,fma")]
+                fn wide($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                // SAFETY: the selected kernel path is AVX2 or AVX-512, which
+                // `KernelPath::runs_here` only allows on a CPU with AVX2 and FMA.
+                return unsafe { wide($($arg),*) };
+            }
+            $body($($arg),*)
+        }
+    };
+}
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 const LN2_HI: f32 = 0.693_145_75;
@@ -62,15 +99,25 @@ impl CustomOp1 for Gelu {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let input = contiguous_f32(storage, layout, self.name())?;
-        let output: Vec<f32> = input.iter().map(|&x| gelu_tanh(x)).collect();
+        let mut output = vec![0f32; input.len()];
+        gelu_rows(input, &mut output);
         Ok((CpuStorage::F32(output), layout.shape().clone()))
     }
 }
 
+#[inline(always)]
+fn gelu_body(input: &[f32], output: &mut [f32]) {
+    for (o, &x) in output.iter_mut().zip(input) {
+        *o = gelu_tanh(x);
+    }
+}
+
+multiversion!(fn gelu_rows(input: &[f32], output: &mut [f32]) => gelu_body);
+
 /// A reduction over eight independent lanes, so the compiler can use vector registers
 /// (a single running value forces one element at a time).
 #[inline(always)]
-fn lane_reduce(values: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
+pub(crate) fn lane_reduce(values: &[f32], init: f32, op: impl Fn(f32, f32) -> f32) -> f32 {
     let mut lanes = [init; 8];
     let mut chunks = values.chunks_exact(8);
     for chunk in &mut chunks {
@@ -109,22 +156,29 @@ impl CustomOp1 for SoftmaxLastDim {
         let input = contiguous_f32(storage, layout, self.name())?;
         let width = layout.shape().dims().last().copied().unwrap_or(1).max(1);
         let mut output = vec![0f32; input.len()];
-        for (src, dst) in input
-            .chunks_exact(width)
-            .zip(output.chunks_exact_mut(width))
-        {
-            let max = lane_reduce(src, f32::NEG_INFINITY, f32::max);
-            for (d, &s) in dst.iter_mut().zip(src) {
-                *d = exp_approx(s - max);
-            }
-            let inv = 1.0 / lane_reduce(dst, 0.0, |a, b| a + b);
-            for d in dst.iter_mut() {
-                *d *= inv;
-            }
-        }
+        softmax_rows(input, &mut output, width);
         Ok((CpuStorage::F32(output), layout.shape().clone()))
     }
 }
+
+#[inline(always)]
+fn softmax_body(input: &[f32], output: &mut [f32], width: usize) {
+    for (src, dst) in input
+        .chunks_exact(width)
+        .zip(output.chunks_exact_mut(width))
+    {
+        let max = lane_reduce(src, f32::NEG_INFINITY, f32::max);
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = exp_approx(s - max);
+        }
+        let inv = 1.0 / lane_reduce(dst, 0.0, |a, b| a + b);
+        for d in dst.iter_mut() {
+            *d *= inv;
+        }
+    }
+}
+
+multiversion!(fn softmax_rows(input: &[f32], output: &mut [f32], width: usize) => softmax_body);
 
 /// A depthwise (one filter per channel) convolution of an already padded `(1, C, H, W)`
 /// input: candle runs `groups = C` as C separate convolutions, about 100x slower here.
@@ -156,34 +210,52 @@ impl CustomOp1 for Depthwise {
         }
         let (out_h, out_w) = ((height - k) / s + 1, (width - k) / s + 1);
         let mut output = vec![0f32; channels * out_h * out_w];
-        for c in 0..channels {
-            let plane = &input[c * height * width..(c + 1) * height * width];
-            let taps = &self.weight[c * k * k..(c + 1) * k * k];
-            let out = &mut output[c * out_h * out_w..(c + 1) * out_h * out_w];
-            for (oy, out_row) in out.chunks_exact_mut(out_w).enumerate() {
-                for ky in 0..k {
-                    let row = &plane[(oy * s + ky) * width..(oy * s + ky + 1) * width];
-                    for kx in 0..k {
-                        let w = taps[ky * k + kx];
-                        if s == 1 {
-                            for (o, &v) in out_row.iter_mut().zip(&row[kx..kx + out_w]) {
-                                *o += w * v;
-                            }
-                        } else {
-                            for (ox, o) in out_row.iter_mut().enumerate() {
-                                *o += w * row[ox * s + kx];
-                            }
-                        }
-                    }
-                }
-            }
-        }
+        depthwise_planes(self, input, &mut output, channels, height, width);
         Ok((
             CpuStorage::F32(output),
             Shape::from((1, channels, out_h, out_w)),
         ))
     }
 }
+
+#[inline(always)]
+fn depthwise_body(
+    op: &Depthwise,
+    input: &[f32],
+    output: &mut [f32],
+    channels: usize,
+    height: usize,
+    width: usize,
+) {
+    let (k, s) = (op.kernel, op.stride);
+    let (out_h, out_w) = ((height - k) / s + 1, (width - k) / s + 1);
+    for c in 0..channels {
+        let plane = &input[c * height * width..(c + 1) * height * width];
+        let taps = &op.weight[c * k * k..(c + 1) * k * k];
+        let out = &mut output[c * out_h * out_w..(c + 1) * out_h * out_w];
+        for (oy, out_row) in out.chunks_exact_mut(out_w).enumerate() {
+            for ky in 0..k {
+                let row = &plane[(oy * s + ky) * width..(oy * s + ky + 1) * width];
+                for kx in 0..k {
+                    let w = taps[ky * k + kx];
+                    if s == 1 {
+                        for (o, &v) in out_row.iter_mut().zip(&row[kx..kx + out_w]) {
+                            *o += w * v;
+                        }
+                    } else {
+                        for (ox, o) in out_row.iter_mut().enumerate() {
+                            *o += w * row[ox * s + kx];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+multiversion!(fn depthwise_planes(
+    op: &Depthwise, input: &[f32], output: &mut [f32], channels: usize, height: usize, width: usize
+) => depthwise_body);
 
 /// Depthwise convolution of a padded `x (1, C, H, W)` with `weight (C, 1, k, k)`, no bias.
 pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Tensor> {
@@ -217,32 +289,41 @@ impl CustomOp1 for LayerNormOp<'_> {
         let input = contiguous_f32(storage, layout, self.name())?;
         let width = layout.shape().dims().last().copied().unwrap_or(1).max(1);
         let mut output = vec![0f32; input.len()];
-        let n = width as f32;
-        for (src, dst) in input
-            .chunks_exact(width)
-            .zip(output.chunks_exact_mut(width))
-        {
-            let mean = lane_reduce(src, 0.0, |a, b| a + b) / n;
-            for (d, &s) in dst.iter_mut().zip(src) {
-                *d = s - mean;
-            }
-            let inv = 1.0 / (sum_of_squares(dst) / n + self.eps).sqrt();
-            match (self.weight, self.bias) {
-                (Some(w), Some(b)) => {
-                    for ((d, &w), &b) in dst.iter_mut().zip(w).zip(b) {
-                        *d = *d * inv * w + b;
-                    }
-                }
-                _ => {
-                    for d in dst.iter_mut() {
-                        *d *= inv;
-                    }
-                }
-            }
-        }
+        layer_norm_rows(self, input, &mut output, width);
         Ok((CpuStorage::F32(output), layout.shape().clone()))
     }
 }
+
+#[inline(always)]
+fn layer_norm_body(op: &LayerNormOp<'_>, input: &[f32], output: &mut [f32], width: usize) {
+    let n = width as f32;
+    for (src, dst) in input
+        .chunks_exact(width)
+        .zip(output.chunks_exact_mut(width))
+    {
+        let mean = lane_reduce(src, 0.0, |a, b| a + b) / n;
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = s - mean;
+        }
+        let inv = 1.0 / (sum_of_squares(dst) / n + op.eps).sqrt();
+        match (op.weight, op.bias) {
+            (Some(w), Some(b)) => {
+                for ((d, &w), &b) in dst.iter_mut().zip(w).zip(b) {
+                    *d = *d * inv * w + b;
+                }
+            }
+            _ => {
+                for d in dst.iter_mut() {
+                    *d *= inv;
+                }
+            }
+        }
+    }
+}
+
+multiversion!(fn layer_norm_rows(
+    op: &LayerNormOp<'_>, input: &[f32], output: &mut [f32], width: usize
+) => layer_norm_body);
 
 /// LayerNorm over the last axis with optional affine `weight`/`bias` (host copies of the
 /// tensors, for the CPU kernel) — `tensors` are used on other devices.
@@ -300,7 +381,7 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::simd::max_abs_diff;
+    use super::super::max_abs_diff;
     use super::*;
 
     #[test]
