@@ -8,7 +8,9 @@
 # 2. builds once in release and runs every unit, property and multi-process test; the
 #    fault-injection suite and the soak run last with their output shown (kill counts,
 #    recovery times, RSS, lateness);
-# 3. runs the hardware-in-the-loop suite over real kernel SocketCAN (tests/hil/run.sh: on
+# 3. cross-builds eatr-policy for aarch64 and runs its unit tests (NEON kernels) and numpy
+#    parity test under qemu-user (tests/aarch64.sh; installs its cross linker and qemu-user);
+# 4. runs the hardware-in-the-loop suite over real kernel SocketCAN (tests/hil/run.sh: on
 #    this host's vcan where the kernel has CAN, otherwise in a qemu VM).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,4 +25,5 @@ cargo test --workspace --release -- \
     --skip kill_and_stop_roles_during_motion_without_breaking_a_limit \
     --skip the_system_runs_without_growing_or_missing_a_deadline
 cargo test --release -p eatr-tests --test fault_injection --test soak -- --nocapture
+tests/aarch64.sh
 tests/hil/run.sh

@@ -1,11 +1,14 @@
 //! POLICY-SPEC parity: `eatrctl model eval` (candle, f32) against the independent numpy
 //! reference (`tools/reference/eatr_ref.py`, float64) on the same seeded weights and random
 //! inputs, for every variant, batch 2, several token counts (including the 15 x 20 grid the
-//! stereo fusion's 2-D RoPE uses). Every output must agree within 1e-4.
+//! stereo fusion's 2-D RoPE uses), on every kernel path this machine runs (AVX-512, AVX2,
+//! candle; NEON is covered under qemu-aarch64 by `policy/tests/numpy_parity.rs`). Every
+//! output must agree within 1e-4.
 
 mod common;
 
 use common::{compare, eatrctl, reference, run, temp_dir};
+use eatr_policy::net::KernelPath;
 use eatr_rt_config::MODEL_VARIANTS as VARIANTS;
 use std::path::Path;
 use std::process::Command;
@@ -62,7 +65,6 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
             let inputs = d.join(format!("in-{tokens}.safetensors"));
             let ours = d.join(format!("{variant}-{tokens}-candle.safetensors"));
             let theirs = d.join(format!("{variant}-{tokens}-numpy.safetensors"));
-            model_eval(&weights, &inputs, &ours, "auto");
             run(Command::new("python3").arg(reference()).args([
                 "eval",
                 "--weights",
@@ -72,6 +74,10 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                 "--out",
                 theirs.to_str().unwrap(),
             ]));
+            // `auto` names the widest path; every path this CPU runs, forced by name.
+            let said = model_eval(&weights, &inputs, &ours, "auto");
+            let best = KernelPath::best_here();
+            assert!(said.contains(&format!("(kernels: {best})")), "{said}");
             let report = compare(&theirs, &ours, "1e-4");
             let expected: &[&str] = match *variant {
                 "cvat-flat" | "stereo-route" | "eatr" => {
@@ -87,21 +93,91 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
                 );
             }
             println!(
-                "{variant} N={tokens}: {}",
+                "{variant} N={tokens}, auto ({best}): {}",
                 report.lines().last().unwrap_or("")
             );
-            if *variant == "eatr" {
-                // The same network on candle's own ops (no AVX-512 kernels): the fallback
-                // every machine without AVX-512 runs.
-                let plain = d.join(format!("{variant}-{tokens}-candle-ops.safetensors"));
-                let said = model_eval(&weights, &inputs, &plain, "candle");
-                assert!(said.contains("(kernels: candle)"), "{said}");
-                let report = compare(&theirs, &plain, "1e-4");
+            for path in KernelPath::runnable_here() {
+                let forced = d.join(format!("{variant}-{tokens}-{path}.safetensors"));
+                let said = model_eval(&weights, &inputs, &forced, path.name());
+                assert!(said.contains(&format!("(kernels: {path})")), "{said}");
+                let report = compare(&theirs, &forced, "1e-4");
                 println!(
-                    "{variant} N={tokens}, EATR_POLICY_KERNELS=candle: {}",
+                    "{variant} N={tokens}, EATR_POLICY_KERNELS={path}: {}",
                     report.lines().last().unwrap_or("")
                 );
             }
+        }
+    }
+}
+
+#[test]
+fn a_bad_or_unrunnable_kernels_value_is_an_error_before_anything_runs() {
+    let dir = temp_dir("kernels-env");
+    let d = &dir.0;
+    let weights = d.join("w.safetensors");
+    run(eatrctl()
+        .args([
+            "model",
+            "init",
+            "--variant",
+            "eatr",
+            "--preset",
+            "tiny",
+            "--out",
+        ])
+        .arg(&weights));
+    let inputs = d.join("in.safetensors");
+    run(Command::new("python3")
+        .arg(reference())
+        .args(["inputs", "--out"])
+        .arg(&inputs));
+    // One path this CPU cannot run: NEON on x86-64, AVX2 on aarch64.
+    let foreign = KernelPath::ALL
+        .into_iter()
+        .find(|p| !p.runs_here())
+        .expect("no CPU runs every ISA");
+    for (value, says) in [
+        (
+            "avx3",
+            "EATR_POLICY_KERNELS=\"avx3\" is not one of auto, candle, avx512, avx2, neon",
+        ),
+        (foreign.name(), "this CPU cannot run the"),
+    ] {
+        let out = d.join("out.safetensors");
+        for args in [
+            vec!["model", "eval", "--weights"],
+            vec![
+                "model",
+                "bench",
+                "--preset",
+                "tiny",
+                "--steps",
+                "1",
+                "--warmup",
+                "0",
+                "--weights",
+            ],
+        ] {
+            let result = eatrctl()
+                .env("EATR_POLICY_KERNELS", value)
+                .args(&args)
+                .arg(&weights)
+                .args(
+                    [
+                        "--inputs",
+                        inputs.to_str().unwrap(),
+                        "--out",
+                        out.to_str().unwrap(),
+                    ]
+                    .iter()
+                    .take(if args[1] == "eval" { 4 } else { 0 }),
+                )
+                .output()
+                .unwrap();
+            let stderr = String::from_utf8_lossy(&result.stderr);
+            assert_eq!(result.status.code(), Some(2), "{value} {args:?}: {stderr}");
+            assert!(stderr.contains(says), "{value} {args:?}: {stderr}");
+            assert!(!out.exists(), "{value}: eval wrote output");
         }
     }
 }

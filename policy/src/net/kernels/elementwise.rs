@@ -384,6 +384,42 @@ mod tests {
     use super::super::max_abs_diff;
     use super::*;
 
+    /// The AVX2+FMA copies (taken here when the selected path is AVX2 or AVX-512) give the
+    /// same bits as the plain x86-64 loops: the docs promise it, the parity rests on it.
+    #[test]
+    fn the_wide_copies_equal_the_plain_loops_bit_for_bit() {
+        let x = Tensor::randn(0f32, 3.0, (7, 37), &candle_core::Device::Cpu).unwrap();
+        let input = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let (mut plain, mut wide) = (vec![0f32; input.len()], vec![0f32; input.len()]);
+        gelu_body(&input, &mut plain);
+        gelu_rows(&input, &mut wide);
+        assert_eq!(plain, wide, "gelu");
+        softmax_body(&input, &mut plain, 37);
+        softmax_rows(&input, &mut wide, 37);
+        assert_eq!(plain, wide, "softmax");
+        let gains: Vec<f32> = (0..37).map(|i| 1.0 + i as f32 * 0.01).collect();
+        let op = LayerNormOp {
+            weight: Some(&gains),
+            bias: Some(&gains),
+            eps: 1e-5,
+        };
+        layer_norm_body(&op, &input, &mut plain, 37);
+        layer_norm_rows(&op, &input, &mut wide, 37);
+        assert_eq!(plain, wide, "layer norm");
+        let conv = Depthwise {
+            weight: input[..7 * 9].to_vec(),
+            kernel: 3,
+            stride: 1,
+        };
+        let image: Vec<f32> = (0..7 * 6 * 11)
+            .map(|i| (i % 13) as f32 * 0.3 - 1.0)
+            .collect();
+        let (mut plain, mut wide) = (vec![0f32; 7 * 4 * 9], vec![0f32; 7 * 4 * 9]);
+        depthwise_body(&conv, &image, &mut plain, 7, 6, 11);
+        depthwise_planes(&conv, &image, &mut wide, 7, 6, 11);
+        assert_eq!(plain, wide, "depthwise");
+    }
+
     #[test]
     fn exp_matches_libm() {
         let mut worst = 0f64;
