@@ -7,9 +7,9 @@
 //! pair, the last K states sampled at the policy rate and the current instruction;
 //! `replay` needs no model and exercises the robot loop exactly as a model would.
 
-use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config};
 use eatr_policy::net::{EatrPolicy, Image};
 use eatr_policy::replay::Replay;
+use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config};
 use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::{
