@@ -34,7 +34,7 @@ pub fn fused_head_width(path: KernelPath, head_width: usize) -> bool {
     let fits = (1..=MAX_HEAD_WIDTH).contains(&head_width);
     match path {
         KernelPath::Avx512 | KernelPath::Avx2 => fits,
-        KernelPath::Neon => fits && head_width % 4 == 0,
+        KernelPath::Neon => fits && head_width.is_multiple_of(4),
         KernelPath::Candle => false,
     }
 }

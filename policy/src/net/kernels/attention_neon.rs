@@ -37,7 +37,7 @@ pub(super) unsafe fn query_block(r: &Rows, block: usize) {
 
 #[target_feature(enable = "neon")]
 unsafe fn queries<const J: usize>(r: &Rows) {
-    debug_assert!(r.head_width % LANES == 0 && r.head_width <= MAX_HEAD_WIDTH);
+    debug_assert!(r.head_width.is_multiple_of(LANES) && r.head_width <= MAX_HEAD_WIDTH);
     // SAFETY: as `query_block`; the scores rows are `padded` (a multiple of 16) long.
     unsafe {
         scores::<J>(r);

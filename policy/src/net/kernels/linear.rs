@@ -271,7 +271,7 @@ impl Block {
     /// # Safety
     /// `row` is below the product's row count.
     #[inline(always)]
-    pub unsafe fn from_row(self, row: usize) -> Self {
+    pub unsafe fn at_row(self, row: usize) -> Self {
         Self {
             // SAFETY: row < rows, and x / y hold rows x k / rows x n values.
             x: unsafe { self.x.add(row * self.k) },

@@ -38,7 +38,7 @@ pub(super) unsafe fn panel(b: Block, rows: usize, activation: Activation) {
         let block = (rows - row).min(ROW_BLOCK);
         // SAFETY: row < rows; the caller's guarantees cover every row of the block.
         unsafe {
-            let args = b.from_row(row);
+            let args = b.at_row(row);
             match block {
                 6 => rows_block::<6>(args),
                 5 => rows_block::<5>(args),

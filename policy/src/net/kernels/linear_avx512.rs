@@ -35,7 +35,7 @@ pub(super) unsafe fn panel(b: Block, rows: usize, activation: Activation) {
         let block = (rows - row).min(ROW_BLOCK);
         // SAFETY: row < rows; the caller's guarantees cover every row of the block.
         unsafe {
-            let args = b.from_row(row);
+            let args = b.at_row(row);
             match block {
                 12 => rows_block::<12>(args),
                 11 => rows_block::<11>(args),
