@@ -1,10 +1,9 @@
 //! What computes the policy role's chunks: the replay policy or the EATR-Stereo network with
 //! the inputs it keeps between steps (the state history at the policy rate, the pixels).
 
-use eatr_policy::net::policy::weights_for_config;
-use eatr_policy::net::pretrained::encoders_dir;
 use eatr_policy::net::{EatrPolicy, Image};
 use eatr_policy::replay::Replay;
+use eatr_policy::robot::{encoders_dir, weights_for_config};
 use eatr_shm_schema::ipc::monotonic_ns;
 use std::collections::VecDeque;
 
@@ -64,7 +63,7 @@ impl ModelEngine {
         tracing::info!(
             model = policy.model_id(),
             backbone = %policy.backbone_name(),
-            kernels = eatr_policy::net::simd::kernels_name(),
+            kernels = policy.kernels().name(),
             threads = eatr_policy::net::threads::thread_count_label(),
             path = %path.display(),
             "policy: model loaded"

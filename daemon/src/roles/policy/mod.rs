@@ -8,8 +8,8 @@
 //! `replay` needs no model and exercises the robot loop exactly as a model would.
 
 use eatr_policy::gate::{ExecutorStamp, GateLimits, ObservationGate, ObservationStamp, Refusal};
-use eatr_policy::net::policy::state_vector;
 use eatr_policy::replay::Replay;
+use eatr_policy::robot::state_vector;
 use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{
