@@ -4,7 +4,7 @@
 # 1. installs what the tests need (qemu, busybox, can-utils, Debian's kernel package, numpy;
 #    tests/hil/setup.sh — needs root and apt the first time, a no-op afterwards) and fetches
 #    the pretrained encoders (tools/fetch-encoders.sh) and the Python `mcap` reader
-#    (tools/fetch-python-tools.sh);
+#    (tools/fetch-python-tools.sh), and MuJoCo's library from PyPI (tools/fetch-mujoco.sh);
 # 2. builds once in release and runs every unit, property and multi-process test; the
 #    fault-injection suite and the soak run last with their output shown (kill counts,
 #    recovery times, RSS, lateness);
@@ -18,8 +18,12 @@ tests/hil/setup.sh
 tools/fetch-encoders.sh
 # The MCAP project's Python reader, the independent check of recordings (a no-op once present).
 tools/fetch-python-tools.sh
+# MuJoCo 3.17's library from its PyPI wheel and the EGL packages offscreen rendering needs (a
+# no-op once present): the build of eatr-sim's `mujoco` feature links it (sim/README.md).
+MUJOCO_DYNAMIC_LINK_DIR="$(tools/fetch-mujoco.sh)"
+export MUJOCO_DYNAMIC_LINK_DIR
 cargo --version
-cargo test --workspace --release -- \
+cargo test --workspace --release --features eatr-sim/mujoco -- \
     --skip kill_and_stop_roles_during_motion_without_breaking_a_limit \
     --skip the_system_runs_without_growing_or_missing_a_deadline
 cargo test --release -p eatr-tests --test fault_injection --test soak -- --nocapture

@@ -6,6 +6,7 @@ mod model;
 mod plot;
 mod record;
 mod scene;
+mod sim;
 mod status;
 mod stitch;
 mod task;
@@ -135,6 +136,12 @@ enum Cmd {
         #[command(subcommand)]
         cmd: model::ModelCmd,
     },
+    /// The MuJoCo task world offline: `render` an episode's head views, run a lockstep
+    /// `episode`, print the `mjcf` (needs a build with `--features eatr-sim/mujoco`).
+    Sim {
+        #[command(subcommand)]
+        cmd: sim::SimCmd,
+    },
     /// Run the executor's transition code on a JSON case and print the result as JSON.
     ///
     /// Exit code 0: computed (see "accepted"); 2: unreadable or malformed input.
@@ -172,6 +179,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::Model { cmd } => model::run(&config, cmd),
+        Cmd::Sim { cmd } => sim::run(&config, cmd),
         Cmd::Task { cmd } => ExitCode::from(task::run(&config, cmd)),
         Cmd::Record(args) => ExitCode::from(record::run(&config, &args)),
         Cmd::Scene(args) => match scene::run(&config, &args) {

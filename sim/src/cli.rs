@@ -1,0 +1,240 @@
+//! `eatrctl sim render` and `eatrctl sim episode`: argument checks (always) and the runs (with
+//! the `mujoco` feature; without it they answer [`SimError::NoMujoco`] after the arguments).
+
+use std::path::{Path, PathBuf};
+
+use eatr_rt_config::Config;
+
+use crate::episode::{Condition, PositionSet};
+use crate::SimError;
+
+/// `--set JOINT=RAD,...`: joint indices (config order) and positions, inside the joint limits.
+pub fn parse_set(text: &str, config: &Config) -> Result<Vec<(usize, f64)>, SimError> {
+    let mut out = Vec::new();
+    for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let (name, value) = item
+            .split_once('=')
+            .ok_or_else(|| SimError::bad("--set", format!("{item:?} is not JOINT=RAD")))?;
+        let name = name.trim();
+        let index = config.robot.joints.iter().position(|j| j.name == name).ok_or_else(|| {
+            SimError::bad(
+                "--set",
+                format!(
+                    "unknown joint {name:?}; the joints are: {}",
+                    config.robot.joint_names().join(", ")
+                ),
+            )
+        })?;
+        let rad: f64 = value
+            .trim()
+            .parse()
+            .map_err(|_| SimError::bad("--set", format!("{name}: {value:?} is not a number of radians")))?;
+        let l = &config.robot.joints[index].limits;
+        if !(rad.is_finite() && rad >= l.pos_min_rad && rad <= l.pos_max_rad) {
+            return Err(SimError::bad(
+                "--set",
+                format!("{name}={rad} is outside its limits [{}, {}] rad", l.pos_min_rad, l.pos_max_rad),
+            ));
+        }
+        out.push((index, rad));
+    }
+    Ok(out)
+}
+
+/// Arguments of `sim render`.
+#[derive(Debug, Clone)]
+pub struct RenderArgs {
+    pub seed: u64,
+    pub condition: Condition,
+    pub positions: PositionSet,
+    /// `--set`, unparsed (checked against the config first).
+    pub set: Option<String>,
+    pub left: PathBuf,
+    pub right: PathBuf,
+    /// How long the robot settles before the views are taken, s.
+    pub settle_s: f64,
+}
+
+/// Arguments of `sim episode`.
+#[derive(Debug, Clone)]
+pub struct EpisodeArgs {
+    pub policy: String,
+    pub seed: u64,
+    pub condition: Condition,
+    pub positions: PositionSet,
+    pub instruction: Option<String>,
+    pub timeout_s: f64,
+    pub latency_s: f64,
+}
+
+fn check_output(path: &Path) -> Result<(), SimError> {
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    if !parent.is_dir() {
+        return Err(SimError::bad(
+            "output",
+            format!("{}: the folder {} does not exist", path.display(), parent.display()),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks every argument of `sim render` before anything starts.
+pub fn check_render(config: &Config, args: &RenderArgs) -> Result<Vec<(usize, f64)>, SimError> {
+    let set = match &args.set {
+        Some(text) => parse_set(text, config)?,
+        None => Vec::new(),
+    };
+    check_output(&args.left)?;
+    check_output(&args.right)?;
+    if !(args.settle_s >= 0.0 && args.settle_s.is_finite()) {
+        return Err(SimError::bad("--settle-s", format!("must be >= 0, got {}", args.settle_s)));
+    }
+    crate::mjcf::check_joint_set(config)?;
+    Ok(set)
+}
+
+/// Checks every argument of `sim episode` before anything starts.
+pub fn check_episode(config: &Config, args: &EpisodeArgs) -> Result<(), SimError> {
+    if args.policy != "expert" {
+        return Err(SimError::bad(
+            "--policy",
+            format!("{:?}: only \"expert\" runs in lockstep so far", args.policy),
+        ));
+    }
+    if !(args.timeout_s > 0.0 && args.timeout_s.is_finite()) {
+        return Err(SimError::bad("--timeout-s", format!("must be > 0, got {}", args.timeout_s)));
+    }
+    if !(args.latency_s >= 0.0 && args.latency_s.is_finite()) {
+        return Err(SimError::bad("--latency-ms", format!("must be >= 0, got {} s", args.latency_s)));
+    }
+    if let Some(text) = &args.instruction {
+        if text.len() > 256 {
+            return Err(SimError::bad("--instruction", "at most 256 bytes"));
+        }
+        if crate::instruction::basket_target(text).is_none() {
+            return Err(SimError::bad(
+                "--instruction",
+                format!("{text:?} names no basket (red, blue, left or right)"),
+            ));
+        }
+    }
+    crate::mjcf::check_joint_set(config)?;
+    Ok(())
+}
+
+#[cfg(not(feature = "mujoco"))]
+pub fn render(config: &Config, args: &RenderArgs) -> Result<serde_json::Value, SimError> {
+    check_render(config, args)?;
+    Err(SimError::NoMujoco)
+}
+
+#[cfg(not(feature = "mujoco"))]
+pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value, SimError> {
+    check_episode(config, args)?;
+    Err(SimError::NoMujoco)
+}
+
+/// Renders the two head views of the episode's scene after the robot settles at home (or at
+/// the joints given) and returns the contract's JSON object.
+#[cfg(feature = "mujoco")]
+pub fn render(config: &Config, args: &RenderArgs) -> Result<serde_json::Value, SimError> {
+    use crate::{EpisodeSpec, Renderer, World};
+    let set = check_render(config, args)?;
+    let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
+    let mut world = World::new(config, spec)?;
+    // EGL before the physics runs: a missing driver fails before anything else happens.
+    let mut renderer = Renderer::new(config)?;
+    let mut q: Vec<f64> = config.robot.joints.iter().map(|j| j.home_rad).collect();
+    for &(j, rad) in &set {
+        q[j] = rad;
+    }
+    world.hold(config, &q, args.settle_s);
+    let state = world.state();
+    let n = renderer.view_bytes();
+    let (mut left, mut right) = (vec![0u8; n], vec![0u8; n]);
+    let view = renderer.render(&state, &mut left, &mut right)?;
+    let k = renderer.intrinsics();
+    write_png(&args.left, &left, k.width_px, k.height_px)?;
+    write_png(&args.right, &right, k.width_px, k.height_px)?;
+    let px = |p: Option<[f64; 2]>| p.map(|[u, v]| serde_json::json!([u, v]));
+    Ok(serde_json::json!({
+        "seed": args.seed,
+        "condition": args.condition.as_str(),
+        "positions": args.positions.as_str(),
+        "bottle_px": { "left": px(view.bottle_px[0]), "right": px(view.bottle_px[1]) },
+        "bottle_visible_fraction": { "left": view.visible_fraction[0], "right": view.visible_fraction[1] },
+    }))
+}
+
+/// Runs one lockstep episode and returns the contract's JSON object.
+#[cfg(feature = "mujoco")]
+pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value, SimError> {
+    use crate::{EpisodeSpec, Lockstep, LockstepSettings};
+    check_episode(config, args)?;
+    let mut settings = LockstepSettings::from_config(config);
+    if let Some(text) = &args.instruction {
+        settings.instruction = text.clone();
+    }
+    settings.timeout_s = args.timeout_s;
+    settings.policy_latency_s = args.latency_s;
+    let result = Lockstep::new(config, settings)?
+        .run_episode(EpisodeSpec::sample(args.seed, args.condition, args.positions))?;
+    serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
+}
+
+#[cfg(feature = "mujoco")]
+fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), SimError> {
+    let io = |source| SimError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(io)?;
+    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder
+        .write_header()
+        .map_err(|e| io(std::io::Error::other(e.to_string())))?;
+    writer
+        .write_image_data(rgb)
+        .map_err(|e| io(std::io::Error::other(e.to_string())))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn set_parses_and_names_unknown_joints() {
+        let config = Config::load(None).unwrap();
+        let set = parse_set("head_yaw=0.4, waist_pitch=-0.1", &config).unwrap();
+        assert_eq!(set.len(), 2);
+        assert_eq!(config.robot.joints[set[0].0].name, "head_yaw");
+        let e = parse_set("neck_tilt=0.1", &config).unwrap_err().to_string();
+        assert!(e.contains("neck_tilt") && e.contains("head_pitch"), "{e}");
+        let e = parse_set("head_yaw=3.0", &config).unwrap_err().to_string();
+        assert!(e.contains("outside its limits"), "{e}");
+        assert!(parse_set("head_yaw", &config).is_err());
+    }
+
+    #[test]
+    fn episode_arguments_are_checked_first() {
+        let config = Config::load(None).unwrap();
+        let mut args = EpisodeArgs {
+            policy: "expert".into(),
+            seed: 1,
+            condition: Condition::Clean,
+            positions: PositionSet::Id,
+            instruction: Some("put it in the red basket".into()),
+            timeout_s: 120.0,
+            latency_s: 0.05,
+        };
+        check_episode(&config, &args).unwrap();
+        args.instruction = Some("dance".into());
+        assert!(check_episode(&config, &args).unwrap_err().to_string().contains("names no basket"));
+        args.instruction = None;
+        args.policy = "network".into();
+        assert!(check_episode(&config, &args).is_err());
+    }
+}

@@ -1,0 +1,166 @@
+//! `eatrctl sim`: the MuJoCo task world offline — render an episode's head views, run a
+//! lockstep episode, print the MJCF. The work is eatr-sim's (`eatr_sim::cli`); this is the
+//! command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Subcommand};
+use eatr_rt_config::Config;
+use eatr_sim::cli::{EpisodeArgs, RenderArgs};
+use eatr_sim::{Condition, PositionSet, SimError};
+
+#[derive(Subcommand)]
+pub enum SimCmd {
+    /// Write the two head views of an episode's scene after the robot settles at home (or at
+    /// the joints given) and print one JSON object: seed, condition, bottle_px (left/right pixel
+    /// of the bottle's centre, or null when none of it is visible) and bottle_visible_fraction.
+    ///
+    /// Exit code 0: written; 1: MuJoCo or EGL unavailable, or the MJCF broken; 2: bad arguments.
+    Render(RenderOpts),
+    /// Run one lockstep episode (world, policy and executor in simulated time) and print its
+    /// outcome: success, grasp, placed_in, returned, times and the five subtasks.
+    ///
+    /// Exit code 0: the episode ran (whether it succeeded or not); 1: MuJoCo unavailable or the
+    /// MJCF broken; 2: bad arguments.
+    Episode(EpisodeOpts),
+    /// Print the task world's MJCF for the config (the humanoid, its stereo rig and the scene).
+    Mjcf {
+        /// Free the pelvis (a free joint) instead of the fixed mount.
+        #[arg(long)]
+        free_base: bool,
+    },
+}
+
+#[derive(Args)]
+pub struct RenderOpts {
+    #[arg(long)]
+    seed: u64,
+    #[arg(long, default_value = "clean", value_name = "clean|occluded|head-motion")]
+    condition: String,
+    #[arg(long, default_value = "id", value_name = "id|ood")]
+    positions: String,
+    /// Joint positions to settle at instead of home, e.g. head_yaw=0.4,waist_pitch=0.2.
+    #[arg(long, value_name = "JOINT=RAD,...")]
+    set: Option<String>,
+    #[arg(long, value_name = "L.png")]
+    left: PathBuf,
+    #[arg(long, value_name = "R.png")]
+    right: PathBuf,
+    /// Settling time before the views are taken, s.
+    #[arg(long, default_value_t = 1.5)]
+    settle_s: f64,
+}
+
+#[derive(Args)]
+pub struct EpisodeOpts {
+    /// The policy: `expert` (the scripted, privileged one).
+    #[arg(long, default_value = "expert")]
+    policy: String,
+    #[arg(long)]
+    seed: u64,
+    #[arg(long, default_value = "clean", value_name = "clean|occluded|head-motion")]
+    condition: String,
+    #[arg(long, default_value = "id", value_name = "id|ood")]
+    positions: String,
+    /// Default: `policy.instruction` of the config.
+    #[arg(long, value_name = "TEXT")]
+    instruction: Option<String>,
+    #[arg(long, default_value_t = 120.0)]
+    timeout_s: f64,
+    /// Compute time charged per policy step, in simulated ms.
+    #[arg(long, default_value_t = 50.0)]
+    latency_ms: f64,
+    /// Print the JSON object (otherwise a one-line summary).
+    #[arg(long)]
+    json: bool,
+}
+
+fn fail(what: &str, e: &SimError) -> ExitCode {
+    eprintln!("eatrctl sim {what}: {e}");
+    match e {
+        SimError::BadInput { .. } | SimError::Config { .. } => ExitCode::from(2),
+        _ => ExitCode::from(1),
+    }
+}
+
+pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
+    match cmd {
+        SimCmd::Render(o) => {
+            let parsed = o
+                .condition
+                .parse::<Condition>()
+                .and_then(|c| o.positions.parse::<PositionSet>().map(|p| (c, p)));
+            let (condition, positions) = match parsed {
+                Ok(v) => v,
+                Err(e) => return fail("render", &e),
+            };
+            let args = RenderArgs {
+                seed: o.seed,
+                condition,
+                positions,
+                set: o.set,
+                left: o.left,
+                right: o.right,
+                settle_s: o.settle_s,
+            };
+            match eatr_sim::cli::render(config, &args) {
+                Ok(json) => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail("render", &e),
+            }
+        }
+        SimCmd::Episode(o) => {
+            let parsed = o
+                .condition
+                .parse::<Condition>()
+                .and_then(|c| o.positions.parse::<PositionSet>().map(|p| (c, p)));
+            let (condition, positions) = match parsed {
+                Ok(v) => v,
+                Err(e) => return fail("episode", &e),
+            };
+            let args = EpisodeArgs {
+                policy: o.policy,
+                seed: o.seed,
+                condition,
+                positions,
+                instruction: o.instruction,
+                timeout_s: o.timeout_s,
+                latency_s: o.latency_ms / 1000.0,
+            };
+            match eatr_sim::cli::episode(config, &args) {
+                Ok(json) if o.json => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Ok(json) => {
+                    println!(
+                        "seed {} {}: success={} grasp={} placed_in={} returned={} t_total_s={}",
+                        args.seed, args.condition, json["success"], json["grasp"], json["placed_in"],
+                        json["returned"], json["t_total_s"]
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail("episode", &e),
+            }
+        }
+        SimCmd::Mjcf { free_base } => {
+            let options = eatr_sim::mjcf::MjcfOptions {
+                base: if free_base {
+                    eatr_sim::mjcf::BaseMount::Free
+                } else {
+                    eatr_sim::mjcf::BaseMount::Fixed
+                },
+            };
+            match eatr_sim::mjcf::scene_mjcf(config, options) {
+                Ok(text) => {
+                    print!("{text}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail("mjcf", &e),
+            }
+        }
+    }
+}
