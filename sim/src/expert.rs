@@ -120,7 +120,6 @@ pub struct Expert {
     /// The last chunk's joint rows (without gravity offset) and its obs_tick.
     last_rows: Vec<[f64; MAX_DOF]>,
     last_obs_tick: Option<u64>,
-    gripper_cmd: f64,
     jac_p: Vec<f64>,
     jac_r: Vec<f64>,
 }
@@ -191,7 +190,6 @@ impl Expert {
             attempts: 0,
             last_rows: Vec::new(),
             last_obs_tick: None,
-            gripper_cmd: 0.0,
             jac_p: vec![0.0; 3 * nv],
             jac_r: vec![0.0; 3 * nv],
         })
@@ -419,8 +417,10 @@ impl Expert {
                     // Dropped on the way.
                     self.retry(&bottle, h, t_s);
                 } else if let Some(b) = basket {
-                    let goal = self.place_goal(&b.position(), self.phase == Phase::Lower, truth);
-                    if (hand_now - goal).norm() < 0.015 || since > 6.0 {
+                    let lowering = self.phase == Phase::Lower;
+                    let goal = self.place_goal(&b.position(), lowering, truth);
+                    let reached = if lowering { 0.015 } else { 0.025 };
+                    if (hand_now - goal).norm() < reached || since > 6.0 {
                         let next = if self.phase == Phase::Transport {
                             Phase::Lower
                         } else {
@@ -501,7 +501,7 @@ impl Expert {
         // The commanded grasp point at the start (the continuing plan), in task space.
         self.pose(&q);
         let (mut p_cmd, _) = self.site(h);
-        let mut grip = self.gripper_cmd;
+        let mut grip = q[self.map.hand_joints[h]];
         let mut offsets = vec![0.0; dof];
         for (k, row) in rows.iter_mut().enumerate() {
             if k > 0 {
@@ -536,9 +536,6 @@ impl Expert {
                 let turn = s.joint_speed_rad_s * dt;
                 q[self.head[0]] = toward(q[self.head[0]], yaw, turn);
                 q[self.head[1]] = toward(q[self.head[1]], pitch, turn);
-                if k == 1 {
-                    self.gripper_cmd = grip;
-                }
             }
             row[..dof].copy_from_slice(&q);
         }

@@ -46,7 +46,7 @@ pub const NECK_OFFSET_M: [f64; 3] = [0.0, 0.0, 0.44];
 /// Optical centres relative to the head_pitch frame (midpoint of the two), m.
 pub const CAMERA_MOUNT_M: [f64; 3] = [0.11, 0.0, 0.08];
 /// The rig is tilted down on the head by this much (looks at the table at home), rad.
-pub const CAMERA_TILT_RAD: f64 = 0.35;
+pub const CAMERA_TILT_RAD: f64 = 0.6;
 /// Pinion radius of the grippers: jaw travel per rad of `*_hand`, m.
 pub const PINION_RADIUS_M: f64 = 0.045;
 /// Gap between the pads when the gripper is open (`q_hand = 0`), m.
@@ -84,8 +84,8 @@ pub const IMU_SITE: &str = "imu";
 pub const BOTTLE_BODY: &str = "bottle";
 pub const BOTTLE_JOINT: &str = "bottle_free";
 pub const BASE_JOINT: &str = "base";
-/// Geom group of the bottle's geoms (ray casts select it alone).
-pub const BOTTLE_GEOM_GROUP: usize = 3;
+/// Geom group of the bottle's geoms (ray casts select it alone; groups 0-2 are drawn).
+pub const BOTTLE_GEOM_GROUP: usize = 2;
 
 /// The 33 joints the MJCF humanoid has, by name (the config must have exactly these).
 pub const HUMANOID_JOINTS: [&str; 33] = [
@@ -425,6 +425,8 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     x.line(r#"<geom type="cylinder" size="0.06 0.02" mass="0.8" material="robot_dark"/>"#);
     x.open(r#"<body name="waist_roll_link">"#);
     hinge(&mut x, config, "waist_roll", [1.0, 0.0, 0.0], "leg")?;
+    // The roll stage between the two waist joints: a short drum.
+    x.line(r#"<geom type="cylinder" euler="1.5708 0 0" size="0.05 0.04" mass="0.5" material="robot_dark"/>"#);
     x.open(r#"<body name="torso">"#);
     hinge(&mut x, config, "waist_pitch", [0.0, 1.0, 0.0], "leg")?;
     x.line(r#"<geom type="box" pos="0 0 0.22" size="0.09 0.15 0.16" mass="8" material="robot"/>"#);

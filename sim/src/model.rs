@@ -150,7 +150,7 @@ impl ModelMap {
             }
             let [lo, hi] = jnt_range[jid];
             let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
-            if model.jnt_limited()[jid] as u8 == 0 {
+            if !model.jnt_limited()[jid] {
                 return Err(mismatch(format!("joint {:?} has no range (limits)", j.name)));
             }
             if !(close(lo, j.limits.pos_min_rad) && close(hi, j.limits.pos_max_rad)) {

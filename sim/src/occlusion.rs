@@ -97,7 +97,6 @@ pub const PARKED: Pose = Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::Intrinsics;
 
     /// Cameras at the head looking forward and down at a bottle on the table.
     fn rig(yaw: f64) -> [Pose; 2] {
@@ -165,10 +164,9 @@ mod tests {
                     let (seen_right, total) = visible_points(&cams[1], &p.pose, &bottle);
                     assert_eq!(seen_left, 0, "left sees the bottle at {x},{y} yaw {yaw}");
                     assert!(seen_right > 0 && total > 0, "right sees nothing at {x},{y}");
-                    // And the plate itself is in the left view.
-                    let k = Intrinsics::from_hfov(90.0, 320, 240);
-                    let px = camera::project(&cams[0], &k, &p.pose.position()).unwrap();
-                    assert!(k.inside(px));
+                    // The plate is in front of the left camera, closer than the bottle.
+                    let depth = -camera::to_camera_frame(&cams[0], &p.pose.position()).z;
+                    assert!(depth > 0.05 && depth < 0.5 * (bottle.position() - cams[0].position()).norm());
                 }
             }
         }

@@ -145,28 +145,28 @@ impl Renderer {
             silhouette_px: [0; 2],
         };
         let centre = state.bottle.position();
-        let axis = state.bottle.rotation() * Vector3::z();
-        let radial = [Vector3::x(), Vector3::y(), Vector3::z()]
-            .map(|e| (e - axis * e.dot(&axis)).normalize() * BOTTLE_RADIUS_M);
+        let rotation = state.bottle.rotation();
+        // The corners of the bottle's bounding box (cap included), in the world.
+        let half = [BOTTLE_RADIUS_M, BOTTLE_RADIUS_M, BOTTLE_HEIGHT_M / 2.0 + 0.025];
+        let corners: Vec<Vector3<f64>> = (0..8)
+            .map(|i| {
+                let s = |bit: usize| if i & (1 << bit) == 0 { -1.0 } else { 1.0 };
+                centre + rotation * Vector3::new(s(0) * half[0], s(1) * half[1], s(2) * half[2])
+            })
+            .collect();
         for view in 0..2 {
             let cam = state.cameras[view];
-            // The bottle's bounding box corners, projected.
             let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
             let mut behind = false;
-            for s in [-1.0, 1.0] {
-                for r in &radial {
-                    for t in [-1.0, 1.0] {
-                        let p = centre + axis * (s * (BOTTLE_HEIGHT_M / 2.0 + 0.025)) + r * t;
-                        match camera::project(&cam, &self.k, &p) {
-                            Some([u, v]) => {
-                                u0 = u0.min(u);
-                                v0 = v0.min(v);
-                                u1 = u1.max(u);
-                                v1 = v1.max(v);
-                            }
-                            None => behind = true,
-                        }
+            for p in &corners {
+                match camera::project(&cam, &self.k, p) {
+                    Some([u, v]) => {
+                        u0 = u0.min(u);
+                        v0 = v0.min(v);
+                        u1 = u1.max(u);
+                        v1 = v1.max(v);
                     }
+                    None => behind = true,
                 }
             }
             if behind {
@@ -191,8 +191,8 @@ impl Renderer {
             let pnt = cam.pos_m;
             let (sil, _) = self
                 .data
-                .multi_ray(&pnt, &dirs, Some(&only_bottle), 1, None, 20.0, None);
-            let (hit, _) = self.data.multi_ray(&pnt, &dirs, None, 1, None, 20.0, None);
+                .multi_ray(&pnt, &dirs, Some(&only_bottle), true, None, 20.0, None);
+            let (hit, _) = self.data.multi_ray(&pnt, &dirs, None, true, None, 20.0, None);
             let bottle_geom = |g: Option<usize>| {
                 g.is_some_and(|g| self.map.geom_class[g] == crate::model::GeomClass::Bottle)
             };

@@ -245,7 +245,7 @@ mod tests {
     #[test]
     fn fallen_and_out_of_view() {
         let (_, params, mut s) = setup();
-        s.bottle.pos_m = [0.9, 0.9, BOTTLE_RADIUS_M];
+        s.bottle.pos_m = [2.5, 2.5, BOTTLE_RADIUS_M];
         let t = task_truth(&s, &params);
         assert!(t.fallen);
         assert_eq!(t.bottle_in_view, [false, false]);

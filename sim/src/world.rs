@@ -175,11 +175,10 @@ impl World {
         }
         // Kinematics of the new positions, so that state() reports where things are now.
         self.data.forward_kinematics();
-        if let Err(e) = self.update_occluder() {
-            // Placement is checked at episode start; a pose where it becomes impossible later
-            // (the bottle brought right up to the camera) parks the plate.
-            let _ = e;
-        }
+        // Placement is checked at episode start (`new` fails when impossible); a pose where it
+        // becomes impossible later (the bottle brought right up to the camera) parks the plate,
+        // which `occluder_active` and the state report.
+        let _ = self.update_occluder();
     }
 
     fn physics_step(&mut self) {
