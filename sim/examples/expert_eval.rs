@@ -10,7 +10,9 @@ use eatr_sim::{Condition, EpisodeSpec, Lockstep, LockstepSettings, PositionSet};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let seeds: u64 = args.get(1).map_or(20, |s| s.parse().expect("SEEDS: a number"));
+    let seeds: u64 = args
+        .get(1)
+        .map_or(20, |s| s.parse().expect("SEEDS: a number"));
     let conditions: Vec<Condition> = args
         .get(2)
         .map_or("clean".to_string(), Clone::clone)

@@ -9,7 +9,9 @@ use std::time::Instant;
 
 use eatr_rt_config::Config;
 use eatr_sim::mjcf::{self, MjcfOptions};
-use eatr_sim::{task_truth, Condition, EpisodeSpec, Expert, PositionSet, Renderer, TaskParams, World};
+use eatr_sim::{
+    task_truth, Condition, EpisodeSpec, Expert, PositionSet, Renderer, TaskParams, World,
+};
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
 
@@ -86,9 +88,12 @@ fn main() {
         .replace(r#"castshadow="false""#, r#"castshadow="true""#);
     let model = MjModel::from_xml_string(&text).unwrap();
     let mut data = MjData::new(&model);
-    data.qpos_mut().copy_from_slice(&state.qpos[..state.nq as usize]);
+    data.qpos_mut()
+        .copy_from_slice(&state.qpos[..state.nq as usize]);
     data.forward();
-    let cam = model.name_to_id(MjtObjBase::mjOBJ_CAMERA, mjcf::CAMERA_LEFT).unwrap();
+    let cam = model
+        .name_to_id(MjtObjBase::mjOBJ_CAMERA, mjcf::CAMERA_LEFT)
+        .unwrap();
     let mut gl = MjRenderer::builder()
         .width(config.camera.width_px)
         .height(config.camera.height_px)
@@ -103,7 +108,10 @@ fn main() {
         gl.sync_data(&mut data).unwrap();
         gl.render().unwrap();
     }
-    println!("render baseline (MuJoCo default quality, shadows on): {:.1} ms per view", ms(t, base_frames));
+    println!(
+        "render baseline (MuJoCo default quality, shadows on): {:.1} ms per view",
+        ms(t, base_frames)
+    );
 
     // One expert chunk (30 rows of IK and gravity offsets).
     let params = TaskParams::from_config(&config);
@@ -113,7 +121,12 @@ fn main() {
     let chunks = 20;
     let t = Instant::now();
     for k in 0..chunks {
-        let _ = expert.chunk(u64::from(k), &truth, &joints, "put the bottle in the red basket");
+        let _ = expert.chunk(
+            u64::from(k),
+            &truth,
+            &joints,
+            "put the bottle in the red basket",
+        );
     }
     println!("expert: {:.2} ms per chunk", ms(t, chunks));
 }

@@ -34,7 +34,8 @@ impl From<ActuatorCommand> for MitCommand {
 /// such a frame; the CAN codec cannot even encode one).
 pub fn mit_torque_nm(command: &MitCommand, q_rad: f64, dq_rad_s: f64, effort_nm: f64) -> f64 {
     let c = command;
-    let tau = c.kp_nm_per_rad * (c.q_rad - q_rad) + c.kd_nm_s_per_rad * (c.dq_rad_s - dq_rad_s)
+    let tau = c.kp_nm_per_rad * (c.q_rad - q_rad)
+        + c.kd_nm_s_per_rad * (c.dq_rad_s - dq_rad_s)
         + c.tau_ff_nm;
     if tau.is_finite() {
         tau.clamp(-effort_nm, effort_nm)
@@ -78,7 +79,16 @@ mod tests {
             kd_nm_s_per_rad: 4.0,
         };
         let m = MitCommand::from(a);
-        assert_eq!((m.q_rad, m.dq_rad_s, m.kp_nm_per_rad, m.kd_nm_s_per_rad, m.tau_ff_nm), (0.1, 0.2, 3.0, 4.0, 0.0));
+        assert_eq!(
+            (
+                m.q_rad,
+                m.dq_rad_s,
+                m.kp_nm_per_rad,
+                m.kd_nm_s_per_rad,
+                m.tau_ff_nm
+            ),
+            (0.1, 0.2, 3.0, 4.0, 0.0)
+        );
     }
 
     #[test]

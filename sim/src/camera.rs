@@ -82,7 +82,10 @@ mod tests {
         let k = Intrinsics::from_hfov(90.0, 320, 240);
         assert!((k.focal_px - 160.0).abs() < 1e-9);
         let cam = Pose::IDENTITY;
-        assert_eq!(project(&cam, &k, &Vector3::new(0.0, 0.0, -2.0)), Some([160.0, 120.0]));
+        assert_eq!(
+            project(&cam, &k, &Vector3::new(0.0, 0.0, -2.0)),
+            Some([160.0, 120.0])
+        );
         assert_eq!(project(&cam, &k, &Vector3::new(0.0, 0.0, 1.0)), None);
         // Two cameras 6 cm apart along x: a point 1 m away differs by f b / Z = 9.6 px.
         let right = Pose {

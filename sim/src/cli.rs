@@ -16,24 +16,34 @@ pub fn parse_set(text: &str, config: &Config) -> Result<Vec<(usize, f64)>, SimEr
             .split_once('=')
             .ok_or_else(|| SimError::bad("--set", format!("{item:?} is not JOINT=RAD")))?;
         let name = name.trim();
-        let index = config.robot.joints.iter().position(|j| j.name == name).ok_or_else(|| {
+        let index = config
+            .robot
+            .joints
+            .iter()
+            .position(|j| j.name == name)
+            .ok_or_else(|| {
+                SimError::bad(
+                    "--set",
+                    format!(
+                        "unknown joint {name:?}; the joints are: {}",
+                        config.robot.joint_names().join(", ")
+                    ),
+                )
+            })?;
+        let rad: f64 = value.trim().parse().map_err(|_| {
             SimError::bad(
                 "--set",
-                format!(
-                    "unknown joint {name:?}; the joints are: {}",
-                    config.robot.joint_names().join(", ")
-                ),
+                format!("{name}: {value:?} is not a number of radians"),
             )
         })?;
-        let rad: f64 = value
-            .trim()
-            .parse()
-            .map_err(|_| SimError::bad("--set", format!("{name}: {value:?} is not a number of radians")))?;
         let l = &config.robot.joints[index].limits;
         if !(rad.is_finite() && rad >= l.pos_min_rad && rad <= l.pos_max_rad) {
             return Err(SimError::bad(
                 "--set",
-                format!("{name}={rad} is outside its limits [{}, {}] rad", l.pos_min_rad, l.pos_max_rad),
+                format!(
+                    "{name}={rad} is outside its limits [{}, {}] rad",
+                    l.pos_min_rad, l.pos_max_rad
+                ),
             ));
         }
         out.push((index, rad));
@@ -68,11 +78,18 @@ pub struct EpisodeArgs {
 }
 
 fn check_output(path: &Path) -> Result<(), SimError> {
-    let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let parent = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     if !parent.is_dir() {
         return Err(SimError::bad(
             "output",
-            format!("{}: the folder {} does not exist", path.display(), parent.display()),
+            format!(
+                "{}: the folder {} does not exist",
+                path.display(),
+                parent.display()
+            ),
         ));
     }
     Ok(())
@@ -87,7 +104,10 @@ pub fn check_render(config: &Config, args: &RenderArgs) -> Result<Vec<(usize, f6
     check_output(&args.left)?;
     check_output(&args.right)?;
     if !(args.settle_s >= 0.0 && args.settle_s.is_finite()) {
-        return Err(SimError::bad("--settle-s", format!("must be >= 0, got {}", args.settle_s)));
+        return Err(SimError::bad(
+            "--settle-s",
+            format!("must be >= 0, got {}", args.settle_s),
+        ));
     }
     crate::mjcf::check_joint_set(config)?;
     Ok(set)
@@ -102,10 +122,16 @@ pub fn check_episode(config: &Config, args: &EpisodeArgs) -> Result<(), SimError
         ));
     }
     if !(args.timeout_s > 0.0 && args.timeout_s.is_finite()) {
-        return Err(SimError::bad("--timeout-s", format!("must be > 0, got {}", args.timeout_s)));
+        return Err(SimError::bad(
+            "--timeout-s",
+            format!("must be > 0, got {}", args.timeout_s),
+        ));
     }
     if !(args.latency_s >= 0.0 && args.latency_s.is_finite()) {
-        return Err(SimError::bad("--latency-ms", format!("must be >= 0, got {} s", args.latency_s)));
+        return Err(SimError::bad(
+            "--latency-ms",
+            format!("must be >= 0, got {} s", args.latency_s),
+        ));
     }
     if let Some(text) = &args.instruction {
         if text.len() > 256 {
@@ -177,8 +203,11 @@ pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value,
     }
     settings.timeout_s = args.timeout_s;
     settings.policy_latency_s = args.latency_s;
-    let result = Lockstep::new(config, settings)?
-        .run_episode(EpisodeSpec::sample(args.seed, args.condition, args.positions))?;
+    let result = Lockstep::new(config, settings)?.run_episode(EpisodeSpec::sample(
+        args.seed,
+        args.condition,
+        args.positions,
+    ))?;
     serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
 }
 
@@ -232,7 +261,10 @@ mod tests {
         };
         check_episode(&config, &args).unwrap();
         args.instruction = Some("dance".into());
-        assert!(check_episode(&config, &args).unwrap_err().to_string().contains("names no basket"));
+        assert!(check_episode(&config, &args)
+            .unwrap_err()
+            .to_string()
+            .contains("names no basket"));
         args.instruction = None;
         args.policy = "network".into();
         assert!(check_episode(&config, &args).is_err());

@@ -53,7 +53,12 @@ impl FromStr for Condition {
         Self::ALL
             .into_iter()
             .find(|c| c.as_str() == s)
-            .ok_or_else(|| SimError::bad("condition", format!("{s:?} is not one of clean, occluded, head-motion")))
+            .ok_or_else(|| {
+                SimError::bad(
+                    "condition",
+                    format!("{s:?} is not one of clean, occluded, head-motion"),
+                )
+            })
     }
 }
 
@@ -89,7 +94,10 @@ impl FromStr for PositionSet {
         match s {
             "id" => Ok(PositionSet::Id),
             "ood" => Ok(PositionSet::Ood),
-            _ => Err(SimError::bad("positions", format!("{s:?} is not one of id, ood"))),
+            _ => Err(SimError::bad(
+                "positions",
+                format!("{s:?} is not one of id, ood"),
+            )),
         }
     }
 }
@@ -142,7 +150,10 @@ impl EpisodeSpec {
             PositionSet::Id => [r.range(ID_X_M[0], ID_X_M[1]), r.range(ID_Y_M[0], ID_Y_M[1])],
             PositionSet::Ood => {
                 if r.coin() {
-                    [r.range(OOD_FAR_X_M[0], OOD_FAR_X_M[1]), r.range(ID_Y_M[0], ID_Y_M[1])]
+                    [
+                        r.range(OOD_FAR_X_M[0], OOD_FAR_X_M[1]),
+                        r.range(ID_Y_M[0], ID_Y_M[1]),
+                    ]
                 } else {
                     let side = if r.coin() { 1.0 } else { -1.0 };
                     [
@@ -187,7 +198,11 @@ impl EpisodeSpec {
         );
         [
             BASKET_X_M,
-            if left { BASKET_ABS_Y_M } else { -BASKET_ABS_Y_M },
+            if left {
+                BASKET_ABS_Y_M
+            } else {
+                -BASKET_ABS_Y_M
+            },
             TABLE_TOP_Z_M,
         ]
     }
@@ -248,12 +263,19 @@ mod tests {
     fn a_seed_gives_one_scene_and_the_sets_are_disjoint() {
         for seed in 0..500 {
             let a = EpisodeSpec::sample(seed, Condition::Clean, PositionSet::Id);
-            assert_eq!(a, EpisodeSpec::sample(seed, Condition::Clean, PositionSet::Id));
+            assert_eq!(
+                a,
+                EpisodeSpec::sample(seed, Condition::Clean, PositionSet::Id)
+            );
             let [x, y] = a.bottle_xy_m;
             assert!((ID_X_M[0]..ID_X_M[1]).contains(&x) && (ID_Y_M[0]..ID_Y_M[1]).contains(&y));
             let [x, y] = EpisodeSpec::sample(seed, Condition::Clean, PositionSet::Ood).bottle_xy_m;
-            let inside_id = (ID_X_M[0]..ID_X_M[1]).contains(&x) && (ID_Y_M[0]..ID_Y_M[1]).contains(&y);
-            assert!(!inside_id, "seed {seed}: OOD position {x},{y} inside the ID region");
+            let inside_id =
+                (ID_X_M[0]..ID_X_M[1]).contains(&x) && (ID_Y_M[0]..ID_Y_M[1]).contains(&y);
+            assert!(
+                !inside_id,
+                "seed {seed}: OOD position {x},{y} inside the ID region"
+            );
             assert!(a.look.table_material < TABLE_MATERIALS as u32);
             // Same scene under another condition.
             let occluded = EpisodeSpec::sample(seed, Condition::Occluded, PositionSet::Id);
@@ -266,17 +288,26 @@ mod tests {
         let lefts = (0..200)
             .filter(|&s| EpisodeSpec::sample(s, Condition::Clean, PositionSet::Id).red_on_left)
             .count();
-        assert!((60..140).contains(&lefts), "{lefts} of 200 with red on the left");
+        assert!(
+            (60..140).contains(&lefts),
+            "{lefts} of 200 with red on the left"
+        );
         let spec = EpisodeSpec::sample(3, Condition::Clean, PositionSet::Id);
         let red = spec.basket_xyz_m(BasketColour::Red);
         let blue = spec.basket_xyz_m(BasketColour::Blue);
         assert_eq!(red[1], -blue[1]);
-        assert_eq!(spec.colour_on(Side::Left) == BasketColour::Red, spec.red_on_left);
+        assert_eq!(
+            spec.colour_on(Side::Left) == BasketColour::Red,
+            spec.red_on_left
+        );
     }
 
     #[test]
     fn names_parse_and_bad_ones_are_named() {
-        assert_eq!("head-motion".parse::<Condition>().unwrap(), Condition::HeadMotion);
+        assert_eq!(
+            "head-motion".parse::<Condition>().unwrap(),
+            Condition::HeadMotion
+        );
         assert_eq!("ood".parse::<PositionSet>().unwrap(), PositionSet::Ood);
         let e = "foggy".parse::<Condition>().unwrap_err().to_string();
         assert!(e.contains("foggy") && e.contains("occluded"), "{e}");

@@ -8,10 +8,18 @@ pub enum SimError {
     Config { field: String, message: String },
     /// MuJoCo refused the MJCF (its parser's message names the element and line).
     #[error("MJCF {source_name}: {message}")]
-    Mjcf { source_name: String, message: String },
+    Mjcf {
+        source_name: String,
+        message: String,
+    },
     /// The compiled model does not match the config (names, order, limits, cameras).
-    #[error("MJCF {source_name} does not match the config: {message} (fix the MJCF or the config)")]
-    ModelMismatch { source_name: String, message: String },
+    #[error(
+        "MJCF {source_name} does not match the config: {message} (fix the MJCF or the config)"
+    )]
+    ModelMismatch {
+        source_name: String,
+        message: String,
+    },
     /// Offscreen rendering could not start.
     #[error("offscreen rendering through EGL failed: {0}. Install EGL and Mesa's software renderer (Debian: `apt-get install libegl1 libgl1-mesa-dri`, or run tools/fetch-mujoco.sh, which does)")]
     Render(String),

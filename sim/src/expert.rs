@@ -136,7 +136,11 @@ impl Expert {
         Self::with_settings(config, ExpertSettings::default(), MjcfOptions::default())
     }
 
-    pub fn with_settings(config: &Config, settings: ExpertSettings, options: MjcfOptions) -> Result<Self, SimError> {
+    pub fn with_settings(
+        config: &Config,
+        settings: ExpertSettings,
+        options: MjcfOptions,
+    ) -> Result<Self, SimError> {
         let (model, map) = model::load(config, options)?;
         let idx = |name: &str| {
             config
@@ -171,7 +175,12 @@ impl Expert {
             settings,
             dt_s: 1.0 / config.executor.rate_hz,
             home_rad: config.robot.joints.iter().map(|j| j.home_rad).collect(),
-            kp: config.robot.joints.iter().map(|j| j.kp_nm_per_rad).collect(),
+            kp: config
+                .robot
+                .joints
+                .iter()
+                .map(|j| j.kp_nm_per_rad)
+                .collect(),
             limits: config
                 .robot
                 .joints
@@ -242,13 +251,22 @@ impl Expert {
 
     /// Damped least squares on the grasp site of hand `h` over its arm and the waist's yaw and
     /// pitch (weighted less, so the arm does most of the reach and the waist leans when needed).
-    fn ik(&mut self, h: usize, q: &mut [f64], target_p: &Vector3<f64>, target_r: &Matrix3<f64>, iterations: usize) -> f64 {
+    fn ik(
+        &mut self,
+        h: usize,
+        q: &mut [f64],
+        target_p: &Vector3<f64>,
+        target_r: &Matrix3<f64>,
+        iterations: usize,
+    ) -> f64 {
         let active: Vec<usize> = self.arm[h]
             .iter()
             .copied()
             .chain([self.waist[0], self.waist[2]])
             .collect();
-        let weight: Vec<f64> = (0..active.len()).map(|k| if k < 7 { 1.0 } else { 0.25 }).collect();
+        let weight: Vec<f64> = (0..active.len())
+            .map(|k| if k < 7 { 1.0 } else { 0.25 })
+            .collect();
         let orient_weight = 0.35;
         let lambda2 = 0.02f64.powi(2);
         let nv = self.map.nv;
@@ -288,7 +306,9 @@ impl Expert {
                 orient_weight * e_r.z,
             ]);
             let jjt = &jac * jac.transpose() + DMatrix::<f64>::identity(6, 6) * lambda2;
-            let Some(solved) = jjt.lu().solve(&e) else { break };
+            let Some(solved) = jjt.lu().solve(&e) else {
+                break;
+            };
             let dq = jac.transpose() * solved;
             for (k, &j) in active.iter().enumerate() {
                 let step = (dq[k] * weight[k]).clamp(-0.25, 0.25);
@@ -333,7 +353,13 @@ impl Expert {
     /// The next chunk for the observation at `obs_tick`: `truth` and `joints` are what the
     /// world shows then, `instruction` the instruction in force. The chunk's `epoch`,
     /// `instruction_id` and times are the caller's to stamp.
-    pub fn chunk(&mut self, obs_tick: u64, truth: &TaskTruth, joints: &JointState, instruction: &str) -> Box<ActionChunk> {
+    pub fn chunk(
+        &mut self,
+        obs_tick: u64,
+        truth: &TaskTruth,
+        joints: &JointState,
+        instruction: &str,
+    ) -> Box<ActionChunk> {
         let t_s = truth.t_s;
         let dof = self.home_rad.len();
         if let Some(target) = basket_target(instruction) {
@@ -368,7 +394,10 @@ impl Expert {
         // trajectory the executor follows), else the measured pose.
         let mut q0: Vec<f64> = joints.q_rad.clone();
         if let Some(last) = self.last_obs_tick {
-            if let Some(row) = obs_tick.checked_sub(last).and_then(|k| self.last_rows.get(k as usize)) {
+            if let Some(row) = obs_tick
+                .checked_sub(last)
+                .and_then(|k| self.last_rows.get(k as usize))
+            {
                 q0.copy_from_slice(&row[..dof]);
             }
         }
@@ -458,14 +487,18 @@ impl Expert {
             .chain([self.waist[0], self.waist[2]])
             .collect();
         let head_target = match self.phase {
-            Phase::Transport | Phase::Lower | Phase::Release => basket.map(|b| b.position() + Vector3::new(0.0, 0.0, 0.1)),
+            Phase::Transport | Phase::Lower | Phase::Release => {
+                basket.map(|b| b.position() + Vector3::new(0.0, 0.0, 0.1))
+            }
             Phase::Return | Phase::Done | Phase::Retreat => None,
             _ => Some(bottle),
         };
         let gripper_goal = match self.phase {
             Phase::Search => self.home_rad[self.map.hand_joints[h]],
             Phase::Approach | Phase::MoveIn | Phase::Release | Phase::Retreat => 0.0,
-            Phase::Close | Phase::Lift | Phase::Transport | Phase::Lower => self.limits[self.map.hand_joints[h]][1],
+            Phase::Close | Phase::Lift | Phase::Transport | Phase::Lower => {
+                self.limits[self.map.hand_joints[h]][1]
+            }
             Phase::Return | Phase::Done => self.home_rad[self.map.hand_joints[h]],
         };
         let goal = match self.phase {
@@ -481,13 +514,21 @@ impl Expert {
                 pos: Vector3::new(
                     hand_now.x,
                     hand_now.y,
-                    TABLE_TOP_Z_M + s.carry_lift_m + BOTTLE_HEIGHT_M / 2.0 + s.grasp_above_centre_m + 0.01,
+                    TABLE_TOP_Z_M
+                        + s.carry_lift_m
+                        + BOTTLE_HEIGHT_M / 2.0
+                        + s.grasp_above_centre_m
+                        + 0.01,
                 ),
                 speed_m_s: s.fine_speed_m_s,
             }),
             Phase::Transport | Phase::Lower => basket.map(|b| Goal {
                 pos: self.place_goal(&b.position(), self.phase == Phase::Lower, truth),
-                speed_m_s: if self.phase == Phase::Lower { s.fine_speed_m_s } else { s.speed_m_s },
+                speed_m_s: if self.phase == Phase::Lower {
+                    s.fine_speed_m_s
+                } else {
+                    s.speed_m_s
+                },
             }),
             Phase::Release => None,
             Phase::Retreat => Some(Goal {
@@ -497,7 +538,8 @@ impl Expert {
             _ => None,
         };
         let r_goal = Self::grasp_rotation(&self.approach_dir);
-        let holding = matches!(self.phase, Phase::Lift | Phase::Transport | Phase::Lower).then_some(h);
+        let holding =
+            matches!(self.phase, Phase::Lift | Phase::Transport | Phase::Lower).then_some(h);
         // The commanded grasp point at the start (the continuing plan), in task space.
         self.pose(&q);
         let (mut p_cmd, _) = self.site(h);
@@ -510,7 +552,11 @@ impl Expert {
                     Some(g) => {
                         let d = g.pos - p_cmd;
                         let step = g.speed_m_s * dt;
-                        p_cmd += if d.norm() > step { d * (step / d.norm()) } else { d };
+                        p_cmd += if d.norm() > step {
+                            d * (step / d.norm())
+                        } else {
+                            d
+                        };
                         self.ik(h, &mut q, &p_cmd, &r_goal, 12);
                     }
                     None => {
@@ -522,7 +568,10 @@ impl Expert {
                     }
                 }
                 for j in 0..dof {
-                    if !moving.contains(&j) && !self.head.contains(&j) && j != self.map.hand_joints[h] {
+                    if !moving.contains(&j)
+                        && !self.head.contains(&j)
+                        && j != self.map.hand_joints[h]
+                    {
                         q[j] = toward(q[j], self.home_rad[j], s.joint_speed_rad_s * dt);
                     }
                 }
@@ -578,13 +627,30 @@ impl Expert {
 
     /// The grasp point over the basket: above it while carrying, low enough to drop the bottle
     /// a short way when lowering.
-    fn place_goal(&self, basket: &Vector3<f64>, lowering: bool, _truth: &TaskTruth) -> Vector3<f64> {
+    fn place_goal(
+        &self,
+        basket: &Vector3<f64>,
+        lowering: bool,
+        _truth: &TaskTruth,
+    ) -> Vector3<f64> {
         let s = &self.settings;
         let floor = basket.z + BASKET_WALL_THICKNESS_M;
-        let lift = if lowering { s.release_lift_m } else { s.carry_lift_m };
-        let bottom = if lowering { floor + lift } else { TABLE_TOP_Z_M + lift };
+        let lift = if lowering {
+            s.release_lift_m
+        } else {
+            s.carry_lift_m
+        };
+        let bottom = if lowering {
+            floor + lift
+        } else {
+            TABLE_TOP_Z_M + lift
+        };
         // The bottle's centre over the basket's centre.
-        Vector3::new(basket.x, basket.y, bottom + BOTTLE_HEIGHT_M / 2.0 + s.grasp_above_centre_m)
+        Vector3::new(
+            basket.x,
+            basket.y,
+            bottom + BOTTLE_HEIGHT_M / 2.0 + s.grasp_above_centre_m,
+        )
     }
 
     /// Head yaw and pitch that point the rig's optical axis at `target` with the body at `q`.
@@ -608,10 +674,14 @@ impl Expert {
         ));
         let local = r.inverse() * (target - p - r * Vector3::new(0.0, 0.0, 0.13));
         let yaw = local.y.atan2(local.x);
-        let pitch = (-local.z).atan2((local.x * local.x + local.y * local.y).sqrt()) - CAMERA_TILT_RAD;
+        let pitch =
+            (-local.z).atan2((local.x * local.x + local.y * local.y).sqrt()) - CAMERA_TILT_RAD;
         let [ylo, yhi] = self.limits[self.head[0]];
         let [plo, phi] = self.limits[self.head[1]];
-        (yaw.clamp(ylo + 0.03, yhi - 0.03), pitch.clamp(plo + 0.03, phi - 0.03))
+        (
+            yaw.clamp(ylo + 0.03, yhi - 0.03),
+            pitch.clamp(plo + 0.03, phi - 0.03),
+        )
     }
 }
 

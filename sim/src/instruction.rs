@@ -72,14 +72,23 @@ mod tests {
             basket_target("search for the bottle and put it in the red basket"),
             Some(Colour(BasketColour::Red))
         );
-        assert_eq!(basket_target("Put the bottle in the BLUE basket."), Some(Colour(BasketColour::Blue)));
-        assert_eq!(basket_target("place it into the left basket"), Some(Side(crate::episode::Side::Left)));
+        assert_eq!(
+            basket_target("Put the bottle in the BLUE basket."),
+            Some(Colour(BasketColour::Blue))
+        );
+        assert_eq!(
+            basket_target("place it into the left basket"),
+            Some(Side(crate::episode::Side::Left))
+        );
         assert_eq!(
             basket_target("grasp the bottle with the right hand and put it in the left basket"),
             Some(Side(crate::episode::Side::Left))
         );
         assert_eq!(basket_target("grasp the bottle with the right hand"), None);
         assert_eq!(basket_target("look around for the bottle"), None);
-        assert_eq!(hand_named("grasp the bottle with the right hand"), Some(crate::episode::Side::Right));
+        assert_eq!(
+            hand_named("grasp the bottle with the right hand"),
+            Some(crate::episode::Side::Right)
+        );
     }
 }

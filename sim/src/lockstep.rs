@@ -86,6 +86,8 @@ pub struct EpisodeResult {
     pub chunks_rejected: u64,
     pub executor_clamps: u64,
     pub final_phase: Phase,
+    /// The expert's phases and when each began (episode time, s).
+    pub phases: Vec<(Phase, f64)>,
 }
 
 /// The episode runner.
@@ -97,13 +99,22 @@ pub struct Lockstep {
 impl Lockstep {
     pub fn new(config: &Config, settings: LockstepSettings) -> Result<Self, SimError> {
         if !(settings.timeout_s > 0.0 && settings.timeout_s.is_finite()) {
-            return Err(SimError::bad("timeout", format!("must be > 0 s, got {}", settings.timeout_s)));
+            return Err(SimError::bad(
+                "timeout",
+                format!("must be > 0 s, got {}", settings.timeout_s),
+            ));
         }
         if !(settings.policy_latency_s >= 0.0 && settings.policy_latency_s.is_finite()) {
-            return Err(SimError::bad("policy latency", format!("must be >= 0 s, got {}", settings.policy_latency_s)));
+            return Err(SimError::bad(
+                "policy latency",
+                format!("must be >= 0 s, got {}", settings.policy_latency_s),
+            ));
         }
         if !(settings.policy_rate_hz > 0.0) {
-            return Err(SimError::bad("policy rate", format!("must be > 0 Hz, got {}", settings.policy_rate_hz)));
+            return Err(SimError::bad(
+                "policy rate",
+                format!("must be > 0 Hz, got {}", settings.policy_rate_hz),
+            ));
         }
         Ok(Lockstep {
             config: config.clone(),
@@ -127,7 +138,8 @@ impl Lockstep {
         let tick_s = 1.0 / config.executor.rate_hz;
         let substeps = core.substeps();
         let sub_s = tick_s / f64::from(substeps);
-        let policy_period_ticks = ((config.executor.rate_hz / s.policy_rate_hz).round() as u64).max(1);
+        let policy_period_ticks =
+            ((config.executor.rate_hz / s.policy_rate_hz).round() as u64).max(1);
         let latency_ns = (s.policy_latency_s * 1e9).round() as u64;
         let dof = config.robot.joints.len();
         let mut q32 = vec![0f32; dof];
@@ -141,6 +153,7 @@ impl Lockstep {
         let mut truth: TaskTruth;
         let max_ticks = (s.timeout_s / tick_s).ceil() as u64;
         let mut tick = 0u64;
+        let mut phases = vec![(expert.phase(), 0.0)];
         loop {
             let now_ns = (tick as f64 * tick_s * 1e9).round() as u64;
             let t_ep = world.time_s() - t0;
@@ -176,6 +189,9 @@ impl Lockstep {
                 }
             }
             let out = core.step(tick, now_ns, Some(proprio)).clone();
+            if phases.last().map(|p| p.0) != Some(expert.phase()) {
+                phases.push((expert.phase(), t_ep));
+            }
             // The policy observes at its period, once the previous step is done.
             if pending.is_none() && tick >= next_obs_tick {
                 let mut chunk = expert.chunk(tick, &truth, &joints, &s.instruction);
@@ -186,7 +202,8 @@ impl Lockstep {
                 let ready = now_ns + latency_ns;
                 pending = Some((chunk, ready));
                 let done_tick = tick + (latency_ns as f64 / (tick_s * 1e9)).ceil() as u64;
-                next_obs_tick = (done_tick.max(tick + 1)).div_ceil(policy_period_ticks) * policy_period_ticks;
+                next_obs_tick =
+                    (done_tick.max(tick + 1)).div_ceil(policy_period_ticks) * policy_period_ticks;
             }
             // The commands of this tick (and of its upsampled steps) through the actuator law.
             let mut command = out;
@@ -252,6 +269,7 @@ impl Lockstep {
             chunks_rejected: rejected,
             executor_clamps: clamp_total,
             final_phase: expert.phase(),
+            phases,
         })
     }
 

@@ -157,7 +157,9 @@ fn joint_of<'c>(config: &'c Config, name: &str) -> Result<&'c JointConfig, SimEr
         .find(|j| j.name == name)
         .ok_or_else(|| SimError::Config {
             field: "robot.joints".into(),
-            message: format!("the MuJoCo humanoid needs a joint named {name:?}, the config has none"),
+            message: format!(
+                "the MuJoCo humanoid needs a joint named {name:?}, the config has none"
+            ),
         })
 }
 
@@ -231,7 +233,13 @@ fn v3(v: [f64; 3]) -> String {
 }
 
 /// One hinge joint from the config (`range` and `actuatorfrcrange` from its limits).
-fn hinge(x: &mut Xml, config: &Config, name: &str, axis: [f64; 3], class: &str) -> Result<(), SimError> {
+fn hinge(
+    x: &mut Xml,
+    config: &Config,
+    name: &str,
+    axis: [f64; 3],
+    class: &str,
+) -> Result<(), SimError> {
     let j = joint_of(config, name)?;
     x.line(&format!(
         r#"<joint name="{name}" class="{class}" axis="{}" range="{} {}" actuatorfrcrange="{} {}"/>"#,
@@ -255,16 +263,46 @@ fn link(x: &mut Xml, from: [f64; 3], to: [f64; 3], radius_m: f64, mass_kg: f64) 
 
 fn leg(x: &mut Xml, config: &Config, side: &str, y: f64) -> Result<(), SimError> {
     x.open(&format!(r#"<body name="{side}_thigh" pos="0 {y} -0.06">"#));
-    hinge(x, config, &format!("{side}_hip_pitch"), [0.0, 1.0, 0.0], "leg")?;
-    hinge(x, config, &format!("{side}_hip_roll"), [1.0, 0.0, 0.0], "leg")?;
-    hinge(x, config, &format!("{side}_hip_yaw"), [0.0, 0.0, 1.0], "leg")?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_hip_pitch"),
+        [0.0, 1.0, 0.0],
+        "leg",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_hip_roll"),
+        [1.0, 0.0, 0.0],
+        "leg",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_hip_yaw"),
+        [0.0, 0.0, 1.0],
+        "leg",
+    )?;
     link(x, [0.0; 3], [0.0, 0.0, -0.40], 0.055, 3.0);
     x.open(r#"<body name="SIDE_shank" pos="0 0 -0.40">"#.replace("SIDE", side).as_str());
     hinge(x, config, &format!("{side}_knee"), [0.0, 1.0, 0.0], "leg")?;
     link(x, [0.0; 3], [0.0, 0.0, -0.40], 0.045, 2.0);
     x.open(r#"<body name="SIDE_foot" pos="0 0 -0.40">"#.replace("SIDE", side).as_str());
-    hinge(x, config, &format!("{side}_ankle_pitch"), [0.0, 1.0, 0.0], "leg")?;
-    hinge(x, config, &format!("{side}_ankle_roll"), [1.0, 0.0, 0.0], "leg")?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_ankle_pitch"),
+        [0.0, 1.0, 0.0],
+        "leg",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_ankle_roll"),
+        [1.0, 0.0, 0.0],
+        "leg",
+    )?;
     x.line(r#"<geom type="box" pos="0.04 0 -0.035" size="0.11 0.05 0.02" mass="0.6" material="robot_dark"/>"#);
     x.close("body");
     x.close("body");
@@ -274,19 +312,64 @@ fn leg(x: &mut Xml, config: &Config, side: &str, y: f64) -> Result<(), SimError>
 
 fn arm(x: &mut Xml, config: &Config, side: &str, sign: f64) -> Result<(), SimError> {
     let [sx, sy, sz] = SHOULDER_OFFSET_M;
-    x.open(&format!(r#"<body name="{side}_upper_arm" pos="{sx} {} {sz}">"#, sign * sy));
-    hinge(x, config, &format!("{side}_shoulder_pitch"), [0.0, 1.0, 0.0], "arm")?;
-    hinge(x, config, &format!("{side}_shoulder_roll"), [1.0, 0.0, 0.0], "arm")?;
-    hinge(x, config, &format!("{side}_shoulder_yaw"), [0.0, 0.0, 1.0], "arm")?;
+    x.open(&format!(
+        r#"<body name="{side}_upper_arm" pos="{sx} {} {sz}">"#,
+        sign * sy
+    ));
+    hinge(
+        x,
+        config,
+        &format!("{side}_shoulder_pitch"),
+        [0.0, 1.0, 0.0],
+        "arm",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_shoulder_roll"),
+        [1.0, 0.0, 0.0],
+        "arm",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_shoulder_yaw"),
+        [0.0, 0.0, 1.0],
+        "arm",
+    )?;
     x.line(r#"<geom type="sphere" size="0.05" mass="0.3" material="robot_dark"/>"#);
     link(x, [0.0; 3], [0.0, 0.0, -UPPER_ARM_M], 0.04, 1.0);
-    x.open(&format!(r#"<body name="{side}_forearm" pos="0 0 {}">"#, -UPPER_ARM_M));
+    x.open(&format!(
+        r#"<body name="{side}_forearm" pos="0 0 {}">"#,
+        -UPPER_ARM_M
+    ));
     hinge(x, config, &format!("{side}_elbow"), [0.0, -1.0, 0.0], "arm")?;
     link(x, [0.0; 3], [0.0, 0.0, -FOREARM_M], 0.035, 0.7);
-    x.open(&format!(r#"<body name="{side}_wrist" pos="0 0 {}">"#, -FOREARM_M));
-    hinge(x, config, &format!("{side}_wrist_roll"), [0.0, 0.0, 1.0], "wrist")?;
-    hinge(x, config, &format!("{side}_wrist_pitch"), [0.0, 1.0, 0.0], "wrist")?;
-    hinge(x, config, &format!("{side}_wrist_yaw"), [1.0, 0.0, 0.0], "wrist")?;
+    x.open(&format!(
+        r#"<body name="{side}_wrist" pos="0 0 {}">"#,
+        -FOREARM_M
+    ));
+    hinge(
+        x,
+        config,
+        &format!("{side}_wrist_roll"),
+        [0.0, 0.0, 1.0],
+        "wrist",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_wrist_pitch"),
+        [0.0, 1.0, 0.0],
+        "wrist",
+    )?;
+    hinge(
+        x,
+        config,
+        &format!("{side}_wrist_yaw"),
+        [1.0, 0.0, 0.0],
+        "wrist",
+    )?;
     // The palm: jaws slide along the hand's y axis, fingers point along -z.
     x.line(r#"<geom type="box" pos="0 0 -0.025" size="0.025 0.07 0.025" mass="0.3" material="robot_dark"/>"#);
     x.line(&format!(
@@ -300,7 +383,10 @@ fn arm(x: &mut Xml, config: &Config, side: &str, sign: f64) -> Result<(), SimErr
     x.close("body");
     let half_gap = GRIPPER_OPEN_GAP_M / 2.0;
     for (jaw, dir) in [("a", 1.0), ("b", -1.0)] {
-        x.open(&format!(r#"<body name="{side}_jaw_{jaw}" pos="0 {} -0.05">"#, dir * half_gap));
+        x.open(&format!(
+            r#"<body name="{side}_jaw_{jaw}" pos="0 {} -0.05">"#,
+            dir * half_gap
+        ));
         // Slides inward (toward the other jaw) as the pinion turns.
         x.line(&format!(
             r#"<joint name="{side}_hand_jaw_{jaw}" type="slide" axis="0 {} 0" range="0 {}" class="jaw"/>"#,
@@ -412,15 +498,21 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
                 -PELVIS_HEIGHT_M / 2.0,
                 PELVIS_HEIGHT_M / 2.0
             ));
-            x.line(r#"<geom type="box" pos="-0.16 0 0" size="0.09 0.03 0.03" material="robot_dark"/>"#);
+            x.line(
+                r#"<geom type="box" pos="-0.16 0 0" size="0.09 0.03 0.03" material="robot_dark"/>"#,
+            );
         }
         BaseMount::Free => x.line(&format!(r#"<freejoint name="{BASE_JOINT}"/>"#)),
     }
     x.line(r#"<geom type="box" size="0.09 0.14 0.06" mass="6" material="robot"/>"#);
-    x.line(&format!(r#"<site name="{IMU_SITE}" pos="0 0 0" size="0.01"/>"#));
+    x.line(&format!(
+        r#"<site name="{IMU_SITE}" pos="0 0 0" size="0.01"/>"#
+    ));
     leg(&mut x, config, "left", 0.09)?;
     leg(&mut x, config, "right", -0.09)?;
-    x.open(&format!(r#"<body name="waist_yaw_link" pos="0 0 {WAIST_HEIGHT_M}">"#));
+    x.open(&format!(
+        r#"<body name="waist_yaw_link" pos="0 0 {WAIST_HEIGHT_M}">"#
+    ));
     hinge(&mut x, config, "waist_yaw", [0.0, 0.0, 1.0], "leg")?;
     x.line(r#"<geom type="cylinder" size="0.06 0.02" mass="0.8" material="robot_dark"/>"#);
     x.open(r#"<body name="waist_roll_link">"#);
@@ -432,7 +524,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     x.line(r#"<geom type="box" pos="0 0 0.22" size="0.09 0.15 0.16" mass="8" material="robot"/>"#);
     arm(&mut x, config, "left", 1.0)?;
     arm(&mut x, config, "right", -1.0)?;
-    x.open(&format!(r#"<body name="neck" pos="{}">"#, v3(NECK_OFFSET_M)));
+    x.open(&format!(
+        r#"<body name="neck" pos="{}">"#,
+        v3(NECK_OFFSET_M)
+    ));
     hinge(&mut x, config, "head_yaw", [0.0, 0.0, 1.0], "neck")?;
     x.line(r#"<geom type="cylinder" pos="0 0 0.02" size="0.03 0.02" mass="0.2" material="robot_dark"/>"#);
     x.open(r#"<body name="head" pos="0 0 0.05">"#);
@@ -500,7 +595,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     ));
     x.close("body");
 
-    for (name, rgba) in [("basket_red", "0.85 0.12 0.10 1"), ("basket_blue", "0.12 0.25 0.85 1")] {
+    for (name, rgba) in [
+        ("basket_red", "0.85 0.12 0.10 1"),
+        ("basket_blue", "0.12 0.25 0.85 1"),
+    ] {
         x.open(&format!(
             r#"<body name="{name}" mocap="true" pos="0.45 0 {TABLE_TOP_Z_M}" childclass="object">"#
         ));
@@ -563,9 +661,13 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     x.close("actuator");
 
     x.open("<sensor>");
-    x.line(&format!(r#"<framequat name="imu_quat" objtype="site" objname="{IMU_SITE}"/>"#));
+    x.line(&format!(
+        r#"<framequat name="imu_quat" objtype="site" objname="{IMU_SITE}"/>"#
+    ));
     x.line(&format!(r#"<gyro name="imu_gyro" site="{IMU_SITE}"/>"#));
-    x.line(&format!(r#"<accelerometer name="imu_accel" site="{IMU_SITE}"/>"#));
+    x.line(&format!(
+        r#"<accelerometer name="imu_accel" site="{IMU_SITE}"/>"#
+    ));
     x.close("sensor");
     x.close("mujoco");
     Ok(x.out)
@@ -587,10 +689,7 @@ mod tests {
         let config = Config::load(None).unwrap();
         let text = scene_mjcf(&config, MjcfOptions::default()).unwrap();
         for j in &config.robot.joints {
-            let needle = format!(
-                r#"<joint name="{}" "#,
-                j.name
-            );
+            let needle = format!(r#"<joint name="{}" "#, j.name);
             let line = text.lines().find(|l| l.contains(&needle)).unwrap();
             assert!(line.contains(&format!(
                 r#"range="{} {}""#,
@@ -608,7 +707,9 @@ mod tests {
     fn a_config_without_a_humanoid_joint_is_refused_by_name() {
         let mut config = Config::load(None).unwrap();
         config.robot.joints[3].name = "left_kneecap".into();
-        let err = scene_mjcf(&config, MjcfOptions::default()).unwrap_err().to_string();
+        let err = scene_mjcf(&config, MjcfOptions::default())
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("left_knee"), "{err}");
     }
 }

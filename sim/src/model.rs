@@ -118,7 +118,9 @@ impl ModelMap {
             message,
         };
         let id = |kind: MjtObjBase, name: &str, what: &str| {
-            model.name_to_id(kind, name).ok_or_else(|| missing(source, &format!("{what} {name:?}")))
+            model
+                .name_to_id(kind, name)
+                .ok_or_else(|| missing(source, &format!("{what} {name:?}")))
         };
         let nu = model.ffi().nu as usize;
         if nu != config.robot.joints.len() {
@@ -138,7 +140,9 @@ impl ModelMap {
             let jid = id(MjtObjBase::mjOBJ_JOINT, &j.name, "joint")?;
             // Actuator i must drive config joint i: that is the order every sample uses.
             let driven = trn[i][0] as usize;
-            let driven_name = model.id_to_name(MjtObjBase::mjOBJ_JOINT, driven).unwrap_or("?");
+            let driven_name = model
+                .id_to_name(MjtObjBase::mjOBJ_JOINT, driven)
+                .unwrap_or("?");
             if driven != jid {
                 return Err(mismatch(format!(
                     "actuator {i} drives joint {driven_name:?}, but config joint {i} is {:?} (actuators must follow robot.joints order)",
@@ -151,7 +155,10 @@ impl ModelMap {
             let [lo, hi] = jnt_range[jid];
             let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
             if !model.jnt_limited()[jid] {
-                return Err(mismatch(format!("joint {:?} has no range (limits)", j.name)));
+                return Err(mismatch(format!(
+                    "joint {:?} has no range (limits)",
+                    j.name
+                )));
             }
             if !(close(lo, j.limits.pos_min_rad) && close(hi, j.limits.pos_max_rad)) {
                 return Err(mismatch(format!(
@@ -173,7 +180,11 @@ impl ModelMap {
             effort_nm.push(j.limits.effort_nm);
         }
         let jaw = |side: &str, j: &str| -> Result<usize, SimError> {
-            let jid = id(MjtObjBase::mjOBJ_JOINT, &format!("{side}_hand_jaw_{j}"), "gripper jaw")?;
+            let jid = id(
+                MjtObjBase::mjOBJ_JOINT,
+                &format!("{side}_hand_jaw_{j}"),
+                "gripper jaw",
+            )?;
             Ok(qposadr[jid] as usize)
         };
         let jaw_qpos_adr = [
@@ -224,7 +235,9 @@ impl ModelMap {
             )));
         }
         if model.cam_bodyid()[camera_id[0]] != model.cam_bodyid()[camera_id[1]] {
-            return Err(mismatch("the two cameras are not on one body (the head)".into()));
+            return Err(mismatch(
+                "the two cameras are not on one body (the head)".into(),
+            ));
         }
         let global = &model.vis().global;
         if (global.offwidth as u32) < cam.width_px || (global.offheight as u32) < cam.height_px {
@@ -256,7 +269,9 @@ impl ModelMap {
                     "basket_red" => GeomClass::BasketRed,
                     "basket_blue" => GeomClass::BasketBlue,
                     n if n.starts_with("left_jaw") || n == "left_wrist" => GeomClass::LeftGripper,
-                    n if n.starts_with("right_jaw") || n == "right_wrist" => GeomClass::RightGripper,
+                    n if n.starts_with("right_jaw") || n == "right_wrist" => {
+                        GeomClass::RightGripper
+                    }
                     _ if root == pelvis_body => GeomClass::Robot,
                     _ => GeomClass::Other,
                 }
@@ -274,7 +289,9 @@ impl ModelMap {
             .collect();
         let nq = model.ffi().nq as usize;
         if nq > MAX_QPOS {
-            return Err(mismatch(format!("{nq} qpos, more than SimState holds ({MAX_QPOS})")));
+            return Err(mismatch(format!(
+                "{nq} qpos, more than SimState holds ({MAX_QPOS})"
+            )));
         }
         Ok(ModelMap {
             joint_id,
@@ -299,7 +316,10 @@ impl ModelMap {
                 config_index(config, "waist_yaw")?,
                 config_index(config, "waist_pitch")?,
             ],
-            hand_joints: [config_index(config, "left_hand")?, config_index(config, "right_hand")?],
+            hand_joints: [
+                config_index(config, "left_hand")?,
+                config_index(config, "right_hand")?,
+            ],
             nq,
             nv: model.ffi().nv as usize,
         })

@@ -102,7 +102,11 @@ mod tests {
     fn rig(yaw: f64) -> [Pose; 2] {
         // Camera frame: x = image right = -y_world (rotated by yaw), y = up-ish, z = backward.
         let pitch: f64 = 0.6;
-        let fwd = Vector3::new(yaw.cos() * pitch.cos(), yaw.sin() * pitch.cos(), -pitch.sin());
+        let fwd = Vector3::new(
+            yaw.cos() * pitch.cos(),
+            yaw.sin() * pitch.cos(),
+            -pitch.sin(),
+        );
         let right = Vector3::new(yaw.sin(), -yaw.cos(), 0.0);
         let up = right.cross(&fwd);
         let r = Matrix3::from_columns(&[right, up, -fwd]);
@@ -128,7 +132,8 @@ mod tests {
             let a = std::f64::consts::TAU * i as f64 / 24.0;
             for k in 0..9 {
                 let z = -BOTTLE_HEIGHT_M / 2.0 + BOTTLE_HEIGHT_M * k as f64 / 8.0;
-                let p = bottle.position() + Vector3::new(BOTTLE_RADIUS_M * a.cos(), BOTTLE_RADIUS_M * a.sin(), z);
+                let p = bottle.position()
+                    + Vector3::new(BOTTLE_RADIUS_M * a.cos(), BOTTLE_RADIUS_M * a.sin(), z);
                 // Only the side facing the camera.
                 let n = Vector3::new(a.cos(), a.sin(), 0.0);
                 if n.dot(&(c - p)) <= 0.0 {
@@ -166,7 +171,10 @@ mod tests {
                     assert!(seen_right > 0 && total > 0, "right sees nothing at {x},{y}");
                     // The plate is in front of the left camera, closer than the bottle.
                     let depth = -camera::to_camera_frame(&cams[0], &p.pose.position()).z;
-                    assert!(depth > 0.05 && depth < 0.5 * (bottle.position() - cams[0].position()).norm());
+                    assert!(
+                        depth > 0.05
+                            && depth < 0.5 * (bottle.position() - cams[0].position()).norm()
+                    );
                 }
             }
         }

@@ -96,7 +96,9 @@ impl Renderer {
             apply_look(model, &self.map, look.0, look.1);
             self.look = Some(look);
         }
-        self.data.qpos_mut().copy_from_slice(&state.qpos[..self.map.nq]);
+        self.data
+            .qpos_mut()
+            .copy_from_slice(&state.qpos[..self.map.nq]);
         for (k, &m) in self.map.mocap_id.iter().enumerate() {
             self.data.mocap_pos_mut()[m] = state.mocap[k].pos_m;
             self.data.mocap_quat_mut()[m] = state.mocap[k].quat_wxyz;
@@ -108,12 +110,21 @@ impl Renderer {
     /// Renders the primary (left) and auxiliary (right) views of `state` into two RGB8 buffers
     /// of `width_px * height_px * 3` bytes (row-major, top row first), and says what they show
     /// of the bottle.
-    pub fn render(&mut self, state: &SimState, left: &mut [u8], right: &mut [u8]) -> Result<BottleView, SimError> {
+    pub fn render(
+        &mut self,
+        state: &SimState,
+        left: &mut [u8],
+        right: &mut [u8],
+    ) -> Result<BottleView, SimError> {
         let n = self.view_bytes();
         if left.len() != n || right.len() != n {
             return Err(SimError::bad(
                 "render buffers",
-                format!("need {n} bytes per view, got {} and {}", left.len(), right.len()),
+                format!(
+                    "need {n} bytes per view, got {} and {}",
+                    left.len(),
+                    right.len()
+                ),
             ));
         }
         if self.gl.is_none() {
@@ -124,9 +135,12 @@ impl Renderer {
             let cam = MjvCamera::new_fixed(self.map.camera_id[view]);
             let gl = self.gl.as_mut().expect("opened above");
             gl.set_camera(cam);
-            gl.sync_data(&mut self.data).map_err(|e| SimError::Render(describe(&e)))?;
+            gl.sync_data(&mut self.data)
+                .map_err(|e| SimError::Render(describe(&e)))?;
             gl.render().map_err(|e| SimError::Render(describe(&e)))?;
-            let rgb = gl.rgb_flat().ok_or_else(|| SimError::Render("no RGB buffer".into()))?;
+            let rgb = gl
+                .rgb_flat()
+                .ok_or_else(|| SimError::Render("no RGB buffer".into()))?;
             out.copy_from_slice(&rgb[..n]);
         }
         Ok(self.bottle_view_applied(state))
@@ -147,7 +161,11 @@ impl Renderer {
         let centre = state.bottle.position();
         let rotation = state.bottle.rotation();
         // The corners of the bottle's bounding box (cap included), in the world.
-        let half = [BOTTLE_RADIUS_M, BOTTLE_RADIUS_M, BOTTLE_HEIGHT_M / 2.0 + 0.025];
+        let half = [
+            BOTTLE_RADIUS_M,
+            BOTTLE_RADIUS_M,
+            BOTTLE_HEIGHT_M / 2.0 + 0.025,
+        ];
         let corners: Vec<Vector3<f64>> = (0..8)
             .map(|i| {
                 let s = |bit: usize| if i & (1 << bit) == 0 { -1.0 } else { 1.0 };
@@ -182,17 +200,22 @@ impl Renderer {
             let dirs: Vec<[f64; 3]> = (v0..v1)
                 .flat_map(|v| (u0..u1).map(move |u| (u, v)))
                 .map(|(u, v)| {
-                    let d = rot * self.k.ray_camera_frame(f64::from(u) + 0.5, f64::from(v) + 0.5);
+                    let d = rot
+                        * self
+                            .k
+                            .ray_camera_frame(f64::from(u) + 0.5, f64::from(v) + 0.5);
                     [d.x, d.y, d.z]
                 })
                 .collect();
             let mut only_bottle = [0u8; 6];
             only_bottle[BOTTLE_GEOM_GROUP] = 1;
             let pnt = cam.pos_m;
-            let (sil, _) = self
+            let (sil, _) =
+                self.data
+                    .multi_ray(&pnt, &dirs, Some(&only_bottle), true, None, 20.0, None);
+            let (hit, _) = self
                 .data
-                .multi_ray(&pnt, &dirs, Some(&only_bottle), true, None, 20.0, None);
-            let (hit, _) = self.data.multi_ray(&pnt, &dirs, None, true, None, 20.0, None);
+                .multi_ray(&pnt, &dirs, None, true, None, 20.0, None);
             let bottle_geom = |g: Option<usize>| {
                 g.is_some_and(|g| self.map.geom_class[g] == crate::model::GeomClass::Bottle)
             };

@@ -85,7 +85,8 @@ pub struct TaskTruth {
 pub fn bottle_lift_m(bottle: &Pose) -> f64 {
     let axis = bottle.rotation() * Vector3::z();
     let az = axis.z.abs().min(1.0);
-    let lowest = bottle.pos_m[2] - BOTTLE_HEIGHT_M / 2.0 * az - BOTTLE_RADIUS_M * (1.0 - az * az).sqrt();
+    let lowest =
+        bottle.pos_m[2] - BOTTLE_HEIGHT_M / 2.0 * az - BOTTLE_RADIUS_M * (1.0 - az * az).sqrt();
     lowest - TABLE_TOP_Z_M
 }
 
@@ -134,7 +135,9 @@ pub fn task_truth(state: &SimState, params: &TaskParams) -> TaskTruth {
         let g = Vector3::from(state.grasp_site_m[h]);
         let axis = bottle.rotation() * Vector3::z();
         let d = g - centre;
-        let along = d.dot(&axis).clamp(-BOTTLE_HEIGHT_M / 2.0, BOTTLE_HEIGHT_M / 2.0);
+        let along = d
+            .dot(&axis)
+            .clamp(-BOTTLE_HEIGHT_M / 2.0, BOTTLE_HEIGHT_M / 2.0);
         (d - axis * along).norm()
     });
     TaskTruth {
@@ -153,7 +156,10 @@ pub fn task_truth(state: &SimState, params: &TaskParams) -> TaskTruth {
         bottle_px: px,
         hand_to_bottle_m,
         fallen: lift < -0.05 || state.bottle_contacts & contact::FLOOR != 0,
-        baskets: [state.mocap[MOCAP_BASKET_RED], state.mocap[MOCAP_BASKET_BLUE]],
+        baskets: [
+            state.mocap[MOCAP_BASKET_RED],
+            state.mocap[MOCAP_BASKET_BLUE],
+        ],
     }
 }
 
@@ -194,20 +200,30 @@ mod tests {
     fn grasped_needs_both_the_lift_and_the_touch() {
         let (_, params, mut s) = setup();
         s.bottle.pos_m[2] += 0.06;
-        assert!(!task_truth(&s, &params).grasped, "lifted but not touched (falling)");
+        assert!(
+            !task_truth(&s, &params).grasped,
+            "lifted but not touched (falling)"
+        );
         s.bottle_contacts = contact::RIGHT_GRIPPER;
         let t = task_truth(&s, &params);
         assert!(t.grasped);
         assert_eq!(t.grasping_hand, Some(Side::Right));
         s.bottle.pos_m[2] -= 0.02;
-        assert!(!task_truth(&s, &params).grasped, "4 cm is below the 5 cm lift");
+        assert!(
+            !task_truth(&s, &params).grasped,
+            "4 cm is below the 5 cm lift"
+        );
     }
 
     #[test]
     fn placed_in_names_the_basket_it_rests_in() {
         let (_, params, mut s) = setup();
         let floor = TABLE_TOP_Z_M + BASKET_WALL_THICKNESS_M;
-        s.bottle.pos_m = [BASKET_X_M + 0.02, -BASKET_ABS_Y_M, floor + BOTTLE_HEIGHT_M / 2.0];
+        s.bottle.pos_m = [
+            BASKET_X_M + 0.02,
+            -BASKET_ABS_Y_M,
+            floor + BOTTLE_HEIGHT_M / 2.0,
+        ];
         assert_eq!(task_truth(&s, &params).placed_in, Some(BasketColour::Blue));
         // Still held: not placed.
         s.bottle_contacts = contact::LEFT_GRIPPER;
@@ -231,13 +247,23 @@ mod tests {
     #[test]
     fn returned_checks_every_arm_joint() {
         let (config, params, mut s) = setup();
-        let elbow = config.robot.joints.iter().position(|j| j.name == "right_elbow").unwrap();
+        let elbow = config
+            .robot
+            .joints
+            .iter()
+            .position(|j| j.name == "right_elbow")
+            .unwrap();
         s.joint_q_rad[elbow] += 0.2;
         assert!(!task_truth(&s, &params).returned);
         s.joint_q_rad[elbow] -= 0.1;
         assert!(task_truth(&s, &params).returned);
         // The grippers and the legs are not arm joints.
-        let hand = config.robot.joints.iter().position(|j| j.name == "left_hand").unwrap();
+        let hand = config
+            .robot
+            .joints
+            .iter()
+            .position(|j| j.name == "left_hand")
+            .unwrap();
         s.joint_q_rad[hand] = 1.0;
         assert!(task_truth(&s, &params).returned);
     }

@@ -22,8 +22,8 @@ use nalgebra::{Rotation3, UnitQuaternion};
 use crate::actuator::{mit_torque_nm, MitCommand};
 use crate::episode::{gait_offsets_rad, BasketColour, Condition, EpisodeSpec, PositionSet};
 use crate::mjcf::{
-    MjcfOptions, BOTTLE_HEIGHT_M, MOCAP_BASKET_BLUE, MOCAP_BASKET_RED, MOCAP_LAMP,
-    MOCAP_OCCLUDER, MOCAP_TABLE, PINION_RADIUS_M, TABLE_CENTER_X_M, TABLE_TOP_Z_M,
+    MjcfOptions, BOTTLE_HEIGHT_M, MOCAP_BASKET_BLUE, MOCAP_BASKET_RED, MOCAP_LAMP, MOCAP_OCCLUDER,
+    MOCAP_TABLE, PINION_RADIUS_M, TABLE_CENTER_X_M, TABLE_TOP_Z_M,
 };
 use crate::model::{self, GeomClass, ModelMap};
 use crate::occlusion::{self, place_occluder};
@@ -57,13 +57,21 @@ impl World {
         Self::with_options(config, spec, MjcfOptions::default())
     }
 
-    pub fn with_options(config: &Config, spec: EpisodeSpec, options: MjcfOptions) -> Result<Self, SimError> {
+    pub fn with_options(
+        config: &Config,
+        spec: EpisodeSpec,
+        options: MjcfOptions,
+    ) -> Result<Self, SimError> {
         let (model, map) = model::load(config, options)?;
         Self::from_model(config, spec, options, model, map)
     }
 
     /// The world from an MJCF file instead of the generated one (checked against the config).
-    pub fn from_file(config: &Config, spec: EpisodeSpec, path: &std::path::Path) -> Result<Self, SimError> {
+    pub fn from_file(
+        config: &Config,
+        spec: EpisodeSpec,
+        path: &std::path::Path,
+    ) -> Result<Self, SimError> {
         let (model, map) = model::load_file(path, config)?;
         Self::from_model(config, spec, MjcfOptions::default(), model, map)
     }
@@ -75,7 +83,12 @@ impl World {
         mut model: MjModel,
         map: ModelMap,
     ) -> Result<Self, SimError> {
-        apply_look(&mut model, &map, spec.look.light_diffuse, spec.look.table_material);
+        apply_look(
+            &mut model,
+            &map,
+            spec.look.light_diffuse,
+            spec.look.table_material,
+        );
         let mut data = MjData::new(Box::new(model));
         let n = config.robot.joints.len();
         {
@@ -164,7 +177,11 @@ impl World {
     /// step applies `tau = kp (q* - q) + kd (dq* - dq) + tau_ff`, clamped to the joint's effort,
     /// from the measured q and dq of that step. In the head-motion condition the gait
     /// disturbance is added to the head and waist targets.
-    pub fn step<C: Into<MitCommand>>(&mut self, dt_s: f64, mut command: impl FnMut(usize) -> Option<C>) {
+    pub fn step<C: Into<MitCommand>>(
+        &mut self,
+        dt_s: f64,
+        mut command: impl FnMut(usize) -> Option<C>,
+    ) {
         for (j, slot) in self.commands.iter_mut().enumerate() {
             *slot = command(j).map(Into::into);
         }
@@ -234,7 +251,8 @@ impl World {
                 self.occluder_active = false;
                 Err(SimError::Episode {
                     seed: self.spec.seed,
-                    message: "no occluder placement hides the bottle from the primary view only".into(),
+                    message: "no occluder placement hides the bottle from the primary view only"
+                        .into(),
                 })
             }
         }
@@ -352,7 +370,13 @@ impl World {
         let mut bits = 0;
         for c in self.data.contact() {
             let (a, b) = (c.geom1 as usize, c.geom2 as usize);
-            let class = |g: usize| self.map.geom_class.get(g).copied().unwrap_or(GeomClass::Other);
+            let class = |g: usize| {
+                self.map
+                    .geom_class
+                    .get(g)
+                    .copied()
+                    .unwrap_or(GeomClass::Other)
+            };
             let other = match (class(a), class(b)) {
                 (GeomClass::Bottle, o) | (o, GeomClass::Bottle) => o,
                 _ => continue,
@@ -378,7 +402,12 @@ impl World {
 
 /// Sets the episode's light colour and table material on a model (the world's and each
 /// renderer's own copy).
-pub(crate) fn apply_look(model: &mut MjModel, map: &ModelMap, light_diffuse: [f32; 3], table_material: u32) {
+pub(crate) fn apply_look(
+    model: &mut MjModel,
+    map: &ModelMap,
+    light_diffuse: [f32; 3],
+    table_material: u32,
+) {
     if let Some(light) = model.light_diffuse_mut().first_mut() {
         *light = light_diffuse;
     }

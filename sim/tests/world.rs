@@ -29,31 +29,74 @@ fn the_compiled_model_matches_the_config_joint_for_joint() {
     for (i, j) in config.robot.joints.iter().enumerate() {
         // Actuator i (config order) drives the joint of config joint i's name.
         let jid = trn[i][0] as usize;
-        assert_eq!(model.id_to_name(MjtObjBase::mjOBJ_JOINT, jid), Some(j.name.as_str()), "actuator {i}");
-        assert_eq!(model.id_to_name(MjtObjBase::mjOBJ_ACTUATOR, i), Some(j.name.as_str()));
+        assert_eq!(
+            model.id_to_name(MjtObjBase::mjOBJ_JOINT, jid),
+            Some(j.name.as_str()),
+            "actuator {i}"
+        );
+        assert_eq!(
+            model.id_to_name(MjtObjBase::mjOBJ_ACTUATOR, i),
+            Some(j.name.as_str())
+        );
         assert_eq!(model.jnt_type()[jid], MjtJoint::mjJNT_HINGE, "{}", j.name);
-        assert_eq!(model.jnt_range()[jid], [j.limits.pos_min_rad, j.limits.pos_max_rad], "{}", j.name);
-        assert_eq!(model.actuator_ctrlrange()[i], [-j.limits.effort_nm, j.limits.effort_nm], "{}", j.name);
+        assert_eq!(
+            model.jnt_range()[jid],
+            [j.limits.pos_min_rad, j.limits.pos_max_rad],
+            "{}",
+            j.name
+        );
+        assert_eq!(
+            model.actuator_ctrlrange()[i],
+            [-j.limits.effort_nm, j.limits.effort_nm],
+            "{}",
+            j.name
+        );
         let axis = model.jnt_axis()[jid];
         assert!((axis[0].powi(2) + axis[1].powi(2) + axis[2].powi(2) - 1.0).abs() < 1e-9);
     }
     // Cameras: fovy from hfov at the view's aspect, baseline apart, on the head.
     let cam = &config.camera;
-    let left = model.name_to_id(MjtObjBase::mjOBJ_CAMERA, mjcf::CAMERA_LEFT).unwrap();
-    let right = model.name_to_id(MjtObjBase::mjOBJ_CAMERA, mjcf::CAMERA_RIGHT).unwrap();
+    let left = model
+        .name_to_id(MjtObjBase::mjOBJ_CAMERA, mjcf::CAMERA_LEFT)
+        .unwrap();
+    let right = model
+        .name_to_id(MjtObjBase::mjOBJ_CAMERA, mjcf::CAMERA_RIGHT)
+        .unwrap();
     let fovy = mjcf::fovy_deg(cam.hfov_deg, cam.width_px, cam.height_px);
     assert!((model.cam_fovy()[left] - fovy).abs() < 1e-9);
     let (pl, pr) = (model.cam_pos()[left], model.cam_pos()[right]);
-    assert!((pl[1] - pr[1] - cam.baseline_m).abs() < 1e-12, "left is +y of right by the baseline");
+    assert!(
+        (pl[1] - pr[1] - cam.baseline_m).abs() < 1e-12,
+        "left is +y of right by the baseline"
+    );
     let head = model.name_to_id(MjtObjBase::mjOBJ_BODY, "head").unwrap();
     assert_eq!(model.cam_bodyid()[left] as usize, head);
-    assert_eq!(model.cam_resolution()[left], [cam.width_px as i32, cam.height_px as i32]);
-    assert!(model.name_to_id(MjtObjBase::mjOBJ_SITE, mjcf::IMU_SITE).is_some());
+    assert_eq!(
+        model.cam_resolution()[left],
+        [cam.width_px as i32, cam.height_px as i32]
+    );
+    assert!(model
+        .name_to_id(MjtObjBase::mjOBJ_SITE, mjcf::IMU_SITE)
+        .is_some());
     ModelMap::check(&model, &config, "test").unwrap();
     // Fixed mount: no free joint on the robot; the free base adds one in front of the rest.
-    assert!(model.name_to_id(MjtObjBase::mjOBJ_JOINT, mjcf::BASE_JOINT).is_none());
-    let free = compile(&mjcf::scene_mjcf(&config, MjcfOptions { base: BaseMount::Free }).unwrap(), "free").unwrap();
-    let base = free.name_to_id(MjtObjBase::mjOBJ_JOINT, mjcf::BASE_JOINT).unwrap();
+    assert!(model
+        .name_to_id(MjtObjBase::mjOBJ_JOINT, mjcf::BASE_JOINT)
+        .is_none());
+    let free = compile(
+        &mjcf::scene_mjcf(
+            &config,
+            MjcfOptions {
+                base: BaseMount::Free,
+            },
+        )
+        .unwrap(),
+        "free",
+    )
+    .unwrap();
+    let base = free
+        .name_to_id(MjtObjBase::mjOBJ_JOINT, mjcf::BASE_JOINT)
+        .unwrap();
     assert_eq!(free.jnt_type()[base], MjtJoint::mjJNT_FREE);
     assert_eq!(free.ffi().nq, model.ffi().nq + 7);
 }
@@ -65,28 +108,65 @@ fn broken_or_disagreeing_mjcf_is_refused_with_what_to_fix() {
     // Not XML MuJoCo can read: its parser's message comes through.
     let broken = good.replacen("</worldbody>", "", 1);
     match compile(&broken, "broken.xml") {
-        Err(SimError::Mjcf { source_name, message }) => {
+        Err(SimError::Mjcf {
+            source_name,
+            message,
+        }) => {
             assert_eq!(source_name, "broken.xml");
             assert!(!message.is_empty());
         }
         other => panic!("{other:?}"),
     }
     // A limit that disagrees with the config names the joint.
-    let knee = &config.robot.joints.iter().find(|j| j.name == "left_knee").unwrap().limits;
+    let knee = &config
+        .robot
+        .joints
+        .iter()
+        .find(|j| j.name == "left_knee")
+        .unwrap()
+        .limits;
     let edited = good.replacen(
-        &format!(r#"name="left_knee" class="leg" axis="0 1 0" range="{} {}""#, knee.pos_min_rad, knee.pos_max_rad),
+        &format!(
+            r#"name="left_knee" class="leg" axis="0 1 0" range="{} {}""#,
+            knee.pos_min_rad, knee.pos_max_rad
+        ),
         r#"name="left_knee" class="leg" axis="0 1 0" range="-0.1 2.0""#,
         1,
     );
     assert_ne!(edited, good);
-    let e = ModelMap::check(&compile(&edited, "edited.xml").unwrap(), &config, "edited.xml").unwrap_err();
-    assert!(e.to_string().contains("left_knee") && e.to_string().contains("edited.xml"), "{e}");
+    let e = ModelMap::check(
+        &compile(&edited, "edited.xml").unwrap(),
+        &config,
+        "edited.xml",
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("left_knee") && e.to_string().contains("edited.xml"),
+        "{e}"
+    );
     // Actuators out of config order.
     let swapped = good
-        .replacen(r#"<motor name="left_hip_pitch" joint="left_hip_pitch""#, "@@", 1)
-        .replacen(r#"<motor name="left_hip_roll" joint="left_hip_roll""#, r#"<motor name="left_hip_pitch" joint="left_hip_pitch""#, 1)
-        .replacen("@@", r#"<motor name="left_hip_roll" joint="left_hip_roll""#, 1);
-    let e = ModelMap::check(&compile(&swapped, "swapped.xml").unwrap(), &config, "swapped.xml").unwrap_err();
+        .replacen(
+            r#"<motor name="left_hip_pitch" joint="left_hip_pitch""#,
+            "@@",
+            1,
+        )
+        .replacen(
+            r#"<motor name="left_hip_roll" joint="left_hip_roll""#,
+            r#"<motor name="left_hip_pitch" joint="left_hip_pitch""#,
+            1,
+        )
+        .replacen(
+            "@@",
+            r#"<motor name="left_hip_roll" joint="left_hip_roll""#,
+            1,
+        );
+    let e = ModelMap::check(
+        &compile(&swapped, "swapped.xml").unwrap(),
+        &config,
+        "swapped.xml",
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("order"), "{e}");
     // A file on disk: World::from_file reports the path.
     let dir = std::env::temp_dir().join(format!("eatr-sim-test-{}", std::process::id()));
@@ -94,7 +174,10 @@ fn broken_or_disagreeing_mjcf_is_refused_with_what_to_fix() {
     let path = dir.join("broken.xml");
     std::fs::write(&path, &broken).unwrap();
     let spec = EpisodeSpec::sample(0, Condition::Clean, PositionSet::Id);
-    let e = World::from_file(&config, spec, &path).err().unwrap().to_string();
+    let e = World::from_file(&config, spec, &path)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("broken.xml"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -106,7 +189,12 @@ fn the_actuator_law_inside_the_physics_matches_a_hand_computation() {
     let mut world = World::new(&config, spec).unwrap();
     world.settle_at_home(&config, 0.5);
     let before = world.joint_state();
-    let elbow = config.robot.joints.iter().position(|j| j.name == "right_elbow").unwrap();
+    let elbow = config
+        .robot
+        .joints
+        .iter()
+        .position(|j| j.name == "right_elbow")
+        .unwrap();
     let effort = config.robot.joints[elbow].limits.effort_nm;
     let c = MitCommand {
         q_rad: before.q_rad[elbow] + 0.1,
@@ -126,7 +214,11 @@ fn the_actuator_law_inside_the_physics_matches_a_hand_computation() {
     world.step(dt, |j| (j == elbow).then_some(far));
     let s = world.state();
     assert_eq!(s.joint_tau_nm[elbow], effort);
-    assert!(s.joint_tau_nm.iter().enumerate().all(|(j, &t)| j == elbow || t == 0.0));
+    assert!(s
+        .joint_tau_nm
+        .iter()
+        .enumerate()
+        .all(|(j, &t)| j == elbow || t == 0.0));
     // And the joint accelerates the way the torque says: positive torque, the elbow flexes.
     world.step(0.05, |j| (j == elbow).then_some(far));
     assert!(world.joint_state().q_rad[elbow] > before.q_rad[elbow] + 0.01);
@@ -141,15 +233,30 @@ fn the_robot_settles_at_home_and_the_bottle_stands_on_the_table() {
     let js = world.joint_state();
     for (i, j) in config.robot.joints.iter().enumerate() {
         // Gravity sag under the PD gains stays small; nothing moves any more.
-        assert!((js.q_rad[i] - j.home_rad).abs() < 0.06, "{} at {} (home {})", j.name, js.q_rad[i], j.home_rad);
-        assert!(js.dq_rad_s[i].abs() < 0.01, "{} moving at {}", j.name, js.dq_rad_s[i]);
+        assert!(
+            (js.q_rad[i] - j.home_rad).abs() < 0.06,
+            "{} at {} (home {})",
+            j.name,
+            js.q_rad[i],
+            j.home_rad
+        );
+        assert!(
+            js.dq_rad_s[i].abs() < 0.01,
+            "{} moving at {}",
+            j.name,
+            js.dq_rad_s[i]
+        );
     }
     assert_eq!(world.unstable_steps(), 0);
     let s = world.state();
     assert!(s.bottle_contacts & contact::TABLE != 0);
     let truth = task_truth(&s, &TaskParams::from_config(&config));
     assert!(truth.bottle_lift_m.abs() < 0.002 && !truth.grasped && truth.returned);
-    assert_eq!(truth.bottle_in_view, [true, true], "the bottle is in both views at home");
+    assert_eq!(
+        truth.bottle_in_view,
+        [true, true],
+        "the bottle is in both views at home"
+    );
     assert!((s.t_s() - 2.0).abs() < 1e-9);
 }
 
@@ -165,14 +272,30 @@ fn occluded_hides_the_bottle_in_the_left_view_only_for_every_seed() {
             let s = world.state();
             assert_eq!(s.occluder_active, 1);
             let v = renderer.bottle_view(&s).unwrap();
-            assert_eq!(v.visible_fraction[0], 0.0, "seed {seed} {positions}: left sees {v:?}");
-            assert!(v.visible_fraction[1] > 0.05, "seed {seed} {positions}: right sees {v:?}");
+            assert_eq!(
+                v.visible_fraction[0], 0.0,
+                "seed {seed} {positions}: left sees {v:?}"
+            );
+            assert!(
+                v.visible_fraction[1] > 0.05,
+                "seed {seed} {positions}: right sees {v:?}"
+            );
             assert!(v.bottle_px[0].is_none() && v.bottle_px[1].is_some());
             // The same scene, clean: the bottle is in full view in both.
-            let mut clean = World::new(&config, EpisodeSpec { condition: Condition::Clean, ..spec }).unwrap();
+            let mut clean = World::new(
+                &config,
+                EpisodeSpec {
+                    condition: Condition::Clean,
+                    ..spec
+                },
+            )
+            .unwrap();
             clean.settle_at_home(&config, 0.5);
             let v = renderer.bottle_view(&clean.state()).unwrap();
-            assert!(v.visible_fraction[0] > 0.9 && v.visible_fraction[1] > 0.9, "seed {seed}: {v:?}");
+            assert!(
+                v.visible_fraction[0] > 0.9 && v.visible_fraction[1] > 0.9,
+                "seed {seed}: {v:?}"
+            );
         }
     }
 }
@@ -204,7 +327,11 @@ fn both_views_render_and_show_the_bottle_with_disparity() {
     // A state of another model (free base: more qpos) is refused by name.
     let mut other = s;
     other.nq += 7;
-    assert!(renderer.render(&other, &mut left, &mut right).unwrap_err().to_string().contains("qpos"));
+    assert!(renderer
+        .render(&other, &mut left, &mut right)
+        .unwrap_err()
+        .to_string()
+        .contains("qpos"));
 }
 
 #[test]
@@ -219,7 +346,10 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
         settings.instruction = instruction.into();
         settings.timeout_s = 60.0;
         let spec = EpisodeSpec::sample(seed, Condition::Clean, PositionSet::Id);
-        let r = Lockstep::new(&config, settings).unwrap().run_episode(spec).unwrap();
+        let r = Lockstep::new(&config, settings)
+            .unwrap()
+            .run_episode(spec)
+            .unwrap();
         let want = match instruction {
             i if i.contains("red") => BasketColour::Red,
             i if i.contains("blue") => BasketColour::Blue,
@@ -230,7 +360,10 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
         assert!(r.success && r.returned, "seed {seed}: {r:?}");
         assert!(r.subtasks.iter().all(|s| s.done), "{r:?}");
         let times: Vec<f64> = r.subtasks.iter().map(|s| s.t_s.unwrap()).collect();
-        assert!(times.windows(2).all(|w| w[0] <= w[1]), "subtasks in order: {times:?}");
+        assert!(
+            times.windows(2).all(|w| w[0] <= w[1]),
+            "subtasks in order: {times:?}"
+        );
         assert!(r.t_grasp_s.unwrap() < r.t_total_s.unwrap());
         eprintln!(
             "seed {seed}: success in {:.1} s simulated, {:.2} s wall ({:.1} sim-s per wall-s), {} chunks",

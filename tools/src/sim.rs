@@ -36,7 +36,11 @@ pub enum SimCmd {
 pub struct RenderOpts {
     #[arg(long)]
     seed: u64,
-    #[arg(long, default_value = "clean", value_name = "clean|occluded|head-motion")]
+    #[arg(
+        long,
+        default_value = "clean",
+        value_name = "clean|occluded|head-motion"
+    )]
     condition: String,
     #[arg(long, default_value = "id", value_name = "id|ood")]
     positions: String,
@@ -59,7 +63,11 @@ pub struct EpisodeOpts {
     policy: String,
     #[arg(long)]
     seed: u64,
-    #[arg(long, default_value = "clean", value_name = "clean|occluded|head-motion")]
+    #[arg(
+        long,
+        default_value = "clean",
+        value_name = "clean|occluded|head-motion"
+    )]
     condition: String,
     #[arg(long, default_value = "id", value_name = "id|ood")]
     positions: String,
@@ -138,8 +146,13 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
                 Ok(json) => {
                     println!(
                         "seed {} {}: success={} grasp={} placed_in={} returned={} t_total_s={}",
-                        args.seed, args.condition, json["success"], json["grasp"], json["placed_in"],
-                        json["returned"], json["t_total_s"]
+                        args.seed,
+                        args.condition,
+                        json["success"],
+                        json["grasp"],
+                        json["placed_in"],
+                        json["returned"],
+                        json["t_total_s"]
                     );
                     ExitCode::SUCCESS
                 }
