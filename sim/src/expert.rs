@@ -82,7 +82,7 @@ impl Default for ExpertSettings {
             joint_speed_rad_s: 0.8,
             gripper_speed_rad_s: 2.0,
             pregrasp_m: 0.13,
-            grasp_above_centre_m: 0.02,
+            grasp_above_centre_m: 0.04,
             carry_lift_m: 0.13,
             release_lift_m: 0.025,
             max_attempts: 3,
@@ -106,6 +106,11 @@ pub struct Expert {
     home_rad: Vec<f64>,
     kp: Vec<f64>,
     limits: Vec<[f64; 2]>,
+    /// What the IK may use: the limits less the executor's margin and a little more, and for
+    /// the waist's pitch less its gravity sag at full lean (the offset must still fit).
+    ik_range: Vec<[f64; 2]>,
+    /// The executor's limit margin: targets stay inside it, so it never has to clamp them.
+    margin_rad: f64,
     /// Config indices of each arm's 7 joints (left, right).
     arm: [[usize; 7]; 2],
     waist: [usize; 3],
@@ -187,6 +192,17 @@ impl Expert {
                 .iter()
                 .map(|j| [j.limits.pos_min_rad, j.limits.pos_max_rad])
                 .collect(),
+            ik_range: config
+                .robot
+                .joints
+                .iter()
+                .map(|j| {
+                    let m = config.executor.limit_margin_rad + 0.02;
+                    let sag = if j.name == "waist_pitch" { 0.12 } else { 0.0 };
+                    [j.limits.pos_min_rad + m, j.limits.pos_max_rad - m - sag]
+                })
+                .collect(),
+            margin_rad: config.executor.limit_margin_rad + 0.005,
             arm: [arm_of("left")?, arm_of("right")?],
             waist: [idx("waist_yaw")?, idx("waist_roll")?, idx("waist_pitch")?],
             head: [idx("head_yaw")?, idx("head_pitch")?],
@@ -312,8 +328,8 @@ impl Expert {
             let dq = jac.transpose() * solved;
             for (k, &j) in active.iter().enumerate() {
                 let step = (dq[k] * weight[k]).clamp(-0.25, 0.25);
-                let [lo, hi] = self.limits[j];
-                q[j] = (q[j] + step).clamp(lo + 0.04, hi - 0.04);
+                let [lo, hi] = self.ik_range[j];
+                q[j] = (q[j] + step).clamp(lo, hi);
             }
         }
         err_norm
@@ -601,7 +617,8 @@ impl Expert {
             self.gravity_offsets(&row[..dof], holding, &mut offsets);
             for j in 0..dof {
                 let [lo, hi] = self.limits[j];
-                chunk.targets_rad[k][j] = (row[j] + offsets[j]).clamp(lo, hi) as f32;
+                let m = self.margin_rad;
+                chunk.targets_rad[k][j] = (row[j] + offsets[j]).clamp(lo + m, hi - m) as f32;
             }
         }
         chunk
