@@ -145,7 +145,7 @@ impl EpisodeSpec {
     pub fn sample(seed: u64, condition: Condition, positions: PositionSet) -> Self {
         // The scene depends on the seed and the position set, not on the condition: the same
         // seed shows the same table in every condition.
-        let mut r = SplitMix64::new(seed ^ 0x5EED_0F_EA72_0000);
+        let mut r = SplitMix64::new(seed ^ 0x005E_ED0F_EA72_0000);
         let bottle_xy_m = match positions {
             PositionSet::Id => [r.range(ID_X_M[0], ID_X_M[1]), r.range(ID_Y_M[0], ID_Y_M[1])],
             PositionSet::Ood => {

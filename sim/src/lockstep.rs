@@ -110,7 +110,7 @@ impl Lockstep {
                 format!("must be >= 0 s, got {}", settings.policy_latency_s),
             ));
         }
-        if !(settings.policy_rate_hz > 0.0) {
+        if !(settings.policy_rate_hz > 0.0 && settings.policy_rate_hz.is_finite()) {
             return Err(SimError::bad(
                 "policy rate",
                 format!("must be > 0 Hz, got {}", settings.policy_rate_hz),

@@ -374,3 +374,30 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
         );
     }
 }
+
+#[test]
+fn the_free_base_switch_frees_the_pelvis() {
+    let config = config();
+    let spec = EpisodeSpec::sample(6, Condition::Clean, PositionSet::Id);
+    let fixed = World::new(&config, spec).unwrap();
+    let mut free = World::with_options(
+        &config,
+        spec,
+        MjcfOptions {
+            base: BaseMount::Free,
+        },
+    )
+    .unwrap();
+    assert_eq!(free.state().nq, fixed.state().nq + 7);
+    let z0 = free.state().base.pos_m[2];
+    // Without a balance controller the robot drops: the base is really free.
+    free.step(0.3, |_| None::<MitCommand>);
+    let z1 = free.state().base.pos_m[2];
+    assert!(z1 < z0 - 0.05, "pelvis {z0} -> {z1}");
+    let mut held = fixed;
+    held.step(0.3, |_| None::<MitCommand>);
+    assert!(
+        (held.state().base.pos_m[2] - z0).abs() < 1e-9,
+        "the mount holds the pelvis"
+    );
+}
