@@ -39,8 +39,6 @@ fn main() {
     // binaries of crates that use eatr-sim add the same run path from DEP_EATR_MUJOCO_LIB_DIR.
     println!("cargo::rustc-link-arg=-Wl,-rpath,{}", dir.display());
     println!("cargo::metadata=lib_dir={}", dir.display());
-    // Where the library was at build time, for the run-time error messages.
-    println!("cargo::rustc-env=EATR_MUJOCO_BUILD_DIR={}", dir.display());
 }
 
 fn symlink(target: &Path, at: &Path) {

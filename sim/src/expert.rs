@@ -62,6 +62,10 @@ pub struct ExpertSettings {
     pub joint_speed_rad_s: f64,
     /// Gripper closing/opening speed, rad/s.
     pub gripper_speed_rad_s: f64,
+    /// Waist lean and turn speed, rad/s.
+    pub waist_speed_rad_s: f64,
+    /// How fast the commanded hand orientation turns, rad/s.
+    pub hand_turn_rad_s: f64,
     /// Pre-grasp distance behind the bottle's axis, m.
     pub pregrasp_m: f64,
     /// Grasp height above the bottle's centre, m.
@@ -81,6 +85,8 @@ impl Default for ExpertSettings {
             fine_speed_m_s: 0.12,
             joint_speed_rad_s: 0.8,
             gripper_speed_rad_s: 2.0,
+            waist_speed_rad_s: 0.3,
+            hand_turn_rad_s: 1.2,
             pregrasp_m: 0.13,
             grasp_above_centre_m: 0.04,
             carry_lift_m: 0.13,
@@ -121,6 +127,8 @@ pub struct Expert {
     target: Option<BasketColour>,
     /// Approach direction (horizontal unit vector) fixed at the start of an attempt.
     approach_dir: Vector3<f64>,
+    /// Where the grasp point was when the gripper let go.
+    retreat_from: Vector3<f64>,
     attempts: u32,
     /// The last chunk's joint rows (without gravity offset) and its obs_tick.
     last_rows: Vec<[f64; MAX_DOF]>,
@@ -212,6 +220,7 @@ impl Expert {
             hand: None,
             target: None,
             approach_dir: Vector3::x(),
+            retreat_from: Vector3::zeros(),
             attempts: 0,
             last_rows: Vec::new(),
             last_obs_tick: None,
@@ -273,30 +282,32 @@ impl Expert {
         q: &mut [f64],
         target_p: &Vector3<f64>,
         target_r: &Matrix3<f64>,
+        free_yaw: bool,
         iterations: usize,
     ) -> f64 {
-        let active: Vec<usize> = self.arm[h]
-            .iter()
-            .copied()
-            .chain([self.waist[0], self.waist[2]])
-            .collect();
-        let weight: Vec<f64> = (0..active.len())
-            .map(|k| if k < 7 { 1.0 } else { 0.25 })
-            .collect();
+        let active: Vec<usize> = self.arm[h].to_vec();
+        let weight = [1.0; 7];
         let orient_weight = 0.35;
         let lambda2 = 0.02f64.powi(2);
         let nv = self.map.nv;
+        // The position error of the last iterate, m.
         let mut err_norm = f64::MAX;
         for _ in 0..iterations {
             self.pose(q);
             let (p, r) = self.site(h);
             let e_p = target_p - p;
             let mut e_r = Vector3::zeros();
-            for i in 0..3 {
-                e_r += r.column(i).cross(&target_r.column(i));
+            if free_yaw {
+                // Only the hand's x axis (the closing jaws' normal) must point up: the bottle
+                // stays upright, and the turn about the vertical is the arm's to choose.
+                e_r = r.column(0).cross(&target_r.column(0));
+            } else {
+                for i in 0..3 {
+                    e_r += r.column(i).cross(&target_r.column(i));
+                }
+                e_r *= 0.5;
             }
-            e_r *= 0.5;
-            err_norm = e_p.norm() + 0.1 * e_r.norm();
+            err_norm = e_p.norm();
             if e_p.norm() < 5e-4 && e_r.norm() < 5e-3 {
                 break;
             }
@@ -310,7 +321,12 @@ impl Expert {
                 let dof = self.map.dof_adr[j];
                 for row in 0..3 {
                     jac[(row, k)] = self.jac_p[row * nv + dof] * weight[k];
-                    jac[(row + 3, k)] = orient_weight * self.jac_r[row * nv + dof] * weight[k];
+                    let w = if free_yaw && row == 2 {
+                        0.0
+                    } else {
+                        orient_weight
+                    };
+                    jac[(row + 3, k)] = w * self.jac_r[row * nv + dof] * weight[k];
                 }
             }
             let e = DVector::from_column_slice(&[
@@ -319,7 +335,7 @@ impl Expert {
                 e_p.z,
                 orient_weight * e_r.x,
                 orient_weight * e_r.y,
-                orient_weight * e_r.z,
+                if free_yaw { 0.0 } else { orient_weight * e_r.z },
             ]);
             let jjt = &jac * jac.transpose() + DMatrix::<f64>::identity(6, 6) * lambda2;
             let Some(solved) = jjt.lu().solve(&e) else {
@@ -424,6 +440,9 @@ impl Expert {
         let since = t_s - self.phase_since_s;
         let s = self.settings;
 
+        if std::env::var_os("EATR_EXPERT_TRACE").is_some() && obs_tick % 5 == 0 {
+            eprintln!("t={t_s:.1} {:?} hand_now={:?} grasp_point={:?} touching={:?} lift={:.3} waist_pitch={:.2} q0_wp={:.2}", self.phase, hand_now.as_slice(), grasp_point.as_slice(), truth.touching_gripper, truth.bottle_lift_m, joints.q_rad[self.waist[2]], q0[self.waist[2]]);
+        }
         // --- Phase transitions, from the truth ---
         if truth.fallen && !matches!(self.phase, Phase::Return | Phase::Done) {
             self.set_phase(Phase::Return, t_s);
@@ -477,11 +496,12 @@ impl Expert {
             }
             Phase::Release => {
                 if since > 0.8 {
+                    self.retreat_from = hand_now;
                     self.set_phase(Phase::Retreat, t_s);
                 }
             }
             Phase::Retreat => {
-                if since > 1.2 {
+                if since > 3.4 {
                     self.set_phase(Phase::Return, t_s);
                 }
             }
@@ -518,10 +538,23 @@ impl Expert {
             Phase::Return | Phase::Done => self.home_rad[self.map.hand_joints[h]],
         };
         let goal = match self.phase {
-            Phase::Approach => Some(Goal {
-                pos: grasp_point - self.approach_dir * s.pregrasp_m,
-                speed_m_s: s.speed_m_s,
-            }),
+            Phase::Approach => {
+                // From the hanging arm, rise above the table's edge first, then reach forward.
+                let pre = grasp_point - self.approach_dir * s.pregrasp_m;
+                let (commanded, _) = {
+                    self.pose(&q0);
+                    self.site(h)
+                };
+                let pos = if commanded.z < pre.z - 0.03 {
+                    Vector3::new(commanded.x.min(0.2), commanded.y, pre.z)
+                } else {
+                    pre
+                };
+                Some(Goal {
+                    pos,
+                    speed_m_s: s.speed_m_s,
+                })
+            }
             Phase::MoveIn | Phase::Close => Some(Goal {
                 pos: grasp_point,
                 speed_m_s: s.fine_speed_m_s,
@@ -547,8 +580,15 @@ impl Expert {
                 },
             }),
             Phase::Release => None,
+            // Straight up, jaws open, clear of the bottle's top and the basket's walls, before
+            // the arm swings home.
+            // then back toward the body at that height: the swing home starts clear of both.
             Phase::Retreat => Some(Goal {
-                pos: hand_now - self.approach_dir * 0.12 + Vector3::new(0.0, 0.0, 0.06),
+                pos: if since < 1.4 {
+                    self.retreat_from + Vector3::new(0.0, 0.0, 0.16)
+                } else {
+                    Vector3::new(0.22, self.retreat_from.y, self.retreat_from.z + 0.16)
+                },
                 speed_m_s: s.fine_speed_m_s,
             }),
             _ => None,
@@ -558,7 +598,12 @@ impl Expert {
             matches!(self.phase, Phase::Lift | Phase::Transport | Phase::Lower).then_some(h);
         // The commanded grasp point at the start (the continuing plan), in task space.
         self.pose(&q);
-        let (mut p_cmd, _) = self.site(h);
+        let (mut p_cmd, r_start) = self.site(h);
+        // The commanded orientation turns toward the goal at a bounded rate, so every row's IK
+        // target is one the arm can reach from the last (the home pose cannot hold the hand
+        // level, and a level hand far from home cannot be reached in one step).
+        let mut r_cmd = UnitQuaternion::from_matrix(&r_start);
+        let r_goal_q = UnitQuaternion::from_matrix(&r_goal);
         let mut grip = q[self.map.hand_joints[h]];
         let mut offsets = vec![0.0; dof];
         for (k, row) in rows.iter_mut().enumerate() {
@@ -568,12 +613,36 @@ impl Expert {
                     Some(g) => {
                         let d = g.pos - p_cmd;
                         let step = g.speed_m_s * dt;
-                        p_cmd += if d.norm() > step {
-                            d * (step / d.norm())
+                        // The waist leans and turns toward the goal first (a posture, not
+                        // part of the IK: the arm then solves a reach it can make).
+                        let (yaw, pitch) = self.waist_posture(h, &g.pos);
+                        let turn = s.waist_speed_rad_s * dt;
+                        q[self.waist[0]] = toward(q[self.waist[0]], yaw, turn);
+                        q[self.waist[2]] = toward(q[self.waist[2]], pitch, turn);
+                        let next = p_cmd
+                            + if d.norm() > step {
+                                d * (step / d.norm())
+                            } else {
+                                d
+                            };
+                        let free_yaw = matches!(
+                            self.phase,
+                            Phase::Lift | Phase::Transport | Phase::Lower | Phase::Retreat
+                        );
+                        let angle = r_cmd.angle_to(&r_goal_q);
+                        let turn_rad = s.hand_turn_rad_s * dt;
+                        let r_next = if angle > turn_rad {
+                            r_cmd.slerp(&r_goal_q, turn_rad / angle)
                         } else {
-                            d
+                            r_goal_q
                         };
-                        self.ik(h, &mut q, &p_cmd, &r_goal, 12);
+                        let r_target = r_next.to_rotation_matrix().into_inner();
+                        let residual = self.ik(h, &mut q, &next, &r_target, free_yaw, 15);
+                        r_cmd = r_next;
+                        // Advance along the path only while the arm keeps up with it.
+                        if residual < 0.03 {
+                            p_cmd = next;
+                        }
                     }
                     None => {
                         if matches!(self.phase, Phase::Search | Phase::Return | Phase::Done) {
@@ -622,6 +691,17 @@ impl Expert {
             }
         }
         chunk
+    }
+
+    /// Waist yaw and pitch for a reach of hand `h` to `target`: lean in proportion to how far
+    /// the target lies beyond a comfortable reach from the shoulder, turn a little toward it.
+    fn waist_posture(&self, h: usize, target: &Vector3<f64>) -> (f64, f64) {
+        let shoulder_y = if h == 0 { 0.19 } else { -0.19 };
+        let reach = (target.x.powi(2) + (target.y - shoulder_y).powi(2)).sqrt();
+        let [plo, phi] = self.ik_range[self.waist[2]];
+        let pitch = ((reach - 0.33) * 1.6).clamp(plo.max(0.0), phi);
+        let yaw = (0.35 * target.y.atan2(target.x.max(0.1))).clamp(-0.35, 0.35);
+        (yaw, pitch)
     }
 
     fn start_attempt(&mut self, bottle: &Vector3<f64>, h: usize, t_s: f64) {

@@ -238,5 +238,6 @@ impl Renderer {
 }
 
 fn describe(e: &RendererError) -> String {
-    format!("{e}")
+    // The Debug form carries glutin's underlying EGL error.
+    format!("{e} ({e:?})")
 }
