@@ -440,9 +440,6 @@ impl Expert {
         let since = t_s - self.phase_since_s;
         let s = self.settings;
 
-        if std::env::var_os("EATR_EXPERT_TRACE").is_some() && obs_tick % 5 == 0 {
-            eprintln!("t={t_s:.1} {:?} hand_now={:?} grasp_point={:?} touching={:?} lift={:.3} waist_pitch={:.2} q0_wp={:.2}", self.phase, hand_now.as_slice(), grasp_point.as_slice(), truth.touching_gripper, truth.bottle_lift_m, joints.q_rad[self.waist[2]], q0[self.waist[2]]);
-        }
         // --- Phase transitions, from the truth ---
         if truth.fallen && !matches!(self.phase, Phase::Return | Phase::Done) {
             self.set_phase(Phase::Return, t_s);

@@ -156,7 +156,8 @@ impl Lockstep {
         let mut phases = vec![(expert.phase(), 0.0)];
         loop {
             let now_ns = (tick as f64 * tick_s * 1e9).round() as u64;
-            let t_ep = world.time_s() - t0;
+            // Episode time on the tick grid, rounded to the ms (no float dust in the JSON).
+            let t_ep = ((world.time_s() - t0) * 1e3).round() / 1e3;
             let state = world.state();
             truth = task_truth(&state, &params);
             self.judge(&truth, &expert, target, t_ep, &mut subtask_t, &mut grasp_t);
@@ -263,7 +264,7 @@ impl Lockstep {
             t_grasp_s: grasp_t,
             t_total_s: success_t,
             subtasks,
-            sim_s: world.time_s() - t0,
+            sim_s: ((world.time_s() - t0) * 1e3).round() / 1e3,
             wall_s: wall.elapsed().as_secs_f64(),
             chunks_accepted: accepted,
             chunks_rejected: rejected,
