@@ -28,6 +28,7 @@ cargo --version
 cargo test --workspace --release --features eatr-sim/mujoco -- \
     --skip kill_and_stop_roles_during_motion_without_breaking_a_limit \
     --skip the_system_runs_without_growing_or_missing_a_deadline
-cargo test --release -p eatr-tests --test fault_injection --test soak -- --nocapture
+# The same feature selection as above, so nothing is built again.
+cargo test --workspace --release --features eatr-sim/mujoco --test fault_injection --test soak -- --nocapture
 tests/aarch64.sh
 tests/hil/run.sh
