@@ -6,27 +6,25 @@
 //! The loop neither allocates per tick nor logs synchronously: records leave through
 //! [`RtLog`], counter names are built once. Operator requests (rare) build their answer text.
 
-use eatr_executor::core::{ChunkRejected, ExecutorCore, ProprioInput};
+use eatr_executor::core::{ChunkRejected, ExecutorCore};
 use eatr_executor::ExecutorParams;
 use eatr_shm_schema::control_port::ControlServer;
-use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
-use eatr_shm_schema::services::{
-    ActionChunkTopic, ExecutorStateTopic, JointCommandTopic, ProprioStateTopic,
-    TaskInstructionTopic,
-};
-use eatr_shm_schema::{
-    ActionChunk, ExecutorState, JointCommand, Mode, ProprioState, RoleState, TaskInstruction,
-    ZeroValid,
-};
+use eatr_shm_schema::health::ExecutorHealth;
+use eatr_shm_schema::ipc::{monotonic_ns, Publisher};
+use eatr_shm_schema::services::{ExecutorStateTopic, JointCommandTopic, TaskInstructionTopic};
+use eatr_shm_schema::{ExecutorState, JointCommand, Mode, RoleState, TaskInstruction};
+use std::sync::Arc;
 
 use crate::rt_log::{RtEvent, RtLog};
+use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
 
 mod control;
 mod health;
-use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
+mod inputs;
+mod outputs;
 use control::handle_control;
-use eatr_shm_schema::health::ExecutorHealth;
-use std::sync::Arc;
+use inputs::Inputs;
+use outputs::{fill_command, fill_state, Sent};
 
 /// Log records the loop can queue before the log thread catches up.
 const LOG_QUEUE_CAPACITY: usize = 256;
@@ -50,37 +48,19 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     result
 }
 
-/// What the latest command was, for the state sample and health.
-#[derive(Debug, Clone, Copy)]
-struct Sent {
-    tick: u64,
-    sub: u32,
-    mode: Mode,
-    epoch: u32,
-    depth_ticks: u32,
-    obs_tick: u64,
-}
-
 struct Executor {
     dof: usize,
     substeps: u64,
     tick_period_ns: u64,
     core: ExecutorCore,
     log: Arc<RtLog>,
-    chunks: Subscriber<ActionChunk>,
-    proprio_in: Subscriber<ProprioState>,
+    inputs: Inputs,
     commands: Publisher<JointCommand>,
     state_out: Publisher<ExecutorState>,
     control: ControlServer,
     instructions: Publisher<TaskInstruction>,
     instruction_id: u32,
     control_requests: u64,
-    proprio: Box<ProprioState>,
-    have_proprio: bool,
-    chunk: Box<ActionChunk>,
-    new_chunk: bool,
-    q_measured: Vec<f32>,
-    dq_measured: Vec<f32>,
     last_chunk_seq: u64,
     last_mode: Mode,
     last_stepped_tick: Option<u64>,
@@ -102,31 +82,17 @@ impl Executor {
             last_mode: core.mode(),
             core,
             log,
-            chunks: ctx.ipc.subscriber::<ActionChunkTopic>()?,
-            proprio_in: ctx.ipc.subscriber::<ProprioStateTopic>()?,
+            inputs: Inputs::new(ctx, dof)?,
             commands: ctx.ipc.publisher::<JointCommandTopic>()?,
             state_out: ctx.ipc.publisher::<ExecutorStateTopic>()?,
             control: ControlServer::new(&ctx.ipc)?,
             instructions: ctx.ipc.publisher::<TaskInstructionTopic>()?,
             instruction_id: 0,
             control_requests: 0,
-            proprio: ProprioState::zeroed_box(),
-            have_proprio: false,
-            chunk: ActionChunk::zeroed_box(),
-            new_chunk: false,
-            q_measured: vec![0f32; dof],
-            dq_measured: vec![0f32; dof],
             last_chunk_seq: 0,
             last_stepped_tick: None,
             send_failures: 0,
-            sent: Sent {
-                tick: 0,
-                sub: 0,
-                mode: Mode::Starting,
-                epoch: 0,
-                depth_ticks: 0,
-                obs_tick: 0,
-            },
+            sent: Sent::BEFORE_FIRST,
         })
     }
 
@@ -140,9 +106,9 @@ impl Executor {
     }
 
     fn offer_chunk(&mut self, tick: u64, now_ns: u64) {
-        match self.core.on_chunk(tick, now_ns, &self.chunk) {
+        match self.core.on_chunk(tick, now_ns, &self.inputs.chunk) {
             Ok(transition) => {
-                self.last_chunk_seq = self.chunk.header.seq;
+                self.last_chunk_seq = self.inputs.chunk.header.seq;
                 if transition.clamps > 0 {
                     self.log.push(RtEvent::ChunkClamped {
                         tick,
@@ -202,24 +168,10 @@ impl Role for Executor {
         // since (a restarted policy, a recorder). Connecting one opens its shared memory — the
         // same work `send` does for every publisher here, and only when a subscriber appears.
         let _ = self.instructions.update_connections();
-        // The newest state every command (a command after damping or a gap starts from it),
-        // chunks once per tick.
-        if let Ok(Some(state)) = self.proprio_in.latest() {
-            *self.proprio = state;
-            self.have_proprio = true;
-            self.q_measured
-                .copy_from_slice(&self.proprio.q_rad[..self.dof]);
-            self.dq_measured
-                .copy_from_slice(&self.proprio.dq_rad_s[..self.dof]);
-        }
+        self.inputs.read_proprio();
         let (tick, _) = self.tick_of(cycle);
-        self.new_chunk = false;
         if self.last_stepped_tick != Some(tick) {
-            let (chunk, new_chunk) = (&mut self.chunk, &mut self.new_chunk);
-            let _ = self.chunks.for_each(|c| {
-                **chunk = *c;
-                *new_chunk = true;
-            });
+            self.inputs.read_chunks();
         }
         Ok(())
     }
@@ -227,16 +179,10 @@ impl Role for Executor {
     fn update(&mut self, cycle: &Cycle) {
         let (tick, sub) = self.tick_of(cycle);
         let new_tick = self.last_stepped_tick != Some(tick);
-        if new_tick && self.new_chunk {
+        if new_tick && self.inputs.new_chunk {
             self.offer_chunk(tick, cycle.now_ns);
         }
-        let input = self.have_proprio.then(|| ProprioInput {
-            t_ns: self.proprio.header.t_ns,
-            all_valid: self.proprio.all_valid() && self.proprio.n_joints as usize == self.dof,
-            q_rad: &self.q_measured,
-            dq_rad_s: &self.dq_measured,
-            hold_since_ns: self.proprio.hold_since_ns,
-        });
+        let input = self.inputs.proprio();
         let out = if new_tick {
             self.last_stepped_tick = Some(tick);
             self.core.step_at(tick, sub, cycle.now_ns, input)
@@ -256,19 +202,9 @@ impl Role for Executor {
     fn write(&mut self, cycle: &Cycle, outputs: &mut Outputs) {
         let sent = self.sent;
         let (dof, out) = (self.dof, self.core.output());
-        let result = self.commands.send_with(cycle.scheduled_ns, |cmd| {
-            cmd.tick = sent.tick;
-            cmd.sub_tick = sent.sub;
-            cmd.epoch = sent.epoch;
-            cmd.mode = sent.mode.into();
-            cmd.n_joints = dof as u32;
-            for j in 0..dof {
-                cmd.q_target_rad[j] = out.q_target_rad[j] as f32;
-                cmd.dq_ff_rad_s[j] = out.dq_ff_rad_s[j] as f32;
-                cmd.kp_nm_per_rad[j] = out.kp_nm_per_rad[j] as f32;
-                cmd.kd_nm_s_per_rad[j] = out.kd_nm_s_per_rad[j] as f32;
-            }
-        });
+        let result = self
+            .commands
+            .send_with(cycle.scheduled_ns, |cmd| fill_command(cmd, &sent, dof, out));
         match result {
             Ok(_) => outputs.sent(monotonic_ns()),
             Err(_) => {
@@ -282,13 +218,7 @@ impl Role for Executor {
         if sent.sub == 0 {
             let (tick_period_ns, last_chunk_seq) = (self.tick_period_ns, self.last_chunk_seq);
             let _ = self.state_out.send_with(cycle.scheduled_ns, |s| {
-                s.tick = sent.tick;
-                s.tick_period_ns = tick_period_ns;
-                s.epoch = sent.epoch;
-                s.mode = sent.mode.into();
-                s.buffer_depth_ticks = sent.depth_ticks;
-                s.last_chunk_obs_tick = sent.obs_tick;
-                s.last_chunk_seq = last_chunk_seq;
+                fill_state(s, &sent, tick_period_ns, last_chunk_seq)
             });
         }
         if sent.mode != self.last_mode {

@@ -3,8 +3,10 @@
 
 use eatr_policy::net::{EatrPolicy, Image};
 use eatr_policy::replay::Replay;
-use eatr_policy::robot::{encoders_dir, weights_for_config};
-use eatr_shm_schema::ipc::monotonic_ns;
+use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config};
+use eatr_rt_config::PolicyKind;
+use eatr_shm_schema::ipc::{monotonic_ns, Subscriber};
+use eatr_shm_schema::{ProprioState, StereoFrame};
 use std::collections::VecDeque;
 
 use eatr_policy::gate::ObservationStamp;
@@ -21,18 +23,21 @@ pub(super) enum Engine {
 /// The network and the inputs it keeps between steps.
 pub(super) struct ModelEngine {
     pub(super) policy: EatrPolicy,
+    robot: eatr_rt_config::RobotConfig,
     /// The last K states at the policy rate, oldest first.
     history: VecDeque<Vec<f32>>,
-    pub(super) left: Vec<u8>,
-    pub(super) right: Vec<u8>,
-    pub(super) view_px: (usize, usize),
+    /// The proprio sample last taken into `history`.
+    last_state_seq: Option<u64>,
+    left: Vec<u8>,
+    right: Vec<u8>,
+    view_px: (usize, usize),
     raw_chunk: Vec<f32>,
     pub(super) instruction_changes: u64,
     pub(super) inference_errors: u64,
 }
 
 impl ModelEngine {
-    pub(super) fn load(config: &eatr_rt_config::Config) -> Result<Self, RoleError> {
+    fn load(config: &eatr_rt_config::Config) -> Result<Self, RoleError> {
         let (path, created) =
             weights_for_config(config).map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
         if created {
@@ -71,7 +76,9 @@ impl ModelEngine {
         let chunk_len = net.horizon * net.action_dim;
         Ok(Self {
             policy,
+            robot: config.robot.clone(),
             history: VecDeque::new(),
+            last_state_seq: None,
             left: Vec::new(),
             right: Vec::new(),
             view_px: (0, 0),
@@ -130,6 +137,85 @@ pub(super) struct ReplayTiming {
 }
 
 impl Engine {
+    /// The engine `policy.kind` names, loaded (the model's weights are created from
+    /// `policy.model.seed` on first use).
+    pub(super) fn from_config(config: &eatr_rt_config::Config) -> Result<Self, RoleError> {
+        Ok(match config.policy.kind {
+            PolicyKind::Replay => Engine::Replay(
+                Replay::from_config(config)
+                    .map_err(|e| RoleError::Setup(format!("policy: {e}")))?,
+            ),
+            PolicyKind::Model => Engine::Model(Box::new(ModelEngine::load(config)?)),
+        })
+    }
+
+    /// Steps per chunk.
+    pub(super) fn horizon(&self) -> usize {
+        match self {
+            Engine::Replay(replay) => replay.horizon(),
+            Engine::Model(model) => model.policy.config().horizon,
+        }
+    }
+
+    /// The id stamped on every chunk, and the health detail (id and backbone).
+    pub(super) fn describe(&self) -> (String, String) {
+        match self {
+            Engine::Replay(replay) => (
+                replay.name().to_string(),
+                format!("replay {}", replay.name()),
+            ),
+            Engine::Model(model) => (
+                model.policy.model_id().to_string(),
+                format!(
+                    "{} {}",
+                    model.policy.model_id(),
+                    model.policy.backbone_name()
+                ),
+            ),
+        }
+    }
+
+    /// The newest frame's `(seq, capture t_ns)`; the model also copies its pixels out of
+    /// shared memory, once per policy tick (the replay policy needs only the stamp).
+    pub(super) fn read_frame(
+        &mut self,
+        frames: &mut Subscriber<StereoFrame>,
+    ) -> Option<(u64, u64)> {
+        let newest = match self {
+            Engine::Replay(_) => frames.with_latest(|f| (f.header.seq, f.header.t_ns)),
+            Engine::Model(model) => frames.with_latest(|f| {
+                let bytes = f.view_bytes();
+                model.left.clear();
+                model.left.extend_from_slice(&f.left[..bytes]);
+                model.right.clear();
+                model.right.extend_from_slice(&f.right[..bytes]);
+                model.view_px = (f.width_px as usize, f.height_px as usize);
+                (f.header.seq, f.header.t_ns)
+            }),
+        };
+        newest.ok().flatten()
+    }
+
+    /// Takes a fresh state into the network's history, which holds one state per policy tick
+    /// (the rate it was trained at); the same sample twice is taken once.
+    pub(super) fn take_state(&mut self, proprio: &ProprioState) {
+        let Engine::Model(model) = self else {
+            return;
+        };
+        if model.last_state_seq == Some(proprio.header.seq) {
+            return;
+        }
+        model.last_state_seq = Some(proprio.header.seq);
+        let mut state = vec![0f32; model.robot.state_dim()];
+        state_vector(
+            &model.robot,
+            &proprio.q_rad[..model.robot.dof()],
+            proprio.base_quat_wxyz,
+            &mut state,
+        );
+        model.push_state(state);
+    }
+
     /// One chunk of targets for `stamp` (observed at `t_obs`) into `targets` (horizon x dof);
     /// `false` when inference failed (logged and counted).
     pub(super) fn compute(

@@ -8,16 +8,12 @@
 //! `replay` needs no model and exercises the robot loop exactly as a model would.
 
 use eatr_policy::gate::{ExecutorStamp, GateLimits, ObservationGate, ObservationStamp, Refusal};
-use eatr_policy::replay::Replay;
-use eatr_policy::robot::state_vector;
-use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{
     ActionChunkTopic, ExecutorStateTopic, ProprioStateTopic, StereoFrameTopic, TaskInstructionTopic,
 };
 use eatr_shm_schema::{
-    write_text, ActionChunk, ExecutorState, ProprioState, RoleState, StereoFrame, TaskInstruction,
-    ZeroValid,
+    ActionChunk, ExecutorState, ProprioState, RoleState, StereoFrame, TaskInstruction, ZeroValid,
 };
 
 use crate::runtime::{self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
@@ -25,7 +21,10 @@ use crate::timing::LatencyStats;
 use eatr_shm_schema::health::PolicyHealth;
 
 mod engine;
-use engine::{Engine, ModelEngine, ReplayTiming};
+mod health;
+mod publish;
+use engine::{Engine, ReplayTiming};
+use publish::{fill_chunk, ChunkMeta};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let config = &ctx.config;
@@ -37,12 +36,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     // The network allocates and frees a few MB of tensors per step: keep them in the heap
     // instead of page-faulting them in again every step.
     eatr_rt_config::rt::keep_heap_memory();
-    let engine = match config.policy.kind {
-        PolicyKind::Replay => Engine::Replay(
-            Replay::from_config(config).map_err(|e| RoleError::Setup(format!("policy: {e}")))?,
-        ),
-        PolicyKind::Model => Engine::Model(Box::new(ModelEngine::load(config)?)),
-    };
+    let engine = Engine::from_config(config)?;
     let mut role = PolicyRole::new(&ctx, engine)?;
     tracing::info!(kind = %role.model_id, rate_hz = config.policy.rate_hz, "policy: started");
     let pace = Pace::Periodic {
@@ -61,7 +55,6 @@ struct Step {
 
 struct PolicyRole {
     engine: Engine,
-    robot: eatr_rt_config::RobotConfig,
     gate: ObservationGate,
     frames: Subscriber<StereoFrame>,
     proprio_in: Subscriber<ProprioState>,
@@ -80,7 +73,6 @@ struct PolicyRole {
     executor: Option<ExecutorState>,
     instruction_id: u32,
     instruction: String,
-    last_state_seq: Option<u64>,
     measured: Vec<f64>,
     targets: Vec<f64>,
     refusals: [u64; Refusal::ALL.len()],
@@ -96,27 +88,10 @@ impl PolicyRole {
     fn new(ctx: &RoleContext, engine: Engine) -> Result<Self, RoleError> {
         let config = &ctx.config;
         let dof = config.robot.dof();
-        let horizon = match &engine {
-            Engine::Replay(replay) => replay.horizon(),
-            Engine::Model(model) => model.policy.config().horizon,
-        };
-        let (model_id, detail) = match &engine {
-            Engine::Replay(replay) => (
-                replay.name().to_string(),
-                format!("replay {}", replay.name()),
-            ),
-            Engine::Model(model) => (
-                model.policy.model_id().to_string(),
-                format!(
-                    "{} {}",
-                    model.policy.model_id(),
-                    model.policy.backbone_name()
-                ),
-            ),
-        };
+        let horizon = engine.horizon();
+        let (model_id, detail) = engine.describe();
         Ok(Self {
             engine,
-            robot: config.robot.clone(),
             gate: ObservationGate::new(GateLimits::from_config(config)),
             frames: ctx.ipc.subscriber::<StereoFrameTopic>()?,
             proprio_in: ctx.ipc.subscriber::<ProprioStateTopic>()?,
@@ -137,7 +112,6 @@ impl PolicyRole {
             executor: None,
             instruction_id: 0,
             instruction: config.policy.instruction.clone(),
-            last_state_seq: None,
             measured: vec![0f64; dof],
             targets: vec![0f64; horizon * dof],
             refusals: [0; Refusal::ALL.len()],
@@ -147,47 +121,6 @@ impl PolicyRole {
             step: None,
             published_last: false,
         })
-    }
-
-    /// The newest frame's stamp; the model also copies its pixels out of shared memory, once
-    /// per policy tick.
-    fn read_frame(&mut self) {
-        let newest = match &mut self.engine {
-            Engine::Replay(_) => self.frames.with_latest(|f| (f.header.seq, f.header.t_ns)),
-            Engine::Model(model) => self.frames.with_latest(|f| {
-                let bytes = f.view_bytes();
-                model.left.clear();
-                model.left.extend_from_slice(&f.left[..bytes]);
-                model.right.clear();
-                model.right.extend_from_slice(&f.right[..bytes]);
-                model.view_px = (f.width_px as usize, f.height_px as usize);
-                (f.header.seq, f.header.t_ns)
-            }),
-        };
-        if let Ok(Some(meta)) = newest {
-            self.frame_meta = Some(meta);
-        }
-    }
-
-    /// The network's history holds one state per policy tick (the rate it was trained at).
-    fn push_history(&mut self, now_ns: u64) {
-        let Engine::Model(model) = &mut self.engine else {
-            return;
-        };
-        if self.have_proprio
-            && self.last_state_seq != Some(self.proprio.header.seq)
-            && self.gate.state_fresh(now_ns, self.proprio.header.t_ns)
-        {
-            self.last_state_seq = Some(self.proprio.header.seq);
-            let mut state = vec![0f32; self.robot.state_dim()];
-            state_vector(
-                &self.robot,
-                &self.proprio.q_rad[..self.dof],
-                self.proprio.base_quat_wxyz,
-                &mut state,
-            );
-            model.push_state(state);
-        }
     }
 }
 
@@ -199,12 +132,20 @@ impl Role for PolicyRole {
     }
 
     fn read(&mut self, cycle: &Cycle) -> Result<(), RoleError> {
-        self.read_frame();
+        if let Some(meta) = self.engine.read_frame(&mut self.frames) {
+            self.frame_meta = Some(meta);
+        }
         if let Ok(Some(state)) = self.proprio_in.latest() {
             *self.proprio = state;
             self.have_proprio = true;
         }
-        self.push_history(cycle.now_ns);
+        if self.have_proprio
+            && self
+                .gate
+                .state_fresh(cycle.now_ns, self.proprio.header.t_ns)
+        {
+            self.engine.take_state(&self.proprio);
+        }
         if let Ok(Some(state)) = self.executor_in.latest() {
             self.executor = Some(state);
         }
@@ -265,26 +206,21 @@ impl Role for PolicyRole {
             return;
         };
         let (frame_seq, _) = self.frame_meta.expect("checked by the gate");
-        let state_seq = self.proprio.header.seq;
-        let (dof, horizon, instruction_id) = (self.dof, self.horizon, self.instruction_id);
+        let meta = ChunkMeta {
+            obs_tick: step.stamp.obs_tick,
+            t_obs_ns: step.t_obs_ns,
+            t_ready_ns: step.t_ready_ns,
+            frame_seq,
+            state_seq: self.proprio.header.seq,
+            epoch: step.stamp.epoch,
+            instruction_id: self.instruction_id,
+            horizon: self.horizon,
+            dof: self.dof,
+        };
         let (model_id, targets) = (&self.model_id, &self.targets);
-        let sent = self.chunks_out.send_with(step.t_ready_ns, |c| {
-            c.obs_tick = step.stamp.obs_tick;
-            c.t_obs_ns = step.t_obs_ns;
-            c.t_ready_ns = step.t_ready_ns;
-            c.frame_seq = frame_seq;
-            c.state_seq = state_seq;
-            c.epoch = step.stamp.epoch;
-            c.instruction_id = instruction_id;
-            c.horizon = horizon as u32;
-            c.dof = dof as u32;
-            write_text(&mut c.model_id, model_id);
-            for (k, row) in targets.chunks_exact(dof).enumerate() {
-                for (dst, src) in c.targets_rad[k].iter_mut().zip(row) {
-                    *dst = *src as f32;
-                }
-            }
-        });
+        let sent = self
+            .chunks_out
+            .send_with(step.t_ready_ns, |c| fill_chunk(c, &meta, model_id, targets));
         match sent {
             Ok(_) => {
                 self.published_last = true;
@@ -303,21 +239,13 @@ impl Role for PolicyRole {
         report_latency(&mut h.common, &self.latency);
         h.common.deadline_misses = self.deadline_misses;
         h.common.epoch = self.executor.map_or(0, |e| e.epoch);
-        h.counters.chunks = self.chunks_out.next_seq() - 1;
-        let count = |r: Refusal| self.refusals[r as usize];
-        let c = &mut h.counters;
-        c.refused_no_executor_state = count(Refusal::NoExecutor);
-        c.refused_no_state = count(Refusal::NoState);
-        c.refused_no_frame = count(Refusal::NoFrame);
-        c.refused_stale_state = count(Refusal::StaleState);
-        c.refused_stale_frame = count(Refusal::StaleFrame);
-        c.refused_frame_state_skew = count(Refusal::Skew);
         h.common.set_detail(&self.detail);
-        if let Engine::Model(model) = &self.engine {
-            h.counters.model = 1;
-            h.counters.instruction_changes = model.instruction_changes;
-            h.counters.inference_errors = model.inference_errors;
-        }
+        health::fill_counters(
+            &mut h.counters,
+            self.chunks_out.next_seq() - 1,
+            &self.refusals,
+            &self.engine,
+        );
         if self.published_last {
             RoleState::Ok
         } else {

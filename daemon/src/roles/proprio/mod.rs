@@ -23,10 +23,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crossbeam::channel::{self, Receiver, RecvTimeoutError};
-use eatr_drivers::can::{
-    open_bus, BridgeCycle, BusTransition, CanBus, CanFrame, CanLayout, CanTx, RxFilter,
-};
+use crossbeam::channel::{Receiver, RecvTimeoutError};
+use eatr_drivers::can::{open_bus, BridgeCycle, BusTransition, CanBus, CanFrame, CanLayout, CanTx};
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{JointCommandTopic, ProprioStateTopic};
 use eatr_shm_schema::{JointCommand, ProprioState, RoleState};
@@ -39,11 +37,9 @@ use eatr_shm_schema::health::ProprioHealth;
 mod health;
 mod receive;
 mod replay;
+mod transmit;
 
-use receive::{ReceiveWorker, RxEvent, RxKind};
-
-/// Events a cycle can buffer; at 200 Hz a cycle sees about 40.
-const RX_CHANNEL_CAPACITY: usize = 8192;
+use receive::{Receivers, RxEvent, RxKind};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     if ctx.config.proprio.replay.is_some() {
@@ -68,31 +64,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     // Real-time settings before the receive threads start: they inherit them.
     ctx.apply_rt();
 
-    let (events_tx, events_rx) = channel::bounded::<RxEvent>(RX_CHANNEL_CAPACITY);
-    let rx_overflow = Arc::new(AtomicU64::new(0));
     let retry = Duration::from_secs_f64(config.proprio.bus_retry_ms / 1000.0);
-    let mut receivers = Vec::new();
-    for (index, bus) in buses.iter().enumerate() {
-        let worker = ReceiveWorker {
-            bus_index: index,
-            bus: Arc::clone(bus),
-            layout: Arc::clone(&layout),
-            filter: RxFilter::Ids(layout.bridge_rx_ids(index)),
-            events: events_tx.clone(),
-            overflow: Arc::clone(&rx_overflow),
-            stop: ctx.stop.clone(),
-            retry,
-        };
-        let handle = std::thread::Builder::new()
-            .name(format!("proprio-rx-{}", bus.name()))
-            .spawn(move || worker.run())
-            .map_err(|e| {
-                ctx.stop.raise();
-                RoleError::Setup(format!("proprio: cannot start a receive thread: {e}"))
-            })?;
-        receivers.push(handle);
-    }
-    drop(events_tx);
+    let receivers = Receivers::start(&buses, &layout, retry, &ctx.stop)?;
     for bus in &buses {
         tracing::info!(bus = bus.name(), transport = %bus.describe(), "proprio: bus open");
     }
@@ -106,8 +79,8 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         cycle: BridgeCycle::with_layout(config, Arc::clone(&layout), monotonic_ns()),
         buses,
         transmitters,
-        events: events_rx,
-        rx_overflow,
+        events: receivers.events,
+        rx_overflow: receivers.overflow,
         commands: ctx.ipc.subscriber::<JointCommandTopic>()?,
         state_out: ctx.ipc.publisher::<ProprioStateTopic>()?,
         reply_window: Duration::from_secs_f64(config.proprio.reply_window_ms / 1000.0),
@@ -115,7 +88,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         cycle_replies: Vec::with_capacity(4 * layout.dof),
         stats: health::Stats::default(),
         stop: ctx.stop.clone(),
-        receivers,
+        receivers: receivers.threads,
     };
     let pace = Pace::Periodic {
         rate_hz: config.proprio.bus_rate_hz,
@@ -143,50 +116,6 @@ struct Bridge {
 }
 
 impl Bridge {
-    /// Sends this cycle's frames on every bus that may transmit (the damping hold everywhere
-    /// with `force_hold`); returns how many replies to expect.
-    fn transmit(&mut self, now_ns: u64, force_hold: bool) -> usize {
-        let fresh = self.cycle.begin(now_ns) && !force_hold;
-        let mut expected = 0;
-        for b in 0..self.buses.len() {
-            if !self.cycle.may_transmit(b, now_ns) {
-                continue;
-            }
-            let Some(tx) = self.transmitters[b].as_mut() else {
-                // The transmitter failed earlier; reopen it on the retry.
-                match self.buses[b].open_tx() {
-                    Ok(tx) => self.transmitters[b] = Some(tx),
-                    Err(e) => {
-                        tracing::debug!(bus = self.buses[b].name(), "proprio: reopen failed: {e}")
-                    }
-                }
-                continue;
-            };
-            self.frames.clear();
-            let plan = self.cycle.plan_bus(b, fresh, &mut self.frames);
-            let (mut sent, mut failed) = (0usize, None);
-            for frame in &self.frames {
-                match tx.send(frame) {
-                    Ok(()) => sent += 1,
-                    Err(e) => failed = Some(e),
-                }
-            }
-            if let Err(e) = tx.flush() {
-                failed = Some(e);
-            }
-            expected += sent.saturating_sub(plan.enter_frames);
-            let transition = self.cycle.sent(b, sent, failed.as_ref(), now_ns);
-            if let Some(error) = failed {
-                self.log_transition(b, transition, &error.to_string());
-                if self.cycle.bus_down(b) {
-                    self.transmitters[b] = None;
-                }
-            }
-        }
-        self.cycle.end_transmit(now_ns);
-        expected
-    }
-
     /// Takes the receive threads' events until `expected` replies of this cycle (sent at
     /// `send_ns`) are in or the reply window ends.
     fn collect(&mut self, cycle_start: Instant, send_ns: u64, expected: usize) {

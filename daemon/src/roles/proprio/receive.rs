@@ -6,11 +6,14 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crossbeam::channel::Sender;
+use crossbeam::channel::{self, Receiver, Sender};
 use eatr_drivers::can::{BusItem, CanBus, CanLayout, Decoded, RxFilter};
 use eatr_shm_schema::ipc::monotonic_ns;
 
-use crate::runtime::StopFlag;
+use crate::runtime::{RoleError, StopFlag};
+
+/// Events a cycle can buffer; at 200 Hz a cycle sees about 40.
+const RX_CHANNEL_CAPACITY: usize = 8192;
 
 /// How long a receive thread blocks before it checks the stop flag.
 const RX_POLL: Duration = Duration::from_millis(50);
@@ -33,15 +36,62 @@ pub(super) enum RxKind {
     Down,
 }
 
-pub(super) struct ReceiveWorker {
-    pub bus_index: usize,
-    pub bus: Arc<dyn CanBus>,
-    pub layout: Arc<CanLayout>,
-    pub filter: RxFilter,
-    pub events: Sender<RxEvent>,
+/// The receive threads, the channel they feed and its overflow count.
+pub(super) struct Receivers {
+    pub events: Receiver<RxEvent>,
     pub overflow: Arc<AtomicU64>,
-    pub stop: StopFlag,
-    pub retry: Duration,
+    pub threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Receivers {
+    /// One thread per bus, each taking only the ids the bridge expects on its bus. On a
+    /// failure the stop flag is raised, so the threads already started end.
+    pub fn start(
+        buses: &[Arc<dyn CanBus>],
+        layout: &Arc<CanLayout>,
+        retry: Duration,
+        stop: &StopFlag,
+    ) -> Result<Self, RoleError> {
+        let (events_tx, events) = channel::bounded::<RxEvent>(RX_CHANNEL_CAPACITY);
+        let overflow = Arc::new(AtomicU64::new(0));
+        let mut threads = Vec::new();
+        for (index, bus) in buses.iter().enumerate() {
+            let worker = ReceiveWorker {
+                bus_index: index,
+                bus: Arc::clone(bus),
+                layout: Arc::clone(layout),
+                filter: RxFilter::Ids(layout.bridge_rx_ids(index)),
+                events: events_tx.clone(),
+                overflow: Arc::clone(&overflow),
+                stop: stop.clone(),
+                retry,
+            };
+            let handle = std::thread::Builder::new()
+                .name(format!("proprio-rx-{}", bus.name()))
+                .spawn(move || worker.run())
+                .map_err(|e| {
+                    stop.raise();
+                    RoleError::Setup(format!("proprio: cannot start a receive thread: {e}"))
+                })?;
+            threads.push(handle);
+        }
+        Ok(Self {
+            events,
+            overflow,
+            threads,
+        })
+    }
+}
+
+struct ReceiveWorker {
+    bus_index: usize,
+    bus: Arc<dyn CanBus>,
+    layout: Arc<CanLayout>,
+    filter: RxFilter,
+    events: Sender<RxEvent>,
+    overflow: Arc<AtomicU64>,
+    stop: StopFlag,
+    retry: Duration,
 }
 
 impl ReceiveWorker {

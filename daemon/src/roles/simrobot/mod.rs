@@ -8,12 +8,9 @@
 //! microseconds) from [`SimActuators`]: enter/exit/zero honoured, faults injected — reply drops,
 //! corrupt replies, dead motors, bus-off with a restart.
 
-use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
 
-use eatr_drivers::can::{
-    apply_fault_spec, open_bus, BusItem, CanBus, CanLayout, CanTx, RxFilter, SimActuators,
-};
+use eatr_drivers::can::{apply_fault_spec, open_bus, CanBus, CanLayout, CanTx, SimActuators};
 use eatr_shm_schema::control_port::{ControlAnswer, ControlServer};
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::sim_fault_service_name;
@@ -22,15 +19,8 @@ use eatr_shm_schema::{ControlKind, Mode, RoleState};
 use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, StopFlag};
 use eatr_shm_schema::health::SimrobotHealth;
 
-/// How long a device thread blocks before it checks the stop flag and due bus errors.
-const DEVICE_POLL: Duration = Duration::from_millis(10);
-
-fn lock(devices: &Mutex<SimActuators>) -> MutexGuard<'_, SimActuators> {
-    // A panicking device thread must not take the whole simulated robot down with it.
-    devices
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-}
+mod devices;
+use devices::lock;
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let config = &ctx.config;
@@ -46,34 +36,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let devices = Arc::new(Mutex::new(SimActuators::new(config, layout.clone())));
     ctx.apply_rt();
 
-    let mut threads = Vec::new();
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
-    for (index, bus) in buses.iter().enumerate() {
-        let worker = DeviceWorker {
-            bus_index: index,
-            bus: Arc::clone(bus),
-            devices: Arc::clone(&devices),
-            stop: ctx.stop.clone(),
-        };
-        let ready = ready_tx.clone();
-        threads.push(
-            std::thread::Builder::new()
-                .name(format!("simrobot-{}", bus.name()))
-                .spawn(move || worker.run(ready))
-                .map_err(|e| RoleError::Setup(format!("simrobot: cannot start a thread: {e}")))?,
-        );
-    }
-    drop(ready_tx);
-    // Every bus open before the first health sample: a missing interface fails the start.
-    for ready in ready_rx.iter().take(buses.len()) {
-        if let Err(e) = ready {
-            ctx.stop.raise();
-            for thread in threads {
-                let _ = thread.join();
-            }
-            return Err(RoleError::Setup(format!("simrobot: {e}")));
-        }
-    }
+    let threads = devices::start(&buses, &devices, &ctx.stop)?;
 
     let faults = ControlServer::on_service(
         &ctx.ipc,
@@ -222,70 +185,6 @@ impl Role for SimRobotRole {
         self.stop_flag.raise();
         for thread in self.threads.drain(..) {
             let _ = thread.join();
-        }
-    }
-}
-
-/// Answers the frames of one bus.
-struct DeviceWorker {
-    bus_index: usize,
-    bus: Arc<dyn CanBus>,
-    devices: Arc<Mutex<SimActuators>>,
-    stop: StopFlag,
-}
-
-impl DeviceWorker {
-    fn run(self, ready: std::sync::mpsc::Sender<Result<(), String>>) {
-        let ids: Vec<u16> = lock(&self.devices).layout().buses[self.bus_index]
-            .joints
-            .iter()
-            .map(|slot| u16::from(slot.motor_id))
-            .collect();
-        let (mut rx, mut tx) = match (self.bus.open_rx(RxFilter::Ids(ids)), self.bus.open_tx()) {
-            (Ok(rx), Ok(tx)) => (rx, tx),
-            (Err(e), _) | (_, Err(e)) => {
-                let _ = ready.send(Err(format!("bus {:?}: {e}", self.bus.name())));
-                return;
-            }
-        };
-        let _ = ready.send(Ok(()));
-        while !self.stop.is_raised() {
-            self.announce_bus_errors(tx.as_mut());
-            match rx.recv(DEVICE_POLL) {
-                Ok(Some(received)) => {
-                    let BusItem::Frame(frame) = received.item else {
-                        continue;
-                    };
-                    let reply =
-                        lock(&self.devices).on_frame(self.bus_index, &frame, monotonic_ns());
-                    if let Some(reply) = reply {
-                        if let Err(e) = tx.send(&reply).and_then(|()| tx.flush()) {
-                            tracing::debug!(bus = self.bus.name(), "simrobot: reply not sent: {e}");
-                        }
-                    }
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    tracing::warn!(bus = self.bus.name(), "simrobot: receive failed: {e}");
-                    std::thread::sleep(Duration::from_millis(100));
-                }
-            }
-        }
-    }
-
-    /// Reports a simulated bus-off (and the restart after it) as the controller would.
-    fn announce_bus_errors(&self, tx: &mut dyn CanTx) {
-        let due = lock(&self.devices).bus_error_due(self.bus_index, monotonic_ns());
-        if let Some(error) = due {
-            tracing::warn!(
-                bus = self.bus.name(),
-                bus_off = error.is_bus_off(),
-                "simrobot: simulated bus {}",
-                if error.is_bus_off() { "off" } else { "restart" }
-            );
-            if let Err(e) = tx.send_error(&error).and_then(|()| tx.flush()) {
-                tracing::warn!(bus = self.bus.name(), "simrobot: error frame not sent: {e}");
-            }
         }
     }
 }
