@@ -46,7 +46,7 @@ pub struct Wakeup {
 
 /// The schedule arithmetic of a periodic loop, free of clocks so it can be tested.
 #[derive(Debug, Clone)]
-pub struct Schedule {
+pub struct PeriodicSchedule {
     period_ns: u64,
     next_ns: u64,
     cycle: u64,
@@ -55,7 +55,7 @@ pub struct Schedule {
     missed_total: u64,
 }
 
-impl Schedule {
+impl PeriodicSchedule {
     pub fn new(start_ns: u64, period_ns: u64) -> Self {
         Self {
             period_ns: period_ns.max(1),
@@ -113,10 +113,10 @@ impl Schedule {
     }
 }
 
-/// A [`Schedule`] on the real clock.
+/// A [`PeriodicSchedule`] on the real clock.
 #[derive(Debug, Clone)]
 pub struct PeriodicTimer {
-    schedule: Schedule,
+    schedule: PeriodicSchedule,
 }
 
 impl PeriodicTimer {
@@ -124,7 +124,7 @@ impl PeriodicTimer {
     pub fn new(rate_hz: f64) -> Self {
         let period_ns = (1e9 / rate_hz).round() as u64;
         Self {
-            schedule: Schedule::new(monotonic_ns() + period_ns, period_ns),
+            schedule: PeriodicSchedule::new(monotonic_ns() + period_ns, period_ns),
         }
     }
 
@@ -139,7 +139,7 @@ impl PeriodicTimer {
         self.schedule.finished(monotonic_ns());
     }
 
-    pub fn schedule(&self) -> &Schedule {
+    pub fn schedule(&self) -> &PeriodicSchedule {
         &self.schedule
     }
 }
@@ -183,7 +183,7 @@ mod tests {
 
     #[test]
     fn on_time_cycles_keep_the_absolute_schedule() {
-        let mut s = Schedule::new(1_000, 100);
+        let mut s = PeriodicSchedule::new(1_000, 100);
         for k in 0..5u64 {
             let w = s.woke(1_000 + k * 100 + 7);
             assert_eq!(w.scheduled_ns, 1_000 + k * 100);
@@ -196,7 +196,7 @@ mod tests {
 
     #[test]
     fn an_overrun_skips_and_counts_the_missed_periods() {
-        let mut s = Schedule::new(0, 100);
+        let mut s = PeriodicSchedule::new(0, 100);
         s.woke(0);
         // The work of cycle 0 ends at 350: deadlines 100, 200, 300 have passed.
         s.finished(350);

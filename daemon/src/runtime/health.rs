@@ -7,7 +7,7 @@ use eatr_shm_schema::services::{health_service_name, HEALTH_QOS};
 use eatr_shm_schema::{HealthCommon, RoleHealthPayload, RoleState};
 
 use super::context::{RoleContext, RoleError};
-use crate::timing::{LatencyStats, Schedule};
+use crate::timing::{LatencyStats, PeriodicSchedule};
 
 /// Publishes the role's typed health sample `H` every `ipc.health_period_ms`, with the
 /// output rate measured over the last ~2 s.
@@ -129,7 +129,7 @@ impl<H: RoleHealthPayload> HealthReporter<H> {
 
 /// Fills the loop-timing fields of a health report: overruns and missed periods of the
 /// loop's schedule, and the percentiles of its wake-up lateness.
-pub fn report_loop_timing(h: &mut HealthCommon, schedule: &Schedule, lateness: &LatencyStats) {
+pub fn report_loop_timing(h: &mut HealthCommon, schedule: &PeriodicSchedule, lateness: &LatencyStats) {
     fill_loop_timing(h, schedule.overruns(), schedule.missed_total(), lateness);
 }
 
