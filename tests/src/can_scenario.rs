@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use eatr_shm_schema::ipc::Ipc;
 use eatr_shm_schema::services::{JointCommandTopic, ProprioStateTopic};
+use eatr_shm_schema::ProprioState;
 use serde_json::Value;
 
 use crate::{wait_for, TestSystem};
@@ -270,87 +271,38 @@ impl CanSystem {
         let first =
             wait_for(self.wait(5.0), || states.latest().ok().flatten()).expect("a proprio state");
         let before = self.status();
-
-        let mut samples = 0u64;
-        let mut invalid_samples = 0u64;
-        let mut first_invalid: Option<String> = None;
-        // When the hypervisor stalled this VM (steal time rose): a joint whose reply is late
-        // only because the machine was stopped is the machine's doing, not the bridge's. On
-        // the 2-vCPU CI VM such stalls last ~100 ms, twice the joint timeout.
-        let mut steal_seen: Vec<Instant> = Vec::new();
-        let mut invalid_at: Vec<(Instant, String)> = Vec::new();
-        let mut last_steal_ms = eatr_rt_config::rt::vm_steal_ms();
-        let mut errors_rad: Vec<f64> = Vec::new();
-        let mut q_min = [f64::MAX; 64];
-        let mut q_max = [f64::MIN; 64];
-        let mut last_command: Option<eatr_shm_schema::JointCommand> = None;
-        let mut last = first;
+        let mut samples = NominalSamples::new(first);
         let end = Instant::now() + Duration::from_secs_f64(self.settings.nominal_s);
         while Instant::now() < end {
-            let _ = commands.for_each(|c| last_command = Some(*c));
-            let steal_ms = eatr_rt_config::rt::vm_steal_ms();
-            if steal_ms > last_steal_ms {
-                steal_seen.push(Instant::now());
-            }
-            last_steal_ms = steal_ms;
+            let _ = commands.for_each(|c| samples.last_command = Some(*c));
+            samples.note_steal();
             if let Ok(Some(state)) = states.latest() {
-                if state.header.seq != last.header.seq {
-                    samples += 1;
-                    if !state.all_valid() {
-                        let missing = !state.valid_mask & ((1u64 << 33) - 1);
-                        let worst_age_ms = (0..33)
-                            .filter(|j| missing & (1 << j) != 0)
-                            .map(|j| state.joint_age_us[j] / 1000)
-                            .max();
-                        invalid_at.push((
-                            Instant::now(),
-                            format!(
-                                "invalid joints mask {missing:#x} (oldest reply {worst_age_ms:?} ms), imu valid {} (age {} ms)",
-                                state.imu_valid,
-                                state.imu_age_us / 1000
-                            ),
-                        ));
-                    }
-                    for j in 0..33 {
-                        let q = f64::from(state.q_rad[j]);
-                        q_min[j] = q_min[j].min(q);
-                        q_max[j] = q_max[j].max(q);
-                    }
-                    if let Some(cmd) = &last_command {
-                        if cmd.mode == u32::from(eatr_shm_schema::Mode::Running) {
-                            let worst = (0..33)
-                                .map(|j| f64::from((cmd.q_target_rad[j] - state.q_rad[j]).abs()))
-                                .fold(0.0, f64::max);
-                            errors_rad.push(worst);
-                        }
-                    }
-                    last = state;
-                }
+                samples.take(state);
             }
             std::thread::sleep(Duration::from_millis(10));
         }
         let after = self.status();
-        // A sample is explained by a stall when the steal time rose within STALL_WINDOW of it
-        // (the stalled CPU accounts its steal when it runs again, so either side).
-        const STALL_WINDOW: Duration = Duration::from_millis(300);
-        let explained = |at: Instant| {
-            steal_seen.iter().any(|&seen| {
-                seen.saturating_duration_since(at) <= STALL_WINDOW
-                    && at.saturating_duration_since(seen) <= STALL_WINDOW
-            })
+        self.check_state_rate(report, &samples);
+        samples.check_validity(report);
+        samples.check_tracking(report);
+        let decode_errors = Self::decode_errors(&after);
+        let frames = |json: &Value| -> u64 {
+            (0..4)
+                .filter_map(|b| counter(json, "proprio", &format!("can{b}.frames_rx")))
+                .sum()
         };
-        let mut stalled_samples = 0u64;
-        for (at, what) in &invalid_at {
-            if explained(*at) {
-                stalled_samples += 1;
-            } else {
-                invalid_samples += 1;
-                if first_invalid.is_none() {
-                    first_invalid = Some(format!("first: {what}"));
-                }
-            }
-        }
+        report.check(
+            "nominal.no_decode_errors",
+            decode_errors == 0 && frames(&after) > frames(&before),
+            format!(
+                "{decode_errors} decode errors; {} frames received in the phase",
+                frames(&after).saturating_sub(frames(&before))
+            ),
+        );
+    }
 
+    fn check_state_rate(&self, report: &mut Report, samples: &NominalSamples) {
+        let (first, last) = (&samples.first, &samples.last);
         let published = last.header.seq - first.header.seq;
         let elapsed_s = (last.header.t_ns - first.header.t_ns) as f64 / 1e9;
         let expected = self.settings.bus_rate_hz * elapsed_s;
@@ -364,49 +316,6 @@ impl CanSystem {
             format!(
                 "{published} states in {elapsed_s:.2} s, expected {expected:.0} at {} Hz (ratio {ratio:.3})",
                 self.settings.bus_rate_hz
-            ),
-        );
-        report.check(
-            "nominal.all_valid",
-            samples > 0 && invalid_samples == 0 && last.valid_mask == (1u64 << 33) - 1,
-            format!(
-                "{samples} states sampled, {invalid_samples} with an invalid joint or IMU{} ({stalled_samples} more during a VM stall: steal time rose beside them)",
-                first_invalid.map(|f| format!("; {f}")).unwrap_or_default()
-            ),
-        );
-        errors_rad.sort_by(f64::total_cmp);
-        let p99 = errors_rad
-            .get((errors_rad.len() as f64 * 0.99) as usize)
-            .copied()
-            .unwrap_or(f64::INFINITY);
-        report.check(
-            "nominal.tracking",
-            !errors_rad.is_empty() && p99 < 0.15,
-            format!(
-                "worst-joint |commanded - measured| p99 {p99:.4} rad over {} samples (bound 0.15)",
-                errors_rad.len()
-            ),
-        );
-        let moved = (0..33).filter(|&j| q_max[j] - q_min[j] > 0.05).count();
-        report.check(
-            "nominal.commands_reach_actuators",
-            moved >= 8,
-            format!("{moved} joints moved more than 0.05 rad following the commands"),
-        );
-        let decode_errors: u64 = (0..4)
-            .filter_map(|b| counter(&after, "proprio", &format!("can{b}.decode_errors")))
-            .sum();
-        let frames = |json: &Value| -> u64 {
-            (0..4)
-                .filter_map(|b| counter(json, "proprio", &format!("can{b}.frames_rx")))
-                .sum()
-        };
-        report.check(
-            "nominal.no_decode_errors",
-            decode_errors == 0 && frames(&after) > frames(&before),
-            format!(
-                "{decode_errors} decode errors; {} frames received in the phase",
-                frames(&after).saturating_sub(frames(&before))
             ),
         );
     }
@@ -520,6 +429,143 @@ impl CanSystem {
             "bus_off.nothing_crashed",
             Self::all_alive(&self.status()),
             "every role alive after the faults",
+        );
+    }
+}
+
+/// What the nominal phase saw of the bridge's states.
+struct NominalSamples {
+    first: ProprioState,
+    last: ProprioState,
+    samples: u64,
+    /// When the hypervisor stalled this VM (steal time rose): a joint whose reply is late
+    /// only because the machine was stopped is the machine's doing, not the bridge's. On
+    /// the 2-vCPU CI VM such stalls last ~100 ms, twice the joint timeout.
+    steal_seen: Vec<Instant>,
+    last_steal_ms: Option<f64>,
+    invalid_at: Vec<(Instant, String)>,
+    /// Worst joint's |commanded - measured| per sample while running, rad.
+    errors_rad: Vec<f64>,
+    q_min: [f64; 64],
+    q_max: [f64; 64],
+    last_command: Option<eatr_shm_schema::JointCommand>,
+}
+
+impl NominalSamples {
+    fn new(first: ProprioState) -> Self {
+        Self {
+            first,
+            last: first,
+            samples: 0,
+            steal_seen: Vec::new(),
+            last_steal_ms: eatr_rt_config::rt::vm_steal_ms(),
+            invalid_at: Vec::new(),
+            errors_rad: Vec::new(),
+            q_min: [f64::MAX; 64],
+            q_max: [f64::MIN; 64],
+            last_command: None,
+        }
+    }
+
+    fn note_steal(&mut self) {
+        let steal_ms = eatr_rt_config::rt::vm_steal_ms();
+        if steal_ms > self.last_steal_ms {
+            self.steal_seen.push(Instant::now());
+        }
+        self.last_steal_ms = steal_ms;
+    }
+
+    fn take(&mut self, state: ProprioState) {
+        if state.header.seq == self.last.header.seq {
+            return;
+        }
+        self.samples += 1;
+        if !state.all_valid() {
+            let missing = !state.valid_mask & ((1u64 << 33) - 1);
+            let worst_age_ms = (0..33)
+                .filter(|j| missing & (1 << j) != 0)
+                .map(|j| state.joint_age_us[j] / 1000)
+                .max();
+            self.invalid_at.push((
+                Instant::now(),
+                format!(
+                    "invalid joints mask {missing:#x} (oldest reply {worst_age_ms:?} ms), imu valid {} (age {} ms)",
+                    state.imu_valid,
+                    state.imu_age_us / 1000
+                ),
+            ));
+        }
+        for j in 0..33 {
+            let q = f64::from(state.q_rad[j]);
+            self.q_min[j] = self.q_min[j].min(q);
+            self.q_max[j] = self.q_max[j].max(q);
+        }
+        if let Some(cmd) = &self.last_command {
+            if cmd.mode == u32::from(eatr_shm_schema::Mode::Running) {
+                let worst = (0..33)
+                    .map(|j| f64::from((cmd.q_target_rad[j] - state.q_rad[j]).abs()))
+                    .fold(0.0, f64::max);
+                self.errors_rad.push(worst);
+            }
+        }
+        self.last = state;
+    }
+
+    fn check_validity(&self, report: &mut Report) {
+        // A sample is explained by a stall when the steal time rose within STALL_WINDOW of it
+        // (the stalled CPU accounts its steal when it runs again, so either side).
+        const STALL_WINDOW: Duration = Duration::from_millis(300);
+        let explained = |at: Instant| {
+            self.steal_seen.iter().any(|&seen| {
+                seen.saturating_duration_since(at) <= STALL_WINDOW
+                    && at.saturating_duration_since(seen) <= STALL_WINDOW
+            })
+        };
+        let (mut stalled_samples, mut invalid_samples) = (0u64, 0u64);
+        let mut first_invalid: Option<String> = None;
+        for (at, what) in &self.invalid_at {
+            if explained(*at) {
+                stalled_samples += 1;
+            } else {
+                invalid_samples += 1;
+                if first_invalid.is_none() {
+                    first_invalid = Some(format!("first: {what}"));
+                }
+            }
+        }
+        let samples = self.samples;
+        report.check(
+            "nominal.all_valid",
+            samples > 0 && invalid_samples == 0 && self.last.valid_mask == (1u64 << 33) - 1,
+            format!(
+                "{samples} states sampled, {invalid_samples} with an invalid joint or IMU{} ({stalled_samples} more during a VM stall: steal time rose beside them)",
+                first_invalid.map(|f| format!("; {f}")).unwrap_or_default()
+            ),
+        );
+    }
+
+    fn check_tracking(&self, report: &mut Report) {
+        let mut errors_rad = self.errors_rad.clone();
+        errors_rad.sort_by(f64::total_cmp);
+        let p99 = errors_rad
+            .get((errors_rad.len() as f64 * 0.99) as usize)
+            .copied()
+            .unwrap_or(f64::INFINITY);
+        report.check(
+            "nominal.tracking",
+            !errors_rad.is_empty() && p99 < 0.15,
+            format!(
+                "worst-joint |commanded - measured| p99 {p99:.4} rad over {} samples (bound 0.15)",
+                errors_rad.len()
+            ),
+        );
+        let moved = (0..33)
+            .filter(|&j| self.q_max[j] - self.q_min[j] > 0.05)
+            .count();
+        report.check(
+            "nominal.commands_reach_actuators",
+            moved >= 8,
+            format!("{moved} joints moved more than 0.05 rad following the commands"),
         );
     }
 }

@@ -129,7 +129,11 @@ impl<H: RoleHealthPayload> HealthReporter<H> {
 
 /// Fills the loop-timing fields of a health report: overruns and missed periods of the
 /// loop's schedule, and the percentiles of its wake-up lateness.
-pub fn report_loop_timing(h: &mut HealthCommon, schedule: &PeriodicSchedule, lateness: &LatencyStats) {
+pub fn report_loop_timing(
+    h: &mut HealthCommon,
+    schedule: &PeriodicSchedule,
+    lateness: &LatencyStats,
+) {
     fill_loop_timing(h, schedule.overruns(), schedule.missed_total(), lateness);
 }
 

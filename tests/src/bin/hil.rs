@@ -194,11 +194,22 @@ fn can_utils(system: &CanSystem, out_dir: &std::path::Path, report: &mut Report)
     let _ = candump.wait();
     let _ = std::fs::copy(&log_path, out_dir.join("candump-vcan0-vcan3.log"));
 
+    check_can_decode(system, out_dir, &log_path, report);
+}
+
+/// `eatrctl can-decode` reads candump's log of the live buses: commands, replies, the IMU
+/// (and the cansent frame among them) and exactly one error, the cansent malformed frame.
+fn check_can_decode(
+    system: &CanSystem,
+    out_dir: &std::path::Path,
+    log_path: &std::path::Path,
+    report: &mut Report,
+) {
     let decoded = Command::new(bin_path("eatrctl"))
         .args(["can-decode", "--config"])
         .arg(&system.sys.config_path)
         .args(["--iface", "vcan0=can0,vcan1=can1,vcan2=can2,vcan3=can3"])
-        .arg(&log_path)
+        .arg(log_path)
         .output();
     let Ok(decoded) = decoded else {
         report.check(
