@@ -376,16 +376,7 @@ fn bench(
     eatr_rt_config::rt::keep_heap_memory();
     eatr_policy::net::set_thread_defaults();
     kernels::selected().map_err(bad)?;
-    let (path, _temp) = match weights {
-        Some(p) => (p.to_path_buf(), None),
-        None => {
-            let dir = std::env::temp_dir().join(format!("eatr-bench-{}", std::process::id()));
-            std::fs::create_dir_all(&dir).map_err(bad)?;
-            let path = dir.join("bench.safetensors");
-            init(config, shape, backbone, 0, &path)?;
-            (path, Some(TempDir(dir)))
-        }
-    };
+    let (path, _temp) = bench_weights(config, shape, backbone, weights)?;
     let mut policy = EatrPolicy::load(&path, 1, encoders).map_err(bad)?;
     let net = policy.config().clone();
     policy
@@ -401,62 +392,141 @@ fn bench(
     let home: Vec<f32> = robot_normalisation(&config.robot).state_mean;
     let history = vec![home; net.history];
     let mut chunk = vec![0f32; net.horizon * net.action_dim];
-    for _ in 0..warmup {
+    let timings = Timings::measure(warmup, steps, || {
         policy
             .infer(&primary, &auxiliary, &history, &mut chunk)
-            .map_err(failed)?;
-    }
-    let mut times_ms = Vec::with_capacity(steps);
-    // Steps during which the hypervisor ran someone else on one of our CPUs (steal time in
-    // /proc/stat), kept apart: on a shared VM they are the tail, whatever the network does.
-    let mut unstolen_ms = Vec::with_capacity(steps);
-    let (mut steal_ms, mut stolen_steps) = (0f64, 0usize);
-    for _ in 0..steps {
-        let steal_before = vm_steal_ms();
-        let start = Instant::now();
-        policy
-            .infer(&primary, &auxiliary, &history, &mut chunk)
-            .map_err(failed)?;
-        let elapsed_ms = start.elapsed().as_secs_f64() * 1e3;
-        times_ms.push(elapsed_ms);
-        match (steal_before, vm_steal_ms()) {
-            (Some(before), Some(after)) if after > before => {
-                steal_ms += after - before;
-                stolen_steps += 1;
-            }
-            _ => unstolen_ms.push(elapsed_ms),
-        }
-    }
-    times_ms.sort_by(f64::total_cmp);
-    unstolen_ms.sort_by(f64::total_cmp);
-    let mean = times_ms.iter().sum::<f64>() / times_ms.len() as f64;
-    let threads = eatr_policy::net::threads::thread_count_label();
+            .map_err(failed)
+    })?;
     let stride = match backbone {
         BackboneConfig::Pretrained { stride, .. } => *stride,
         BackboneConfig::Seeded { patch_px, .. } => *patch_px,
     };
-    let tokens = w.div_ceil(stride) * h.div_ceil(stride);
-    let report = serde_json::json!({
-        "model": policy.model_id(),
-        "backbone": policy.backbone_name(),
-        "visual_tokens_per_view": tokens,
-        "threads": threads,
-        "kernels": policy.kernels().name(),
-        "cpu": cpu_model(),
-        "steps": steps,
-        "warmup": warmup,
-        "p50_ms": percentile(&times_ms, 0.5),
-        "p99_ms": percentile(&times_ms, 0.99),
-        "max_ms": times_ms[times_ms.len() - 1],
-        "mean_ms": mean,
-        "vm_steal_ms": steal_ms,
-        "stolen_steps": stolen_steps,
-        "p50_unstolen_ms": (!unstolen_ms.is_empty()).then(|| percentile(&unstolen_ms, 0.5)),
-        "p99_unstolen_ms": (!unstolen_ms.is_empty()).then(|| percentile(&unstolen_ms, 0.99)),
-    });
+    let run = BenchRun {
+        tokens: w.div_ceil(stride) * h.div_ceil(stride),
+        threads: eatr_policy::net::threads::thread_count_label(),
+        steps,
+        warmup,
+        timings,
+    };
+    let report = run.report(&policy);
     if json {
         println!("{report}");
     } else {
+        run.print_summary(&policy, &report);
+    }
+    Ok(())
+}
+
+/// The weights `model bench` runs: the given file, or one drawn from seed 0 into a temporary
+/// directory that is removed when the returned guard drops.
+fn bench_weights(
+    config: &Config,
+    shape: &Shape,
+    backbone: &BackboneConfig,
+    weights: Option<&Path>,
+) -> Result<(PathBuf, Option<TempDir>), (u8, String)> {
+    Ok(match weights {
+        Some(p) => (p.to_path_buf(), None),
+        None => {
+            let dir = std::env::temp_dir().join(format!("eatr-bench-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).map_err(bad)?;
+            let path = dir.join("bench.safetensors");
+            init(config, shape, backbone, 0, &path)?;
+            (path, Some(TempDir(dir)))
+        }
+    })
+}
+
+/// Inference times of a bench, sorted, with the steps the hypervisor stole CPU time during.
+struct Timings {
+    all_ms: Vec<f64>,
+    /// Steps during which the hypervisor ran someone else on one of our CPUs (steal time in
+    /// /proc/stat), kept apart: on a shared VM they are the tail, whatever the network does.
+    unstolen_ms: Vec<f64>,
+    steal_ms: f64,
+    stolen_steps: usize,
+}
+
+impl Timings {
+    /// Runs `infer` `warmup` times untimed, then `steps` times timed.
+    fn measure(
+        warmup: usize,
+        steps: usize,
+        mut infer: impl FnMut() -> CmdResult,
+    ) -> Result<Self, (u8, String)> {
+        for _ in 0..warmup {
+            infer()?;
+        }
+        let mut all_ms = Vec::with_capacity(steps);
+        let mut unstolen_ms = Vec::with_capacity(steps);
+        let (mut steal_ms, mut stolen_steps) = (0f64, 0usize);
+        for _ in 0..steps {
+            let steal_before = vm_steal_ms();
+            let start = Instant::now();
+            infer()?;
+            let elapsed_ms = start.elapsed().as_secs_f64() * 1e3;
+            all_ms.push(elapsed_ms);
+            match (steal_before, vm_steal_ms()) {
+                (Some(before), Some(after)) if after > before => {
+                    steal_ms += after - before;
+                    stolen_steps += 1;
+                }
+                _ => unstolen_ms.push(elapsed_ms),
+            }
+        }
+        all_ms.sort_by(f64::total_cmp);
+        unstolen_ms.sort_by(f64::total_cmp);
+        Ok(Self {
+            all_ms,
+            unstolen_ms,
+            steal_ms,
+            stolen_steps,
+        })
+    }
+
+    fn mean_ms(&self) -> f64 {
+        self.all_ms.iter().sum::<f64>() / self.all_ms.len() as f64
+    }
+}
+
+/// What a bench ran and measured.
+struct BenchRun {
+    tokens: usize,
+    threads: String,
+    steps: usize,
+    warmup: usize,
+    timings: Timings,
+}
+
+impl BenchRun {
+    /// The `--json` line.
+    fn report(&self, policy: &EatrPolicy) -> serde_json::Value {
+        let t = &self.timings;
+        serde_json::json!({
+            "model": policy.model_id(),
+            "backbone": policy.backbone_name(),
+            "visual_tokens_per_view": self.tokens,
+            "threads": self.threads,
+            "kernels": policy.kernels().name(),
+            "cpu": cpu_model(),
+            "steps": self.steps,
+            "warmup": self.warmup,
+            "p50_ms": percentile(&t.all_ms, 0.5),
+            "p99_ms": percentile(&t.all_ms, 0.99),
+            "max_ms": t.all_ms[t.all_ms.len() - 1],
+            "mean_ms": t.mean_ms(),
+            "vm_steal_ms": t.steal_ms,
+            "stolen_steps": t.stolen_steps,
+            "p50_unstolen_ms": (!t.unstolen_ms.is_empty()).then(|| percentile(&t.unstolen_ms, 0.5)),
+            "p99_unstolen_ms": (!t.unstolen_ms.is_empty()).then(|| percentile(&t.unstolen_ms, 0.99)),
+        })
+    }
+
+    /// The human summary of `report`, and a second line when steal time spoiled some steps.
+    fn print_summary(&self, policy: &EatrPolicy, report: &serde_json::Value) {
+        let (tokens, threads, steps, warmup) =
+            (self.tokens, &self.threads, self.steps, self.warmup);
+        let t = &self.timings;
         println!(
             "{} ({}), 2 x {tokens} visual tokens, {threads} threads, kernels {}, {}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, mean {:.2} ms over {steps} steps after {warmup} warm-up",
             policy.model_id(),
@@ -466,25 +536,25 @@ fn bench(
             report["p50_ms"].as_f64().unwrap_or(0.0),
             report["p99_ms"].as_f64().unwrap_or(0.0),
             report["max_ms"].as_f64().unwrap_or(0.0),
-            mean
+            t.mean_ms()
         );
-        if stolen_steps > 0 {
+        if t.stolen_steps > 0 {
             let others = match (
                 report["p50_unstolen_ms"].as_f64(),
                 report["p99_unstolen_ms"].as_f64(),
             ) {
                 (Some(p50), Some(p99)) => format!(
                     "the other {}: p50 {p50:.2} ms, p99 {p99:.2} ms",
-                    unstolen_ms.len()
+                    t.unstolen_ms.len()
                 ),
                 _ => "no step was without it".to_string(),
             };
             println!(
-                "the hypervisor took {steal_ms:.0} ms of CPU during {stolen_steps} of the {steps} steps (steal time); {others}"
+                "the hypervisor took {:.0} ms of CPU during {} of the {steps} steps (steal time); {others}",
+                t.steal_ms, t.stolen_steps
             );
         }
     }
-    Ok(())
 }
 
 /// The CPU's model name (`/proc/cpuinfo`), so a recorded number says what it ran on.
