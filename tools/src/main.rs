@@ -244,18 +244,18 @@ fn main() -> ExitCode {
                     if json {
                         println!(
                             "{}",
-                            serde_json::to_string_pretty(&status.json).expect("json")
+                            serde_json::to_string_pretty(&status.json()).expect("json")
                         );
                     } else {
-                        print!("{}", status::render_table(&status.json));
-                        if status.exit_code == 3 {
+                        print!("{}", status::render_table(&status));
+                        if status.exit_code() == 3 {
                             eprintln!(
                                 "eatrctl: no eatr process runs with service prefix {:?}; start one with `eatrd up --sim`",
                                 config.ipc.service_prefix
                             );
                         }
                     }
-                    ExitCode::from(status.exit_code)
+                    ExitCode::from(status.exit_code())
                 }
                 Err(e) => {
                     eprintln!("eatrctl status: {e}");

@@ -1,0 +1,232 @@
+//! The human view of a status: one line per role, and in its DETAILS column the counters an
+//! operator of that role looks at first. `eatrctl watch` draws the same rows.
+
+use super::json::{detail, last_sample_age_ms, rate_hz, state_word};
+use super::{jitter_us, latency_ms, mode_word, RoleReport, Status};
+use eatr_shm_schema::health::{
+    CaptureHealth, ExecutorHealth, PolicyHealth, ProprioHealth, SupervisorHealth, TaskHealth,
+};
+use eatr_shm_schema::{AnyHealth, HealthCommon, HealthNames, Role, MAX_BUSES};
+use serde_json::Value;
+
+/// The human view: one line per role.
+pub fn render_table(status: &Status) -> String {
+    render(
+        status.state.as_str(),
+        &status.service_prefix,
+        &status.robot,
+        &table_rows(status),
+    )
+}
+
+/// The table before any status was taken: no state, no roles.
+pub fn render_empty_table() -> String {
+    render("?", "?", "?", &[])
+}
+
+fn render(state: &str, prefix: &str, robot: &str, rows: &[[String; 7]]) -> String {
+    let mut out = format!(
+        "eatr {}  prefix={prefix}  robot={robot}\n",
+        state.to_uppercase()
+    );
+    out.push_str(&format!(
+        "{:<10} {:<5} {:>7} {:<9} {:>8} {:>8}  {}\n",
+        "ROLE", "ALIVE", "PID", "STATE", "RATE_HZ", "AGE_MS", "DETAILS"
+    ));
+    for [role, alive, pid, state, rate, age, details] in rows {
+        out.push_str(&format!(
+            "{role:<10} {alive:<5} {pid:>7} {state:<9} {rate:>8} {age:>8}  {details}\n"
+        ));
+    }
+    out
+}
+
+/// The table's rows, by role name (the order of the JSON's `roles`): ROLE, ALIVE, PID, STATE,
+/// RATE_HZ, AGE_MS, DETAILS.
+pub fn table_rows(status: &Status) -> Vec<[String; 7]> {
+    let mut reports: Vec<&RoleReport> = status.roles.iter().collect();
+    reports.sort_by_key(|r| r.role.as_str());
+    reports
+        .into_iter()
+        .map(|r| {
+            let h = r.common();
+            [
+                r.role.as_str().to_string(),
+                if r.alive { "yes" } else { "no" }.to_string(),
+                cell(r.pid),
+                state_word(r).to_string(),
+                cell(h.map(rate_hz)),
+                cell(h.and_then(|h| last_sample_age_ms(h, status.taken_ns))),
+                role_details(r, &status.names),
+            ]
+        })
+        .collect()
+}
+
+/// A value as a table cell, written as the JSON writes it (`20.0`, not `20`): `-` for none
+/// (and for a number JSON cannot hold).
+pub fn cell(value: impl Into<Value>) -> String {
+    match value.into() {
+        Value::Null => "-".to_string(),
+        Value::String(s) => s,
+        other => other.to_string(),
+    }
+}
+
+/// The DETAILS column of a role: its own counters with a health sample, nothing without.
+fn role_details(report: &RoleReport, names: &HealthNames) -> String {
+    let Some(sample) = &report.health else {
+        return String::new();
+    };
+    let h = sample.common();
+    match sample {
+        AnyHealth::Executor(e) => executor_details(e),
+        AnyHealth::Policy(p) => policy_details(p),
+        AnyHealth::Task(t) if detail(h).is_some() => task_details(t),
+        AnyHealth::Supervisor(s) => supervisor_details(s),
+        AnyHealth::Proprio(p) if p.counters.replaying == 0 => proprio_details(p, names),
+        AnyHealth::Capture(c) if c.counters.source == 1 => v4l2_capture_details(c),
+        // Replaying roles (capture, proprio) say what they play and how far they are.
+        _ if detail(h).is_some_and(|d| d.starts_with("replay ")) => replay_details(sample),
+        _ => format!(
+            "overruns={} jitter_p99={}us",
+            h.overruns,
+            cell(jitter_us(h.jitter_us_p99))
+        ),
+    }
+}
+
+fn executor_details(e: &ExecutorHealth) -> String {
+    let (h, c) = (&e.common, &e.counters);
+    format!(
+        "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{} reanchors={}",
+        mode_word(h),
+        h.tick,
+        h.epoch,
+        h.overruns,
+        h.deadline_misses,
+        cell(jitter_us(h.jitter_us_p99)),
+        c.clamps_pos,
+        c.clamps_vel,
+        c.clamps_acc,
+        c.gap_reanchors
+    )
+}
+
+fn policy_details(p: &PolicyHealth) -> String {
+    let c = &p.counters;
+    let refused = c.refused_no_executor_state
+        + c.refused_no_state
+        + c.refused_no_frame
+        + c.refused_stale_state
+        + c.refused_stale_frame
+        + c.refused_frame_state_skew;
+    let [p50, p99] = latencies(Role::Policy, &p.common);
+    format!(
+        "{} chunks={} latency p50={p50}ms p99={p99}ms refused={refused}",
+        detail(&p.common).unwrap_or("-"),
+        c.chunks,
+    )
+}
+
+fn task_details(t: &TaskHealth) -> String {
+    format!(
+        "{} switches={} refused={}",
+        detail(&t.common).unwrap_or("-"),
+        t.counters.switches,
+        t.counters.progress_refused
+    )
+}
+
+/// Restarts of each role the supervisor runs, by role name.
+fn supervisor_details(s: &SupervisorHealth) -> String {
+    let c = &s.counters;
+    let mut restarts: Vec<(&str, u64)> = Role::ALL
+        .iter()
+        .map(|&role| (role, u32::from(role) as usize))
+        .filter(|&(_, slot)| slot < c.restarts.len() && c.running_mask & (1 << slot) != 0)
+        .map(|(role, slot)| (role.as_str(), c.restarts[slot]))
+        .collect();
+    restarts.sort_unstable();
+    let restarts: Vec<String> = restarts.iter().map(|(r, n)| format!("{r}={n}")).collect();
+    format!("restarts {}", restarts.join(" "))
+}
+
+fn proprio_details(p: &ProprioHealth, names: &HealthNames) -> String {
+    let c = &p.counters;
+    // One word per bus: ok, passive, OFF, DOWN. The JSON names a bus by its config name, and
+    // the column shows the buses named `can0`, `can1`, ... up to the first one missing.
+    let buses: Vec<String> = (0..MAX_BUSES)
+        .map_while(|b| {
+            let name = format!("can{b}");
+            let index = names.buses[..names.buses.len().min(MAX_BUSES)]
+                .iter()
+                .rposition(|n| *n == name)?;
+            let bus = &c.buses[index];
+            let word = match bus.bus_state {
+                0 => "ok",
+                1 => "passive",
+                2 => "OFF",
+                _ => "DOWN",
+            };
+            Some(format!("{name}={word}/{}", bus.decode_errors))
+        })
+        .collect();
+    // A guard clamp is the executor breaking its invariant: loud, not a count among many.
+    let guard = match c.guard_clamps {
+        0 => String::new(),
+        n => format!(" GUARD_CLAMPS={n} (executor broke its limits)"),
+    };
+    format!(
+        "valid={} buses(state/decode_errors) {} reply p99={}us overruns={}{guard}",
+        c.valid_joints,
+        buses.join(" "),
+        c.reply_latency_us_p99,
+        p.common.overruns
+    )
+}
+
+fn v4l2_capture_details(capture: &CaptureHealth) -> String {
+    let c = &capture.counters;
+    let [p50, p99] = latencies(Role::Capture, &capture.common);
+    format!(
+        "{} dropped={} duplicate={} stale={} pairing_failures={} decode_errors={} outages={} latency p50={p50}ms p99={p99}ms",
+        detail(&capture.common).unwrap_or("-"),
+        c.frames_dropped,
+        c.frames_duplicate,
+        c.frames_stale,
+        c.pairing_failures,
+        c.decode_errors,
+        c.outages,
+    )
+}
+
+/// What a replay sent and skipped as late, where the role counts them.
+fn replay_details(sample: &AnyHealth) -> String {
+    let (sent, skipped) = match sample {
+        AnyHealth::Capture(c) => (
+            Some(c.counters.frames_sent),
+            // Counted by the replay source (a simulated one counts none).
+            (c.counters.source != 0).then_some(c.counters.frames_skipped_late),
+        ),
+        AnyHealth::Proprio(p) if p.counters.replaying != 0 => (
+            Some(p.counters.states_sent),
+            Some(p.counters.states_skipped_late),
+        ),
+        _ => (None, None),
+    };
+    format!(
+        "{} sent={} skipped_late={}",
+        detail(sample.common()).unwrap_or("-"),
+        cell(sent),
+        cell(skipped)
+    )
+}
+
+/// The latency cells of `role`: `-` where it measures none.
+fn latencies(role: Role, h: &HealthCommon) -> [String; 2] {
+    match latency_ms(role, h) {
+        Some([p50, p99]) => [cell(p50), cell(p99)],
+        None => ["-".to_string(), "-".to_string()],
+    }
+}
