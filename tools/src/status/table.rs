@@ -230,3 +230,77 @@ fn latencies(role: Role, h: &HealthCommon) -> [String; 2] {
         None => ["-".to_string(), "-".to_string()],
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::status::SystemState;
+    use eatr_shm_schema::ZeroValid;
+
+    fn status(roles: Vec<RoleReport>) -> Status {
+        Status {
+            state: SystemState::Degraded,
+            service_prefix: "eatr".into(),
+            robot: "r".into(),
+            roles,
+            names: HealthNames {
+                joints: vec!["a".into()],
+                buses: vec!["can0".into(), "can1".into(), "aux".into()],
+            },
+            taken_ns: 1_000_000_000,
+        }
+    }
+
+    fn report(role: Role, health: Option<AnyHealth>) -> RoleReport {
+        RoleReport {
+            role,
+            alive: true,
+            pid: Some(9),
+            health,
+        }
+    }
+
+    #[test]
+    fn rows_are_by_role_name_and_details_come_from_typed_counters() {
+        let mut proprio = ProprioHealth::zeroed_box();
+        proprio.counters.valid_joints = 1;
+        proprio.counters.buses[0].decode_errors = 5;
+        proprio.counters.buses[1].bus_state = 2;
+        proprio.counters.guard_clamps = 2;
+        let mut capture = CaptureHealth::zeroed_box();
+        capture.counters.source = 2;
+        capture.counters.frames_sent = 7;
+        capture.counters.frames_skipped_late = 1;
+        capture.common.set_detail("replay rec");
+        let mut supervisor = SupervisorHealth::zeroed_box();
+        supervisor.counters.running_mask =
+            (1 << u32::from(Role::Policy)) | (1 << u32::from(Role::Capture));
+        supervisor.counters.restarts[u32::from(Role::Policy) as usize] = 3;
+        let rows = table_rows(&status(vec![
+            report(Role::Proprio, Some(AnyHealth::Proprio(*proprio))),
+            report(Role::Capture, Some(AnyHealth::Capture(*capture))),
+            report(Role::Supervisor, Some(AnyHealth::Supervisor(*supervisor))),
+            report(Role::Executor, None),
+        ]));
+        let names: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+        assert_eq!(names, ["capture", "executor", "proprio", "supervisor"]);
+        assert_eq!(rows[0][6], "replay rec sent=7 skipped_late=1");
+        assert_eq!(rows[1][3], "silent");
+        assert_eq!(rows[1][6], "");
+        // Buses named can0, can1 by the config are shown; `aux` is not a `can<n>`.
+        assert_eq!(
+            rows[2][6],
+            "valid=1 buses(state/decode_errors) can0=ok/5 can1=OFF/0 reply p99=0us overruns=0 \
+             GUARD_CLAMPS=2 (executor broke its limits)"
+        );
+        assert_eq!(rows[3][6], "restarts capture=0 policy=3");
+    }
+
+    #[test]
+    fn cells_write_numbers_as_the_json_does() {
+        assert_eq!(cell(20.0), "20.0");
+        assert_eq!(cell(f64::NAN), "-");
+        assert_eq!(cell(None::<u64>), "-");
+        assert_eq!(cell(Some(7u64)), "7");
+    }
+}
