@@ -23,7 +23,7 @@
 //! joint-coupling equality constraints, `jaw = PINION_RADIUS_M * q_hand`, so `q_hand = 0` is
 //! open and the limit closes it. The bottle is held by friction on the pads alone.
 
-use eatr_rt_config::{Config, JointConfig};
+use eatr_rt_config::{CameraConfig, Config, JointConfig};
 
 use crate::SimError;
 
@@ -409,12 +409,33 @@ fn arm(x: &mut Xml, config: &Config, side: &str, sign: f64) -> Result<(), SimErr
 /// baskets, the occluder and the lamp (mocap bodies placed per episode).
 pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimError> {
     check_joint_set(config)?;
-    let cam = &config.camera;
     let mut x = Xml {
         out: String::new(),
         depth: 0,
     };
     x.open(r#"<mujoco model="eatr-humanoid-33dof-task">"#);
+    options_and_visual(&mut x, &config.camera);
+    defaults(&mut x);
+    assets(&mut x);
+    x.open("<worldbody>");
+    x.line(r#"<geom name="floor" type="plane" size="5 5 0.1" material="floor" class="object"/>"#);
+    humanoid(&mut x, config, options)?;
+    // The task scene (poses set per episode through the mocap bodies).
+    table(&mut x);
+    bottle(&mut x);
+    baskets(&mut x);
+    occluder(&mut x);
+    lamp(&mut x);
+    x.close("worldbody");
+    gripper_couplings(&mut x);
+    actuators(&mut x, config);
+    imu_sensors(&mut x);
+    x.close("mujoco");
+    Ok(x.out)
+}
+
+/// The compiler and physics options, and the offscreen rendering's quality and buffer size.
+fn options_and_visual(x: &mut Xml, cam: &CameraConfig) {
     x.line(r#"<compiler angle="radian" autolimits="true"/>"#);
     x.line(&format!(
         r#"<option timestep="{TIMESTEP_S}" integrator="implicitfast" cone="elliptic" impratio="10"/>"#
@@ -431,7 +452,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     x.line(r#"<map znear="0.01" zfar="20"/>"#);
     x.line(r#"<headlight ambient="0.25 0.25 0.25" diffuse="0.35 0.35 0.35" specular="0 0 0"/>"#);
     x.close("visual");
+}
 
+/// The default classes: the robot's joints and geoms by part, the finger pads, the objects.
+fn defaults(x: &mut Xml) {
     x.open("<default>");
     // Robot geoms collide with the world (table, bottle, baskets) but not with each other.
     x.open(r#"<default class="robot">"#);
@@ -464,7 +488,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     x.line(r#"<geom contype="1" conaffinity="1" condim="4" friction="1.0 0.01 0.001" solref="0.004 1"/>"#);
     x.close("default");
     x.close("default");
+}
 
+/// Materials and textures: the floor, the robot, the pads and the table tops.
+fn assets(x: &mut Xml) {
     x.open("<asset>");
     x.line(r#"<texture name="floor" type="2d" builtin="checker" rgb1="0.42 0.42 0.40" rgb2="0.30 0.30 0.29" width="256" height="256"/>"#);
     x.line(r#"<material name="floor" texture="floor" texrepeat="8 8"/>"#);
@@ -482,11 +509,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         ));
     }
     x.close("asset");
+}
 
-    x.open("<worldbody>");
-    x.line(r#"<geom name="floor" type="plane" size="5 5 0.1" material="floor" class="object"/>"#);
-
-    // --- The humanoid ---
+/// The humanoid on its mount, from the pelvis up to the head.
+fn humanoid(x: &mut Xml, config: &Config, options: MjcfOptions) -> Result<(), SimError> {
     x.open(&format!(
         r#"<body name="pelvis" pos="0 0 {PELVIS_HEIGHT_M}" childclass="robot">"#
     ));
@@ -508,32 +534,50 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
     x.line(&format!(
         r#"<site name="{IMU_SITE}" pos="0 0 0" size="0.01"/>"#
     ));
-    leg(&mut x, config, "left", 0.09)?;
-    leg(&mut x, config, "right", -0.09)?;
+    leg(x, config, "left", 0.09)?;
+    leg(x, config, "right", -0.09)?;
     x.open(&format!(
         r#"<body name="waist_yaw_link" pos="0 0 {WAIST_HEIGHT_M}">"#
     ));
-    hinge(&mut x, config, "waist_yaw", [0.0, 0.0, 1.0], "leg")?;
+    hinge(x, config, "waist_yaw", [0.0, 0.0, 1.0], "leg")?;
     x.line(r#"<geom type="cylinder" size="0.06 0.02" mass="0.8" material="robot_dark"/>"#);
     x.open(r#"<body name="waist_roll_link">"#);
-    hinge(&mut x, config, "waist_roll", [1.0, 0.0, 0.0], "leg")?;
+    hinge(x, config, "waist_roll", [1.0, 0.0, 0.0], "leg")?;
     // The roll stage between the two waist joints: a short drum.
     x.line(r#"<geom type="cylinder" euler="1.5708 0 0" size="0.05 0.04" mass="0.5" material="robot_dark"/>"#);
     x.open(r#"<body name="torso">"#);
-    hinge(&mut x, config, "waist_pitch", [0.0, 1.0, 0.0], "leg")?;
+    hinge(x, config, "waist_pitch", [0.0, 1.0, 0.0], "leg")?;
     x.line(r#"<geom type="box" pos="0 0 0.22" size="0.09 0.15 0.16" mass="8" material="robot"/>"#);
-    arm(&mut x, config, "left", 1.0)?;
-    arm(&mut x, config, "right", -1.0)?;
+    arm(x, config, "left", 1.0)?;
+    arm(x, config, "right", -1.0)?;
     x.open(&format!(
         r#"<body name="neck" pos="{}">"#,
         v3(NECK_OFFSET_M)
     ));
-    hinge(&mut x, config, "head_yaw", [0.0, 0.0, 1.0], "neck")?;
+    hinge(x, config, "head_yaw", [0.0, 0.0, 1.0], "neck")?;
     x.line(r#"<geom type="cylinder" pos="0 0 0.02" size="0.03 0.02" mass="0.2" material="robot_dark"/>"#);
+    head(x, config)?;
+    x.close("body");
+    x.close("body");
+    x.close("body");
+    x.close("body");
+    x.close("body");
+    Ok(())
+}
+
+/// The head on the neck's yaw joint, with the stereo rig.
+fn head(x: &mut Xml, config: &Config) -> Result<(), SimError> {
     x.open(r#"<body name="head" pos="0 0 0.05">"#);
-    hinge(&mut x, config, "head_pitch", [0.0, 1.0, 0.0], "neck")?;
+    hinge(x, config, "head_pitch", [0.0, 1.0, 0.0], "neck")?;
     x.line(r#"<geom type="sphere" pos="0 0 0.08" size="0.095" mass="1.3" material="robot"/>"#);
     x.line(r#"<geom type="box" pos="0.085 0 0.08" size="0.02 0.07 0.025" mass="0.2" material="robot_dark"/>"#);
+    stereo_rig(x, &config.camera);
+    x.close("body");
+    Ok(())
+}
+
+/// The two cameras on the head.
+fn stereo_rig(x: &mut Xml, cam: &CameraConfig) {
     // The stereo rig: cameras look along the head's +x (MuJoCo cameras look along their -z,
     // up +y), tilted down by CAMERA_TILT_RAD; left (+y) is the primary view.
     let fovy = fovy_deg(cam.hfov_deg, cam.width_px, cam.height_px);
@@ -552,14 +596,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
             cam.height_px
         ));
     }
-    x.close("body");
-    x.close("body");
-    x.close("body");
-    x.close("body");
-    x.close("body");
-    x.close("body");
+}
 
-    // --- The task scene (poses set per episode through the mocap bodies) ---
+/// The table: its top and four legs.
+fn table(x: &mut Xml) {
     let [thx, thy] = TABLE_HALF_SIZE_M;
     x.open(&format!(
         r#"<body name="table" mocap="true" pos="{TABLE_CENTER_X_M} 0 {TABLE_TOP_Z_M}" childclass="object">"#
@@ -577,7 +617,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         ));
     }
     x.close("body");
+}
 
+/// The bottle on its free joint (placed per episode).
+fn bottle(x: &mut Xml) {
     x.open(&format!(
         r#"<body name="{BOTTLE_BODY}" pos="{} 0 {}" childclass="object">"#,
         TABLE_CENTER_X_M - 0.1,
@@ -594,7 +637,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         BOTTLE_HEIGHT_M / 2.0 + 0.012
     ));
     x.close("body");
+}
 
+/// The red and the blue basket: a floor and four walls each.
+fn baskets(x: &mut Xml) {
     for (name, rgba) in [
         ("basket_red", "0.85 0.12 0.10 1"),
         ("basket_blue", "0.12 0.25 0.85 1"),
@@ -626,19 +672,25 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         }
         x.close("body");
     }
+}
 
-    // The occluder: a hand-sized plate, visual only (the arm passes through it), parked under
-    // the floor when the episode has no occlusion.
+/// The occluder: a hand-sized plate, visual only (the arm passes through it), parked under
+/// the floor when the episode has no occlusion.
+fn occluder(x: &mut Xml) {
     x.open(r#"<body name="occluder" mocap="true" pos="0 0 -5">"#);
     x.line(r#"<geom name="occluder" type="box" size="0.004 0.045 0.06" contype="0" conaffinity="0" rgba="0.86 0.66 0.55 1"/>"#);
     x.close("body");
+}
 
+/// The key light, on a mocap body so an episode can move it.
+fn lamp(x: &mut Xml) {
     x.open(r#"<body name="lamp" mocap="true" pos="0.3 0.4 2.6">"#);
     x.line(r#"<light name="key" pos="0 0 0" dir="0.1 -0.15 -1" diffuse="0.7 0.7 0.7" specular="0.1 0.1 0.1" castshadow="false"/>"#);
     x.close("body");
-    x.close("worldbody");
+}
 
-    // Jaws follow the pinion: jaw = PINION_RADIUS_M * q_hand (stiff coupling).
+/// Jaws follow the pinion: jaw = PINION_RADIUS_M * q_hand (stiff coupling).
+fn gripper_couplings(x: &mut Xml) {
     x.open("<equality>");
     for side in ["left", "right"] {
         for jaw in ["a", "b"] {
@@ -648,9 +700,11 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         }
     }
     x.close("equality");
+}
 
-    // One motor per configured joint, in config order: actuator i drives config joint i with
-    // the MIT-mode torque, limited to the joint's effort.
+/// One motor per configured joint, in config order: actuator i drives config joint i with
+/// the MIT-mode torque, limited to the joint's effort.
+fn actuators(x: &mut Xml, config: &Config) {
     x.open("<actuator>");
     for j in &config.robot.joints {
         x.line(&format!(
@@ -659,7 +713,10 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         ));
     }
     x.close("actuator");
+}
 
+/// The IMU's orientation, angular velocity and acceleration.
+fn imu_sensors(x: &mut Xml) {
     x.open("<sensor>");
     x.line(&format!(
         r#"<framequat name="imu_quat" objtype="site" objname="{IMU_SITE}"/>"#
@@ -669,8 +726,6 @@ pub fn scene_mjcf(config: &Config, options: MjcfOptions) -> Result<String, SimEr
         r#"<accelerometer name="imu_accel" site="{IMU_SITE}"/>"#
     ));
     x.close("sensor");
-    x.close("mujoco");
-    Ok(x.out)
 }
 
 #[cfg(test)]
