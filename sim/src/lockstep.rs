@@ -12,9 +12,10 @@ use eatr_rt_config::Config;
 use eatr_shm_schema::{ActionChunk, Mode};
 
 use crate::episode::{BasketColour, EpisodeSpec, Side};
-use crate::executor::{ClampKind, ExecutorCore, ExecutorParams, ProprioInput};
+use crate::executor::{ClampKind, ExecutorCore, ExecutorParams, ProprioInput, TickOutput};
 use crate::expert::{Expert, Phase};
 use crate::instruction::basket_target;
+use crate::state::JointState;
 use crate::truth::{task_truth, TaskParams, TaskTruth};
 use crate::world::World;
 use crate::SimError;
@@ -130,118 +131,58 @@ impl Lockstep {
         let mut world = World::new(config, spec)?;
         world.settle_at_home(config, s.settle_s);
         let t0 = world.time_s();
-        let mut expert = Expert::new(config)?;
-        let mut core = ExecutorCore::new(&ExecutorParams::from_config(config));
+        let expert = Expert::new(config)?;
+        let core = ExecutorCore::new(&ExecutorParams::from_config(config));
         let params = TaskParams::from_config(config);
         let target = basket_target(&s.instruction).map(|t| t.colour(&spec));
-
-        let tick_s = 1.0 / config.executor.rate_hz;
-        let substeps = core.substeps();
-        let sub_s = tick_s / f64::from(substeps);
-        let policy_period_ticks =
-            ((config.executor.rate_hz / s.policy_rate_hz).round() as u64).max(1);
-        let latency_ns = (s.policy_latency_s * 1e9).round() as u64;
+        let clock = Clock::new(config, s, core.substeps());
         let dof = config.robot.joints.len();
-        let mut q32 = vec![0f32; dof];
-        let mut dq32 = vec![0f32; dof];
-        let mut pending: Option<(Box<ActionChunk>, u64)> = None;
-        let mut next_obs_tick = 1u64;
-        let (mut accepted, mut rejected) = (0u64, 0u64);
+        let mut ep = Episode {
+            world,
+            phases: vec![(expert.phase(), 0.0)],
+            expert,
+            core,
+            clock,
+            q32: vec![0f32; dof],
+            dq32: vec![0f32; dof],
+            pending: None,
+            next_obs_tick: 1,
+            accepted: 0,
+            rejected: 0,
+        };
         let mut subtask_t: [Option<f64>; 5] = [None; 5];
         let mut grasp_t: Option<f64> = None;
         let mut success_t: Option<f64> = None;
         let mut truth: TaskTruth;
-        let max_ticks = (s.timeout_s / tick_s).ceil() as u64;
+        let max_ticks = (s.timeout_s / clock.tick_s).ceil() as u64;
         let mut tick = 0u64;
-        let mut phases = vec![(expert.phase(), 0.0)];
         loop {
-            let now_ns = (tick as f64 * tick_s * 1e9).round() as u64;
+            let now_ns = clock.tick_ns(tick);
             // Episode time on the tick grid, rounded to the ms (no float dust in the JSON).
-            let t_ep = ((world.time_s() - t0) * 1e3).round() / 1e3;
-            let state = world.state();
+            let t_ep = ((ep.world.time_s() - t0) * 1e3).round() / 1e3;
+            let state = ep.world.state();
             truth = task_truth(&state, &params);
-            self.judge(&truth, &expert, target, t_ep, &mut subtask_t, &mut grasp_t);
+            self.judge(
+                &truth,
+                &ep.expert,
+                target,
+                t_ep,
+                &mut subtask_t,
+                &mut grasp_t,
+            );
             if success_t.is_none() && subtask_t[4].is_some() {
                 success_t = subtask_t[4];
             }
             if success_t.is_some() || tick >= max_ticks {
                 break;
             }
-            let joints = world.joint_state();
-            for j in 0..dof {
-                q32[j] = joints.q_rad[j] as f32;
-                dq32[j] = joints.dq_rad_s[j] as f32;
-            }
-            let proprio = ProprioInput {
-                t_ns: now_ns,
-                all_valid: true,
-                q_rad: &q32,
-                dq_rad_s: &dq32,
-                hold_since_ns: 0,
-            };
-            if let Some((chunk, ready_ns)) = pending.take() {
-                if ready_ns <= now_ns {
-                    match core.on_chunk(tick, now_ns, &chunk) {
-                        Ok(_) => accepted += 1,
-                        Err(_) => rejected += 1,
-                    }
-                } else {
-                    pending = Some((chunk, ready_ns));
-                }
-            }
-            let out = core.step(tick, now_ns, Some(proprio)).clone();
-            if phases.last().map(|p| p.0) != Some(expert.phase()) {
-                phases.push((expert.phase(), t_ep));
-            }
-            // The policy observes at its period, once the previous step is done.
-            if pending.is_none() && tick >= next_obs_tick {
-                let mut chunk = expert.chunk(tick, &truth, &joints, &s.instruction);
-                chunk.epoch = core.epoch();
-                chunk.t_obs_ns = now_ns;
-                chunk.t_ready_ns = now_ns + latency_ns;
-                chunk.header.t_ns = chunk.t_ready_ns;
-                let ready = now_ns + latency_ns;
-                pending = Some((chunk, ready));
-                let done_tick = tick + (latency_ns as f64 / (tick_s * 1e9)).ceil() as u64;
-                next_obs_tick =
-                    (done_tick.max(tick + 1)).div_ceil(policy_period_ticks) * policy_period_ticks;
-            }
-            // The commands of this tick (and of its upsampled steps) through the actuator law.
-            let mut command = out;
-            for sub in 0..substeps {
-                if sub > 0 {
-                    let joints = world.joint_state();
-                    for j in 0..dof {
-                        q32[j] = joints.q_rad[j] as f32;
-                        dq32[j] = joints.dq_rad_s[j] as f32;
-                    }
-                    let t_ns = now_ns + (f64::from(sub) * sub_s * 1e9) as u64;
-                    let p = ProprioInput {
-                        t_ns,
-                        all_valid: true,
-                        q_rad: &q32,
-                        dq_rad_s: &dq32,
-                        hold_since_ns: 0,
-                    };
-                    command = core.substep(sub, t_ns, Some(p)).clone();
-                }
-                let c = &command;
-                world.step(sub_s, |j| {
-                    Some(ActuatorCommand {
-                        q_rad: c.q_target_rad[j],
-                        dq_rad_s: c.dq_ff_rad_s[j],
-                        kp_nm_per_rad: c.kp_nm_per_rad[j],
-                        kd_nm_s_per_rad: c.kd_nm_s_per_rad[j],
-                    })
-                });
-            }
-            if matches!(core.mode(), Mode::Safe | Mode::Estop) {
+            if ep.step(tick, now_ns, t_ep, &truth, &s.instruction) {
                 // A safety trip ends the episode as a failure: nothing moves any more.
                 break;
             }
             tick += 1;
         }
-        let clamps = core.clamps();
+        let clamps = ep.core.clamps();
         let clamp_total: u64 = ClampKind::ALL.iter().map(|&k| clamps.total(k)).sum();
         let subtasks = SUBTASKS
             .iter()
@@ -264,13 +205,13 @@ impl Lockstep {
             t_grasp_s: grasp_t,
             t_total_s: success_t,
             subtasks,
-            sim_s: ((world.time_s() - t0) * 1e3).round() / 1e3,
+            sim_s: ((ep.world.time_s() - t0) * 1e3).round() / 1e3,
             wall_s: wall.elapsed().as_secs_f64(),
-            chunks_accepted: accepted,
-            chunks_rejected: rejected,
+            chunks_accepted: ep.accepted,
+            chunks_rejected: ep.rejected,
             executor_clamps: clamp_total,
-            final_phase: expert.phase(),
-            phases,
+            final_phase: ep.expert.phase(),
+            phases: ep.phases,
         })
     }
 
@@ -303,6 +244,168 @@ impl Lockstep {
             if done[k].is_none() && (k == 0 || done[k - 1].is_some()) && conditions[k] {
                 done[k] = Some(t_s);
             }
+        }
+    }
+}
+
+/// The lockstep's time grid: the executor's ticks and substeps, the policy's period and its
+/// charged latency.
+#[derive(Debug, Clone, Copy)]
+struct Clock {
+    tick_s: f64,
+    substeps: u32,
+    sub_s: f64,
+    policy_period_ticks: u64,
+    latency_ns: u64,
+}
+
+impl Clock {
+    fn new(config: &Config, s: &LockstepSettings, substeps: u32) -> Self {
+        let tick_s = 1.0 / config.executor.rate_hz;
+        Clock {
+            tick_s,
+            substeps,
+            sub_s: tick_s / f64::from(substeps),
+            policy_period_ticks: ((config.executor.rate_hz / s.policy_rate_hz).round() as u64)
+                .max(1),
+            latency_ns: (s.policy_latency_s * 1e9).round() as u64,
+        }
+    }
+
+    fn tick_ns(&self, tick: u64) -> u64 {
+        (tick as f64 * self.tick_s * 1e9).round() as u64
+    }
+
+    /// The tick of the policy's next observation after one at `tick`: its first period once
+    /// the step is done.
+    fn next_obs_tick(&self, tick: u64) -> u64 {
+        let done_tick = tick + (self.latency_ns as f64 / (self.tick_s * 1e9)).ceil() as u64;
+        (done_tick.max(tick + 1)).div_ceil(self.policy_period_ticks) * self.policy_period_ticks
+    }
+}
+
+/// One episode's world, policy and executor core, stepped tick by tick.
+struct Episode {
+    world: World,
+    expert: Expert,
+    core: ExecutorCore,
+    clock: Clock,
+    /// The measured joints as the executor takes them.
+    q32: Vec<f32>,
+    dq32: Vec<f32>,
+    /// The policy's chunk in flight and when it is ready, ns.
+    pending: Option<(Box<ActionChunk>, u64)>,
+    next_obs_tick: u64,
+    accepted: u64,
+    rejected: u64,
+    /// The expert's phases and when each began (episode time, s).
+    phases: Vec<(Phase, f64)>,
+}
+
+impl Episode {
+    /// One executor tick at `now_ns` (episode time `t_ep`): the ready chunk in, the executor's
+    /// step, the policy's observation when due, the physics through the actuator law. True
+    /// when a safety trip stopped the executor.
+    fn step(
+        &mut self,
+        tick: u64,
+        now_ns: u64,
+        t_ep: f64,
+        truth: &TaskTruth,
+        instruction: &str,
+    ) -> bool {
+        let joints = self.world.joint_state();
+        self.read_joints(&joints);
+        self.deliver(tick, now_ns);
+        let proprio = ProprioInput {
+            t_ns: now_ns,
+            all_valid: true,
+            q_rad: &self.q32,
+            dq_rad_s: &self.dq32,
+            hold_since_ns: 0,
+        };
+        let out = self.core.step(tick, now_ns, Some(proprio)).clone();
+        if self.phases.last().map(|p| p.0) != Some(self.expert.phase()) {
+            self.phases.push((self.expert.phase(), t_ep));
+        }
+        // The policy observes at its period, once the previous step is done.
+        if self.pending.is_none() && tick >= self.next_obs_tick {
+            self.observe(tick, now_ns, truth, &joints, instruction);
+        }
+        self.actuate(now_ns, out);
+        matches!(self.core.mode(), Mode::Safe | Mode::Estop)
+    }
+
+    fn read_joints(&mut self, joints: &JointState) {
+        for j in 0..self.q32.len() {
+            self.q32[j] = joints.q_rad[j] as f32;
+            self.dq32[j] = joints.dq_rad_s[j] as f32;
+        }
+    }
+
+    /// Hands the pending chunk to the executor once it is ready.
+    fn deliver(&mut self, tick: u64, now_ns: u64) {
+        if let Some((chunk, ready_ns)) = self.pending.take() {
+            if ready_ns <= now_ns {
+                match self.core.on_chunk(tick, now_ns, &chunk) {
+                    Ok(_) => self.accepted += 1,
+                    Err(_) => self.rejected += 1,
+                }
+            } else {
+                self.pending = Some((chunk, ready_ns));
+            }
+        }
+    }
+
+    /// The expert's chunk for this tick's observation, ready after the charged latency.
+    fn observe(
+        &mut self,
+        tick: u64,
+        now_ns: u64,
+        truth: &TaskTruth,
+        joints: &JointState,
+        instruction: &str,
+    ) {
+        let latency_ns = self.clock.latency_ns;
+        let mut chunk = self.expert.chunk(tick, truth, joints, instruction);
+        chunk.epoch = self.core.epoch();
+        chunk.t_obs_ns = now_ns;
+        chunk.t_ready_ns = now_ns + latency_ns;
+        chunk.header.t_ns = chunk.t_ready_ns;
+        let ready = now_ns + latency_ns;
+        self.pending = Some((chunk, ready));
+        self.next_obs_tick = self.clock.next_obs_tick(tick);
+    }
+
+    /// The commands of this tick (and of its upsampled steps) through the actuator law.
+    fn actuate(&mut self, now_ns: u64, out: TickOutput) {
+        let Clock {
+            substeps, sub_s, ..
+        } = self.clock;
+        let mut command = out;
+        for sub in 0..substeps {
+            if sub > 0 {
+                let joints = self.world.joint_state();
+                self.read_joints(&joints);
+                let t_ns = now_ns + (f64::from(sub) * sub_s * 1e9) as u64;
+                let p = ProprioInput {
+                    t_ns,
+                    all_valid: true,
+                    q_rad: &self.q32,
+                    dq_rad_s: &self.dq32,
+                    hold_since_ns: 0,
+                };
+                command = self.core.substep(sub, t_ns, Some(p)).clone();
+            }
+            let c = &command;
+            self.world.step(sub_s, |j| {
+                Some(ActuatorCommand {
+                    q_rad: c.q_target_rad[j],
+                    dq_rad_s: c.dq_ff_rad_s[j],
+                    kp_nm_per_rad: c.kp_nm_per_rad[j],
+                    kd_nm_s_per_rad: c.kd_nm_s_per_rad[j],
+                })
+            });
         }
     }
 }
