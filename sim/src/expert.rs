@@ -27,7 +27,7 @@ use crate::mjcf::{
     PINION_RADIUS_M, TABLE_TOP_Z_M,
 };
 use crate::model::{self, ModelMap};
-use crate::state::JointState;
+use crate::state::{JointState, Pose};
 use crate::truth::TaskTruth;
 use crate::SimError;
 
@@ -101,6 +101,27 @@ impl Default for ExpertSettings {
 struct Goal {
     pos: Vector3<f64>,
     speed_m_s: f64,
+}
+
+/// What the expert reads off one observation to plan its chunk.
+#[derive(Debug, Clone, Copy)]
+struct Observed {
+    /// The grasping hand's index (0 left, 1 right).
+    h: usize,
+    /// The target basket's pose, once an instruction named one.
+    basket: Option<Pose>,
+    /// The grasp point at the measured pose.
+    hand_now: Vector3<f64>,
+    bottle: Vector3<f64>,
+    grasp_point: Vector3<f64>,
+    /// Time in the phase, s.
+    since: f64,
+}
+
+/// The commanded grasp point and hand orientation along a chunk's path.
+struct Commanded {
+    p: Vector3<f64>,
+    r: UnitQuaternion<f64>,
 }
 
 /// The scripted expert.
@@ -392,8 +413,38 @@ impl Expert {
         joints: &JointState,
         instruction: &str,
     ) -> Box<ActionChunk> {
-        let t_s = truth.t_s;
-        let dof = self.home_rad.len();
+        let basket = self.choose_target(instruction, truth);
+        let h = self.choose_hand(instruction, truth, basket);
+        let q0 = self.plan_start(obs_tick, joints);
+        self.pose(&joints.q_rad);
+        let (hand_now, _) = self.site(h);
+        let bottle = truth.bottle.position();
+        let seen = Observed {
+            h,
+            basket,
+            hand_now,
+            bottle,
+            grasp_point: bottle + Vector3::new(0.0, 0.0, self.settings.grasp_above_centre_m),
+            // Time in the phase as it was at the observation: the retreat's goal keys on it
+            // even when the transitions below change the phase.
+            since: truth.t_s - self.phase_since_s,
+        };
+        self.advance_phase(truth, &seen);
+
+        let head_target = self.head_target(&seen);
+        let gripper_goal = self.gripper_goal(h);
+        let goal = self.phase_goal(&q0, truth, &seen);
+        let holding =
+            matches!(self.phase, Phase::Lift | Phase::Transport | Phase::Lower).then_some(h);
+        let rows = self.plan_rows(h, &q0, goal, head_target, gripper_goal);
+        self.last_rows = rows.clone();
+        self.last_obs_tick = Some(obs_tick);
+        self.action_chunk(obs_tick, &rows, holding)
+    }
+
+    /// The basket the instruction names, if it names one (it then stays the target), and that
+    /// basket's pose in `truth`.
+    fn choose_target(&mut self, instruction: &str, truth: &TaskTruth) -> Option<Pose> {
         if let Some(target) = basket_target(instruction) {
             let colour = match target {
                 BasketTarget::Colour(c) => c,
@@ -407,10 +458,15 @@ impl Expert {
             };
             self.target = Some(colour);
         }
-        let basket = self.target.map(|c| match c {
+        self.target.map(|c| match c {
             BasketColour::Red => truth.baskets[0],
             BasketColour::Blue => truth.baskets[1],
-        });
+        })
+    }
+
+    /// The grasping hand's index, chosen once: the one the instruction names, else the one on
+    /// the basket's side, else on the bottle's.
+    fn choose_hand(&mut self, instruction: &str, truth: &TaskTruth, basket: Option<Pose>) -> usize {
         if self.hand.is_none() {
             self.hand = Some(hand_named(instruction).unwrap_or_else(|| match basket {
                 Some(b) if b.pos_m[1] > 0.0 => Side::Left,
@@ -420,10 +476,13 @@ impl Expert {
             }));
         }
         let side = self.hand.unwrap_or(Side::Right);
-        let h = side_index(side);
+        side_index(side)
+    }
 
-        // Where the plan continues from: the last chunk's row for this tick (the commanded
-        // trajectory the executor follows), else the measured pose.
+    /// Where the plan continues from: the last chunk's row for this tick (the commanded
+    /// trajectory the executor follows), else the measured pose.
+    fn plan_start(&self, obs_tick: u64, joints: &JointState) -> Vec<f64> {
+        let dof = self.home_rad.len();
         let mut q0: Vec<f64> = joints.q_rad.clone();
         if let Some(last) = self.last_obs_tick {
             if let Some(row) = obs_tick
@@ -433,14 +492,21 @@ impl Expert {
                 q0.copy_from_slice(&row[..dof]);
             }
         }
-        self.pose(&joints.q_rad);
-        let (hand_now, _) = self.site(h);
-        let bottle = truth.bottle.position();
-        let grasp_point = bottle + Vector3::new(0.0, 0.0, self.settings.grasp_above_centre_m);
-        let since = t_s - self.phase_since_s;
-        let s = self.settings;
+        q0
+    }
 
-        // --- Phase transitions, from the truth ---
+    /// The phase transitions, from the truth.
+    fn advance_phase(&mut self, truth: &TaskTruth, seen: &Observed) {
+        let t_s = truth.t_s;
+        let s = self.settings;
+        let Observed {
+            h,
+            basket,
+            hand_now,
+            bottle,
+            grasp_point,
+            since,
+        } = *seen;
         if truth.fallen && !matches!(self.phase, Phase::Return | Phase::Done) {
             self.set_phase(Phase::Return, t_s);
         }
@@ -509,37 +575,42 @@ impl Expert {
             }
             Phase::Done => {}
         }
+    }
 
-        // --- The plan for this chunk ---
-        let mut rows = vec![[0.0f64; MAX_DOF]; CHUNK_ROWS];
-        let mut q = q0.clone();
-        // Joints the plan does not move go (smoothly) home.
-        let moving: Vec<usize> = self.arm[h]
-            .iter()
-            .copied()
-            .chain([self.waist[0], self.waist[2]])
-            .collect();
-        let head_target = match self.phase {
-            Phase::Transport | Phase::Lower | Phase::Release => {
-                basket.map(|b| b.position() + Vector3::new(0.0, 0.0, 0.1))
-            }
+    /// Where the head looks in this phase (`None`: home).
+    fn head_target(&self, seen: &Observed) -> Option<Vector3<f64>> {
+        match self.phase {
+            Phase::Transport | Phase::Lower | Phase::Release => seen
+                .basket
+                .map(|b| b.position() + Vector3::new(0.0, 0.0, 0.1)),
             Phase::Return | Phase::Done | Phase::Retreat => None,
-            _ => Some(bottle),
-        };
-        let gripper_goal = match self.phase {
+            _ => Some(seen.bottle),
+        }
+    }
+
+    /// The grasping hand's gripper position in this phase, rad.
+    fn gripper_goal(&self, h: usize) -> f64 {
+        match self.phase {
             Phase::Search => self.home_rad[self.map.hand_joints[h]],
             Phase::Approach | Phase::MoveIn | Phase::Release | Phase::Retreat => 0.0,
             Phase::Close | Phase::Lift | Phase::Transport | Phase::Lower => {
                 self.limits[self.map.hand_joints[h]][1]
             }
             Phase::Return | Phase::Done => self.home_rad[self.map.hand_joints[h]],
-        };
-        let goal = match self.phase {
+        }
+    }
+
+    /// The task-space goal of the grasping hand in this phase (`None`: no reach).
+    fn phase_goal(&mut self, q0: &[f64], truth: &TaskTruth, seen: &Observed) -> Option<Goal> {
+        let s = self.settings;
+        let h = seen.h;
+        let (hand_now, grasp_point, since) = (seen.hand_now, seen.grasp_point, seen.since);
+        match self.phase {
             Phase::Approach => {
                 // From the hanging arm, rise above the table's edge first, then reach forward.
                 let pre = grasp_point - self.approach_dir * s.pregrasp_m;
                 let (commanded, _) = {
-                    self.pose(&q0);
+                    self.pose(q0);
                     self.site(h)
                 };
                 let pos = if commanded.z < pre.z - 0.03 {
@@ -568,7 +639,7 @@ impl Expert {
                 ),
                 speed_m_s: s.fine_speed_m_s,
             }),
-            Phase::Transport | Phase::Lower => basket.map(|b| Goal {
+            Phase::Transport | Phase::Lower => seen.basket.map(|b| Goal {
                 pos: self.place_goal(&b.position(), self.phase == Phase::Lower, truth),
                 speed_m_s: if self.phase == Phase::Lower {
                     s.fine_speed_m_s
@@ -589,58 +660,47 @@ impl Expert {
                 speed_m_s: s.fine_speed_m_s,
             }),
             _ => None,
-        };
+        }
+    }
+
+    /// The chunk's joint rows (without gravity offset): row 0 is where the plan continues
+    /// from, each later row one tick further.
+    fn plan_rows(
+        &mut self,
+        h: usize,
+        q0: &[f64],
+        goal: Option<Goal>,
+        head_target: Option<Vector3<f64>>,
+        gripper_goal: f64,
+    ) -> Vec<[f64; MAX_DOF]> {
+        let dof = self.home_rad.len();
+        let s = self.settings;
+        let mut rows = vec![[0.0f64; MAX_DOF]; CHUNK_ROWS];
+        let mut q = q0.to_vec();
+        // Joints the plan does not move go (smoothly) home.
+        let moving: Vec<usize> = self.arm[h]
+            .iter()
+            .copied()
+            .chain([self.waist[0], self.waist[2]])
+            .collect();
         let r_goal = Self::grasp_rotation(&self.approach_dir);
-        let holding =
-            matches!(self.phase, Phase::Lift | Phase::Transport | Phase::Lower).then_some(h);
         // The commanded grasp point at the start (the continuing plan), in task space.
         self.pose(&q);
-        let (mut p_cmd, r_start) = self.site(h);
+        let (p_start, r_start) = self.site(h);
         // The commanded orientation turns toward the goal at a bounded rate, so every row's IK
         // target is one the arm can reach from the last (the home pose cannot hold the hand
         // level, and a level hand far from home cannot be reached in one step).
-        let mut r_cmd = UnitQuaternion::from_matrix(&r_start);
+        let mut cmd = Commanded {
+            p: p_start,
+            r: UnitQuaternion::from_matrix(&r_start),
+        };
         let r_goal_q = UnitQuaternion::from_matrix(&r_goal);
         let mut grip = q[self.map.hand_joints[h]];
-        let mut offsets = vec![0.0; dof];
         for (k, row) in rows.iter_mut().enumerate() {
             if k > 0 {
                 let dt = self.dt_s;
                 match goal {
-                    Some(g) => {
-                        let d = g.pos - p_cmd;
-                        let step = g.speed_m_s * dt;
-                        // The waist leans and turns toward the goal first (a posture, not
-                        // part of the IK: the arm then solves a reach it can make).
-                        let (yaw, pitch) = self.waist_posture(h, &g.pos);
-                        let turn = s.waist_speed_rad_s * dt;
-                        q[self.waist[0]] = toward(q[self.waist[0]], yaw, turn);
-                        q[self.waist[2]] = toward(q[self.waist[2]], pitch, turn);
-                        let next = p_cmd
-                            + if d.norm() > step {
-                                d * (step / d.norm())
-                            } else {
-                                d
-                            };
-                        let free_yaw = matches!(
-                            self.phase,
-                            Phase::Lift | Phase::Transport | Phase::Lower | Phase::Retreat
-                        );
-                        let angle = r_cmd.angle_to(&r_goal_q);
-                        let turn_rad = s.hand_turn_rad_s * dt;
-                        let r_next = if angle > turn_rad {
-                            r_cmd.slerp(&r_goal_q, turn_rad / angle)
-                        } else {
-                            r_goal_q
-                        };
-                        let r_target = r_next.to_rotation_matrix().into_inner();
-                        let residual = self.ik(h, &mut q, &next, &r_target, free_yaw, 15);
-                        r_cmd = r_next;
-                        // Advance along the path only while the arm keeps up with it.
-                        if residual < 0.03 {
-                            p_cmd = next;
-                        }
-                    }
+                    Some(g) => self.reach_step(h, &mut q, &g, &mut cmd, &r_goal_q),
                     None => {
                         if matches!(self.phase, Phase::Search | Phase::Return | Phase::Done) {
                             for &j in &moving {
@@ -659,20 +719,82 @@ impl Expert {
                 }
                 grip = toward(grip, gripper_goal, s.gripper_speed_rad_s * dt);
                 q[self.map.hand_joints[h]] = grip;
-                // Head: aim the rig at the target, or go home.
-                let (yaw, pitch) = match head_target {
-                    Some(p) => self.aim_head(&q, &p),
-                    None => (self.home_rad[self.head[0]], self.home_rad[self.head[1]]),
-                };
-                let turn = s.joint_speed_rad_s * dt;
-                q[self.head[0]] = toward(q[self.head[0]], yaw, turn);
-                q[self.head[1]] = toward(q[self.head[1]], pitch, turn);
+                self.head_step(&mut q, head_target);
             }
             row[..dof].copy_from_slice(&q);
         }
-        self.last_rows = rows.clone();
-        self.last_obs_tick = Some(obs_tick);
+        rows
+    }
 
+    /// One tick of the reach toward `g`: the waist's posture, then the IK for the next point
+    /// on the path with the orientation turned a bounded step toward `r_goal`.
+    fn reach_step(
+        &mut self,
+        h: usize,
+        q: &mut [f64],
+        g: &Goal,
+        cmd: &mut Commanded,
+        r_goal: &UnitQuaternion<f64>,
+    ) {
+        let s = self.settings;
+        let dt = self.dt_s;
+        let d = g.pos - cmd.p;
+        let step = g.speed_m_s * dt;
+        // The waist leans and turns toward the goal first (a posture, not
+        // part of the IK: the arm then solves a reach it can make).
+        let (yaw, pitch) = self.waist_posture(h, &g.pos);
+        let turn = s.waist_speed_rad_s * dt;
+        q[self.waist[0]] = toward(q[self.waist[0]], yaw, turn);
+        q[self.waist[2]] = toward(q[self.waist[2]], pitch, turn);
+        let next = cmd.p
+            + if d.norm() > step {
+                d * (step / d.norm())
+            } else {
+                d
+            };
+        let free_yaw = matches!(
+            self.phase,
+            Phase::Lift | Phase::Transport | Phase::Lower | Phase::Retreat
+        );
+        let angle = cmd.r.angle_to(r_goal);
+        let turn_rad = s.hand_turn_rad_s * dt;
+        let r_next = if angle > turn_rad {
+            cmd.r.slerp(r_goal, turn_rad / angle)
+        } else {
+            *r_goal
+        };
+        let r_target = r_next.to_rotation_matrix().into_inner();
+        let residual = self.ik(h, q, &next, &r_target, free_yaw, 15);
+        cmd.r = r_next;
+        // Advance along the path only while the arm keeps up with it.
+        if residual < 0.03 {
+            cmd.p = next;
+        }
+    }
+
+    /// One tick of the head: aim the rig at the target, or go home.
+    fn head_step(&mut self, q: &mut [f64], head_target: Option<Vector3<f64>>) {
+        let s = self.settings;
+        let dt = self.dt_s;
+        let (yaw, pitch) = match head_target {
+            Some(p) => self.aim_head(q, &p),
+            None => (self.home_rad[self.head[0]], self.home_rad[self.head[1]]),
+        };
+        let turn = s.joint_speed_rad_s * dt;
+        q[self.head[0]] = toward(q[self.head[0]], yaw, turn);
+        q[self.head[1]] = toward(q[self.head[1]], pitch, turn);
+    }
+
+    /// The chunk of `rows` as targets: each row plus its gravity offset, inside the limits
+    /// less the executor's margin.
+    fn action_chunk(
+        &mut self,
+        obs_tick: u64,
+        rows: &[[f64; MAX_DOF]],
+        holding: Option<usize>,
+    ) -> Box<ActionChunk> {
+        let dof = self.home_rad.len();
+        let mut offsets = vec![0.0; dof];
         let mut chunk = ActionChunk::zeroed_box();
         chunk.obs_tick = obs_tick;
         chunk.horizon = CHUNK_ROWS as u32;
