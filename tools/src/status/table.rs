@@ -154,22 +154,20 @@ fn supervisor_details(s: &SupervisorHealth) -> String {
 
 fn proprio_details(p: &ProprioHealth, names: &HealthNames) -> String {
     let c = &p.counters;
-    // One word per bus: ok, passive, OFF, DOWN. The JSON names a bus by its config name, and
-    // the column shows the buses named `can0`, `can1`, ... up to the first one missing.
-    let buses: Vec<String> = (0..MAX_BUSES)
-        .map_while(|b| {
-            let name = format!("can{b}");
-            let index = names.buses[..names.buses.len().min(MAX_BUSES)]
-                .iter()
-                .rposition(|n| *n == name)?;
-            let bus = &c.buses[index];
+    // One word per bus, under the config's name for it: ok, passive, OFF, DOWN.
+    let buses: Vec<String> = names
+        .buses
+        .iter()
+        .zip(&c.buses)
+        .take(MAX_BUSES)
+        .map(|(name, bus)| {
             let word = match bus.bus_state {
                 0 => "ok",
                 1 => "passive",
                 2 => "OFF",
                 _ => "DOWN",
             };
-            Some(format!("{name}={word}/{}", bus.decode_errors))
+            format!("{name}={word}/{}", bus.decode_errors)
         })
         .collect();
     // A guard clamp is the executor breaking its invariant: loud, not a count among many.
@@ -287,11 +285,11 @@ mod tests {
         assert_eq!(rows[0][6], "replay rec sent=7 skipped_late=1");
         assert_eq!(rows[1][3], "silent");
         assert_eq!(rows[1][6], "");
-        // Buses named can0, can1 by the config are shown; `aux` is not a `can<n>`.
+        // Every configured bus under its config name, whatever the name.
         assert_eq!(
             rows[2][6],
-            "valid=1 buses(state/decode_errors) can0=ok/5 can1=OFF/0 reply p99=0us overruns=0 \
-             GUARD_CLAMPS=2 (executor broke its limits)"
+            "valid=1 buses(state/decode_errors) can0=ok/5 can1=OFF/0 aux=ok/0 reply p99=0us \
+             overruns=0 GUARD_CLAMPS=2 (executor broke its limits)"
         );
         assert_eq!(rows[3][6], "restarts capture=0 policy=3");
     }
