@@ -6,7 +6,7 @@
 //! shows everything to fix.
 //!
 //! Each table checks itself, next to its types in [`crate::model`]; what relates two tables is
-//! here, in [`Cross`], so a change of one table shows which others it touches. The tables are
+//! here, in `Cross`, so a change of one table shows which others it touches. The tables are
 //! checked in one fixed order, and the cross-table checks run where they always did, so the
 //! list of problems keeps its order from one release to the next.
 
