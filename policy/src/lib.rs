@@ -2,7 +2,7 @@
 //! executor ticks and publishes it.
 //!
 //! - [`gate`]: whether the inputs make an observation, and the executor tick it stands for.
-//! - [`replay`]: chunks from a trajectory file or a generated reaching motion, for running the
+//! - [`scripted`]: chunks from a trajectory file or a generated reaching motion, for running the
 //!   robot loop without a model.
 //! - [`net`]: the EATR-Stereo network (POLICY-SPEC) in candle, its frozen backbones and the
 //!   weights-file format.
@@ -11,5 +11,5 @@
 
 pub mod gate;
 pub mod net;
-pub mod replay;
 pub mod robot;
+pub mod scripted;

@@ -92,9 +92,9 @@ impl Config {
                 })?;
                 let mut config = Self::parse(&text, &path.display().to_string())?;
                 // A trajectory file named in the config is found next to the config.
-                if let (Some(file), Some(dir)) = (&config.policy.replay.file, path.parent()) {
+                if let (Some(file), Some(dir)) = (&config.policy.scripted.file, path.parent()) {
                     if file.is_relative() {
-                        config.policy.replay.file = Some(dir.join(file));
+                        config.policy.scripted.file = Some(dir.join(file));
                     }
                 }
                 let model = &mut config.policy.model;

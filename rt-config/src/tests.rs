@@ -207,7 +207,26 @@ fn relative_trajectory_file_resolves_next_to_the_config() {
     std::fs::write(&path, text).unwrap();
     let config = Config::load(Some(&path)).unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
-    assert_eq!(config.policy.replay.file, Some(dir.join("motion.csv")));
+    assert_eq!(config.policy.scripted.file, Some(dir.join("motion.csv")));
+}
+
+#[test]
+fn the_scripted_policy_reads_under_its_old_name_too() {
+    // Configs written before the rename say `kind = "replay"` and `[policy.replay]`.
+    let text = BUILTIN_CONFIG
+        .replacen("kind = \"model\"", "kind = \"replay\"", 1)
+        .replacen("[policy.scripted]", "[policy.replay]", 1)
+        .replacen("reach_period_s = 8.0", "reach_period_s = 5.0", 1);
+    let config = Config::from_toml_str(&text, "old-names.toml").unwrap();
+    assert_eq!(config.policy.kind, PolicyKind::Scripted);
+    assert_eq!(config.policy.scripted.reach_period_s, 5.0);
+    // Both names at once is one table given twice: refused, not merged.
+    let both = BUILTIN_CONFIG.replacen(
+        "[policy.scripted]",
+        "[policy.replay]\nsource = \"reach\"\n\n[policy.scripted]",
+        1,
+    );
+    assert!(Config::from_toml_str(&both, "both-names.toml").is_err());
 }
 
 proptest! {

@@ -4,7 +4,7 @@
 #   tests/hil/run.sh            # after `cargo build --release --workspace` (or cargo test)
 #
 # 1. `target/release/eatr-hil can` (see tests/src/bin/hil.rs): the bridge, the simulated
-#    actuators, the executor and a replay policy on vcan0..vcan3 for a 30 s nominal run, the
+#    actuators, the executor and a scripted policy on vcan0..vcan3 for a 30 s nominal run, the
 #    fault cases (corrupt frames, a dead motor, bus-off, an interface outage) and a can-utils
 #    check. Where this host's kernel has SocketCAN and vcan0..vcan3 are up (or can be created:
 #    root and the vcan module), it runs here; otherwise in Debian's stock kernel under qemu

@@ -1,4 +1,4 @@
-//! The CAN scenario: proprio, simrobot, executor and a replay policy over one transport — the
+//! The CAN scenario: proprio, simrobot, executor and a scripted policy over one transport — the
 //! shared-memory simulation bus in `cargo test`, real kernel SocketCAN (vcan) in the HIL VM —
 //! with the same checks on both:
 //!

@@ -78,11 +78,11 @@ impl TestSystem {
                 &format!("iceoryx2_prefix = \"{iceoryx2_prefix}\""),
                 1,
             );
-        // The system tests drive the robot with the replay policy (its motion is known); the
+        // The system tests drive the robot with the scripted policy (its motion is known); the
         // ones about the network switch back to `model` in `edit`.
         let text = text.replacen(
             "kind = \"model\"           # the EATR-Stereo network",
-            "kind = \"replay\"          # the EATR-Stereo network",
+            "kind = \"scripted\"          # the EATR-Stereo network",
             1,
         );
         let config_path = dir.join("eatr.toml");

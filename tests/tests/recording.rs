@@ -160,7 +160,7 @@ fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays(
     // on them and the executor follows; at the end the camera is stale and it drains.
     let mut replay = TestSystem::new("replay", |t| {
         t.replacen(
-            "kind = \"replay\"          # the EATR-Stereo network",
+            "kind = \"scripted\"          # the EATR-Stereo network",
             "kind = \"model\"           # the EATR-Stereo network",
             1,
         )

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Wake-up lateness of the executor's 10 Hz loop over DURATION seconds, with the policy role
-# burning COMPUTE_MS of CPU per inference (policy.replay.compute_ms; 0 = an idle policy).
+# burning COMPUTE_MS of CPU per inference (policy.scripted.compute_ms; 0 = an idle policy).
 # Prints the executor's own lateness percentiles (since start) from `eatrctl status --json`.
 #
 # Usage: tools/scripts/lateness-run.sh DURATION_S COMPUTE_MS    (after cargo build --release)

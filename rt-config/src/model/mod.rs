@@ -30,8 +30,8 @@ pub use executor::ExecutorConfig;
 pub use ipc::IpcConfig;
 pub use joints::{JointConfig, JointLimits};
 pub use policy::{
-    BackboneKind, ModelConfig, PolicyConfig, PolicyKind, ReplayConfig, ReplaySource, MODEL_PRESETS,
-    MODEL_VARIANTS,
+    BackboneKind, ModelConfig, PolicyConfig, PolicyKind, ScriptedConfig, ScriptedSource,
+    MODEL_PRESETS, MODEL_VARIANTS,
 };
 pub use proprio::{BusConfig, BusTransport, ProprioConfig};
 pub use robot::{ActuatorModel, PoseConfig, RobotConfig};

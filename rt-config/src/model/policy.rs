@@ -1,4 +1,4 @@
-//! `[policy]`, `[policy.model]` and `[policy.replay]`: which policy runs and how.
+//! `[policy]`, `[policy.model]` and `[policy.scripted]`: which policy runs and how.
 
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -9,8 +9,10 @@ use crate::validate::Problems;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PolicyKind {
-    /// Chunks from a trajectory file or a generated reaching motion; no network.
-    Replay,
+    /// Chunks from a trajectory file or a generated reaching motion; no network. Read
+    /// under its old name `"replay"` too.
+    #[serde(alias = "replay")]
+    Scripted,
     /// The EATR-Stereo network.
     Model,
 }
@@ -36,8 +38,9 @@ pub struct PolicyConfig {
     /// Instruction used until one arrives on `<prefix>/task/instruction`.
     #[serde(default = "default_instruction")]
     pub instruction: String,
-    #[serde(default)]
-    pub replay: ReplayConfig,
+    /// `[policy.scripted]` (read under its old name `[policy.replay]` too).
+    #[serde(default, alias = "replay")]
+    pub scripted: ScriptedConfig,
     #[serde(default)]
     pub model: ModelConfig,
 }
@@ -51,7 +54,7 @@ impl Default for PolicyConfig {
             state_timeout_ms: default_state_timeout(),
             max_skew_ms: default_max_skew(),
             instruction: default_instruction(),
-            replay: ReplayConfig::default(),
+            scripted: ScriptedConfig::default(),
             model: ModelConfig::default(),
         }
     }
@@ -150,7 +153,7 @@ fn default_backbone() -> BackboneKind {
     BackboneKind::Seeded
 }
 fn default_policy_kind() -> PolicyKind {
-    PolicyKind::Replay
+    PolicyKind::Scripted
 }
 fn default_policy_rate() -> f64 {
     10.0
@@ -168,22 +171,22 @@ fn default_instruction() -> String {
     "search for the bottle and put it in the red basket".into()
 }
 
-/// Where a replay policy takes its motion from.
+/// Where a scripted policy takes its motion from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum ReplaySource {
+pub enum ScriptedSource {
     /// A smooth periodic reaching motion of both arms, started from the measured pose.
     Reach,
-    /// `replay.file`: one row of joint targets per executor tick (CSV or JSON).
+    /// `scripted.file`: one row of joint targets per executor tick (CSV or JSON).
     File,
 }
 
-/// The replay policy.
+/// The scripted policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ReplayConfig {
-    #[serde(default = "default_replay_source")]
-    pub source: ReplaySource,
+pub struct ScriptedConfig {
+    #[serde(default = "default_scripted_source")]
+    pub source: ScriptedSource,
     /// Trajectory file for `source = "file"`; relative paths are relative to the config file.
     #[serde(default)]
     pub file: Option<PathBuf>,
@@ -209,10 +212,10 @@ pub struct ReplayConfig {
     pub compute_ms: f64,
 }
 
-impl Default for ReplayConfig {
+impl Default for ScriptedConfig {
     fn default() -> Self {
         Self {
-            source: default_replay_source(),
+            source: default_scripted_source(),
             file: None,
             loop_file: true,
             reach_period_s: default_reach_period(),
@@ -224,8 +227,8 @@ impl Default for ReplayConfig {
     }
 }
 
-fn default_replay_source() -> ReplaySource {
-    ReplaySource::Reach
+fn default_scripted_source() -> ScriptedSource {
+    ScriptedSource::Reach
 }
 fn default_true() -> bool {
     true
@@ -284,20 +287,20 @@ impl PolicyConfig {
                 format!("must be 16 or 32, got {}", model.feature_stride),
             );
         }
-        let replay = &policy.replay;
-        if replay.source == ReplaySource::File && replay.file.is_none() {
+        let scripted = &policy.scripted;
+        if scripted.source == ScriptedSource::File && scripted.file.is_none() {
             p.push(
-                "policy.replay.file",
-                "required when policy.replay.source = \"file\"",
+                "policy.scripted.file",
+                "required when policy.scripted.source = \"file\"",
             );
         }
-        p.positive("policy.replay.reach_period_s", replay.reach_period_s);
+        p.positive("policy.scripted.reach_period_s", scripted.reach_period_s);
         p.non_negative(
-            "policy.replay.reach_amplitude_rad",
-            replay.reach_amplitude_rad,
+            "policy.scripted.reach_amplitude_rad",
+            scripted.reach_amplitude_rad,
         );
-        p.positive("policy.replay.ramp_in_s", replay.ramp_in_s);
-        p.non_negative("policy.replay.latency_ms", replay.latency_ms);
-        p.non_negative("policy.replay.compute_ms", replay.compute_ms);
+        p.positive("policy.scripted.ramp_in_s", scripted.ramp_in_s);
+        p.non_negative("policy.scripted.latency_ms", scripted.latency_ms);
+        p.non_negative("policy.scripted.compute_ms", scripted.compute_ms);
     }
 }

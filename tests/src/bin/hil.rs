@@ -433,7 +433,7 @@ fn camera(report: &mut Report) {
 }
 
 /// A camera cable pull in the running system (simulated robot on the shared-memory buses, the
-/// replay policy, the executor, capture on vivid): the other roles go on, the policy refuses
+/// scripted policy, the executor, capture on vivid): the other roles go on, the policy refuses
 /// stale frames and the executor drains; the camera's return brings RUNNING back.
 fn camera_in_the_system(report: &mut Report) {
     let patience = env_f64("EATR_HIL_PATIENCE", 8.0);

@@ -1,9 +1,9 @@
-//! What computes the policy role's chunks: the replay policy or the EATR-Stereo network with
+//! What computes the policy role's chunks: the scripted policy or the EATR-Stereo network with
 //! the inputs it keeps between steps (the state history at the policy rate, the pixels).
 
 use eatr_policy::net::{EatrPolicy, Image};
-use eatr_policy::replay::Replay;
 use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config};
+use eatr_policy::scripted::ScriptedPolicy;
 use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::{monotonic_ns, Subscriber};
 use eatr_shm_schema::{ProprioState, StereoFrame};
@@ -16,7 +16,7 @@ use crate::timing::sleep_until_ns;
 
 /// What computes the chunks.
 pub(super) enum Engine {
-    Replay(Replay),
+    Scripted(ScriptedPolicy),
     Model(Box<ModelEngine>),
 }
 
@@ -129,9 +129,9 @@ impl ModelEngine {
     }
 }
 
-/// What the replay policy pretends to cost (`policy.replay.latency_ms`, `compute_ms`).
+/// What the scripted policy pretends to cost (`policy.scripted.latency_ms`, `compute_ms`).
 #[derive(Debug, Clone, Copy)]
-pub(super) struct ReplayTiming {
+pub(super) struct ScriptedTiming {
     pub latency_ns: u64,
     pub compute_ns: u64,
 }
@@ -141,8 +141,8 @@ impl Engine {
     /// `policy.model.seed` on first use).
     pub(super) fn from_config(config: &eatr_rt_config::Config) -> Result<Self, RoleError> {
         Ok(match config.policy.kind {
-            PolicyKind::Replay => Engine::Replay(
-                Replay::from_config(config)
+            PolicyKind::Scripted => Engine::Scripted(
+                ScriptedPolicy::from_config(config)
                     .map_err(|e| RoleError::Setup(format!("policy: {e}")))?,
             ),
             PolicyKind::Model => Engine::Model(Box::new(ModelEngine::load(config)?)),
@@ -152,7 +152,7 @@ impl Engine {
     /// Steps per chunk.
     pub(super) fn horizon(&self) -> usize {
         match self {
-            Engine::Replay(replay) => replay.horizon(),
+            Engine::Scripted(scripted) => scripted.horizon(),
             Engine::Model(model) => model.policy.config().horizon,
         }
     }
@@ -160,9 +160,9 @@ impl Engine {
     /// The id stamped on every chunk, and the health detail (id and backbone).
     pub(super) fn describe(&self) -> (String, String) {
         match self {
-            Engine::Replay(replay) => (
-                replay.name().to_string(),
-                format!("replay {}", replay.name()),
+            Engine::Scripted(scripted) => (
+                scripted.name().to_string(),
+                format!("scripted {}", scripted.name()),
             ),
             Engine::Model(model) => (
                 model.policy.model_id().to_string(),
@@ -176,13 +176,13 @@ impl Engine {
     }
 
     /// The newest frame's `(seq, capture t_ns)`; the model also copies its pixels out of
-    /// shared memory, once per policy tick (the replay policy needs only the stamp).
+    /// shared memory, once per policy tick (the scripted policy needs only the stamp).
     pub(super) fn read_frame(
         &mut self,
         frames: &mut Subscriber<StereoFrame>,
     ) -> Option<(u64, u64)> {
         let newest = match self {
-            Engine::Replay(_) => frames.with_latest(|f| (f.header.seq, f.header.t_ns)),
+            Engine::Scripted(_) => frames.with_latest(|f| (f.header.seq, f.header.t_ns)),
             Engine::Model(model) => frames.with_latest(|f| {
                 let bytes = f.view_bytes();
                 model.left.clear();
@@ -225,11 +225,11 @@ impl Engine {
         measured: &[f64],
         instruction: &str,
         targets: &mut [f64],
-        timing: ReplayTiming,
+        timing: ScriptedTiming,
     ) -> bool {
         match self {
-            Engine::Replay(replay) => {
-                replay.chunk(stamp.obs_tick, stamp.epoch, measured, targets);
+            Engine::Scripted(scripted) => {
+                scripted.chunk(stamp.obs_tick, stamp.epoch, measured, targets);
                 if timing.compute_ns > 0 {
                     burn_cpu(t_obs + timing.compute_ns);
                 }

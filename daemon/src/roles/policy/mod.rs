@@ -5,7 +5,7 @@
 //!
 //! Two kinds: `model` runs the EATR-Stereo network (`eatr_policy::net`) on the newest stereo
 //! pair, the last K states sampled at the policy rate and the current instruction;
-//! `replay` needs no model and exercises the robot loop exactly as a model would.
+//! `scripted` needs no model and exercises the robot loop exactly as a model would.
 
 use eatr_policy::gate::{ExecutorStamp, GateLimits, ObservationGate, ObservationStamp, Refusal};
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
@@ -23,7 +23,7 @@ use eatr_shm_schema::health::PolicyHealth;
 mod engine;
 mod health;
 mod publish;
-use engine::{Engine, ReplayTiming};
+use engine::{Engine, ScriptedTiming};
 use publish::{fill_chunk, ChunkMeta};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
@@ -63,7 +63,7 @@ struct PolicyRole {
     chunks_out: Publisher<ActionChunk>,
     latency: LatencyStats,
     period_ns: u64,
-    replay_timing: ReplayTiming,
+    scripted_timing: ScriptedTiming,
     dof: usize,
     horizon: usize,
     /// `(seq, capture t_ns)` of the newest frame.
@@ -100,9 +100,9 @@ impl PolicyRole {
             chunks_out: ctx.ipc.publisher::<ActionChunkTopic>()?,
             latency: LatencyStats::default(),
             period_ns: (1e9 / config.policy.rate_hz).round() as u64,
-            replay_timing: ReplayTiming {
-                latency_ns: (config.policy.replay.latency_ms * 1e6) as u64,
-                compute_ns: (config.policy.replay.compute_ms * 1e6) as u64,
+            scripted_timing: ScriptedTiming {
+                latency_ns: (config.policy.scripted.latency_ms * 1e6) as u64,
+                compute_ns: (config.policy.scripted.compute_ms * 1e6) as u64,
             },
             dof,
             horizon,
@@ -187,7 +187,7 @@ impl Role for PolicyRole {
                     &self.measured,
                     &self.instruction,
                     &mut self.targets,
-                    self.replay_timing,
+                    self.scripted_timing,
                 );
                 if computed {
                     self.step = Some(Step {

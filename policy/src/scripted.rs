@@ -1,4 +1,4 @@
-//! The replay policy: joint targets per executor tick from a trajectory file or a generated
+//! The scripted policy: joint targets per executor tick from a trajectory file or a generated
 //! smooth reaching motion, faded in from the pose the robot was measured in.
 //!
 //! The motion is a function of the tick, `target(tick)`. A chunk for an observation at tick
@@ -17,19 +17,19 @@
 //!   or a bare array of rows.
 //!
 //! ```
-//! use eatr_policy::replay::{Replay, Trajectory};
+//! use eatr_policy::scripted::{ScriptedPolicy, Trajectory};
 //! let config = eatr_rt_config::Config::load(None).unwrap();
 //! let csv = "0.1".repeat(1) + &",0.1".repeat(32) + "\n";
 //! let file = Trajectory::from_csv(&csv, &config.robot).unwrap();
 //! assert_eq!(file.rows(), 1);
-//! let mut replay = Replay::from_config(&config).unwrap();
+//! let mut scripted = ScriptedPolicy::from_config(&config).unwrap();
 //! let measured: Vec<f64> = config.robot.joints.iter().map(|j| j.home_rad).collect();
 //! let mut chunk = vec![0.0; 30 * 33];
-//! replay.chunk(100, 1, &measured, &mut chunk);
+//! scripted.chunk(100, 1, &measured, &mut chunk);
 //! assert_eq!(&chunk[..33], &measured[..]);   // row 0 is the measured pose: no jump
 //! ```
 
-use eatr_rt_config::{Config, ReplaySource, RobotConfig};
+use eatr_rt_config::{Config, RobotConfig, ScriptedSource};
 use std::path::{Path, PathBuf};
 
 /// Why a trajectory file could not be used.
@@ -51,7 +51,7 @@ pub enum TrajectoryError {
     Json { origin: String, message: String },
     #[error("{origin}: the trajectory has no rows")]
     Empty { origin: String },
-    #[error("policy.replay.file is required when policy.replay.source = \"file\"")]
+    #[error("policy.scripted.file is required when policy.scripted.source = \"file\"")]
     NoFile,
 }
 
@@ -287,9 +287,9 @@ enum Source {
     },
 }
 
-/// The replay policy.
+/// The scripted policy.
 #[derive(Debug, Clone)]
-pub struct Replay {
+pub struct ScriptedPolicy {
     source: Source,
     dof: usize,
     horizon: usize,
@@ -301,33 +301,33 @@ pub struct Replay {
     name: String,
 }
 
-impl Replay {
-    /// The replay policy configured in `config.policy.replay`.
+impl ScriptedPolicy {
+    /// The scripted policy configured in `config.policy.scripted`.
     pub fn from_config(config: &Config) -> Result<Self, TrajectoryError> {
-        let replay = &config.policy.replay;
+        let scripted = &config.policy.scripted;
         let robot = &config.robot;
         let dt_s = 1.0 / config.executor.rate_hz;
-        let (source, name) = match replay.source {
-            ReplaySource::Reach => (
+        let (source, name) = match scripted.source {
+            ScriptedSource::Reach => (
                 Source::Reach {
                     home_rad: robot.joints.iter().map(|j| j.home_rad).collect(),
                     amplitude_rad: robot
                         .joints
                         .iter()
-                        .map(|j| reach_weight(&j.name) * replay.reach_amplitude_rad)
+                        .map(|j| reach_weight(&j.name) * scripted.reach_amplitude_rad)
                         .collect(),
-                    period_ticks: replay.reach_period_s / dt_s,
+                    period_ticks: scripted.reach_period_s / dt_s,
                 },
-                "replay:reach".to_string(),
+                "scripted:reach".to_string(),
             ),
-            ReplaySource::File => {
-                let path = replay.file.as_deref().ok_or(TrajectoryError::NoFile)?;
+            ScriptedSource::File => {
+                let path = scripted.file.as_deref().ok_or(TrajectoryError::NoFile)?;
                 (
                     Source::File {
                         trajectory: Trajectory::load(path, robot)?,
-                        loop_file: replay.loop_file,
+                        loop_file: scripted.loop_file,
                     },
-                    "replay:file".to_string(),
+                    "scripted:file".to_string(),
                 )
             }
         };
@@ -336,7 +336,7 @@ impl Replay {
             source,
             dof: robot.dof(),
             horizon: config.executor.horizon,
-            ramp_ticks: (replay.ramp_in_s / dt_s).max(1.0),
+            ramp_ticks: (scripted.ramp_in_s / dt_s).max(1.0),
             min_rad: robot.command_min_rad(margin).collect(),
             max_rad: robot.command_max_rad(margin).collect(),
             anchor: None,
@@ -436,26 +436,26 @@ mod tests {
     #[test]
     fn overlapping_chunks_agree() {
         let config = config();
-        let mut replay = Replay::from_config(&config).unwrap();
+        let mut scripted = ScriptedPolicy::from_config(&config).unwrap();
         let measured: Vec<f64> = config.robot.joints.iter().map(|j| j.home_rad).collect();
         let (mut a, mut b) = (vec![0.0; 30 * 33], vec![0.0; 30 * 33]);
-        replay.chunk(50, 1, &measured, &mut a);
-        replay.chunk(53, 1, &measured, &mut b);
+        scripted.chunk(50, 1, &measured, &mut a);
+        scripted.chunk(53, 1, &measured, &mut b);
         assert_eq!(&a[3 * 33..], &b[..27 * 33]);
     }
 
     #[test]
     fn a_new_epoch_re_anchors_at_the_measured_pose() {
         let config = config();
-        let mut replay = Replay::from_config(&config).unwrap();
+        let mut scripted = ScriptedPolicy::from_config(&config).unwrap();
         let measured: Vec<f64> = config.robot.joints.iter().map(|j| j.home_rad).collect();
         let mut out = vec![0.0; 30 * 33];
-        replay.chunk(10, 1, &measured, &mut out);
-        replay.chunk(80, 1, &measured, &mut out);
+        scripted.chunk(10, 1, &measured, &mut out);
+        scripted.chunk(80, 1, &measured, &mut out);
         let moved: Vec<f64> = measured.iter().map(|q| q + 0.01).collect();
-        replay.chunk(81, 2, &moved, &mut out);
+        scripted.chunk(81, 2, &moved, &mut out);
         for (j, (o, m)) in out[..33].iter().zip(&moved).enumerate() {
-            let clamped = m.clamp(replay.min_rad[j], replay.max_rad[j]);
+            let clamped = m.clamp(scripted.min_rad[j], scripted.max_rad[j]);
             assert_eq!(*o, clamped);
         }
     }
@@ -463,12 +463,12 @@ mod tests {
     #[test]
     fn the_reach_moves_the_arms() {
         let config = config();
-        let mut replay = Replay::from_config(&config).unwrap();
+        let mut scripted = ScriptedPolicy::from_config(&config).unwrap();
         let measured: Vec<f64> = config.robot.joints.iter().map(|j| j.home_rad).collect();
         let mut out = vec![0.0; 30 * 33];
         // Half a reach period (80 ticks) after anchoring, past the ramp: full excursion.
-        replay.chunk(0, 1, &measured, &mut out);
-        replay.chunk(40, 1, &measured, &mut out);
+        scripted.chunk(0, 1, &measured, &mut out);
+        scripted.chunk(40, 1, &measured, &mut out);
         let (shoulder, _) = config.robot.joint("left_shoulder_pitch").unwrap();
         let excursion = out[shoulder] - measured[shoulder];
         assert!((excursion + 0.5).abs() < 1e-9, "{excursion}");
@@ -535,17 +535,17 @@ mod tests {
             later in 0u64..1000,
         ) {
             let config = config();
-            let mut replay = Replay::from_config(&config).unwrap();
+            let mut scripted = ScriptedPolicy::from_config(&config).unwrap();
             let measured: Vec<f64> = config.robot.joints.iter().zip(&offsets).map(|(j, o)| j.home_rad + o).collect();
             let mut out = vec![0.0; 30 * 33];
-            replay.chunk(obs_tick, 7, &measured, &mut out);
+            scripted.chunk(obs_tick, 7, &measured, &mut out);
             for j in 0..33 {
-                prop_assert_eq!(out[j], measured[j].clamp(replay.min_rad[j], replay.max_rad[j]));
+                prop_assert_eq!(out[j], measured[j].clamp(scripted.min_rad[j], scripted.max_rad[j]));
             }
-            replay.chunk(obs_tick + later, 7, &measured, &mut out);
+            scripted.chunk(obs_tick + later, 7, &measured, &mut out);
             for row in out.chunks_exact(33) {
                 for j in 0..33 {
-                    prop_assert!(row[j] >= replay.min_rad[j] && row[j] <= replay.max_rad[j]);
+                    prop_assert!(row[j] >= scripted.min_rad[j] && row[j] <= scripted.max_rad[j]);
                 }
             }
         }
