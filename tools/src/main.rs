@@ -337,7 +337,14 @@ fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) 
             return ExitCode::from(2);
         }
     };
-    let reader: Box<dyn BufRead> = if file.as_os_str() == "-" {
+    if file.is_dir() {
+        eprintln!(
+            "eatrctl can-decode: {} is a directory; give a `candump -L` log file (or - for stdin)",
+            file.display()
+        );
+        return ExitCode::from(2);
+    }
+    let mut reader: Box<dyn BufRead> = if file.as_os_str() == "-" {
         Box::new(std::io::stdin().lock())
     } else {
         match std::fs::File::open(file) {
@@ -348,16 +355,16 @@ fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) 
             }
         }
     };
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    for (i, line) in reader.lines().enumerate() {
-        let decoded = match line {
-            Ok(line) if line.trim().is_empty() => continue,
-            Ok(line) => decoder.line(i + 1, &line),
-            Err(e) => serde_json::json!({"kind": "error", "line": i + 1, "error": e.to_string()}),
-        };
-        if writeln!(out, "{decoded}").is_err() {
-            break;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    let result = can_decode::decode_log(&decoder, &mut reader, &mut out);
+    let _ = out.flush();
+    match result {
+        Ok(_) => {}
+        // A closed pipe (`| head`) is the reader's choice, not a failure.
+        Err(can_decode::LogError::Write(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
+        Err(e) => {
+            eprintln!("eatrctl can-decode: {}: {e}", file.display());
+            return ExitCode::from(2);
         }
     }
     ExitCode::SUCCESS

@@ -37,6 +37,17 @@ fn a_bad_config_or_argument_exits_2() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
+    // A directory as the CAN log: refused with what to give instead (it used to print read
+    // errors without end).
+    let dir = std::env::temp_dir();
+    let out = Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        .arg("can-decode")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is a directory"));
+    assert!(out.stdout.is_empty());
 }
 
 fn stitch(args: &[&str], stdin: Option<&str>) -> (i32, String, String) {
