@@ -20,6 +20,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::safety::SafetyChain;
 use crate::stitch::{StitchGeometry, StitchInput, Stitcher};
+use eatr_shm_schema::{MAX_HORIZON, MAX_WAYPOINTS};
+
+/// Largest tick a case may name: the largest integer a JSON number carries exactly (28
+/// million years at 10 Hz), so tick arithmetic cannot overflow.
+pub const MAX_CASE_TICK: u64 = (1 << 53) - 1;
+
+/// Most rows of `committed` or `chunk`: far beyond any buffer the executor keeps.
+pub const MAX_CASE_ROWS: usize = 100_000;
 
 /// Joint limits of a case (rad, rad/s, rad/s²).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -92,17 +100,44 @@ impl StitchCase {
                 format!("must be finite and > 0, got {}", self.dt),
             ));
         }
-        if self.commit_ticks == 0 {
-            return Err(case_error("commit_ticks", "must be >= 1"));
+        // The ranges the executor itself runs (a chunk's horizon bounds the window), so a
+        // case cannot ask for an allocation or a loop no robot would.
+        for (field, value) in [
+            ("commit_ticks", self.commit_ticks),
+            ("blend_steps", self.blend_steps),
+        ] {
+            if !(1..=MAX_HORIZON).contains(&value) {
+                return Err(case_error(
+                    field,
+                    format!("must be in 1..={MAX_HORIZON}, got {value}"),
+                ));
+            }
         }
-        if self.blend_steps == 0 {
-            return Err(case_error("blend_steps", "must be >= 1"));
-        }
-        if self.waypoints < 2 {
+        if !(2..=MAX_WAYPOINTS).contains(&self.waypoints) {
             return Err(case_error(
                 "waypoints",
-                format!("must be >= 2, got {}", self.waypoints),
+                format!("must be in 2..={MAX_WAYPOINTS}, got {}", self.waypoints),
             ));
+        }
+        for (field, tick) in [
+            ("now_tick", self.now_tick),
+            ("committed_start_tick", self.committed_start_tick),
+            ("chunk_obs_tick", self.chunk_obs_tick),
+        ] {
+            if tick > MAX_CASE_TICK {
+                return Err(case_error(
+                    field,
+                    format!("must be at most {MAX_CASE_TICK}, got {tick}"),
+                ));
+            }
+        }
+        for (field, rows) in [("committed", &self.committed), ("chunk", &self.chunk)] {
+            if rows.len() > MAX_CASE_ROWS {
+                return Err(case_error(
+                    field,
+                    format!("has {} rows, at most {MAX_CASE_ROWS}", rows.len()),
+                ));
+            }
         }
         let dof = self
             .committed

@@ -344,3 +344,16 @@ fn camera_settings_of_the_evaluation_and_of_v4l2_are_checked() {
     };
     assert!(forever.active(1e6));
 }
+
+#[test]
+fn waypoints_beyond_what_a_chunk_transition_can_use_are_refused_with_the_range() {
+    // 30 million waypoints once meant an 80 GB allocation in the executor's first stitch.
+    let text = BUILTIN_CONFIG.replacen("waypoints = 8", "waypoints = 30000000", 1);
+    let problems = problems_of(&text);
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("executor.waypoints") && p.contains("2..=64")),
+        "{problems:?}"
+    );
+}

@@ -17,7 +17,7 @@ use std::fmt;
 
 /// Capacity limits of the shared-memory schema, defined there once: a config that exceeds
 /// them cannot be served.
-pub use eatr_shm_schema::{MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_STATE};
+pub use eatr_shm_schema::{MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_STATE, MAX_WAYPOINTS};
 /// Largest view the frame sample can carry, in pixels.
 pub const MAX_VIEW_WIDTH_PX: u32 = eatr_shm_schema::MAX_VIEW_WIDTH_PX as u32;
 /// Largest view the frame sample can carry, in pixels.

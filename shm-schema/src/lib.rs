@@ -61,6 +61,9 @@ pub const MAX_DOF: usize = 64;
 pub const MAX_STATE: usize = 64;
 /// Most rows a chunk can carry.
 pub const MAX_HORIZON: usize = 64;
+/// Most waypoints of the local B-spline that stitches a chunk in (`executor.waypoints`): it is
+/// fitted over the blend window, which a chunk's horizon bounds.
+pub const MAX_WAYPOINTS: usize = MAX_HORIZON;
 /// Most CAN buses a proprio sample reports.
 pub const MAX_BUSES: usize = 8;
 

@@ -12,16 +12,27 @@ use std::path::Path;
 /// A plotted line: name, points, colour, stroke width.
 type Series<'a> = (&'a str, &'a Vec<(f64, f64)>, RGBColor, u32);
 
-/// Reads a case from `path` (`-` = stdin).
+/// Largest case file read, in bytes: a case of 64 joints over thousands of ticks is a few MB.
+pub const MAX_CASE_BYTES: u64 = 16 << 20;
+
+/// Reads a case from `path` (`-` = stdin), at most [`MAX_CASE_BYTES`] of it.
 pub fn read_case(path: &Path) -> Result<StitchCase, String> {
-    let mut text = String::new();
     let origin = path.display().to_string();
-    if origin == "-" {
-        std::io::stdin()
-            .read_to_string(&mut text)
-            .map_err(|e| format!("cannot read standard input: {e}"))?;
+    let source: Box<dyn Read> = if origin == "-" {
+        Box::new(std::io::stdin())
     } else {
-        text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {origin}: {e}"))?;
+        Box::new(std::fs::File::open(path).map_err(|e| format!("cannot read {origin}: {e}"))?)
+    };
+    let mut text = String::new();
+    source
+        .take(MAX_CASE_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| format!("cannot read {origin}: {e}"))?;
+    if text.len() as u64 > MAX_CASE_BYTES {
+        return Err(format!(
+            "{origin}: larger than {} MiB: not a stitch case",
+            MAX_CASE_BYTES >> 20
+        ));
     }
     let mut deserializer = serde_json::Deserializer::from_str(&text);
     serde_path_to_error::deserialize(&mut deserializer).map_err(|e| {

@@ -186,6 +186,32 @@ fn stitch_names_the_field_of_malformed_input() {
 }
 
 #[test]
+fn stitch_refuses_numbers_it_cannot_run_with_their_range() {
+    // Each of these once allocated tens of GB, never returned or overflowed a tick.
+    for (field, value, range) in [
+        ("waypoints", serde_json::json!(30_000_000u64), "2..=64"),
+        ("blend_steps", serde_json::json!(30_000_000u64), "1..=64"),
+        ("commit_ticks", serde_json::json!(0), "1..=64"),
+        ("now_tick", serde_json::json!(u64::MAX - 1), "at most 9007199254740991"),
+    ] {
+        let mut case: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(EXAMPLE).unwrap()).unwrap();
+        case[field] = value;
+        let (code, stdout, stderr) = stitch(&["--input", "-"], Some(&case.to_string()));
+        assert_eq!(code, 2, "{field}: {stdout}");
+        assert!(
+            stderr.contains(field) && stderr.contains(range),
+            "{field}: {stderr}"
+        );
+    }
+    // A case bigger than any the executor could hold is refused before it is parsed.
+    let huge = format!("{{\"dt\": 0.1, \"pad\": \"{}\"}}", "x".repeat(17 << 20));
+    let (code, _, stderr) = stitch(&["--input", "-"], Some(&huge));
+    assert_eq!(code, 2);
+    assert!(stderr.contains("larger than"), "{stderr}");
+}
+
+#[test]
 fn can_decode_turns_a_candump_log_into_json_and_goes_on_after_errors() {
     use eatr_drivers::can::{ActuatorRanges, ImuFrame, MitCommand, MitReply, SpecialFrame};
     // The `leg` actuator model of the default config.

@@ -157,10 +157,13 @@ impl ExecutorConfig {
         if executor.blend_steps == 0 {
             p.push("executor.blend_steps", "must be >= 1");
         }
-        if executor.waypoints < 2 {
+        if !(2..=MAX_WAYPOINTS).contains(&executor.waypoints) {
             p.push(
                 "executor.waypoints",
-                format!("must be >= 2, got {}", executor.waypoints),
+                format!(
+                    "must be in 2..={MAX_WAYPOINTS}, got {}",
+                    executor.waypoints
+                ),
             );
         }
         if executor.commit_ticks + executor.blend_steps >= executor.horizon {
