@@ -86,7 +86,46 @@ pub enum BackboneConfig {
     },
 }
 
+/// Largest patch side of the seeded backbone, in px (its projection is `3 p² x d`).
+pub const MAX_PATCH_PX: usize = 64;
+/// Most instruction tokens a backbone may keep.
+pub const MAX_TEXT_TOKENS: usize = 512;
+
 impl BackboneConfig {
+    /// Every value outside what the backbone can run, each as one sentence naming the field.
+    pub fn problems(&self) -> Vec<String> {
+        let mut problems = Vec::new();
+        let (max_text_tokens, what) = match self {
+            BackboneConfig::Seeded {
+                patch_px,
+                max_text_tokens,
+                ..
+            } => {
+                if !(1..=MAX_PATCH_PX).contains(patch_px) {
+                    problems.push(format!(
+                        "patch_px must be in 1..={MAX_PATCH_PX}, got {patch_px}"
+                    ));
+                }
+                (*max_text_tokens, "seeded")
+            }
+            BackboneConfig::Pretrained {
+                stride,
+                max_text_tokens,
+            } => {
+                if ![16, 32].contains(stride) {
+                    problems.push(format!("stride must be 16 or 32, got {stride}"));
+                }
+                (*max_text_tokens, "pretrained")
+            }
+        };
+        if !(1..=MAX_TEXT_TOKENS).contains(&max_text_tokens) {
+            problems.push(format!(
+                "max_text_tokens of the {what} backbone must be in 1..={MAX_TEXT_TOKENS}, got {max_text_tokens}"
+            ));
+        }
+        problems
+    }
+
     pub fn seeded(seed: u64) -> Self {
         BackboneConfig::Seeded {
             seed,

@@ -242,6 +242,22 @@ pub struct NetConfig {
 /// Rows of `expert.pos_embed.weight` (POLICY-SPEC: `(64, D)`); the horizon cannot exceed it.
 pub const POS_EMBED_ROWS: usize = 64;
 
+/// Widest token, segment, condition, router or expert width a file may declare (the `paper`
+/// preset's widest is 2048): beyond it a single weight would need gigabytes.
+pub const MAX_WIDTH: usize = 8192;
+/// Most attention heads of the CVAT, the fusion or the expert.
+pub const MAX_HEADS: usize = 128;
+/// Most layers of the expert or of the stereo fusion.
+pub const MAX_LAYERS: usize = 64;
+/// Most Euler steps of the sampler: each one is a full pass of the expert.
+pub const MAX_EULER_STEPS: usize = 64;
+/// Longest proprio history K.
+pub const MAX_HISTORY: usize = 64;
+/// Most body groups of the segmented state encoder.
+pub const MAX_GROUPS: usize = 64;
+/// Largest token grid side of one view.
+pub const MAX_GRID_SIDE: usize = 256;
+
 /// The default robot's body groups (POLICY-SPEC): legs 0..11, arms 12..27, head 28..29,
 /// waist 30..32, pose 33..36.
 pub fn default_groups() -> Vec<BodyGroup> {
@@ -296,8 +312,32 @@ impl NetConfig {
                 problems.push(what)
             }
         };
+        // Every count a file declares, in a range a step can run (weights metadata is input
+        // like any other: a billion Euler steps would never return).
+        for (field, value, min, max) in [
+            ("token_width", self.token_width, 1, MAX_WIDTH),
+            ("segment_width", self.segment_width, 1, MAX_WIDTH),
+            ("condition_width", self.condition_width, 1, MAX_WIDTH),
+            ("router_width", self.router_width, 1, MAX_WIDTH),
+            ("expert_width", self.expert_width, 1, MAX_WIDTH),
+            ("cvat_heads", self.cvat_heads, 1, MAX_HEADS),
+            ("expert_heads", self.expert_heads, 1, MAX_HEADS),
+            ("expert_layers", self.expert_layers, 1, MAX_LAYERS),
+            ("stereo_layers", self.stereo_layers, 0, MAX_LAYERS),
+            ("euler_steps", self.euler_steps, 1, MAX_EULER_STEPS),
+            ("history", self.history, 1, MAX_HISTORY),
+            ("action_dim", self.action_dim, 1, eatr_rt_config::MAX_DOF),
+            ("state_dim", self.state_dim, 1, eatr_rt_config::MAX_STATE),
+            ("groups", self.groups.len(), 1, MAX_GROUPS),
+            ("token_grid rows", self.token_grid.0, 1, MAX_GRID_SIDE),
+            ("token_grid columns", self.token_grid.1, 1, MAX_GRID_SIDE),
+        ] {
+            need(
+                (min..=max).contains(&value),
+                format!("{field} must be in {min}..={max}, got {value}"),
+            );
+        }
         let d = self.token_width;
-        need(d > 0, "token_width must be positive".into());
         need(
             self.cvat_heads > 0 && d.is_multiple_of(self.cvat_heads),
             format!(
@@ -330,10 +370,6 @@ impl NetConfig {
             self.horizon > 0 && self.horizon <= POS_EMBED_ROWS,
             format!("horizon {} must be in 1..={POS_EMBED_ROWS}", self.horizon),
         );
-        need(self.history > 0, "history must be positive".into());
-        need(self.action_dim > 0, "action_dim must be positive".into());
-        need(self.euler_steps > 0, "euler_steps must be positive".into());
-        need(!self.groups.is_empty(), "groups must not be empty".into());
         for group in &self.groups {
             need(
                 !group.state_indices.is_empty(),
@@ -356,6 +392,25 @@ impl NetConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn counts_a_step_cannot_run_are_named_with_their_range() {
+        let mut config = NetConfig::preset(Variant::Eatr, Preset::Cpu);
+        assert!(config.problems().is_empty(), "{:?}", config.problems());
+        config.euler_steps = 1_000_000_000;
+        config.expert_width = 1 << 40;
+        config.history = 0;
+        let problems = config.problems().join("\n");
+        assert!(problems.contains("euler_steps must be in 1..=64, got 1000000000"));
+        assert!(problems.contains("expert_width must be in 1..=8192"));
+        assert!(problems.contains("history must be in 1..=64, got 0"));
+        for preset in Preset::ALL {
+            for variant in Variant::ALL {
+                let config = NetConfig::preset(variant, preset);
+                assert!(config.problems().is_empty(), "{variant:?} {preset:?}");
+            }
+        }
+    }
 
     #[test]
     fn the_config_crate_lists_the_same_variants_and_presets() {

@@ -116,6 +116,22 @@ impl EatrPolicy {
                 })
             }
         };
+        // The metadata is checked before anything is sized by it.
+        let problems = backbone_config.problems();
+        if !problems.is_empty() {
+            return Err(PolicyError::File(FileError::Metadata {
+                path: path.into(),
+                key: BACKBONE_KEY,
+                reason: problems.join("; "),
+            }));
+        }
+        let problems = config.problems();
+        if !problems.is_empty() {
+            return Err(PolicyError::Build {
+                path: shown,
+                source: Box::new(BuildError::Config(problems)),
+            });
+        }
         let normalisation = Normalisation::from_file(&file, config.state_dim, config.action_dim)?;
         let scope = Scope::from_tensors(file.tensors, &device);
         let net = EatrStereo::load(&config, &scope).map_err(|source| PolicyError::Build {
