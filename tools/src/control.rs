@@ -123,7 +123,8 @@ fn request_on(
         }
         Ok(Ok(response)) => {
             let mode = Mode::try_from(response.mode).map_or("unknown", Mode::as_str);
-            let message = response.message().unwrap_or("<unreadable message>");
+            let message =
+                crate::printable::printable(response.message().unwrap_or("<unreadable message>"));
             let accepted = response.accepted == 1;
             println!(
                 "{kind}: {} — {message} (epoch {}, mode {mode})",

@@ -1,6 +1,7 @@
 //! `eatrctl`: status and control of a running eatr system.
 
 mod can_decode;
+mod printable;
 mod control;
 mod model;
 mod plot;

@@ -98,7 +98,7 @@ pub fn run(config: &Config, cmd: TaskCmd) -> u8 {
             println!(
                 "task {kind}: {} — {} (subtask {}/{}, {phase}, epoch {})",
                 if accepted { "done" } else { "refused" },
-                response.message().unwrap_or("<unreadable message>"),
+                crate::printable::printable(response.message().unwrap_or("<unreadable message>")),
                 response.subtask,
                 response.subtask_count,
                 response.epoch

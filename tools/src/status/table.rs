@@ -57,7 +57,8 @@ pub fn table_rows(status: &Status) -> Vec<[String; 7]> {
                 state_word(r).to_string(),
                 cell(h.map(rate_hz)),
                 cell(h.and_then(|h| last_sample_age_ms(h, status.taken_ns))),
-                role_details(r, &status.names),
+                // Details carry text other processes wrote (subtask names, files).
+                crate::printable::printable(&role_details(r, &status.names)).into_owned(),
             ]
         })
         .collect()
