@@ -27,6 +27,45 @@ fn kill9(pid: i32) {
     assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
 }
 
+/// Whether `pid` is a live process: gone or a zombie (dead, waiting for a reaper that a
+/// container's init may never be) is not.
+fn process_live(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name's closing parenthesis.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| !rest.trim_start().starts_with(['Z', 'X'])),
+        Err(_) => false,
+    }
+}
+
+#[test]
+fn every_role_ends_when_its_supervisor_is_killed() {
+    let mut sys = TestSystem::new("orphans", |t| t);
+    sys.spawn_eatrd(&["up", "--sim"]);
+    let json = running(&sys);
+    let roles: Vec<(String, i32)> = json["roles"]
+        .as_object()
+        .expect("roles")
+        .iter()
+        .filter(|(name, _)| *name != "supervisor")
+        .filter_map(|(name, r)| Some((name.clone(), r["pid"].as_i64()? as i32)))
+        .collect();
+    assert!(roles.len() >= 4, "{roles:?}");
+    let mut up = sys.take_child();
+    up.kill().expect("SIGKILL eatrd up");
+    up.wait().expect("reap eatrd up");
+    // The kernel's death signal, then each role's own stop path: no role is left running.
+    let left = wait_for(Duration::from_secs(20), || {
+        roles
+            .iter()
+            .all(|(_, pid)| !process_live(*pid))
+            .then_some(())
+    });
+    let still: Vec<&(String, i32)> = roles.iter().filter(|(_, p)| process_live(*p)).collect();
+    assert!(left.is_some(), "roles outlived their supervisor: {still:?}");
+}
+
 #[test]
 fn a_killed_role_is_restarted_and_the_system_recovers() {
     let mut sys = TestSystem::new("restart", |t| t);
