@@ -56,7 +56,7 @@ fn every_problem_is_listed_with_its_path() {
         "{stderr}"
     );
     assert!(
-        stderr.contains("policy.rate_hz: must be finite and > 0, got 0"),
+        stderr.contains("policy.rate_hz: must be in 0.01..=100000 Hz, got 0"),
         "{stderr}"
     );
 }

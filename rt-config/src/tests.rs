@@ -84,7 +84,7 @@ fn every_problem_is_listed_not_just_the_first() {
     let expect = [
         "robot.joints[1].limits.pos_min_rad: must be < pos_max_rad",
         "robot.joints[2].name: duplicate joint name",
-        "executor.rate_hz: must be finite and > 0, got 0",
+        "executor.rate_hz: must be in 0.01..=100000 Hz, got 0",
         "proprio.buses[2].bitrate_bps: must be in 1..=1000000",
     ];
     for e in expect {
@@ -356,4 +356,28 @@ fn waypoints_beyond_what_a_chunk_transition_can_use_are_refused_with_the_range()
             .any(|p| p.contains("executor.waypoints") && p.contains("2..=64")),
         "{problems:?}"
     );
+}
+
+#[test]
+fn rates_and_times_a_loop_cannot_run_are_refused_with_their_range() {
+    // A timer period of 1e300 s, or a restart window no process lives through.
+    let mut config = builtin();
+    config.executor.rate_hz = 1e-300;
+    config.proprio.bus_rate_hz = 1e300;
+    config.supervisor.restart_window_s = 1e300;
+    config.policy.scripted.compute_ms = 1e300;
+    config.proprio.joint_timeout_ms = f64::NAN;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    for expected in [
+        "executor.rate_hz: must be in 0.01..=100000 Hz, got 0.",
+        "proprio.bus_rate_hz: must be in 0.01..=100000 Hz, got 1",
+        "supervisor.restart_window_s: must be in 0.000001..=86400 s, got 1",
+        "policy.scripted.compute_ms: must be in 0..=86400000 ms, got 1",
+        "proprio.joint_timeout_ms: must be in 0.001..=86400000 ms, got NaN",
+    ] {
+        assert!(
+            problems.iter().any(|p| p.starts_with(expected)),
+            "{expected} not in {problems:#?}"
+        );
+    }
 }

@@ -37,6 +37,13 @@ impl fmt::Display for Problem {
 }
 
 /// The problems found so far, and the checks every table uses to add to them.
+/// Every loop rate of the config, in Hz (`*_rate_hz`).
+pub const RATE_HZ: (f64, f64) = (0.01, 100_000.0);
+/// Every timeout and period in ms (`*_ms`): up to a day.
+pub const DURATION_MS: (f64, f64) = (0.001, 86_400_000.0);
+/// Every duration in s (`*_s`): up to a day.
+pub const DURATION_S: (f64, f64) = (0.000_001, 86_400.0);
+
 #[derive(Default)]
 pub(crate) struct Problems(Vec<Problem>);
 
@@ -46,6 +53,41 @@ impl Problems {
             path: path.into(),
             message: message.into(),
         });
+    }
+
+    /// A loop rate the system can run: no timer period that rounds to 0 ns or wraps, in Hz.
+    pub(crate) fn rate_hz(&mut self, path: impl Into<String>, value: f64) {
+        self.within(path, value, RATE_HZ, "Hz");
+    }
+
+    /// A timeout or period in ms the system can wait for (a day at most: longer is a
+    /// number that was meant in other units).
+    pub(crate) fn duration_ms(&mut self, path: impl Into<String>, value: f64) {
+        self.within(path, value, DURATION_MS, "ms");
+    }
+
+    /// A duration in s the system can wait for.
+    pub(crate) fn duration_s(&mut self, path: impl Into<String>, value: f64) {
+        self.within(path, value, DURATION_S, "s");
+    }
+
+    /// A delay that may be 0, in ms, up to a day.
+    pub(crate) fn delay_ms(&mut self, path: impl Into<String>, value: f64) {
+        self.within(path, value, (0.0, DURATION_MS.1), "ms");
+    }
+
+    /// A delay that may be 0, in s, up to a day.
+    pub(crate) fn delay_s(&mut self, path: impl Into<String>, value: f64) {
+        self.within(path, value, (0.0, DURATION_S.1), "s");
+    }
+
+    fn within(&mut self, path: impl Into<String>, value: f64, (lo, hi): (f64, f64), unit: &str) {
+        if !(value.is_finite() && (lo..=hi).contains(&value)) {
+            self.push(
+                path,
+                format!("must be in {lo}..={hi} {unit}, got {value}"),
+            );
+        }
     }
 
     pub(crate) fn positive(&mut self, path: impl Into<String>, value: f64) {

@@ -239,7 +239,7 @@ impl CameraConfig {
                 ),
             );
         }
-        p.positive("camera.rate_hz", camera.rate_hz);
+        p.rate_hz("camera.rate_hz", camera.rate_hz);
         p.positive("camera.baseline_m", camera.baseline_m);
         if !(camera.hfov_deg.is_finite() && camera.hfov_deg > 1.0 && camera.hfov_deg < 179.0) {
             p.push(
@@ -274,7 +274,7 @@ impl V4l2Config {
                 format!("must be >= 2, got {}", v.buffers),
             );
         }
-        p.positive("camera.v4l2.sync_tolerance_ms", v.sync_tolerance_ms);
+        p.duration_ms("camera.v4l2.sync_tolerance_ms", v.sync_tolerance_ms);
         if v.frame_timeout_ms == 0 || v.reopen_ms == 0 {
             p.push(
                 "camera.v4l2.frame_timeout_ms",

@@ -128,7 +128,7 @@ impl OcclusionConfig {
     /// Problems of `[camera.sim.occlusion]`.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let o = self;
-        p.non_negative("camera.sim.occlusion.start_s", o.start_s);
+        p.delay_s("camera.sim.occlusion.start_s", o.start_s);
         if !(o.duration_s.is_finite() && o.duration_s >= 0.0) {
             p.push(
                 "camera.sim.occlusion.duration_s",

@@ -124,8 +124,8 @@ impl ExecutorConfig {
     /// Problems of `[executor]`: rates, a chunk window that fits the horizon, margins.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let executor = self;
-        p.positive("executor.rate_hz", executor.rate_hz);
-        p.positive("executor.command_rate_hz", executor.command_rate_hz);
+        p.rate_hz("executor.rate_hz", executor.rate_hz);
+        p.rate_hz("executor.command_rate_hz", executor.command_rate_hz);
         if executor.rate_hz.is_finite()
             && executor.rate_hz > 0.0
             && executor.command_rate_hz.is_finite()
@@ -178,8 +178,8 @@ impl ExecutorConfig {
         if executor.min_ticks_between_transitions == 0 {
             p.push("executor.min_ticks_between_transitions", "must be >= 1");
         }
-        p.positive("executor.chunk_deadline_ms", executor.chunk_deadline_ms);
-        p.positive("executor.proprio_timeout_ms", executor.proprio_timeout_ms);
+        p.duration_ms("executor.chunk_deadline_ms", executor.chunk_deadline_ms);
+        p.duration_ms("executor.proprio_timeout_ms", executor.proprio_timeout_ms);
         p.non_negative("executor.limit_margin_rad", executor.limit_margin_rad);
         if let Some(accel) = executor.accel_limit_rad_s2 {
             p.positive("executor.accel_limit_rad_s2", accel);
@@ -188,8 +188,8 @@ impl ExecutorConfig {
             "executor.safe_damping_nm_s_per_rad",
             executor.safe_damping_nm_s_per_rad,
         );
-        p.positive("executor.startup_ramp_s", executor.startup_ramp_s);
-        p.positive("executor.hold_stop_s", executor.hold_stop_s);
+        p.duration_s("executor.startup_ramp_s", executor.startup_ramp_s);
+        p.duration_s("executor.hold_stop_s", executor.hold_stop_s);
         if !(executor.trip_velocity_factor.is_finite() && executor.trip_velocity_factor >= 1.0) {
             p.push(
                 "executor.trip_velocity_factor",

@@ -247,10 +247,10 @@ impl PolicyConfig {
     /// Problems of `[policy]` and its sub-tables.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let policy = self;
-        p.positive("policy.rate_hz", policy.rate_hz);
-        p.positive("policy.camera_timeout_ms", policy.camera_timeout_ms);
-        p.positive("policy.state_timeout_ms", policy.state_timeout_ms);
-        p.positive("policy.max_skew_ms", policy.max_skew_ms);
+        p.rate_hz("policy.rate_hz", policy.rate_hz);
+        p.duration_ms("policy.camera_timeout_ms", policy.camera_timeout_ms);
+        p.duration_ms("policy.state_timeout_ms", policy.state_timeout_ms);
+        p.duration_ms("policy.max_skew_ms", policy.max_skew_ms);
         if policy.instruction.len() > 256 {
             p.push(
                 "policy.instruction",
@@ -294,13 +294,13 @@ impl PolicyConfig {
                 "required when policy.scripted.source = \"file\"",
             );
         }
-        p.positive("policy.scripted.reach_period_s", scripted.reach_period_s);
+        p.duration_s("policy.scripted.reach_period_s", scripted.reach_period_s);
         p.non_negative(
             "policy.scripted.reach_amplitude_rad",
             scripted.reach_amplitude_rad,
         );
-        p.positive("policy.scripted.ramp_in_s", scripted.ramp_in_s);
-        p.non_negative("policy.scripted.latency_ms", scripted.latency_ms);
-        p.non_negative("policy.scripted.compute_ms", scripted.compute_ms);
+        p.duration_s("policy.scripted.ramp_in_s", scripted.ramp_in_s);
+        p.delay_ms("policy.scripted.latency_ms", scripted.latency_ms);
+        p.delay_ms("policy.scripted.compute_ms", scripted.compute_ms);
     }
 }

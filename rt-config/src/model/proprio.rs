@@ -118,11 +118,11 @@ impl ProprioConfig {
     /// Rates and timeouts, and a reply window inside one bus cycle.
     fn validate_timing(&self, cross: &Cross, p: &mut Problems) {
         let proprio = self;
-        p.positive("proprio.bus_rate_hz", proprio.bus_rate_hz);
-        p.positive("proprio.joint_timeout_ms", proprio.joint_timeout_ms);
-        p.positive("proprio.reply_window_ms", proprio.reply_window_ms);
-        p.positive("proprio.command_timeout_ms", proprio.command_timeout_ms);
-        p.positive("proprio.bus_retry_ms", proprio.bus_retry_ms);
+        p.rate_hz("proprio.bus_rate_hz", proprio.bus_rate_hz);
+        p.duration_ms("proprio.joint_timeout_ms", proprio.joint_timeout_ms);
+        p.duration_ms("proprio.reply_window_ms", proprio.reply_window_ms);
+        p.duration_ms("proprio.command_timeout_ms", proprio.command_timeout_ms);
+        p.duration_ms("proprio.bus_retry_ms", proprio.bus_retry_ms);
         cross.command_timeout_outlasts_command_period(p);
         let cycle_ms = 1000.0 / proprio.bus_rate_hz;
         if proprio.reply_window_ms.is_finite() && proprio.reply_window_ms >= cycle_ms {
@@ -134,7 +134,7 @@ impl ProprioConfig {
                 ),
             );
         }
-        p.positive("proprio.imu_rate_hz", proprio.imu_rate_hz);
+        p.rate_hz("proprio.imu_rate_hz", proprio.imu_rate_hz);
         p.positive("proprio.max_bus_load_pct", proprio.max_bus_load_pct);
     }
 

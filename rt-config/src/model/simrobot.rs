@@ -64,10 +64,10 @@ impl SimRobotConfig {
     /// Problems of `[simrobot]`.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let sim = self;
-        p.positive("simrobot.physics_rate_hz", sim.physics_rate_hz);
-        p.positive("simrobot.time_constant_s", sim.time_constant_s);
+        p.rate_hz("simrobot.physics_rate_hz", sim.physics_rate_hz);
+        p.duration_s("simrobot.time_constant_s", sim.time_constant_s);
         p.non_negative("simrobot.initial_offset_rad", sim.initial_offset_rad);
         p.non_negative("simrobot.sway_amplitude_deg", sim.sway_amplitude_deg);
-        p.positive("simrobot.sway_period_s", sim.sway_period_s);
+        p.duration_s("simrobot.sway_period_s", sim.sway_period_s);
     }
 }

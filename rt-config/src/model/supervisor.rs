@@ -100,16 +100,14 @@ impl SupervisorConfig {
     /// Problems of `[supervisor]`: positive times, a backoff that can grow.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let supervisor = self;
-        p.positive(
-            "supervisor.restart_backoff_ms",
+        p.duration_ms("supervisor.restart_backoff_ms",
             supervisor.restart_backoff_ms,
         );
-        p.positive(
-            "supervisor.restart_backoff_max_ms",
+        p.duration_ms("supervisor.restart_backoff_max_ms",
             supervisor.restart_backoff_max_ms,
         );
-        p.positive("supervisor.restart_window_s", supervisor.restart_window_s);
-        p.positive("supervisor.ready_timeout_s", supervisor.ready_timeout_s);
+        p.duration_s("supervisor.restart_window_s", supervisor.restart_window_s);
+        p.duration_s("supervisor.ready_timeout_s", supervisor.ready_timeout_s);
         if supervisor.restart_backoff_max_ms < supervisor.restart_backoff_ms {
             p.push(
                 "supervisor.restart_backoff_max_ms",

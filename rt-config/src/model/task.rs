@@ -44,7 +44,7 @@ impl TaskConfig {
     /// Problems of `[task]`.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let task = self;
-        p.positive("task.rate_hz", task.rate_hz);
+        p.rate_hz("task.rate_hz", task.rate_hz);
         if task.retry_ms == 0 {
             p.push("task.retry_ms", "must be > 0, got 0".to_string());
         }
