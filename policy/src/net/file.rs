@@ -184,12 +184,31 @@ pub fn write_tensors(
     let mut partial = path.as_os_str().to_owned();
     partial.push(".partial");
     let partial = PathBuf::from(partial);
-    std::fs::write(&partial, bytes)
+    write_new(&partial, &bytes)
         .and_then(|()| std::fs::rename(&partial, path))
         .map_err(|source| FileError::Write {
             path: path.into(),
             source,
         })
+}
+
+/// Writes `bytes` to a file `path` that this call creates: whatever is at `path` (a partial
+/// file left by a crash, or a link planted there to have us overwrite its target) is removed
+/// first — a link itself, never what it points to — and the file is created exclusively, so a
+/// link planted in between makes the write fail instead of following it.
+fn write_new(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    match std::fs::symlink_metadata(path) {
+        Ok(_) => std::fs::remove_file(path)?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e),
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)?;
+    file.write_all(bytes)?;
+    file.sync_all()
 }
 
 /// Normalisation statistics of state and actions: the network sees `(x - mean) / std`.
@@ -281,5 +300,32 @@ impl Normalisation {
             );
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_link_planted_at_the_partial_path_is_replaced_not_followed() {
+        let dir = std::env::temp_dir().join(format!("eatr-weights-link-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let victim = dir.join("victim.txt");
+        std::fs::write(&victim, "keep me").unwrap();
+        let weights = dir.join("w.safetensors");
+        std::os::unix::fs::symlink(&victim, dir.join("w.safetensors.partial")).unwrap();
+        let device = Device::Cpu;
+        let mut tensors = BTreeMap::new();
+        tensors.insert(
+            "x".to_string(),
+            Tensor::from_vec(vec![1f32, 2.0], 2, &device).unwrap(),
+        );
+        write_tensors(&weights, &tensors, &BTreeMap::new()).unwrap();
+        assert_eq!(std::fs::read_to_string(&victim).unwrap(), "keep me");
+        let read = WeightsFile::read(&weights, &device).unwrap();
+        assert_eq!(read.tensors["x"].to_vec1::<f32>().unwrap(), [1.0, 2.0]);
+        assert!(!dir.join("w.safetensors.partial").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
