@@ -83,10 +83,7 @@ impl Problems {
 
     fn within(&mut self, path: impl Into<String>, value: f64, (lo, hi): (f64, f64), unit: &str) {
         if !(value.is_finite() && (lo..=hi).contains(&value)) {
-            self.push(
-                path,
-                format!("must be in {lo}..={hi} {unit}, got {value}"),
-            );
+            self.push(path, format!("must be in {lo}..={hi} {unit}, got {value}"));
         }
     }
 

@@ -291,7 +291,13 @@ mod tests {
         log.extend_from_slice(b"(1.0) can0 001#7F\xff\xfe\n");
         log.extend_from_slice(b"(1.0) can0 001#FFFFFFFFFFFFFFFC\n");
         let (result, lines) = decode(&log);
-        assert_eq!(result.unwrap(), LogSummary { frames: 1, errors: 2 });
+        assert_eq!(
+            result.unwrap(),
+            LogSummary {
+                frames: 1,
+                errors: 2
+            }
+        );
         assert_eq!(lines[0]["kind"], "error");
         assert!(lines[0]["error"].as_str().unwrap().contains("bad data"));
         assert_eq!(lines[1]["kind"], "error");
@@ -304,7 +310,13 @@ mod tests {
         let mut log = vec![b'7'; 10 * MAX_LINE_BYTES];
         log.extend_from_slice(b"\n(1.0) can0 001#FFFFFFFFFFFFFFFC\r\n");
         let (result, lines) = decode(&log);
-        assert_eq!(result.unwrap(), LogSummary { frames: 1, errors: 1 });
+        assert_eq!(
+            result.unwrap(),
+            LogSummary {
+                frames: 1,
+                errors: 1
+            }
+        );
         assert_eq!(lines[0]["line"], 1);
         assert!(lines[0]["error"].as_str().unwrap().contains("longer than"));
         assert_eq!(lines[1]["kind"], "special");

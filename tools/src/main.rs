@@ -1,10 +1,10 @@
 //! `eatrctl`: status and control of a running eatr system.
 
 mod can_decode;
-mod printable;
 mod control;
 mod model;
 mod plot;
+mod printable;
 mod record;
 mod scene;
 mod sim;

@@ -192,7 +192,11 @@ fn stitch_refuses_numbers_it_cannot_run_with_their_range() {
         ("waypoints", serde_json::json!(30_000_000u64), "2..=64"),
         ("blend_steps", serde_json::json!(30_000_000u64), "1..=64"),
         ("commit_ticks", serde_json::json!(0), "1..=64"),
-        ("now_tick", serde_json::json!(u64::MAX - 1), "at most 9007199254740991"),
+        (
+            "now_tick",
+            serde_json::json!(u64::MAX - 1),
+            "at most 9007199254740991",
+        ),
     ] {
         let mut case: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(EXAMPLE).unwrap()).unwrap();

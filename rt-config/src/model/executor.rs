@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::validate::{Problems, MAX_HORIZON};
+use crate::validate::{Problems, MAX_HORIZON, MAX_WAYPOINTS};
 
 /// The executor: tick rate, chunk geometry, deadlines and safety margins.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -160,10 +160,7 @@ impl ExecutorConfig {
         if !(2..=MAX_WAYPOINTS).contains(&executor.waypoints) {
             p.push(
                 "executor.waypoints",
-                format!(
-                    "must be in 2..={MAX_WAYPOINTS}, got {}",
-                    executor.waypoints
-                ),
+                format!("must be in 2..={MAX_WAYPOINTS}, got {}", executor.waypoints),
             );
         }
         if executor.commit_ticks + executor.blend_steps >= executor.horizon {

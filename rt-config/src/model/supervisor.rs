@@ -100,10 +100,12 @@ impl SupervisorConfig {
     /// Problems of `[supervisor]`: positive times, a backoff that can grow.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let supervisor = self;
-        p.duration_ms("supervisor.restart_backoff_ms",
+        p.duration_ms(
+            "supervisor.restart_backoff_ms",
             supervisor.restart_backoff_ms,
         );
-        p.duration_ms("supervisor.restart_backoff_max_ms",
+        p.duration_ms(
+            "supervisor.restart_backoff_max_ms",
             supervisor.restart_backoff_max_ms,
         );
         p.duration_s("supervisor.restart_window_s", supervisor.restart_window_s);
