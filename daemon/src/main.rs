@@ -178,12 +178,17 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
         sim_robot,
         duration_s: duration,
         ready_timeout: Duration::from_secs_f64(config.supervisor.ready_timeout_s),
+        silent_timeout: Duration::from_secs_f64(config.supervisor.silent_timeout_s),
     };
     match supervisor::up(&config, &options, &stop) {
         UpOutcome::Stopped => ExitCode::SUCCESS,
         UpOutcome::RoleFailed(reason) => {
             tracing::error!("up: {reason}");
             ExitCode::from(1)
+        }
+        UpOutcome::AlreadyRunning(reason) => {
+            tracing::error!("up: {reason}");
+            ExitCode::from(3)
         }
     }
 }

@@ -6,13 +6,19 @@
 //! removes the domain's shared-memory resources. Children are reaped as soon as they exit. The
 //! supervisor reports its own health on `<prefix>/health/supervisor` (restarts per role).
 //!
+//! Before anything starts, `up` refuses to run beside a live system of the same service prefix
+//! and removes what a dead one left (its supervisor killed, the power lost): nodes and shared
+//! memory of processes that no longer exist. A panic of the supervisor itself still stops every
+//! child and removes the shared memory (and a supervisor killed outright takes its children
+//! with it: each is spawned with a parent-death signal).
+//!
 //! Exit codes: 0 stopped on request or after `--duration`; 1 a role failed to start, died with
 //! restart policy `never`, or died more often than its restart budget allows; 2 bad arguments
-//! or config.
+//! or config; 3 another system runs with this service prefix.
 
 use eatr_rt_config::{Config, RestartPolicy};
 use eatr_shm_schema::health::{SupervisorHealth, ROLE_SLOTS};
-use eatr_shm_schema::ipc::{cleanup_domain, monotonic_ns, Ipc, IpcOptions};
+use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, monotonic_ns, Ipc, IpcOptions};
 use eatr_shm_schema::{HealthSubscriber, Role, RoleState};
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus};
@@ -38,6 +44,8 @@ pub struct UpOptions {
     pub duration_s: Option<f64>,
     /// Longest wait for a role's first health sample.
     pub ready_timeout: Duration,
+    /// A ready role that sends no health sample for this long is killed and restarted.
+    pub silent_timeout: Duration,
 }
 
 /// Why `up` ended.
@@ -45,6 +53,8 @@ pub struct UpOptions {
 pub enum UpOutcome {
     Stopped,
     RoleFailed(String),
+    /// Nothing was started: roles of a live system use this service prefix (what they are).
+    AlreadyRunning(String),
 }
 
 struct Running {
@@ -58,6 +68,9 @@ struct Running {
     restart_at_ns: Option<u64>,
     /// A restarted child not yet ready: the deadline of its first health sample, ns.
     ready_deadline_ns: Option<u64>,
+    /// When the live child's last health sample arrived (or it was started), ns: a child
+    /// that is alive but silent past `supervisor.silent_timeout_s` is killed and restarted.
+    last_health_ns: u64,
 }
 
 impl Running {
@@ -87,8 +100,53 @@ pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
     roles
 }
 
+/// The live role nodes (and their pids) of the domain of `config`, when there are any: a
+/// system that runs. Tools' nodes (`eatrctl status`, `record`) do not count.
+fn live_system(config: &Config, ipc_opts: &IpcOptions) -> Result<Option<String>, String> {
+    let prefix = &config.ipc.service_prefix;
+    let role_nodes: Vec<String> = Role::ALL
+        .iter()
+        .map(|&r| eatr_shm_schema::services::node_name(prefix, r))
+        .collect();
+    let nodes = list_nodes(ipc_opts).map_err(|e| e.to_string())?;
+    let live: Vec<String> = nodes
+        .iter()
+        .filter(|n| n.alive && role_nodes.contains(&n.name))
+        .map(|n| match n.pid {
+            Some(pid) => format!("{} (pid {pid})", n.name),
+            None => n.name.clone(),
+        })
+        .collect();
+    Ok((!live.is_empty()).then(|| live.join(", ")))
+}
+
 pub fn up(config: &Config, options: &UpOptions, stop: &StopFlag) -> UpOutcome {
     let ipc_opts = ipc_options(config);
+    match live_system(config, &ipc_opts) {
+        Ok(Some(live)) => {
+            return UpOutcome::AlreadyRunning(format!(
+                "an eatr system already runs with service prefix {:?}: {live}; stop it first \
+                 (Ctrl-C or SIGTERM to its `eatrd up`), or give this one its own \
+                 ipc.service_prefix",
+                config.ipc.service_prefix
+            ))
+        }
+        Ok(None) => {}
+        Err(e) => return UpOutcome::RoleFailed(format!("cannot list the domain's nodes: {e}")),
+    }
+    // What a dead system left (a supervisor killed with its roles, a power loss): removed
+    // before anything starts, so no new role meets a dead one's ports.
+    match cleanup_domain(&ipc_opts) {
+        Ok(report) if report.dead_nodes_removed > 0 || report.global_segment_removed => {
+            tracing::info!(
+                dead_nodes_removed = report.dead_nodes_removed,
+                global_segment_removed = report.global_segment_removed,
+                "up: removed what a dead system left"
+            )
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!("up: cleanup before start: {e}"),
+    }
     let outcome = match Ipc::with_node_name(
         &ipc_opts,
         &format!("{}.supervisor", config.ipc.service_prefix),
@@ -96,7 +154,13 @@ pub fn up(config: &Config, options: &UpOptions, stop: &StopFlag) -> UpOutcome {
         Err(e) => UpOutcome::RoleFailed(format!("supervisor: {e}")),
         Ok(ipc) => {
             let mut running: Vec<Running> = Vec::new();
-            let outcome = start_and_watch(config, options, stop, &ipc, &mut running);
+            // A panic here must not skip stopping the children and removing the memory.
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                start_and_watch(config, options, stop, &ipc, &mut running)
+            }))
+            .unwrap_or_else(|_| {
+                UpOutcome::RoleFailed("the supervisor panicked (see above); stopping".into())
+            });
             stop_all(&mut running);
             drop(running);
             drop(ipc);
@@ -146,11 +210,13 @@ fn start_and_watch(
             policy: config.supervisor.restart.of(role.as_str()),
             restart_at_ns: None,
             ready_deadline_ns: None,
+            last_health_ns: 0,
         });
         let entry = running.last_mut().expect("just pushed");
         if let Err(reason) = wait_ready(entry, options.ready_timeout, stop) {
             return UpOutcome::RoleFailed(reason);
         }
+        entry.last_health_ns = monotonic_ns();
         tracing::info!(role = %role, "up: ready");
     }
     tracing::info!(roles = running.len(), "up: all roles running");
@@ -283,6 +349,24 @@ fn watch(
     let mut ready_pid = None;
     if let Ok(Some(h)) = entry.health.latest() {
         ready_pid = Some(h.common().pid);
+        if entry.pid().is_some_and(|pid| h.common().pid == pid) {
+            entry.last_health_ns = now;
+        }
+    }
+    // Alive but silent: a role stuck in its loop (or stopped) publishes no health and would
+    // hold the system in whatever it last did. It is killed; the exit below restarts it.
+    if let (None, Some(child)) = (entry.ready_deadline_ns, entry.child.as_mut()) {
+        let silent_ns = now.saturating_sub(entry.last_health_ns);
+        if silent_ns > options.silent_timeout.as_nanos() as u64 {
+            tracing::error!(
+                role = %role,
+                pid = child.id(),
+                silent_s = silent_ns as f64 / 1e9,
+                "up: role is alive but sent no health sample within supervisor.silent_timeout_s; killing it"
+            );
+            let _ = child.kill();
+            entry.last_health_ns = now;
+        }
     }
     if let (Some(deadline), Some(pid)) = (entry.ready_deadline_ns, entry.pid()) {
         if ready_pid == Some(pid) {
@@ -348,6 +432,7 @@ fn watch(
         tracing::info!(role = %role, pid = child.id(), "up: restarted");
         entry.child = Some(child);
         entry.ready_deadline_ns = Some(now + ready_timeout_ns);
+        entry.last_health_ns = now;
     }
     Ok(())
 }

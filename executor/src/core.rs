@@ -49,7 +49,7 @@
 //! ```
 
 use crate::params::ExecutorParams;
-use eatr_shm_schema::{ActionChunk, Mode, MAX_DOF, MAX_HORIZON};
+use eatr_shm_schema::{ActionChunk, Mode, MAX_DOF, MAX_HORIZON, MAX_SAFE_RECOVERIES};
 
 use crate::plan::{TickPlan, HISTORY_TICKS};
 use crate::safety::{ClampCounters, SafetyChain};
@@ -107,6 +107,30 @@ pub struct CoreCounters {
     pub gap_reanchors: u64,
     /// Times the bridge was seen holding the robot in damping while the executor commanded.
     pub bridge_holds: u64,
+    /// Times SAFE was latched because the robot kept leaving it (see [`SafeLatch`]).
+    pub safe_latches: u64,
+}
+
+/// Why SAFE holds until an operator acts, when it does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SafeLatch {
+    /// A measured joint speed beyond its trip speed: `resume` after checking the robot.
+    Trip,
+    /// SAFE was left on its own `recoveries` times within `window_s` (a motor or bus that
+    /// keeps dropping out and coming back): `reset` or `resume` after checking it.
+    Recoveries { recoveries: u32, window_s: f64 },
+}
+
+impl std::fmt::Display for SafeLatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Trip => write!(f, "SAFE latched: a joint moved faster than its trip speed; `eatrctl resume` after checking the robot"),
+            Self::Recoveries { recoveries, window_s } => write!(
+                f,
+                "SAFE latched: {recoveries} recoveries from SAFE within {window_s:.0} s (a motor or bus dropping out and back?); `eatrctl reset` after checking it"
+            ),
+        }
+    }
 }
 
 /// The command of one tick (or one upsampled step between ticks).
@@ -181,6 +205,13 @@ pub struct ExecutorCore {
     /// Tick the current startup ramp began at.
     ramp_start_tick: Option<u64>,
     latched_trip: bool,
+    /// SAFE left on its own too often: held until `reset` or `resume`.
+    latched_recoveries: bool,
+    /// When SAFE was last left on its own, ns (a ring of the newest `max_safe_recoveries`).
+    recoveries_ns: [u64; MAX_SAFE_RECOVERIES],
+    recoveries_seen: usize,
+    max_safe_recoveries: usize,
+    safe_recovery_window_ns: u64,
     measured_rad: Vec<f64>,
     measured_fresh: bool,
     /// Last stiff target and when it was sent, in sub-ticks; `None` after a damping command.
@@ -260,6 +291,11 @@ impl ExecutorCore {
             anchor: zeros.clone(),
             ramp_start_tick: None,
             latched_trip: false,
+            latched_recoveries: false,
+            recoveries_ns: [0; MAX_SAFE_RECOVERIES],
+            recoveries_seen: 0,
+            max_safe_recoveries: params.max_safe_recoveries.clamp(1, MAX_SAFE_RECOVERIES),
+            safe_recovery_window_ns: (params.safe_recovery_window_s * 1e9) as u64,
             measured_rad: zeros.clone(),
             measured_fresh: false,
             last_sent: zeros.clone(),
@@ -504,6 +540,7 @@ impl ExecutorCore {
             return Err(ResumeRefused::NoFreshState);
         }
         self.latched_trip = false;
+        self.clear_recoveries();
         self.anchor_at(self.tick);
         self.bump_epoch();
         self.set_mode(Mode::Starting);
@@ -520,10 +557,49 @@ impl ExecutorCore {
         if !self.measured_fresh {
             return Err(ResumeRefused::NoFreshState);
         }
+        self.clear_recoveries();
         self.anchor_at(self.tick);
         self.bump_epoch();
         self.set_mode(Mode::Starting);
         Ok(())
+    }
+
+    /// Why SAFE holds until an operator acts, if it does.
+    pub fn latch(&self) -> Option<SafeLatch> {
+        if self.latched_trip {
+            Some(SafeLatch::Trip)
+        } else if self.latched_recoveries {
+            Some(SafeLatch::Recoveries {
+                recoveries: self.max_safe_recoveries as u32,
+                window_s: self.safe_recovery_window_ns as f64 / 1e9,
+            })
+        } else {
+            None
+        }
+    }
+
+    /// An operator's `reset` or `resume`: the recoveries counted so far are forgotten.
+    fn clear_recoveries(&mut self) {
+        self.latched_recoveries = false;
+        self.recoveries_seen = 0;
+    }
+
+    /// SAFE is about to be left on its own at `now_ns`: `false` (and latched) when that would
+    /// be one recovery more than `max_safe_recoveries` within the window.
+    fn allow_recovery(&mut self, now_ns: u64) -> bool {
+        let max = self.max_safe_recoveries;
+        let in_window = self.recoveries_ns[..self.recoveries_seen.min(max)]
+            .iter()
+            .filter(|&&t| now_ns.saturating_sub(t) <= self.safe_recovery_window_ns)
+            .count();
+        if in_window >= max {
+            self.latched_recoveries = true;
+            self.counters.safe_latches += 1;
+            return false;
+        }
+        self.recoveries_ns[self.recoveries_seen % max] = now_ns;
+        self.recoveries_seen += 1;
+        true
     }
 
     /// Computes the command for tick `tick` at `now_ns` (the first command of the tick when
@@ -558,7 +634,9 @@ impl ExecutorCore {
 
         match (self.mode, fresh.is_some()) {
             (Mode::Estop, _) => {}
-            (Mode::Safe, true) if !self.latched_trip => {
+            (Mode::Safe, true)
+                if !self.latched_trip && !self.latched_recoveries && self.allow_recovery(now_ns) =>
+            {
                 // Proprioception is back: resume from where the robot is.
                 self.anchor_at(tick);
                 self.bump_epoch();
@@ -669,7 +747,18 @@ impl ExecutorCore {
         let tick = self.tick;
         let frac = f64::from(sub) / f64::from(self.substeps);
         let subtick = tick * u64::from(self.substeps) + u64::from(sub);
-        let damping = matches!(self.mode, Mode::Safe | Mode::Estop) || !self.anchored;
+        // Nothing holds the robot when the last command damped it, or when the bridge damped
+        // it after the commands stopped: the next stiff command must start where it is.
+        let actuator_damped = match self.last_sent_subtick {
+            None => true,
+            Some(last) => {
+                self.bridge_held || subtick.saturating_sub(last) >= self.bridge_timeout_subticks
+            }
+        };
+        // Where it is is unknown without a fresh state (a stale one between two ticks: the
+        // mode follows at the next tick), so such a command damps too.
+        let blind = actuator_damped && !self.measured_fresh;
+        let damping = matches!(self.mode, Mode::Safe | Mode::Estop) || !self.anchored || blind;
         self.output.mode = self.mode;
         self.output.epoch = self.epoch;
         self.output.last_chunk_obs_tick = self.last_chunk_obs_tick;
@@ -698,15 +787,14 @@ impl ExecutorCore {
             .is_some_and(|last| subtick <= last + 1);
         let gap = match self.last_sent_subtick {
             Some(_) => !consecutive || self.bridge_held,
-            // The first command after damping: anchored just now, at the measured pose.
+            // The first command after damping: anchored at the measured pose (below).
             None => false,
         };
-        let actuator_damped = match self.last_sent_subtick {
-            None => true,
-            Some(last) => {
-                self.bridge_held || subtick.saturating_sub(last) >= self.bridge_timeout_subticks
-            }
-        };
+        if self.last_sent_subtick.is_none() && self.mode == Mode::Starting {
+            // The robot may have moved since STARTING anchored (it was damped, and states
+            // may have been stale in between): hold it where it is now.
+            self.anchor_at(tick);
+        }
         if gap {
             self.re_anchor_after_gap(tick);
         }

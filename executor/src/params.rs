@@ -48,6 +48,9 @@ pub struct ExecutorParams {
     pub startup_ramp_s: f64,
     pub hold_stop_s: f64,
     pub trip_velocity_factor: f64,
+    /// SAFE left on its own this many times within `safe_recovery_window_s` latches it.
+    pub max_safe_recoveries: usize,
+    pub safe_recovery_window_s: f64,
     /// The CAN bridge damps the robot after the executor has been silent this long
     /// (`proprio.command_timeout_ms`), ms.
     pub bridge_command_timeout_ms: f64,
@@ -84,6 +87,8 @@ impl ExecutorParams {
             startup_ramp_s: exec.startup_ramp_s,
             hold_stop_s: exec.hold_stop_s,
             trip_velocity_factor: exec.trip_velocity_factor,
+            max_safe_recoveries: exec.max_safe_recoveries,
+            safe_recovery_window_s: exec.safe_recovery_window_s,
             bridge_command_timeout_ms: config.proprio.command_timeout_ms,
         }
     }

@@ -353,7 +353,7 @@ impl Drive {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 1000, ..ProptestConfig::default() })]
 
     #[test]
     fn every_command_keeps_the_limits_against_what_the_actuator_holds(
@@ -370,6 +370,33 @@ proptest! {
         }
         drive.apply(&Event::Run(5));
     }
+}
+
+/// Found by the property test: after an e-stop and a resume, the first stiff commands came
+/// between two ticks while the states were stale. The robot had sagged on in damping, but
+/// the executor stepped from the pose of its last fresh state: 0.12 rad from where the robot
+/// was, 1.5x the step allowed. Nothing stiff is sent until a fresh state says where it is.
+#[test]
+fn a_stale_state_between_ticks_after_damping_gives_no_stiff_command() {
+    let mut drive = Drive::new(5, None, 3.12);
+    drive.apply(&Event::Run(3));
+    for event in [
+        Event::Run(20),
+        Event::Estop,
+        Event::Run(13),
+        Event::Run(5),
+        Event::Resume,
+        Event::SendFails,
+        Event::BadState {
+            kind: 0,
+            periods: 2,
+        },
+        Event::Run(1),
+        Event::Run(5),
+    ] {
+        drive.apply(&event);
+    }
+    assert!(drive.world.first_after_damping_checked >= 1);
 }
 
 /// The reported case: RUNNING, the executor stopped for 3 s while the bridge damped and the

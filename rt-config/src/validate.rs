@@ -17,7 +17,9 @@ use std::fmt;
 
 /// Capacity limits of the shared-memory schema, defined there once: a config that exceeds
 /// them cannot be served.
-pub use eatr_shm_schema::{MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_STATE, MAX_WAYPOINTS};
+pub use eatr_shm_schema::{
+    MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_SAFE_RECOVERIES, MAX_STATE, MAX_WAYPOINTS,
+};
 /// Largest view the frame sample can carry, in pixels.
 pub const MAX_VIEW_WIDTH_PX: u32 = eatr_shm_schema::MAX_VIEW_WIDTH_PX as u32;
 /// Largest view the frame sample can carry, in pixels.
@@ -134,6 +136,7 @@ pub fn validate(config: &Config) -> Vec<Problem> {
     config.simrobot.validate(p);
     config.rt.validate(p);
     config.supervisor.validate(p);
+    cross.silent_timeout_outlasts_health_period(p);
     config.task.validate(p);
     problems.0
 }
@@ -267,6 +270,24 @@ impl<'a> Cross<'a> {
                 proprio.command_timeout_ms
             ),
         );
+        }
+    }
+
+    /// `supervisor.silent_timeout_s` must span several health periods, or a healthy role
+    /// would be killed between two of its samples.
+    fn silent_timeout_outlasts_health_period(&self, p: &mut Problems) {
+        let config = self.config;
+        let periods_ms = 5.0 * config.ipc.health_period_ms as f64;
+        let silent_ms = config.supervisor.silent_timeout_s * 1000.0;
+        if silent_ms.is_finite() && silent_ms < periods_ms {
+            p.push(
+                "supervisor.silent_timeout_s",
+                format!(
+                    "must be at least 5 health periods (5 x ipc.health_period_ms = {:.1} s), got {}",
+                    periods_ms / 1000.0,
+                    config.supervisor.silent_timeout_s
+                ),
+            );
         }
     }
 

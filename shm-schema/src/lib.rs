@@ -53,7 +53,7 @@ pub use text::*;
 
 /// Version of this schema. Bump it on any change of a payload's layout or meaning; roles of
 /// different versions refuse to talk to each other instead of misreading samples.
-pub const SCHEMA_VERSION: u32 = 5;
+pub const SCHEMA_VERSION: u32 = 6;
 
 /// Most joints a sample can carry.
 pub const MAX_DOF: usize = 64;
@@ -64,6 +64,9 @@ pub const MAX_HORIZON: usize = 64;
 /// Most waypoints of the local B-spline that stitches a chunk in (`executor.waypoints`): it is
 /// fitted over the blend window, which a chunk's horizon bounds.
 pub const MAX_WAYPOINTS: usize = MAX_HORIZON;
+/// Most automatic recoveries from SAFE the executor counts in its window
+/// (`executor.max_safe_recoveries`): it keeps that many recovery times.
+pub const MAX_SAFE_RECOVERIES: usize = 64;
 /// Most CAN buses a proprio sample reports.
 pub const MAX_BUSES: usize = 8;
 
@@ -155,7 +158,7 @@ assert_layout!(TaskProgressResponse, 24 + 24 + MAX_TASK_NOTE_BYTES, 8);
 assert_layout!(TaskState, 24 + 32 + 16 + 2 * MAX_TASK_NAME_BYTES, 8);
 assert_layout!(
     health::ExecutorHealth,
-    24 + HEALTH_COMMON_BYTES + 18 * 8 + 3 * 8 * MAX_DOF,
+    24 + HEALTH_COMMON_BYTES + 19 * 8 + 3 * 8 * MAX_DOF,
     8
 );
 assert_layout!(SimCanBatch, 24 + 16 + 16 * MAX_SIM_CAN_BATCH, 8);

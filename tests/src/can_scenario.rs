@@ -142,6 +142,13 @@ pub fn edit_config(settings: &Settings, text: String) -> String {
             &format!("{key} = {:.1}", value_ms * k),
         );
     }
+    // The scenario drops motors, buses and frames on purpose, many times a minute: SAFE must
+    // recover from each (a latch after repeated recoveries is the executor's unit test).
+    text = replace_once(
+        &text,
+        "safe_recovery_window_s = 60.0",
+        "safe_recovery_window_s = 0.001",
+    );
     if k > 1.0 {
         // Under emulation every busy loop costs ~20x: the camera renders at a fraction of its
         // rate (frames stay younger than the stretched camera timeout), the simulated physics

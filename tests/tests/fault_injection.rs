@@ -157,9 +157,14 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(20);
     // A budget for 20 kills of every role, and a constant 200 ms backoff so that the time to
-    // RUNNING measures the restart itself.
+    // RUNNING measures the restart itself; SAFE recovers from every killed bridge (no latch).
     let mut sys = TestSystem::new("faults", |t| {
         t.replacen("max_restarts = 5", "max_restarts = 1000", 1)
+            .replacen(
+                "safe_recovery_window_s = 60.0",
+                "safe_recovery_window_s = 0.001",
+                1,
+            )
             .replacen(
                 "restart_backoff_max_ms = 5000.0",
                 "restart_backoff_max_ms = 200.0",

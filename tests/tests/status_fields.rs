@@ -64,6 +64,7 @@ const COUNTERS: &[(&str, &[&str])] = &[
             "safety_trips",
             "gap_reanchors",
             "bridge_holds",
+            "safe_latches",
         ],
     ),
     (

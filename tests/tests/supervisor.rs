@@ -67,6 +67,97 @@ fn every_role_ends_when_its_supervisor_is_killed() {
 }
 
 #[test]
+fn a_new_up_cleans_what_a_killed_one_left_and_refuses_to_start_beside_a_live_one() {
+    let mut sys = TestSystem::new("second-up", |t| t);
+    sys.spawn_eatrd(&["up", "--sim"]);
+    running(&sys);
+    let mut up = sys.take_child();
+    up.kill().expect("SIGKILL eatrd up");
+    up.wait().expect("reap eatrd up");
+    wait_for(Duration::from_secs(20), || {
+        sys.alive_nodes().is_empty().then_some(())
+    })
+    .unwrap_or_else(|| panic!("roles outlived their supervisor: {:?}", sys.alive_nodes()));
+    let supervisor_node = format!("{}.supervisor", sys.options.service_prefix);
+    let dead = |sys: &TestSystem| -> Vec<String> {
+        eatr_shm_schema::ipc::list_nodes(&sys.options)
+            .expect("list nodes")
+            .into_iter()
+            .filter(|n| !n.alive)
+            .map(|n| n.name)
+            .collect()
+    };
+    assert!(
+        dead(&sys).contains(&supervisor_node),
+        "the killed supervisor left its node: {:?}",
+        dead(&sys)
+    );
+    // With no live role, status says stopped, not running.
+    assert_eq!(sys.status().0, 3);
+
+    // A new `up` removes the dead system's leftovers before it starts anything.
+    sys.spawn_eatrd_logged(&["up", "--sim"]);
+    running(&sys);
+    assert!(
+        sys.log_tail(400).contains("up: removed what a dead system left"),
+        "{}",
+        sys.log_tail(60)
+    );
+    assert!(dead(&sys).is_empty(), "dead nodes left: {:?}", dead(&sys));
+
+    // A second `up` beside the live one is refused and starts nothing.
+    let before = sys.alive_nodes();
+    let mut second = sys.take_child_of(&["up", "--sim"]);
+    let refused = wait_for(Duration::from_secs(60), || second.try_wait().ok().flatten());
+    if refused.is_none() {
+        let _ = second.kill();
+    }
+    let out = second.wait_with_output().expect("second eatrd up");
+    let text = String::from_utf8_lossy(&out.stderr).into_owned()
+        + &String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(3), "{text}");
+    assert!(text.contains("already runs with service prefix"), "{text}");
+    assert!(text.contains(&format!("{supervisor_node} (pid ")), "{text}");
+    let mut after = sys.alive_nodes();
+    after.sort();
+    let mut before = before;
+    before.sort();
+    assert_eq!(after, before, "the refused up changed the live system");
+    assert_eq!(running(&sys)["roles"]["supervisor"]["alive"], true);
+    sys.stop_all();
+}
+
+#[test]
+fn a_role_alive_but_silent_is_killed_and_restarted() {
+    let mut sys = TestSystem::new("silent", |t| {
+        t.replacen("silent_timeout_s = 10.0", "silent_timeout_s = 2.0", 1)
+    });
+    sys.spawn_eatrd_logged(&["up", "--sim"]);
+    let old = pid(&running(&sys), "capture");
+    // Stopped, the process lives on but its loop publishes nothing.
+    // SAFETY: signalling a process this test's system started.
+    assert_eq!(unsafe { libc::kill(old, libc::SIGSTOP) }, 0);
+    let back = wait_for(Duration::from_secs(30), || {
+        let (_, json) = sys.status();
+        let new = json["roles"]["capture"]["pid"].as_i64()? as i32;
+        (new != old && json["roles"]["capture"]["alive"] == true).then_some(json)
+    })
+    .unwrap_or_else(|| panic!("the silent capture was not replaced:\n{}", sys.log_tail(40)));
+    assert!(!process_live(old), "the silent process was killed");
+    assert_eq!(
+        back["roles"]["supervisor"]["counters"]["restarts.capture"], 1,
+        "{}",
+        back["roles"]["supervisor"]
+    );
+    assert!(
+        sys.log_tail(200).contains("alive but sent no health sample"),
+        "{}",
+        sys.log_tail(40)
+    );
+    sys.stop_all();
+}
+
+#[test]
 fn a_killed_role_is_restarted_and_the_system_recovers() {
     let mut sys = TestSystem::new("restart", |t| t);
     sys.spawn_eatrd(&["up", "--sim"]);

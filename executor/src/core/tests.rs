@@ -262,6 +262,68 @@ fn a_safety_trip_latches_until_resume() {
 }
 
 #[test]
+fn safe_left_too_often_latches_until_an_operator_reset() {
+    // 3 recoveries within 10 s allowed (ticks of 100 ms).
+    let mut rig = Rig::with(|c| {
+        c.executor.max_safe_recoveries = 3;
+        c.executor.safe_recovery_window_s = 10.0;
+    });
+    rig.step(0);
+    // A motor that drops out and comes back every 2 ticks: the mode once it is back.
+    fn flap(rig: &mut Rig, tick: &mut u64) -> Mode {
+        assert_eq!(rig.step_with(*tick, *tick - 1).mode, Mode::Safe, "stale: SAFE");
+        let back = rig.step(*tick + 1).mode;
+        *tick += 2;
+        back
+    }
+    let mut tick = 1;
+    for _ in 0..3 {
+        assert_eq!(flap(&mut rig, &mut tick), Mode::Starting, "recovers within the budget");
+        assert_eq!(rig.core.latch(), None);
+    }
+    assert_eq!(flap(&mut rig, &mut tick), Mode::Safe, "the fourth recovery latches");
+    let latch = rig.core.latch().expect("latched");
+    assert_eq!(
+        latch,
+        SafeLatch::Recoveries {
+            recoveries: 3,
+            window_s: 10.0
+        }
+    );
+    assert!(latch.to_string().contains("eatrctl reset"), "{latch}");
+    assert_eq!(rig.core.counters().safe_latches, 1);
+    // Fresh state for a long time: still SAFE, until the operator resets.
+    for t in tick..tick + 200 {
+        assert_eq!(rig.step(t).mode, Mode::Safe);
+    }
+    tick += 200;
+    rig.core.reset().unwrap();
+    assert_eq!(rig.core.latch(), None);
+    assert_eq!(rig.step(tick).mode, Mode::Starting);
+    // The budget starts again after a reset.
+    tick += 1;
+    for _ in 0..3 {
+        assert_eq!(flap(&mut rig, &mut tick), Mode::Starting);
+    }
+}
+
+#[test]
+fn recoveries_spread_beyond_the_window_never_latch() {
+    let mut rig = Rig::with(|c| {
+        c.executor.max_safe_recoveries = 2;
+        c.executor.safe_recovery_window_s = 1.0;
+    });
+    rig.step(0);
+    // One dropout every 1.5 s (15 ticks): never two within a second.
+    for n in 0..10u64 {
+        let tick = 1 + n * 15;
+        assert_eq!(rig.step_with(tick, tick - 1).mode, Mode::Safe);
+        assert_eq!(rig.step(tick + 1).mode, Mode::Starting, "dropout {n}");
+    }
+    assert_eq!(rig.core.counters().safe_latches, 0);
+}
+
+#[test]
 fn estop_damps_and_resume_re_anchors() {
     let mut rig = Rig::new();
     rig.step(0);

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::validate::{Problems, MAX_HORIZON, MAX_WAYPOINTS};
+use crate::validate::{Problems, MAX_HORIZON, MAX_SAFE_RECOVERIES, MAX_WAYPOINTS};
 
 /// The executor: tick rate, chunk geometry, deadlines and safety margins.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -56,6 +56,15 @@ pub struct ExecutorConfig {
     /// executor into SAFE until an explicit resume.
     #[serde(default = "default_trip_factor")]
     pub trip_velocity_factor: f64,
+    /// SAFE left on its own (fresh, valid proprioception back) more than this many times
+    /// within `safe_recovery_window_s` stays SAFE until an operator's `reset` or `resume`: a
+    /// motor or bus that keeps dropping out must not cycle the robot SAFE <-> STARTING for
+    /// ever. In 1..=64.
+    #[serde(default = "default_max_safe_recoveries")]
+    pub max_safe_recoveries: usize,
+    /// The window of `max_safe_recoveries`, in s.
+    #[serde(default = "default_safe_recovery_window")]
+    pub safe_recovery_window_s: f64,
 }
 
 impl Default for ExecutorConfig {
@@ -76,6 +85,8 @@ impl Default for ExecutorConfig {
             startup_ramp_s: default_startup_ramp(),
             hold_stop_s: default_hold_stop(),
             trip_velocity_factor: default_trip_factor(),
+            max_safe_recoveries: default_max_safe_recoveries(),
+            safe_recovery_window_s: default_safe_recovery_window(),
         }
     }
 }
@@ -119,6 +130,13 @@ fn default_hold_stop() -> f64 {
 fn default_trip_factor() -> f64 {
     1.5
 }
+fn default_max_safe_recoveries() -> usize {
+    5
+}
+fn default_safe_recovery_window() -> f64 {
+    60.0
+}
+
 
 impl ExecutorConfig {
     /// Problems of `[executor]`: rates, a chunk window that fits the horizon, margins.
@@ -187,6 +205,19 @@ impl ExecutorConfig {
         );
         p.duration_s("executor.startup_ramp_s", executor.startup_ramp_s);
         p.duration_s("executor.hold_stop_s", executor.hold_stop_s);
+        if !(1..=MAX_SAFE_RECOVERIES).contains(&executor.max_safe_recoveries) {
+            p.push(
+                "executor.max_safe_recoveries",
+                format!(
+                    "must be in 1..={MAX_SAFE_RECOVERIES}, got {}",
+                    executor.max_safe_recoveries
+                ),
+            );
+        }
+        p.duration_s(
+            "executor.safe_recovery_window_s",
+            executor.safe_recovery_window_s,
+        );
         if !(executor.trip_velocity_factor.is_finite() && executor.trip_velocity_factor >= 1.0) {
             p.push(
                 "executor.trip_velocity_factor",

@@ -63,6 +63,11 @@ pub struct SupervisorConfig {
     /// Longest wait for a (re)started role's first health sample, in s.
     #[serde(default = "default_ready_timeout")]
     pub ready_timeout_s: f64,
+    /// A running role (alive, once ready) that sends no health sample for this long is
+    /// treated as failed: killed and restarted under its restart policy, in s. Longer than
+    /// any stall a role must ride through and than a policy step of the slowest preset.
+    #[serde(default = "default_silent_timeout")]
+    pub silent_timeout_s: f64,
     #[serde(default)]
     pub restart: RestartPolicies,
 }
@@ -75,6 +80,9 @@ fn default_backoff_max_ms() -> f64 {
 }
 fn default_max_restarts() -> u32 {
     5
+}
+fn default_silent_timeout() -> f64 {
+    10.0
 }
 fn default_restart_window() -> f64 {
     60.0
@@ -91,6 +99,7 @@ impl Default for SupervisorConfig {
             max_restarts: default_max_restarts(),
             restart_window_s: default_restart_window(),
             ready_timeout_s: default_ready_timeout(),
+            silent_timeout_s: default_silent_timeout(),
             restart: RestartPolicies::default(),
         }
     }
@@ -110,6 +119,7 @@ impl SupervisorConfig {
         );
         p.duration_s("supervisor.restart_window_s", supervisor.restart_window_s);
         p.duration_s("supervisor.ready_timeout_s", supervisor.ready_timeout_s);
+        p.duration_s("supervisor.silent_timeout_s", supervisor.silent_timeout_s);
         if supervisor.restart_backoff_max_ms < supervisor.restart_backoff_ms {
             p.push(
                 "supervisor.restart_backoff_max_ms",

@@ -51,6 +51,9 @@ pub struct ExecutorCounters {
     pub gap_reanchors: u64,
     /// Times the bridge was seen holding the robot in damping while the executor commanded.
     pub bridge_holds: u64,
+    /// Times SAFE was latched because it was left on its own too often
+    /// (`executor.max_safe_recoveries`); the executor's `detail` says why while it holds.
+    pub safe_latches: u64,
     pub command_send_failures: u64,
     pub control_requests: u64,
     pub instruction_id: u64,

@@ -99,8 +99,10 @@ fn role_details(report: &RoleReport, names: &HealthNames) -> String {
 
 fn executor_details(e: &ExecutorHealth) -> String {
     let (h, c) = (&e.common, &e.counters);
+    // A latched SAFE first: it is what the operator must act on.
+    let latch = detail(h).map(|d| format!("{d}; ")).unwrap_or_default();
     format!(
-        "mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{} reanchors={}",
+        "{latch}mode={} tick={} epoch={} overruns={} deadline_misses={} jitter_p99={}us clamps(pos/vel/acc)={}/{}/{} reanchors={}",
         mode_word(h),
         h.tick,
         h.epoch,

@@ -42,6 +42,12 @@ pub(super) fn report(
     h.counters.mode_changes = counters.mode_changes;
     h.counters.gap_reanchors = counters.gap_reanchors;
     h.counters.bridge_holds = counters.bridge_holds;
+    h.counters.safe_latches = counters.safe_latches;
+    // Why SAFE holds until an operator acts, for `status` and `watch` (empty otherwise).
+    match core.latch() {
+        Some(latch) => h.common.set_detail(&latch.to_string()),
+        None => h.common.set_detail(""),
+    }
     h.counters.command_send_failures = x.send_failures;
     h.counters.control_requests = x.control_requests;
     h.counters.instruction_id = u64::from(x.instruction_id);
