@@ -271,17 +271,29 @@ fn safe_left_too_often_latches_until_an_operator_reset() {
     rig.step(0);
     // A motor that drops out and comes back every 2 ticks: the mode once it is back.
     fn flap(rig: &mut Rig, tick: &mut u64) -> Mode {
-        assert_eq!(rig.step_with(*tick, *tick - 1).mode, Mode::Safe, "stale: SAFE");
+        assert_eq!(
+            rig.step_with(*tick, *tick - 1).mode,
+            Mode::Safe,
+            "stale: SAFE"
+        );
         let back = rig.step(*tick + 1).mode;
         *tick += 2;
         back
     }
     let mut tick = 1;
     for _ in 0..3 {
-        assert_eq!(flap(&mut rig, &mut tick), Mode::Starting, "recovers within the budget");
+        assert_eq!(
+            flap(&mut rig, &mut tick),
+            Mode::Starting,
+            "recovers within the budget"
+        );
         assert_eq!(rig.core.latch(), None);
     }
-    assert_eq!(flap(&mut rig, &mut tick), Mode::Safe, "the fourth recovery latches");
+    assert_eq!(
+        flap(&mut rig, &mut tick),
+        Mode::Safe,
+        "the fourth recovery latches"
+    );
     let latch = rig.core.latch().expect("latched");
     assert_eq!(
         latch,
