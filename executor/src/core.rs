@@ -635,7 +635,9 @@ impl ExecutorCore {
         match (self.mode, fresh.is_some()) {
             (Mode::Estop, _) => {}
             (Mode::Safe, true)
-                if !self.latched_trip && !self.latched_recoveries && self.allow_recovery(now_ns) =>
+                if !self.latched_trip
+                    && !self.latched_recoveries
+                    && self.allow_recovery(now_ns) =>
             {
                 // Proprioception is back: resume from where the robot is.
                 self.anchor_at(tick);

@@ -99,7 +99,8 @@ fn a_new_up_cleans_what_a_killed_one_left_and_refuses_to_start_beside_a_live_one
     sys.spawn_eatrd_logged(&["up", "--sim"]);
     running(&sys);
     assert!(
-        sys.log_tail(400).contains("up: removed what a dead system left"),
+        sys.log_tail(400)
+            .contains("up: removed what a dead system left"),
         "{}",
         sys.log_tail(60)
     );
@@ -113,8 +114,8 @@ fn a_new_up_cleans_what_a_killed_one_left_and_refuses_to_start_beside_a_live_one
         let _ = second.kill();
     }
     let out = second.wait_with_output().expect("second eatrd up");
-    let text = String::from_utf8_lossy(&out.stderr).into_owned()
-        + &String::from_utf8_lossy(&out.stdout);
+    let text =
+        String::from_utf8_lossy(&out.stderr).into_owned() + &String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(3), "{text}");
     assert!(text.contains("already runs with service prefix"), "{text}");
     assert!(text.contains(&format!("{supervisor_node} (pid ")), "{text}");
@@ -150,7 +151,8 @@ fn a_role_alive_but_silent_is_killed_and_restarted() {
         back["roles"]["supervisor"]
     );
     assert!(
-        sys.log_tail(200).contains("alive but sent no health sample"),
+        sys.log_tail(200)
+            .contains("alive but sent no health sample"),
         "{}",
         sys.log_tail(40)
     );

@@ -137,7 +137,6 @@ fn default_safe_recovery_window() -> f64 {
     60.0
 }
 
-
 impl ExecutorConfig {
     /// Problems of `[executor]`: rates, a chunk window that fits the horizon, margins.
     pub(crate) fn validate(&self, p: &mut Problems) {
