@@ -31,6 +31,12 @@ pub fn anchor_ns() -> Result<u64, RoleError> {
 /// Opens `path` and builds the schedule shared by every stream of it.
 pub fn open(path: &Path, looping: bool) -> Result<(Reader, ReplaySchedule), RoleError> {
     let reader = Reader::open(path).map_err(|e| RoleError::Setup(e.to_string()))?;
+    if let Some(cut) = reader.truncation() {
+        tracing::warn!(
+            "{} was {cut}; replaying what it holds (`eatrctl record --recover` makes it whole)",
+            path.display()
+        );
+    }
     let (first, last) = reader
         .span_ns()
         .map_err(|e| RoleError::Setup(e.to_string()))?

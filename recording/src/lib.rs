@@ -43,13 +43,15 @@ mod folder;
 mod image;
 pub mod messages;
 mod reader;
+pub mod recover;
 pub mod replay;
 mod writer;
 
 pub use folder::{read_png_folder, TIMESTAMPS_FILE};
 pub use image::{decode_png_rgb, encode_png_rgb, ImageError};
-pub use reader::{ReadError, Reader, RecordedFrame};
-pub use writer::{WriteError, Writer};
+pub use reader::{ReadError, Reader, RecordedFrame, Truncation};
+pub use recover::{recover, RecoverError, Recovery};
+pub use writer::{partial_path, WriteError, Writer, SYNC_PERIOD_NS};
 
 /// Channels of a recording, in the order they are added.
 pub mod channel {

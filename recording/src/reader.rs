@@ -51,46 +51,107 @@ pub struct RecordedFrame {
     pub right_png: Vec<u8>,
 }
 
+/// Where a recording that was cut short (its recorder killed, the power lost) ends: what is
+/// read is every message up to the last complete chunk.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Truncation {
+    /// Messages readable before the cut.
+    pub messages: u64,
+    /// Size of the file, bytes.
+    pub file_bytes: u64,
+    /// Why reading stopped (the MCAP reader's words).
+    pub reason: String,
+}
+
+impl std::fmt::Display for Truncation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "cut short (no summary and end marker; a recorder killed or the power lost): {} messages \
+             readable of {} bytes, then {}",
+            self.messages, self.file_bytes, self.reason
+        )
+    }
+}
+
 /// A recording in memory.
 pub struct Reader {
     path: PathBuf,
     data: Vec<u8>,
     joint_names: Vec<String>,
+    truncation: Option<Truncation>,
+}
+
+/// Whether `data` ends as a finished MCAP file does: a footer record and the closing magic.
+fn is_finished(data: &[u8]) -> bool {
+    data.ends_with(mcap::MAGIC) && mcap::read::footer(data).is_ok()
+}
+
+/// Runs one call into the MCAP library, turning a panic of the library on a crafted file into
+/// an error: no input may take a reader down (the library is third-party code).
+fn guarded<T>(call: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(call)).unwrap_or_else(|panic| {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(format!("the MCAP library failed on this file ({what})"))
+    })
 }
 
 impl Reader {
-    /// Reads `path` and its `eatr` metadata.
+    /// Reads `path` and its `eatr` metadata. A file cut short (no summary: its recorder was
+    /// killed) opens too, up to its last complete chunk: see [`Reader::truncation`].
     pub fn open(path: &Path) -> Result<Reader, ReadError> {
         let data = std::fs::read(path).map_err(|source| ReadError::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        let mut joint_names = Vec::new();
-        let records = mcap::read::LinearReader::new(&data).map_err(|e| ReadError::Mcap {
+        let mcap_error = |message: String| ReadError::Mcap {
             path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-        for record in records {
-            let record = record.map_err(|e| ReadError::Mcap {
-                path: path.to_path_buf(),
-                message: e.to_string(),
-            })?;
-            if let mcap::records::Record::Metadata(m) = record {
-                if m.name == METADATA_NAME {
-                    if let Some(names) = m.metadata.get("joint_names") {
-                        joint_names = serde_json::from_str(names).map_err(|e| ReadError::Mcap {
-                            path: path.to_path_buf(),
-                            message: format!("metadata joint_names: {e}"),
-                        })?;
-                    }
-                }
-            }
+            message,
+        };
+        if !data.starts_with(mcap::MAGIC) {
+            return Err(mcap_error(
+                "it does not start with the MCAP magic bytes (is it a recording?)".to_string(),
+            ));
         }
-        Ok(Reader {
+        let finished = is_finished(&data);
+        let joint_names = guarded(|| read_joint_names(&data, finished)).map_err(mcap_error)?;
+        let mut reader = Reader {
             path: path.to_path_buf(),
             data,
             joint_names,
-        })
+            truncation: None,
+        };
+        if !finished {
+            let mut messages = 0u64;
+            let reason = match reader.walk(false, |_| {
+                messages += 1;
+                Ok(())
+            })? {
+                Some(reason) => reason,
+                None => "the file ends between records".to_string(),
+            };
+            reader.truncation = Some(Truncation {
+                messages,
+                file_bytes: reader.data.len() as u64,
+                reason,
+            });
+        }
+        Ok(reader)
+    }
+
+    /// `Some` when the file was cut short: everything read ends where it stops.
+    /// `eatrctl record --recover` rewrites such a file whole.
+    pub fn truncation(&self) -> Option<&Truncation> {
+        self.truncation.as_ref()
+    }
+
+    /// The path this reader read.
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Joint names in order, from the file's metadata (empty if absent).
@@ -98,19 +159,43 @@ impl Reader {
         &self.joint_names
     }
 
-    /// Calls `visit` with every message of the file, in file order.
-    fn for_each_message(
+    /// Calls `visit` with every message of the file, in file order; a file cut short ends
+    /// quietly at its cut (opening it said so).
+    pub(crate) fn for_each_message(
         &self,
-        mut visit: impl FnMut(&mcap::Message) -> Result<(), ReadError>,
+        visit: impl FnMut(&mcap::Message) -> Result<(), ReadError>,
     ) -> Result<(), ReadError> {
-        let mcap_error = |e: mcap::McapError| ReadError::Mcap {
+        self.walk(self.truncation.is_none(), visit).map(|_| ())
+    }
+
+    /// Calls `visit` with every message in file order. `strict`: an unreadable record is an
+    /// error; otherwise reading stops there and its reason is returned (a file cut short).
+    fn walk(
+        &self,
+        strict: bool,
+        mut visit: impl FnMut(&mcap::Message) -> Result<(), ReadError>,
+    ) -> Result<Option<String>, ReadError> {
+        let mcap_error = |message: String| ReadError::Mcap {
             path: self.path.clone(),
-            message: e.to_string(),
+            message,
         };
-        for message in mcap::MessageStream::new(&self.data).map_err(mcap_error)? {
-            visit(&message.map_err(mcap_error)?)?;
+        let options = if strict {
+            enumset::EnumSet::empty()
+        } else {
+            enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
+        };
+        let mut stream = guarded(|| {
+            mcap::MessageStream::new_with_options(&self.data, options).map_err(|e| e.to_string())
+        })
+        .map_err(mcap_error)?;
+        loop {
+            match guarded(|| Ok(stream.next())).map_err(mcap_error)? {
+                None => return Ok(None),
+                Some(Ok(message)) => visit(&message)?,
+                Some(Err(e)) if strict => return Err(mcap_error(e.to_string())),
+                Some(Err(e)) => return Ok(Some(e.to_string())),
+            }
         }
-        Ok(())
     }
 
     /// `message`, the `index`-th of its channel, decoded as `T`.
@@ -234,4 +319,32 @@ impl Reader {
             })
             .collect()
     }
+}
+
+/// The joint names of the file's `eatr` metadata record (empty if absent). `finished`: every
+/// record must read; otherwise the scan ends at the first unreadable one (a file cut short).
+fn read_joint_names(data: &[u8], finished: bool) -> Result<Vec<String>, String> {
+    let options = if finished {
+        enumset::EnumSet::empty()
+    } else {
+        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
+    };
+    let records =
+        mcap::read::LinearReader::new_with_options(data, options).map_err(|e| e.to_string())?;
+    for record in records {
+        let record = match record {
+            Ok(record) => record,
+            Err(e) if finished => return Err(e.to_string()),
+            Err(_) => break,
+        };
+        if let mcap::records::Record::Metadata(m) = record {
+            if m.name == METADATA_NAME {
+                if let Some(names) = m.metadata.get("joint_names") {
+                    return serde_json::from_str(names)
+                        .map_err(|e| format!("metadata joint_names: {e}"));
+                }
+            }
+        }
+    }
+    Ok(Vec::new())
 }

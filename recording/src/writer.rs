@@ -2,7 +2,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use eatr_shm_schema::{
@@ -24,8 +24,19 @@ pub enum WriteError {
         #[source]
         source: std::io::Error,
     },
+    #[error(
+        "{partial} exists: a recording that was cut short (or one being written now); \
+         recover it with `eatrctl record --recover {partial}` or remove it"
+    )]
+    PartialExists { partial: PathBuf },
     #[error("writing {path}: {message}")]
     Mcap { path: PathBuf, message: String },
+    #[error("finishing {path}: {source}")]
+    Finish {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{channel}: {source}")]
     Image {
         channel: &'static str,
@@ -34,11 +45,84 @@ pub enum WriteError {
     },
 }
 
-/// An open recording; [`Writer::finish`] writes its summary (an unfinished file still has
-/// every message written before, but no index).
+/// How often the chunk being written is closed and the file synced, ns: a recording cut by
+/// a kill or a power loss loses at most about this much.
+pub const SYNC_PERIOD_NS: u64 = 1_000_000_000;
+
+/// The file under the MCAP writer: `flush` (the writer's, once per [`SYNC_PERIOD_NS`] and at
+/// the end) also syncs the data to the disk, so what was flushed survives a power loss.
+pub(crate) struct SyncedFile(pub(crate) File);
+
+impl Write for SyncedFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.write(buf)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.0.flush()?;
+        self.0.sync_data()
+    }
+}
+
+impl Seek for SyncedFile {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.0.seek(pos)
+    }
+}
+
+/// `path` with `.partial` appended: where a recording is written until it is finished.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".partial");
+    PathBuf::from(name)
+}
+
+/// Creates `partial` for writing: exclusively (a link or file already there is neither
+/// followed nor replaced: it may be a recording to recover).
+pub(crate) fn create_partial(partial: &Path) -> Result<File, WriteError> {
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(partial)
+        .map_err(|source| {
+            if source.kind() == std::io::ErrorKind::AlreadyExists {
+                WriteError::PartialExists {
+                    partial: partial.to_path_buf(),
+                }
+            } else {
+                WriteError::Create {
+                    path: partial.to_path_buf(),
+                    source,
+                }
+            }
+        })
+}
+
+/// Moves the finished `partial` to `path` (replacing what is there, never writing through a
+/// link) and syncs the directory, so the name points at a complete file or at none.
+pub(crate) fn publish(partial: &Path, path: &Path) -> Result<(), WriteError> {
+    let finish_error = |source| WriteError::Finish {
+        path: path.to_path_buf(),
+        source,
+    };
+    std::fs::rename(partial, path).map_err(finish_error)?;
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(finish_error)
+}
+
+/// An open recording. It is written to `<path>.partial` and, every [`SYNC_PERIOD_NS`], its
+/// chunk closed and synced: a recorder killed mid-write leaves a `.partial` file that reads
+/// up to its last complete chunk (`eatrctl record --recover` makes it whole).
+/// [`Writer::finish`] writes the summary and index and moves the file to `path`.
 pub struct Writer {
-    mcap: mcap::Writer<BufWriter<File>>,
+    mcap: mcap::Writer<BufWriter<SyncedFile>>,
     path: PathBuf,
+    partial: PathBuf,
+    last_sync_ns: u64,
     channels: BTreeMap<&'static str, (u16, u32)>,
     /// `CLOCK_REALTIME - CLOCK_MONOTONIC` at creation, ns: turns sample stamps into the wall
     /// time viewers show.
@@ -54,21 +138,27 @@ fn wall_offset_ns() -> i128 {
 }
 
 impl Writer {
-    /// Creates `path` with every channel and the `eatr` metadata (joint names in order).
+    /// Starts a recording for `path` (written to `<path>.partial` until finished; an existing
+    /// `.partial` is refused: it may be a recording to recover) with every channel and the
+    /// `eatr` metadata (joint names in order).
     pub fn create(path: &Path, joint_names: &[String]) -> Result<Writer, WriteError> {
-        let file = File::create(path).map_err(|source| WriteError::Create {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        if path.is_dir() {
+            return Err(WriteError::Create {
+                path: path.to_path_buf(),
+                source: std::io::Error::other("it is a directory; give a file name, e.g. run.mcap"),
+            });
+        }
+        let partial = partial_path(path);
+        let file = create_partial(&partial)?;
         let mcap_error = |e: mcap::McapError| WriteError::Mcap {
-            path: path.to_path_buf(),
+            path: partial.clone(),
             message: e.to_string(),
         };
         let mut mcap = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("eatr-recording ", env!("CARGO_PKG_VERSION")))
             .compression(None)
-            .create(BufWriter::with_capacity(1 << 20, file))
+            .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
             .map_err(mcap_error)?;
         let schemas = [
             (
@@ -115,9 +205,13 @@ impl Writer {
             )]),
         };
         mcap.write_metadata(&metadata).map_err(mcap_error)?;
+        // The header, schemas, channels and metadata on the disk before the first message.
+        mcap.flush().map_err(mcap_error)?;
         Ok(Writer {
             mcap,
             path: path.to_path_buf(),
+            partial,
+            last_sync_ns: eatr_shm_schema::ipc::monotonic_ns(),
             channels,
             wall_offset_ns: wall_offset_ns(),
         })
@@ -145,12 +239,19 @@ impl Writer {
             log_time: wall,
             publish_time: t_ns,
         };
+        let mcap_error = |e: mcap::McapError| WriteError::Mcap {
+            path: self.partial.clone(),
+            message: e.to_string(),
+        };
         self.mcap
             .write_to_known_channel(&header, data)
-            .map_err(|e| WriteError::Mcap {
-                path: self.path.clone(),
-                message: e.to_string(),
-            })
+            .map_err(mcap_error)?;
+        let now_ns = eatr_shm_schema::ipc::monotonic_ns();
+        if now_ns.saturating_sub(self.last_sync_ns) >= SYNC_PERIOD_NS {
+            self.mcap.flush().map_err(mcap_error)?;
+            self.last_sync_ns = now_ns;
+        }
+        Ok(())
     }
 
     fn write_json<T: Serialize>(
@@ -251,13 +352,34 @@ impl Writer {
         self.channels.iter().map(|(k, (_, n))| (*k, *n)).collect()
     }
 
-    /// Writes the summary and index and closes the file.
-    pub fn finish(mut self) -> Result<BTreeMap<&'static str, u32>, WriteError> {
+    /// The file being written until [`Writer::finish`].
+    pub fn partial(&self) -> &Path {
+        &self.partial
+    }
+
+    /// Writes the summary and index, syncs the file and moves it to its name.
+    pub fn finish(self) -> Result<BTreeMap<&'static str, u32>, WriteError> {
         let counts = self.counts();
-        self.mcap.finish().map_err(|e| WriteError::Mcap {
-            path: self.path.clone(),
+        let Writer {
+            mut mcap,
+            path,
+            partial,
+            ..
+        } = self;
+        mcap.finish().map_err(|e| WriteError::Mcap {
+            path: partial.clone(),
             message: e.to_string(),
         })?;
+        let io_error = |source| WriteError::Finish {
+            path: partial.clone(),
+            source,
+        };
+        let file = mcap
+            .into_inner()
+            .into_inner()
+            .map_err(|e| io_error(e.into_error()))?;
+        file.0.sync_all().map_err(io_error)?;
+        publish(&partial, &path)?;
         Ok(counts)
     }
 }

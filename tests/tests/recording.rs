@@ -206,6 +206,84 @@ fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays(
 }
 
 #[test]
+fn a_recorder_killed_mid_write_leaves_a_partial_file_that_recovers() {
+    let mut sys = TestSystem::new("record-kill", |t| t);
+    sys.spawn_eatrd_logged(&["up", "--sim"]);
+    wait_for(Duration::from_secs(40), || {
+        let (_, s) = sys.status();
+        (s["roles"]["executor"]["mode"] == "running").then_some(())
+    })
+    .unwrap_or_else(|| panic!("not running:\n{}", sys.log_tail(40)));
+    let recording = sys.dir.join("killed.mcap");
+    let partial = eatr_recording::partial_path(&recording);
+    let mut recorder = Command::new(eatr_tests::bin_path("eatrctl"))
+        .args(["record", "--out", recording.to_str().unwrap()])
+        .arg("--config")
+        .arg(&sys.config_path)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .expect("start eatrctl record");
+    // More than the writer's 1 MiB buffer on the disk: at least one synced chunk.
+    wait_for(Duration::from_secs(60), || {
+        (std::fs::metadata(&partial).map_or(0, |m| m.len()) > 3 << 20).then_some(())
+    })
+    .unwrap_or_else(|| panic!("the recorder wrote nothing to {}", partial.display()));
+    recorder.kill().expect("SIGKILL the recorder");
+    recorder.wait().expect("reap the recorder");
+    assert!(
+        !recording.exists(),
+        "a killed recorder leaves no file under the final name"
+    );
+
+    // The cut file reads up to its last chunk.
+    let reader = eatr_recording::Reader::open(&partial).unwrap();
+    let cut = reader.truncation().expect("cut short").messages;
+    let counts = reader.counts().unwrap();
+    assert!(
+        counts.get("/proprio/state").copied().unwrap_or(0) > 0,
+        "{counts:?}"
+    );
+    assert!(
+        counts.get("/camera/left").copied().unwrap_or(0) > 0,
+        "{counts:?}"
+    );
+
+    // --recover: a finished file under the final name, read by the independent reader.
+    let out = sys.eatrctl(&["record", "--recover", partial.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    assert!(
+        text(&out).contains(&format!("recovered {cut} messages")),
+        "{}",
+        text(&out)
+    );
+    assert!(recording.exists() && !partial.exists());
+    let read = read_with_python_mcap(&recording);
+    let total: u64 = read["counts"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, cut, "{read}");
+    let names: Vec<String> =
+        serde_json::from_str(read["metadata"]["eatr"]["joint_names"].as_str().unwrap()).unwrap();
+    assert_eq!(names.len(), 33);
+    // Recovering again: nothing to do; --recover with --out is refused by the parser.
+    let out = sys.eatrctl(&["record", "--recover", recording.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    assert!(text(&out).contains("nothing to recover"), "{}", text(&out));
+    let out = sys.eatrctl(&[
+        "record",
+        "--recover",
+        recording.to_str().unwrap(),
+        "--out",
+        "/tmp/x.mcap",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    sys.stop_all();
+}
+
+#[test]
 fn record_refuses_bad_arguments_and_a_missing_system() {
     let sys = TestSystem::new("record-bad", |t| t);
     let out = sys.eatrctl(&["record", "--out", "/tmp/x.mcap", "--topics", "camera,lidar"]);

@@ -170,6 +170,13 @@ fn main() -> ExitCode {
     {
         return run_stitch(input, plot.as_deref(), joints);
     }
+    if let Cmd::Record(record::RecordArgs {
+        recover: Some(input),
+        ..
+    }) = &cli.command
+    {
+        return ExitCode::from(record::recover(input));
+    }
     let config = match Config::load(cli.config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
@@ -302,6 +309,15 @@ fn run_stitch(
 fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> ExitCode {
     let result = eatr_recording::Reader::open(recording)
         .map_err(|e| e.to_string())
+        .inspect(|reader| {
+            if let Some(cut) = reader.truncation() {
+                eprintln!(
+                    "eatrctl plot: warning: {} was {cut}; plotting what it holds \
+                     (`eatrctl record --recover` makes it whole)",
+                    recording.display()
+                );
+            }
+        })
         .and_then(|reader| plot::JointTrace::from_recording(&reader, joint))
         .and_then(|trace| {
             trace.draw(out)?;

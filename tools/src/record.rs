@@ -7,8 +7,12 @@
 //! a recorder that falls behind loses samples — counted per channel as `missed` (sequence
 //! gaps) and `dropped` (queue full) — while the executor runs on.
 //!
-//! Exit codes: 0 written; 1 written, but samples were missed or dropped; 2 bad arguments,
-//! config or output file; 3 no eatr process runs.
+//! The file is written as `<out>.partial`, its chunk closed and synced every second, and moved
+//! to `--out` when the recording ends: a recorder killed mid-write leaves the `.partial`,
+//! readable up to its last second, and `--recover` makes it a finished recording.
+//!
+//! Exit codes: 0 written (or recovered); 1 written, but samples were missed or dropped; 2 bad
+//! arguments, config, output file or an unrecoverable file; 3 no eatr process runs.
 
 use crossbeam::channel::{bounded, Receiver, TrySendError};
 use eatr_recording::messages::StereoFrameInfo;
@@ -41,9 +45,13 @@ pub const TOPICS: [&str; 7] = [
 
 #[derive(clap::Args, Debug)]
 pub struct RecordArgs {
-    /// Output file (created or replaced).
-    #[arg(long, value_name = "F.mcap")]
-    out: PathBuf,
+    /// Output file (replaced when the recording ends; written as F.mcap.partial until then).
+    #[arg(long, value_name = "F.mcap", required_unless_present = "recover")]
+    out: Option<PathBuf>,
+    /// Make a recording cut short (a killed recorder's F.mcap.partial) a finished one: F.mcap,
+    /// with every message up to its last synced second. Records nothing.
+    #[arg(long, value_name = "F.mcap.partial", conflicts_with_all = ["out", "duration", "topics"])]
+    pub recover: Option<PathBuf>,
     /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
@@ -104,7 +112,38 @@ impl Gaps {
     }
 }
 
+/// `eatrctl record --recover F`: needs no config and no running system.
+pub fn recover(input: &std::path::Path) -> u8 {
+    match eatr_recording::recover(input) {
+        Ok(recovery) => {
+            match &recovery.cut {
+                Some(cut) => println!(
+                    "recovered {} messages of {} (cut after {} bytes: {}) -> {}",
+                    recovery.messages,
+                    input.display(),
+                    cut.file_bytes,
+                    cut.reason,
+                    recovery.output.display()
+                ),
+                None => println!(
+                    "{} is a finished recording ({} messages): nothing to recover",
+                    input.display(),
+                    recovery.messages
+                ),
+            }
+            0
+        }
+        Err(e) => {
+            eprintln!("eatrctl record --recover: {e}");
+            2
+        }
+    }
+}
+
 pub fn run(config: &Config, args: &RecordArgs) -> u8 {
+    let Some(out) = args.out.as_ref() else {
+        return recover(args.recover.as_deref().expect("clap: --out or --recover"));
+    };
     let topics: Vec<String> = if args.topics.is_empty() {
         TOPICS.iter().map(|t| t.to_string()).collect()
     } else {
@@ -147,7 +186,7 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
         }
     }
     let joint_names: Vec<String> = config.robot.joints.iter().map(|j| j.name.clone()).collect();
-    let writer = match Writer::create(&args.out, &joint_names) {
+    let writer = match Writer::create(out, &joint_names) {
         Ok(w) => w,
         Err(e) => {
             eprintln!("eatrctl record: {e}");
@@ -200,11 +239,11 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
             return 2;
         }
     };
-    let size = std::fs::metadata(&args.out).map_or(0, |m| m.len());
+    let size = std::fs::metadata(out).map_or(0, |m| m.len());
     println!(
         "recorded {:.1} s to {} ({:.1} MB)",
         elapsed_s,
-        args.out.display(),
+        out.display(),
         size as f64 / 1e6
     );
     println!(
