@@ -161,6 +161,44 @@ fn stitch_refuses_a_late_chunk_and_keeps_the_committed_trajectory() {
 }
 
 #[test]
+fn stitch_hands_back_rows_it_did_not_change_bit_for_bit() {
+    let mut case: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(EXAMPLE).unwrap()).unwrap();
+    // Values over the whole mantissa (a fixed LCG), written in their shortest exact form: the
+    // ones a parser that is not exact gets wrong by an ulp.
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    };
+    let rows: Vec<Vec<f64>> = case["committed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|row| row.as_array().unwrap().iter().map(|_| next()).collect())
+        .collect();
+    case["committed"] = serde_json::json!(rows);
+    case["chunk_obs_tick"] = serde_json::json!(70);
+    let (code, stdout, stderr) = stitch(&["--input", "-"], Some(&case.to_string()));
+    assert_eq!(code, 0, "{stderr}");
+    let out: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(out["accepted"], false);
+    let trajectory = out["trajectory"].as_array().unwrap();
+    assert_eq!(trajectory.len(), rows.len());
+    for (tick, (got, sent)) in trajectory.iter().zip(&rows).enumerate() {
+        for (joint, (got, sent)) in got.as_array().unwrap().iter().zip(sent).enumerate() {
+            assert_eq!(
+                got.as_f64().unwrap().to_bits(),
+                sent.to_bits(),
+                "row {tick} joint {joint}: {got} for {sent:?}"
+            );
+        }
+    }
+}
+
+#[test]
 fn stitch_names_the_field_of_malformed_input() {
     let mut case: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(EXAMPLE).unwrap()).unwrap();
