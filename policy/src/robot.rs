@@ -30,6 +30,28 @@ pub fn robot_net_config(
     config
 }
 
+/// Whether a network of `net` can run on the robot of `config`: its action and state widths
+/// are the robot's and its chunk fits the executor's buffer. The policy role checks it when
+/// it loads the weights, `eatrd check-config` and `eatrd up` before anything starts.
+pub fn check_network_fits(net: &NetConfig, config: &eatr_rt_config::Config) -> Result<(), String> {
+    if net.action_dim != config.robot.dof() || net.state_dim != config.robot.state_dim() {
+        return Err(format!(
+            "made for {} actions and a {}-D state, this robot has {} joints and a {}-D state",
+            net.action_dim,
+            net.state_dim,
+            config.robot.dof(),
+            config.robot.state_dim()
+        ));
+    }
+    if net.horizon > config.executor.horizon {
+        return Err(format!(
+            "predicts {} steps, the executor buffers at most executor.horizon = {}",
+            net.horizon, config.executor.horizon
+        ));
+    }
+    Ok(())
+}
+
 /// Statistics for a network that has seen no data: states and actions centred on the home
 /// pose. State joints are scaled by half their range, the quaternion by 1; actions by a
 /// tenth of the half range, so an untrained network moves gently around home (the executor
@@ -48,9 +70,33 @@ pub fn robot_normalisation(robot: &eatr_rt_config::RobotConfig) -> Normalisation
     norm
 }
 
+/// The key of a seeded network's cache file: a digest of everything its content depends on
+/// (the network's shape, which the robot's joints, groups and state give it; the backbone; the
+/// normalisation, from the joints' limits and home pose; the seed; and this crate's version,
+/// whose initialisation made it), so a changed robot config never reuses a stale file.
+pub fn seeded_cache_key(
+    net: &NetConfig,
+    backbone: &BackboneConfig,
+    norm: &Normalisation,
+    seed: u64,
+) -> String {
+    use sha2::Digest;
+    let content = serde_json::json!({
+        "net": net,
+        "backbone": backbone,
+        "norm": [&norm.state_mean, &norm.state_std, &norm.action_mean, &norm.action_std],
+        "seed": seed,
+        "eatr_policy": env!("CARGO_PKG_VERSION"),
+    });
+    let digest = sha2::Sha256::digest(content.to_string().as_bytes());
+    digest[..6].iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Where a config's network lives: `policy.model.weights`, or a cached file initialised from
 /// `policy.model.seed` (written on first use, so every run with that seed uses the same
-/// network). Returns the path and whether it was just written.
+/// network), named `<variant>-<preset>[-pretrained<stride>]-seed<seed>-<key>.safetensors`
+/// with the [`seeded_cache_key`] of its content. Returns the path and whether it was just
+/// written.
 pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(PathBuf, bool), PolicyError> {
     let model = &config.policy.model;
     if let Some(path) = &model.weights {
@@ -74,9 +120,12 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(PathBuf, b
             format!("-pretrained{}", model.feature_stride),
         ),
     };
+    let net = robot_net_config(variant, preset, &config.robot);
+    let norm = robot_normalisation(&config.robot);
+    let key = seeded_cache_key(&net, &backbone, &norm, model.seed);
     let dir = cache_dir(model.cache_dir.as_deref()).join("models");
     let path = dir.join(format!(
-        "{variant}-{preset}{backbone_tag}-seed{}.safetensors",
+        "{variant}-{preset}{backbone_tag}-seed{}-{key}.safetensors",
         model.seed
     ));
     if path.exists() {
@@ -88,13 +137,7 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(PathBuf, b
             source,
         })
     })?;
-    let net = robot_net_config(variant, preset, &config.robot);
-    let weights = init_weights(
-        &net,
-        &backbone,
-        &robot_normalisation(&config.robot),
-        model.seed,
-    )?;
+    let weights = init_weights(&net, &backbone, &norm, model.seed)?;
     WeightsFile::write(&path, &weights.tensors, &weights.metadata)?;
     Ok((path, true))
 }
@@ -143,5 +186,56 @@ pub fn encoders_dir(configured: Option<&Path>) -> PathBuf {
     match std::env::var_os("EATR_ENCODERS_DIR").filter(|v| !v.is_empty()) {
         Some(dir) => dir.into(),
         None => cache_dir(None).join("encoders"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn key_of(config: &eatr_rt_config::Config) -> String {
+        let net = robot_net_config(
+            crate::net::config::Variant::Eatr,
+            crate::net::config::Preset::Tiny,
+            &config.robot,
+        );
+        seeded_cache_key(
+            &net,
+            &BackboneConfig::seeded(7),
+            &robot_normalisation(&config.robot),
+            7,
+        )
+    }
+
+    #[test]
+    fn the_seeded_cache_key_changes_with_everything_the_network_depends_on() {
+        let config = eatr_rt_config::Config::load(None).unwrap();
+        let key = key_of(&config);
+        assert_eq!(key, key_of(&config), "the same config, the same file");
+        assert_eq!(key.len(), 12);
+        let mut limits = config.clone();
+        limits.robot.joints[3].limits.pos_max_rad += 0.1;
+        let mut home = config.clone();
+        home.robot.joints[5].home_rad += 0.05;
+        let mut fewer = config.clone();
+        fewer.robot.joints.pop();
+        for (what, changed) in [
+            ("a limit", limits),
+            ("a home pose", home),
+            ("a joint", fewer),
+        ] {
+            assert_ne!(key_of(&changed), key, "{what} changed, the key did not");
+        }
+        let net = robot_net_config(
+            crate::net::config::Variant::Eatr,
+            crate::net::config::Preset::Tiny,
+            &config.robot,
+        );
+        let norm = robot_normalisation(&config.robot);
+        assert_ne!(
+            seeded_cache_key(&net, &BackboneConfig::seeded(7), &norm, 8),
+            key,
+            "the seed"
+        );
     }
 }

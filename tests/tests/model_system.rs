@@ -59,11 +59,19 @@ fn the_network_drives_the_simulated_robot_and_refuses_a_frozen_camera() {
         Some(0),
         "{policy}"
     );
+    // Named by the seed and the key of everything the weights depend on.
+    let cached: Vec<String> = std::fs::read_dir(sys.dir.join("cache/models"))
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
     assert!(
-        sys.dir
-            .join("cache/models/eatr-tiny-seed0.safetensors")
-            .exists(),
-        "the initialised weights were not cached"
+        cached
+            .iter()
+            .any(|n| n.starts_with("eatr-tiny-seed0-") && n.ends_with(".safetensors")),
+        "the initialised weights were not cached: {cached:?}"
     );
 
     let chunk = wait_for(Duration::from_secs(5), || chunks.latest().ok().flatten())

@@ -62,7 +62,52 @@ pub struct WeightsFile {
     pub tensors: HashMap<String, Tensor>,
 }
 
+/// Longest safetensors header [`WeightsFile::read_network`] reads (the format's own limit).
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
 impl WeightsFile {
+    /// The network configuration of the file at `path` from its header alone (no tensor is
+    /// read): what a pre-start check needs. `None` when the file carries none.
+    pub fn read_network(path: &Path) -> Result<Option<NetConfig>, FileError> {
+        use std::io::Read;
+        let read_error = |source| FileError::Read {
+            path: path.into(),
+            source,
+        };
+        let bad = |reason: String| FileError::Metadata {
+            path: path.into(),
+            key: NETWORK_KEY,
+            reason,
+        };
+        let mut file = std::fs::File::open(path).map_err(read_error)?;
+        let file_bytes = file.metadata().map_err(read_error)?.len();
+        let mut length = [0u8; 8];
+        file.read_exact(&mut length).map_err(read_error)?;
+        let header_bytes = u64::from_le_bytes(length);
+        if header_bytes > MAX_HEADER_BYTES || header_bytes + 8 > file_bytes {
+            return Err(bad(format!(
+                "the header claims {header_bytes} bytes of a {file_bytes}-byte file: not a safetensors file"
+            )));
+        }
+        let mut header = vec![0u8; header_bytes as usize];
+        file.read_exact(&mut header).map_err(read_error)?;
+        let header: serde_json::Value = serde_json::from_slice(&header)
+            .map_err(|e| bad(format!("the header is not JSON: {e}")))?;
+        let Some(json) = header
+            .get("__metadata__")
+            .and_then(|m| m.get(NETWORK_KEY))
+            .and_then(|v| v.as_str())
+        else {
+            return Ok(None);
+        };
+        let network: NetConfig = serde_json::from_str(json).map_err(|e| bad(e.to_string()))?;
+        let problems = network.problems();
+        if !problems.is_empty() {
+            return Err(bad(problems.join("; ")));
+        }
+        Ok(Some(network))
+    }
+
     pub fn read(path: &Path, device: &Device) -> Result<Self, FileError> {
         let bytes = std::fs::read(path).map_err(|source| FileError::Read {
             path: path.into(),

@@ -46,25 +46,8 @@ impl ModelEngine {
         let encoders = encoders_dir(config.policy.model.encoders_dir.as_deref());
         let policy = EatrPolicy::load(&path, config.policy.model.noise_seed, &encoders)
             .map_err(|e| RoleError::Setup(format!("policy: {e}")))?;
-        let net = policy.config();
-        if net.action_dim != config.robot.dof() || net.state_dim != config.robot.state_dim() {
-            return Err(RoleError::Setup(format!(
-                "policy: {} was made for {} actions and a {}-D state, this robot has {} joints and a {}-D state",
-                path.display(),
-                net.action_dim,
-                net.state_dim,
-                config.robot.dof(),
-                config.robot.state_dim()
-            )));
-        }
-        if net.horizon > config.executor.horizon {
-            return Err(RoleError::Setup(format!(
-                "policy: {} predicts {} steps, the executor buffers at most executor.horizon = {}",
-                path.display(),
-                net.horizon,
-                config.executor.horizon
-            )));
-        }
+        eatr_policy::robot::check_network_fits(policy.config(), config)
+            .map_err(|e| RoleError::Setup(format!("policy: {}: {e}", path.display())))?;
         tracing::info!(
             model = policy.model_id(),
             backbone = %policy.backbone_name(),
@@ -73,7 +56,7 @@ impl ModelEngine {
             path = %path.display(),
             "policy: model loaded"
         );
-        let chunk_len = net.horizon * net.action_dim;
+        let chunk_len = policy.config().horizon * policy.config().action_dim;
         Ok(Self {
             policy,
             robot: config.robot.clone(),
