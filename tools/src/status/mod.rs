@@ -31,7 +31,8 @@ const OPTIONAL_ROLES: [Role; 3] = [Role::Simrobot, Role::Task, Role::Supervisor]
 pub enum SystemState {
     /// Every required role is alive and reports ok or degraded.
     Running,
-    /// Some eatr process runs, but a required role is missing, dead, silent or failed.
+    /// Some eatr process runs, but a required role is missing, dead, silent or failed, or the
+    /// supervisor that started them is dead (nothing would restart a failing role).
     Degraded,
     /// No eatr process runs.
     Stopped,
@@ -332,9 +333,12 @@ fn summarise(
         .filter_map(RoleReport::common)
         .filter(|h| matches!(h.state(), Ok(RoleState::Ok | RoleState::Degraded)))
         .count();
+    // The supervisor is shown only when it has a node: a dead one means roles run on without
+    // it (started by hand, or outliving it) and nobody restarts them.
+    let supervisor_dead = roles.iter().any(|r| r.role == Role::Supervisor && !r.alive);
     let state = if !any_alive {
         SystemState::Stopped
-    } else if healthy == REQUIRED_ROLES.len() {
+    } else if healthy == REQUIRED_ROLES.len() && !supervisor_dead {
         SystemState::Running
     } else {
         SystemState::Degraded
@@ -346,5 +350,56 @@ fn summarise(
         roles,
         names: names.clone(),
         taken_ns: monotonic_ns(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use eatr_shm_schema::health::{CaptureHealth, ExecutorHealth, PolicyHealth, ProprioHealth};
+    use eatr_shm_schema::ZeroValid;
+
+    fn healthy(role: Role) -> RoleReport {
+        let mut health = match role {
+            Role::Capture => AnyHealth::Capture(*CaptureHealth::zeroed_box()),
+            Role::Proprio => AnyHealth::Proprio(*ProprioHealth::zeroed_box()),
+            Role::Policy => AnyHealth::Policy(*PolicyHealth::zeroed_box()),
+            _ => AnyHealth::Executor(*ExecutorHealth::zeroed_box()),
+        };
+        match &mut health {
+            AnyHealth::Capture(h) => h.common.state = u32::from(RoleState::Ok),
+            AnyHealth::Proprio(h) => h.common.state = u32::from(RoleState::Ok),
+            AnyHealth::Policy(h) => h.common.state = u32::from(RoleState::Ok),
+            AnyHealth::Executor(h) => h.common.state = u32::from(RoleState::Ok),
+            _ => unreachable!("only required roles here"),
+        }
+        RoleReport {
+            role,
+            alive: true,
+            pid: Some(1),
+            health: Some(health),
+        }
+    }
+
+    fn state_of(roles: Vec<RoleReport>) -> SystemState {
+        summarise("eatr", "r", &HealthNames::default(), roles, true).state
+    }
+
+    #[test]
+    fn a_system_whose_supervisor_died_is_not_running() {
+        let required: Vec<RoleReport> = REQUIRED_ROLES.iter().map(|&r| healthy(r)).collect();
+        assert_eq!(state_of(required.clone()), SystemState::Running);
+        let supervisor = |alive| RoleReport {
+            role: Role::Supervisor,
+            alive,
+            pid: Some(2),
+            health: None,
+        };
+        let mut with_live = required.clone();
+        with_live.push(supervisor(true));
+        assert_eq!(state_of(with_live), SystemState::Running);
+        let mut with_dead = required;
+        with_dead.push(supervisor(false));
+        assert_eq!(state_of(with_dead), SystemState::Degraded);
     }
 }
