@@ -6,6 +6,7 @@
 //! `eatr-policy`, the CAN codec and bridge logic, cameras and the simulated robot in
 //! `eatr-drivers`; the [`roles`] are thin shells around them, run by one [`runtime`].
 
+pub mod preflight;
 pub mod replay;
 pub mod restart;
 pub mod roles;

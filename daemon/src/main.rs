@@ -42,10 +42,15 @@ struct RoleArgs {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Check a config file (default: the built-in one); exit 1 when it has problems.
+    /// Check a config file (default: the built-in one) as `eatrd up` would run it: its fields,
+    /// and what the roles will open (task file, weights, encoders, CAN interfaces, camera
+    /// device, recordings); exit 1 when anything would stop a role from starting.
     CheckConfig {
         #[arg(value_name = "FILE")]
         file: Option<PathBuf>,
+        /// Check it as `eatrd up --sim` runs it (simulated camera and buses).
+        #[arg(long)]
+        sim: bool,
     },
     /// Start every role, supervise them, stop all on SIGINT/SIGTERM or after --duration.
     Up {
@@ -76,7 +81,7 @@ enum Cmd {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Cmd::CheckConfig { file } => check_config(file),
+        Cmd::CheckConfig { file, sim } => check_config(file, sim),
         Cmd::Up {
             args,
             duration,
@@ -91,12 +96,28 @@ fn main() -> ExitCode {
     }
 }
 
-fn check_config(file: Option<PathBuf>) -> ExitCode {
+/// Prints what would stop `roles` of `config` from starting; `true` when nothing would.
+fn preflight_ok(origin: &str, config: &Config, roles: &[Role]) -> bool {
+    let problems = eatr_daemon::preflight::check(config, roles);
+    if problems.is_empty() {
+        return true;
+    }
+    eprintln!("{origin}: {} problem(s) before start", problems.len());
+    for problem in problems {
+        eprintln!("  {problem}");
+    }
+    false
+}
+
+fn check_config(file: Option<PathBuf>, sim: bool) -> ExitCode {
     let origin = file
         .as_ref()
         .map_or(BUILTIN_CONFIG_NAME.to_string(), |p| p.display().to_string());
-    match Config::load(file.as_deref()) {
+    match load_config(file.as_deref(), sim) {
         Ok(config) => {
+            if !preflight_ok(&origin, &config, &supervisor::start_order(&config, false)) {
+                return ExitCode::from(1);
+            }
             println!(
                 "{origin}: ok ({} joints, {}-D state, {} buses)",
                 config.robot.dof(),
@@ -158,6 +179,14 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
             return ExitCode::from(2);
         }
     }
+    // Nothing is spawned when a role could not start: each is named by its field first.
+    if !preflight_ok(
+        "eatrd up",
+        &config,
+        &supervisor::start_order(&config, sim_robot),
+    ) {
+        return ExitCode::from(2);
+    }
     let stop = match StopFlag::from_signals() {
         Ok(s) => s,
         Err(e) => {
@@ -199,6 +228,9 @@ fn run_role(role: Role, args: RoleArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    if !preflight_ok(&format!("eatrd {role}"), &config, &[role]) {
+        return ExitCode::from(2);
+    }
     let result = StopFlag::from_signals()
         .and_then(|stop| RoleContext::new(role, config, stop))
         .and_then(|ctx| match role {

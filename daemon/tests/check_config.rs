@@ -3,8 +3,13 @@
 use std::process::Command;
 
 fn check(text: Option<&str>) -> (i32, String, String) {
+    check_with(text, &["--sim"])
+}
+
+/// `eatrd check-config ARGS [FILE]`.
+fn check_with(text: Option<&str>, args: &[&str]) -> (i32, String, String) {
     let mut command = Command::new(env!("CARGO_BIN_EXE_eatrd"));
-    command.arg("check-config");
+    command.arg("check-config").args(args);
     let dir =
         std::env::temp_dir().join(format!("eatrd-check-{}-{}", std::process::id(), rand_id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -30,8 +35,8 @@ fn rand_id() -> u64 {
 
 #[test]
 fn the_builtin_config_is_ok() {
-    let (code, stdout, _) = check(None);
-    assert_eq!(code, 0);
+    let (code, stdout, stderr) = check(None);
+    assert_eq!(code, 0, "{stderr}");
     assert!(
         stdout.contains("ok (33 joints, 37-D state, 4 buses)"),
         "{stdout}"
@@ -41,6 +46,39 @@ fn the_builtin_config_is_ok() {
         "{stdout}"
     );
     assert!(stdout.contains("bus can3: 5 joints + IMU"), "{stdout}");
+}
+
+/// What the roles would open is checked as `eatrd up` runs it: the built-in config asks for
+/// a V4L2 camera and SocketCAN interfaces this machine does not have, a task file that does
+/// not parse is named, so none of it is accepted to fail later.
+#[test]
+fn what_a_role_would_open_is_checked_before_anything_starts() {
+    let (code, _, stderr) = check_with(None, &[]);
+    if !std::path::Path::new("/dev/video0").exists()
+        && !std::path::Path::new("/sys/class/net/can0").exists()
+    {
+        assert_eq!(code, 1, "{stderr}");
+        assert!(stderr.contains("problem(s) before start"), "{stderr}");
+        assert!(
+            stderr.contains("camera.v4l2.device: /dev/video0 does not exist"),
+            "{stderr}"
+        );
+        assert!(
+            stderr.contains("proprio.buses[0].interface: no network interface \"can0\""),
+            "{stderr}"
+        );
+    }
+    let task = std::env::temp_dir().join(format!("eatrd-check-task-{}.toml", std::process::id()));
+    std::fs::write(&task, "name = 3\n").unwrap();
+    let text = format!(
+        "{}\n[task]\nfile = {:?}\n",
+        eatr_rt_config_text(),
+        task.display().to_string()
+    );
+    let (code, _, stderr) = check(Some(&text));
+    std::fs::remove_file(&task).unwrap();
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("task.file: "), "{stderr}");
 }
 
 #[test]

@@ -381,3 +381,27 @@ fn rates_and_times_a_loop_cannot_run_are_refused_with_their_range() {
         );
     }
 }
+
+#[test]
+fn the_safe_latch_and_the_silence_timeout_have_ranges() {
+    let mut config = builtin();
+    config.executor.max_safe_recoveries = 0;
+    config.executor.safe_recovery_window_s = -1.0;
+    config.supervisor.silent_timeout_s = 0.5;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    for expected in [
+        "executor.max_safe_recoveries: must be in 1..=64, got 0",
+        "executor.safe_recovery_window_s: must be in 0.000001..=86400 s, got -1",
+        "supervisor.silent_timeout_s: must be at least 5 health periods (5 x ipc.health_period_ms = 1.0 s), got 0.5",
+    ] {
+        assert!(
+            problems.iter().any(|p| p.starts_with(expected)),
+            "{expected} not in {problems:#?}"
+        );
+    }
+    config.executor.max_safe_recoveries = 65;
+    let problems: Vec<String> = validate(&config).iter().map(ToString::to_string).collect();
+    assert!(problems
+        .iter()
+        .any(|p| p.starts_with("executor.max_safe_recoveries: must be in 1..=64, got 65")));
+}

@@ -70,14 +70,25 @@ fn every_role_ends_when_its_supervisor_is_killed() {
 fn a_new_up_cleans_what_a_killed_one_left_and_refuses_to_start_beside_a_live_one() {
     let mut sys = TestSystem::new("second-up", |t| t);
     sys.spawn_eatrd(&["up", "--sim"]);
-    running(&sys);
+    let json = running(&sys);
+    // Everything killed at once (a power loss, `kill -9` of the lot): nobody cleans up. The
+    // supervisor is stopped first so that it restarts nothing.
     let mut up = sys.take_child();
+    // SAFETY: signalling processes this test's system started.
+    assert_eq!(unsafe { libc::kill(up.id() as i32, libc::SIGSTOP) }, 0);
+    for (name, role) in json["roles"].as_object().expect("roles") {
+        if name != "supervisor" {
+            if let Some(pid) = role["pid"].as_i64() {
+                kill9(pid as i32);
+            }
+        }
+    }
     up.kill().expect("SIGKILL eatrd up");
     up.wait().expect("reap eatrd up");
     wait_for(Duration::from_secs(20), || {
         sys.alive_nodes().is_empty().then_some(())
     })
-    .unwrap_or_else(|| panic!("roles outlived their supervisor: {:?}", sys.alive_nodes()));
+    .unwrap_or_else(|| panic!("processes left: {:?}", sys.alive_nodes()));
     let supervisor_node = format!("{}.supervisor", sys.options.service_prefix);
     let dead = |sys: &TestSystem| -> Vec<String> {
         eatr_shm_schema::ipc::list_nodes(&sys.options)

@@ -357,13 +357,31 @@ impl MiniLm {
     }
 }
 
+/// The files of the pretrained encoders, relative to their directory
+/// (`tools/fetch-encoders.sh` puts them there).
+pub const ENCODER_FILES: [&str; 4] = [
+    "efficientnet-lite0.safetensors",
+    "all-minilm-l6-v2/tokenizer.json",
+    "all-minilm-l6-v2/config.json",
+    "all-minilm-l6-v2/model.safetensors",
+];
+
+/// The files of [`ENCODER_FILES`] missing from `dir`.
+pub fn missing_encoder_files(dir: &Path) -> Vec<PathBuf> {
+    ENCODER_FILES
+        .iter()
+        .map(|name| dir.join(name))
+        .filter(|path| !path.is_file())
+        .collect()
+}
+
 /// Reads `efficientnet-lite0.safetensors` of `dir`.
 pub fn load_efficientnet(
     dir: &Path,
     stride: usize,
     device: &Device,
 ) -> std::result::Result<EfficientNetLite0, PretrainedError> {
-    let path = dir.join("efficientnet-lite0.safetensors");
+    let path = dir.join(ENCODER_FILES[0]);
     if !path.exists() {
         return Err(PretrainedError::Missing {
             path,
