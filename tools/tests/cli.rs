@@ -61,12 +61,13 @@ fn stitch(args: &[&str], stdin: Option<&str>) -> (i32, String, String) {
         .spawn()
         .unwrap();
     if let Some(text) = stdin {
-        child
-            .stdin
-            .take()
-            .unwrap()
-            .write_all(text.as_bytes())
-            .unwrap();
+        // A tool that refuses an input past its size limit stops reading it: the rest of the
+        // write meets a closed pipe, which is its answer, not an error of this test.
+        match child.stdin.take().unwrap().write_all(text.as_bytes()) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
+            Err(e) => panic!("writing the case to eatrctl: {e}"),
+        }
     }
     drop(child.stdin.take());
     let out = child.wait_with_output().unwrap();
