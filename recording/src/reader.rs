@@ -108,6 +108,11 @@ impl Reader {
             path: path.to_path_buf(),
             source,
         })?;
+        Self::from_bytes(path, data)
+    }
+
+    /// A recording already in memory (`path` names it in errors), as [`Reader::open`] reads it.
+    pub fn from_bytes(path: &Path, data: Vec<u8>) -> Result<Reader, ReadError> {
         let mcap_error = |message: String| ReadError::Mcap {
             path: path.to_path_buf(),
             message,

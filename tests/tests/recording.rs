@@ -283,6 +283,67 @@ fn a_recorder_killed_mid_write_leaves_a_partial_file_that_recovers() {
     sys.stop_all();
 }
 
+/// A full disk, as the recorder meets it: writes past a size fail (`RLIMIT_FSIZE`, with
+/// `SIGXFSZ` ignored, as a full filesystem's ENOSPC would). The recorder stops with the cause
+/// and what to do, and what it synced before reads and recovers.
+#[test]
+fn a_full_disk_stops_the_recorder_and_keeps_what_it_synced() {
+    use std::os::unix::process::CommandExt;
+    let mut sys = TestSystem::new("record-full", |t| t);
+    sys.spawn_eatrd_logged(&["up", "--sim"]);
+    wait_for(Duration::from_secs(40), || {
+        let (_, s) = sys.status();
+        (s["roles"]["executor"]["mode"] == "running").then_some(())
+    })
+    .unwrap_or_else(|| panic!("not running:\n{}", sys.log_tail(40)));
+    let recording = sys.dir.join("full.mcap");
+    let partial = eatr_recording::partial_path(&recording);
+    const LIMIT_BYTES: u64 = 6 << 20;
+    let mut command = Command::new(eatr_tests::bin_path("eatrctl"));
+    command
+        .args(["record", "--out", recording.to_str().unwrap()])
+        .arg("--config")
+        .arg(&sys.config_path)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    // SAFETY: between fork and exec only async-signal-safe calls (setrlimit, signal).
+    unsafe {
+        command.pre_exec(|| {
+            let limit = libc::rlimit {
+                rlim_cur: LIMIT_BYTES,
+                rlim_max: LIMIT_BYTES,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let mut recorder = command.spawn().expect("start eatrctl record");
+    let stopped = wait_for(Duration::from_secs(90), || recorder.try_wait().ok().flatten());
+    if stopped.is_none() {
+        let _ = recorder.kill();
+    }
+    let out = recorder.wait_with_output().expect("recorder output");
+    let report = text(&out);
+    assert!(stopped.is_some(), "the recorder went on without a disk: {report}");
+    assert_eq!(out.status.code(), Some(2), "{report}");
+    assert!(report.contains("recording stopped"), "{report}");
+    assert!(report.contains("--recover"), "{report}");
+    assert!(!recording.exists());
+    let size = std::fs::metadata(&partial).expect("the .partial is kept").len();
+    assert!(size <= LIMIT_BYTES, "{size}");
+    let reader = eatr_recording::Reader::open(&partial).unwrap();
+    let cut = reader.truncation().expect("cut short").messages;
+    assert!(cut > 0, "nothing synced before the disk filled");
+    drop(reader);
+    let recovery = eatr_recording::recover(&partial).unwrap();
+    assert_eq!(recovery.messages, cut);
+    assert!(recording.exists());
+    sys.stop_all();
+}
+
 #[test]
 fn record_refuses_bad_arguments_and_a_missing_system() {
     let sys = TestSystem::new("record-bad", |t| t);

@@ -170,6 +170,51 @@ fn a_role_alive_but_silent_is_killed_and_restarted() {
     sys.stop_all();
 }
 
+/// Shared memory that cannot grow, as on a full `/dev/shm`: segments past 1 MiB cannot be
+/// sized (`RLIMIT_FSIZE`, `SIGXFSZ` ignored, inherited by every role). The role that needs a
+/// large one (capture's frames) fails at its start, and the supervisor stops everything:
+/// no process left, no segment leaked.
+#[test]
+fn shared_memory_that_cannot_grow_stops_the_start_cleanly() {
+    use std::os::unix::process::CommandExt;
+    let sys = TestSystem::new("shm-full", |t| t);
+    let log = std::fs::File::create(sys.dir.join("eatrd.log")).expect("log file");
+    let mut command = std::process::Command::new(eatr_tests::bin_path("eatrd"));
+    command
+        .args(["up", "--sim"])
+        .arg("--config")
+        .arg(&sys.config_path)
+        .stdout(log.try_clone().expect("log file"))
+        .stderr(log);
+    // SAFETY: between fork and exec only async-signal-safe calls (setrlimit, signal).
+    unsafe {
+        command.pre_exec(|| {
+            let limit = libc::rlimit {
+                rlim_cur: 1 << 20,
+                rlim_max: 1 << 20,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let mut up = command.spawn().expect("start eatrd up");
+    let exited = wait_for(Duration::from_secs(60), || up.try_wait().ok().flatten());
+    if exited.is_none() {
+        let _ = up.kill();
+        let _ = up.wait();
+    }
+    let log = sys.log_tail(60);
+    let status = exited.unwrap_or_else(|| panic!("eatrd up did not stop:\n{log}"));
+    assert_eq!(status.code(), Some(1), "{log}");
+    assert!(log.contains("capture"), "the failing role is named:\n{log}");
+    assert!(sys.alive_nodes().is_empty(), "{:?}", sys.alive_nodes());
+    assert_eq!(sys.shm_entries(), Vec::<String>::new(), "leaked segments");
+    assert_eq!(sys.root_files(), Vec::<std::path::PathBuf>::new(), "leaked files");
+}
+
 #[test]
 fn a_killed_role_is_restarted_and_the_system_recovers() {
     let mut sys = TestSystem::new("restart", |t| t);

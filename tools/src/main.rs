@@ -1,6 +1,6 @@
 //! `eatrctl`: status and control of a running eatr system.
 
-mod can_decode;
+use eatr_tools::can_decode;
 mod control;
 mod model;
 mod plot;
@@ -325,6 +325,14 @@ fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> 
         });
     match result {
         Ok(trace) => {
+            if trace.left_out > 0 {
+                eprintln!(
+                    "eatrctl plot: warning: {} values of {} left out (not finite, or beyond {} rad)",
+                    trace.left_out,
+                    trace.joint,
+                    plot::MAX_PLOT_RAD
+                );
+            }
             println!(
                 "{}: {} commands, {} states, {} chunks, {} mode changes -> {}",
                 trace.joint,

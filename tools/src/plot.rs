@@ -6,12 +6,23 @@ use eatr_recording::{channel, Reader};
 use plotters::prelude::*;
 use std::path::Path;
 
+/// Largest joint position plotted, rad: beyond it (or not finite) a value is no position,
+/// and an axis stretched to it would have no readable ticks (an infinite one never ends).
+pub const MAX_PLOT_RAD: f64 = 1.0e4;
+
+/// Whether `q_rad` can be drawn as a joint position.
+fn plottable(q_rad: f64) -> bool {
+    q_rad.is_finite() && q_rad.abs() <= MAX_PLOT_RAD
+}
+
 /// What the plot shows, extracted from a recording (times in s from the first sample).
 #[derive(Debug, Default)]
 pub struct JointTrace {
     pub joint: String,
     pub commanded: Vec<(f64, f64)>,
     pub measured: Vec<(f64, f64)>,
+    /// Values left out: not finite, or beyond [`MAX_PLOT_RAD`].
+    pub left_out: usize,
     pub chunk_arrivals: Vec<f64>,
     /// Time of each mode change and the mode entered.
     pub mode_changes: Vec<(f64, String)>,
@@ -57,16 +68,14 @@ impl JointTrace {
         };
         for m in &commands {
             if let Some(&q) = m.message.q_target_rad.get(index) {
-                trace
-                    .commanded
-                    .push((seconds(m.message.t_ns), f64::from(q)));
+                trace.keep_commanded(seconds(m.message.t_ns), f64::from(q));
             }
         }
         for m in &states {
             // An invalid joint keeps its last value: plot only fresh ones.
             let valid = index < 64 && m.message.valid_mask & (1 << index) != 0;
             if let (true, Some(&q)) = (valid, m.message.q_rad.get(index)) {
-                trace.measured.push((seconds(m.message.t_ns), f64::from(q)));
+                trace.keep_measured(seconds(m.message.t_ns), f64::from(q));
             }
         }
         if trace.commanded.is_empty() && trace.measured.is_empty() {
@@ -89,13 +98,41 @@ impl JointTrace {
         Ok(trace)
     }
 
-    /// Draws the trace as SVG.
+    /// Adds a commanded position, unless it cannot be drawn (counted in `left_out`).
+    pub fn keep_commanded(&mut self, t_s: f64, q_rad: f64) {
+        if plottable(q_rad) && t_s.is_finite() {
+            self.commanded.push((t_s, q_rad));
+        } else {
+            self.left_out += 1;
+        }
+    }
+
+    /// Adds a measured position, unless it cannot be drawn (counted in `left_out`).
+    pub fn keep_measured(&mut self, t_s: f64, q_rad: f64) {
+        if plottable(q_rad) && t_s.is_finite() {
+            self.measured.push((t_s, q_rad));
+        } else {
+            self.left_out += 1;
+        }
+    }
+
+    /// Draws the trace as SVG (points that cannot be drawn are skipped here too).
     pub fn draw(&self, out: &Path) -> Result<(), String> {
-        let points = self.commanded.iter().chain(&self.measured);
+        let points = self
+            .commanded
+            .iter()
+            .chain(&self.measured)
+            .filter(|(t, q)| plottable(*q) && t.is_finite());
         let (t1, lo, hi) = points.fold(
             (0f64, f64::INFINITY, f64::NEG_INFINITY),
             |(t1, lo, hi), &(t, q)| (t1.max(t), lo.min(q), hi.max(q)),
         );
+        if !(lo.is_finite() && hi.is_finite()) {
+            return Err(format!(
+                "{}: no position that can be drawn ({} left out: not finite or beyond {MAX_PLOT_RAD} rad)",
+                self.joint, self.left_out
+            ));
+        }
         let pad = ((hi - lo) * 0.15).max(1e-3);
         let (y0, y1) = (lo - pad, hi + pad);
         let root = SVGBackend::new(out, (1200, 500)).into_drawing_area();
@@ -160,8 +197,12 @@ impl JointTrace {
         ];
         for (name, points, colour, width) in series {
             let style = ShapeStyle::from(&colour).stroke_width(width);
+            let drawable = points
+                .iter()
+                .copied()
+                .filter(|(t, q)| plottable(*q) && t.is_finite());
             chart
-                .draw_series(LineSeries::new(points.iter().copied(), style))
+                .draw_series(LineSeries::new(drawable, style))
                 .map_err(|e| e.to_string())?
                 .label(name)
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
@@ -236,5 +277,31 @@ mod tests {
         let text = std::fs::read_to_string(&svg).unwrap();
         assert!(text.contains("knee: commanded vs measured (1 chunks, 2 mode changes)"));
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A crafted recording's 1e39 reads as an infinite f32: the axis to it never finished.
+    #[test]
+    fn values_that_are_no_position_are_left_out_and_counted() {
+        let mut trace = JointTrace {
+            joint: "knee".into(),
+            ..Default::default()
+        };
+        for (k, q) in [0.1, f64::INFINITY, f64::NAN, 1e39, -2e4, 0.3].into_iter().enumerate() {
+            trace.keep_commanded(k as f64 * 0.1, q);
+            trace.keep_measured(k as f64 * 0.1, q);
+        }
+        assert_eq!(trace.left_out, 8);
+        assert_eq!(trace.commanded, [(0.0, 0.1), (0.5, 0.3)]);
+        let svg = std::env::temp_dir().join(format!("eatr-plot-wild-{}.svg", std::process::id()));
+        trace.draw(&svg).unwrap();
+        std::fs::remove_file(&svg).unwrap();
+        // Pushed past the filter, they are skipped when drawing; nothing left: an error.
+        let wild = JointTrace {
+            joint: "knee".into(),
+            commanded: vec![(0.0, f64::INFINITY), (1.0, f64::NAN)],
+            ..Default::default()
+        };
+        let err = wild.draw(&svg).unwrap_err();
+        assert!(err.contains("no position that can be drawn"), "{err}");
     }
 }

@@ -217,7 +217,11 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
         deadline_ns,
         |item| match sender.try_send(item) {
             Ok(()) => None,
-            Err(TrySendError::Full(item) | TrySendError::Disconnected(item)) => {
+            Err(TrySendError::Full(item)) => Some(item.channel()),
+            // The writer stopped (a write failed: a full disk, a removed directory): there is
+            // nothing more to record into; its error is reported below.
+            Err(TrySendError::Disconnected(item)) => {
+                stop.store(true, Ordering::Relaxed);
                 Some(item.channel())
             }
         },
@@ -235,7 +239,13 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
     let counts = match written {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("eatrctl record: {e}");
+            let partial = eatr_recording::partial_path(out);
+            eprintln!(
+                "eatrctl record: {e}; recording stopped. {} holds what was synced before \
+                 (up to the last second): free space, then `eatrctl record --recover {}`",
+                partial.display(),
+                partial.display()
+            );
             return 2;
         }
     };

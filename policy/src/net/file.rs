@@ -69,7 +69,21 @@ impl WeightsFile {
     /// The network configuration of the file at `path` from its header alone (no tensor is
     /// read): what a pre-start check needs. `None` when the file carries none.
     pub fn read_network(path: &Path) -> Result<Option<NetConfig>, FileError> {
-        use std::io::Read;
+        let read_error = |source| FileError::Read {
+            path: path.into(),
+            source,
+        };
+        let mut file = std::fs::File::open(path).map_err(read_error)?;
+        let file_bytes = file.metadata().map_err(read_error)?.len();
+        Self::read_network_from(path, &mut file, file_bytes)
+    }
+
+    /// [`Self::read_network`] of a file of `file_bytes` read from `source` (`path` names it).
+    pub fn read_network_from(
+        path: &Path,
+        source: &mut impl std::io::Read,
+        file_bytes: u64,
+    ) -> Result<Option<NetConfig>, FileError> {
         let read_error = |source| FileError::Read {
             path: path.into(),
             source,
@@ -79,18 +93,16 @@ impl WeightsFile {
             key: NETWORK_KEY,
             reason,
         };
-        let mut file = std::fs::File::open(path).map_err(read_error)?;
-        let file_bytes = file.metadata().map_err(read_error)?.len();
         let mut length = [0u8; 8];
-        file.read_exact(&mut length).map_err(read_error)?;
+        source.read_exact(&mut length).map_err(read_error)?;
         let header_bytes = u64::from_le_bytes(length);
-        if header_bytes > MAX_HEADER_BYTES || header_bytes + 8 > file_bytes {
+        if header_bytes > MAX_HEADER_BYTES || header_bytes.saturating_add(8) > file_bytes {
             return Err(bad(format!(
                 "the header claims {header_bytes} bytes of a {file_bytes}-byte file: not a safetensors file"
             )));
         }
         let mut header = vec![0u8; header_bytes as usize];
-        file.read_exact(&mut header).map_err(read_error)?;
+        source.read_exact(&mut header).map_err(read_error)?;
         let header: serde_json::Value = serde_json::from_slice(&header)
             .map_err(|e| bad(format!("the header is not JSON: {e}")))?;
         let Some(json) = header
