@@ -137,10 +137,15 @@ pub fn up(config: &Config, options: &UpOptions, stop: &StopFlag) -> UpOutcome {
     // What a dead system left (a supervisor killed with its roles, a power loss): removed
     // before anything starts, so no new role meets a dead one's ports.
     match cleanup_domain(&ipc_opts) {
-        Ok(report) if report.dead_nodes_removed > 0 || report.global_segment_removed => {
+        Ok(report)
+            if report.dead_nodes_removed > 0
+                || report.global_segment_removed
+                || report.orphan_segments_removed > 0 =>
+        {
             tracing::info!(
                 dead_nodes_removed = report.dead_nodes_removed,
                 global_segment_removed = report.global_segment_removed,
+                orphan_segments_removed = report.orphan_segments_removed,
                 "up: removed what a dead system left"
             )
         }
@@ -171,6 +176,7 @@ pub fn up(config: &Config, options: &UpOptions, stop: &StopFlag) -> UpOutcome {
         Ok(report) => tracing::info!(
             dead_nodes_removed = report.dead_nodes_removed,
             global_segment_removed = report.global_segment_removed,
+            orphan_segments_removed = report.orphan_segments_removed,
             "up: shared memory cleaned"
         ),
         Err(e) => tracing::warn!("up: cleanup: {e}"),

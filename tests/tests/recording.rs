@@ -321,18 +321,25 @@ fn a_full_disk_stops_the_recorder_and_keeps_what_it_synced() {
         });
     }
     let mut recorder = command.spawn().expect("start eatrctl record");
-    let stopped = wait_for(Duration::from_secs(90), || recorder.try_wait().ok().flatten());
+    let stopped = wait_for(Duration::from_secs(90), || {
+        recorder.try_wait().ok().flatten()
+    });
     if stopped.is_none() {
         let _ = recorder.kill();
     }
     let out = recorder.wait_with_output().expect("recorder output");
     let report = text(&out);
-    assert!(stopped.is_some(), "the recorder went on without a disk: {report}");
+    assert!(
+        stopped.is_some(),
+        "the recorder went on without a disk: {report}"
+    );
     assert_eq!(out.status.code(), Some(2), "{report}");
     assert!(report.contains("recording stopped"), "{report}");
     assert!(report.contains("--recover"), "{report}");
     assert!(!recording.exists());
-    let size = std::fs::metadata(&partial).expect("the .partial is kept").len();
+    let size = std::fs::metadata(&partial)
+        .expect("the .partial is kept")
+        .len();
     assert!(size <= LIMIT_BYTES, "{size}");
     let reader = eatr_recording::Reader::open(&partial).unwrap();
     let cut = reader.truncation().expect("cut short").messages;

@@ -171,9 +171,10 @@ fn a_role_alive_but_silent_is_killed_and_restarted() {
 }
 
 /// Shared memory that cannot grow, as on a full `/dev/shm`: segments past 1 MiB cannot be
-/// sized (`RLIMIT_FSIZE`, `SIGXFSZ` ignored, inherited by every role). The role that needs a
-/// large one (capture's frames) fails at its start, and the supervisor stops everything:
-/// no process left, no segment leaked.
+/// sized (`RLIMIT_FSIZE`, `SIGXFSZ` ignored, inherited by every role). The first role that
+/// needs a large one (the simulated robot's CAN transport) fails at its start, named with the
+/// service it could not create, and the supervisor stops everything: no process left, no
+/// segment leaked.
 #[test]
 fn shared_memory_that_cannot_grow_stops_the_start_cleanly() {
     use std::os::unix::process::CommandExt;
@@ -209,10 +210,17 @@ fn shared_memory_that_cannot_grow_stops_the_start_cleanly() {
     let log = sys.log_tail(60);
     let status = exited.unwrap_or_else(|| panic!("eatrd up did not stop:\n{log}"));
     assert_eq!(status.code(), Some(1), "{log}");
-    assert!(log.contains("capture"), "the failing role is named:\n{log}");
+    assert!(
+        log.contains("exited during start-up") && log.contains("cannot connect to service"),
+        "the failing role and service are named:\n{log}"
+    );
     assert!(sys.alive_nodes().is_empty(), "{:?}", sys.alive_nodes());
     assert_eq!(sys.shm_entries(), Vec::<String>::new(), "leaked segments");
-    assert_eq!(sys.root_files(), Vec::<std::path::PathBuf>::new(), "leaked files");
+    assert_eq!(
+        sys.root_files(),
+        Vec::<std::path::PathBuf>::new(),
+        "leaked files"
+    );
 }
 
 #[test]

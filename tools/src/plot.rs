@@ -286,7 +286,10 @@ mod tests {
             joint: "knee".into(),
             ..Default::default()
         };
-        for (k, q) in [0.1, f64::INFINITY, f64::NAN, 1e39, -2e4, 0.3].into_iter().enumerate() {
+        for (k, q) in [0.1, f64::INFINITY, f64::NAN, 1e39, -2e4, 0.3]
+            .into_iter()
+            .enumerate()
+        {
             trace.keep_commanded(k as f64 * 0.1, q);
             trace.keep_measured(k as f64 * 0.1, q);
         }

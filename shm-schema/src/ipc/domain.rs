@@ -53,10 +53,15 @@ pub struct CleanupReport {
     /// The per-prefix management segment iceoryx2 keeps in `/dev/shm`; removed only when no
     /// node of the domain is left.
     pub global_segment_removed: bool,
+    /// `/dev/shm` entries of the domain that belonged to no node, removed once no node is
+    /// left: what a failed segment creation leaves (iceoryx2 creates the object, then cannot
+    /// size it on a full `/dev/shm`, and does not remove it).
+    pub orphan_segments_removed: usize,
 }
 
 /// Removes the resources of dead nodes of the domain and, when no node is left at all, the
-/// domain's last `/dev/shm` entry. Call it after every eatr process of the domain has exited.
+/// domain's last `/dev/shm` entries (its management segment and any orphan). Call it after
+/// every eatr process of the domain has exited.
 pub fn cleanup_domain(options: &IpcOptions) -> Result<CleanupReport, NodeCreateError> {
     let config = options.iceoryx2_config()?;
     let mut report = CleanupReport::default();
@@ -82,6 +87,12 @@ pub fn cleanup_domain(options: &IpcOptions) -> Result<CleanupReport, NodeCreateE
         report.global_segment_removed =
             unsafe { iceoryx2::testing::remove_global_mgmt_segment::<ipc::Service>(&config) }
                 .unwrap_or(false);
+        // Every name under the domain's own prefix is this domain's; no process of it runs.
+        for name in shm_entries(options) {
+            if std::fs::remove_file(std::path::Path::new("/dev/shm").join(&name)).is_ok() {
+                report.orphan_segments_removed += 1;
+            }
+        }
     }
     Ok(report)
 }
