@@ -59,8 +59,10 @@ if [ -d "$seeds/shm_messages" ]; then
     head -c 512 /dev/zero > "$seeds/shm_messages/zeroed"
 fi
 if [ -d "$seeds/mcap_reader" ] || [ -d "$seeds/weights_file" ]; then
-    cargo build --release -q -p eatr-recording --example seed_recording
-    cargo build --release -q -p eatr-tools --bin eatrctl
+    # The release build of the tests has both (tests/run-all.sh runs this after it).
+    [ -x target/release/examples/seed_recording ] ||
+        cargo build --release -q -p eatr-recording --example seed_recording
+    [ -x target/release/eatrctl ] || cargo build --release -q -p eatr-tools --bin eatrctl
     if [ -d "$seeds/mcap_reader" ]; then
         target/release/examples/seed_recording "$seeds/mcap_reader/seed.mcap"
     fi
@@ -74,8 +76,8 @@ if [ -d "$seeds/mcap_reader" ] || [ -d "$seeds/weights_file" ]; then
 fi
 
 cd fuzz
-echo "fuzz: building ${#targets[@]} targets"
-cargo +nightly fuzz build -O --sanitizer none "${targets[@]}" 2>&1 | tail -3
+echo "fuzz: building the targets"
+cargo +nightly fuzz build -O --sanitizer none 2>&1 | tail -3
 failed=()
 for target in "${targets[@]}"; do
     corpus="$seeds/$target"

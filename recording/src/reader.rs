@@ -82,6 +82,61 @@ pub struct Reader {
     truncation: Option<Truncation>,
 }
 
+/// The offset after the last whole top-level record of `data` (an opcode byte, a 64-bit
+/// little-endian length, that many bytes), starting after the magic. A chunk counts as whole
+/// only when the records inside it are whole too.
+fn whole_records_end(data: &[u8]) -> usize {
+    let mut at = mcap::MAGIC.len();
+    while let Some((opcode, body)) = next_record(data, at) {
+        if opcode == CHUNK_OPCODE && !chunk_records_whole(body) {
+            break;
+        }
+        at += 9 + body.len();
+    }
+    at
+}
+
+/// MCAP's opcode of a chunk record.
+const CHUNK_OPCODE: u8 = 0x06;
+
+/// The record at `at` of `data`: its opcode and body, when all of it is there.
+fn next_record(data: &[u8], at: usize) -> Option<(u8, &[u8])> {
+    let header = data.get(at..at.checked_add(9)?)?;
+    let len = u64::from_le_bytes(header[1..9].try_into().ok()?);
+    let left = (data.len() - at - 9) as u64;
+    (len <= left).then(|| (header[0], &data[at + 9..at + 9 + len as usize]))
+}
+
+/// Whether the records of a chunk's body (start and end time, uncompressed size and CRC,
+/// compression name, then the records) are whole. A compressed chunk is left to the library,
+/// which cannot decompress (it is built without codecs) and says so.
+fn chunk_records_whole(body: &[u8]) -> bool {
+    let read_u32 = |at: usize| -> Option<usize> {
+        Some(u32::from_le_bytes(body.get(at..at + 4)?.try_into().ok()?) as usize)
+    };
+    let read_u64 = |at: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(body.get(at..at + 8)?.try_into().ok()?))
+    };
+    let whole = || -> Option<bool> {
+        let mut at = 8 + 8 + 8 + 4;
+        let compression_len = read_u32(at)?;
+        at = at.checked_add(4 + compression_len)?;
+        let records_len = read_u64(at)?;
+        at += 8;
+        let records = body.get(at..at.checked_add(usize::try_from(records_len).ok()?)?)?;
+        if compression_len > 0 {
+            return Some(true);
+        }
+        let mut inner = 0;
+        while inner < records.len() {
+            let (_, record) = next_record(records, inner)?;
+            inner += 9 + record.len();
+        }
+        Some(true)
+    };
+    whole().unwrap_or(false)
+}
+
 /// Whether `data` ends as a finished MCAP file does: a footer record and the closing magic.
 fn is_finished(data: &[u8]) -> bool {
     data.ends_with(mcap::MAGIC) && mcap::read::footer(data).is_ok()
@@ -122,7 +177,21 @@ impl Reader {
                 "it does not start with the MCAP magic bytes (is it a recording?)".to_string(),
             ));
         }
+        let mut data = data;
+        let file_bytes = data.len() as u64;
         let finished = is_finished(&data);
+        // Every top-level record's length is checked here, before the MCAP library sees it
+        // (mcap 0.26 panics on a length near 2^64: 17 bytes were enough).
+        let records_end = whole_records_end(&data);
+        if finished && records_end != data.len() - mcap::MAGIC.len() {
+            return Err(mcap_error(format!(
+                "the record at byte {records_end} claims more bytes than the file has: it is damaged"
+            )));
+        }
+        if !finished {
+            // A cut file: what was written of its last record cannot be read.
+            data.truncate(records_end);
+        }
         let joint_names = guarded(|| read_joint_names(&data, finished)).map_err(mcap_error)?;
         let mut reader = Reader {
             path: path.to_path_buf(),
@@ -141,7 +210,7 @@ impl Reader {
             };
             reader.truncation = Some(Truncation {
                 messages,
-                file_bytes: reader.data.len() as u64,
+                file_bytes,
                 reason,
             });
         }

@@ -231,3 +231,41 @@ proptest! {
         read_everything(&bytes, "arbitrary.mcap");
     }
 }
+
+/// Found by the fuzzer (fuzz/regressions/mcap_reader/): a record claiming 2^64 - 1 bytes made
+/// the MCAP library panic (an index overflow) — at the top level (17 bytes were enough) and
+/// inside a chunk. Lengths are checked before the library reads anything, so no panic even
+/// has to be caught; every input the fuzzer ever crashed on is read here.
+#[test]
+fn every_input_that_crashed_the_fuzzer_reads_without_a_panic() {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static PANICS: AtomicUsize = AtomicUsize::new(0);
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../fuzz/regressions/mcap_reader");
+    let mut inputs: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    inputs.sort();
+    assert!(inputs.len() >= 2, "{inputs:?}");
+    let previous = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {
+        PANICS.fetch_add(1, Ordering::SeqCst);
+    }));
+    let mut outcomes = Vec::new();
+    for input in &inputs {
+        let bytes = std::fs::read(input).unwrap();
+        outcomes.push(
+            Reader::from_bytes(input, bytes).map(|r| (r.truncation().cloned(), r.counts().ok())),
+        );
+    }
+    std::panic::set_hook(previous);
+    assert_eq!(PANICS.load(Ordering::SeqCst), 0, "the library panicked");
+    // The 17-byte one: the magic and a record that is not there, read as a cut file.
+    let small = inputs
+        .iter()
+        .position(|p| p.ends_with("record-length-2e64"))
+        .unwrap();
+    let (cut, counts) = outcomes[small].as_ref().unwrap();
+    assert_eq!(cut.as_ref().unwrap().messages, 0);
+    assert_eq!(counts.as_ref().unwrap().len(), 0);
+}
