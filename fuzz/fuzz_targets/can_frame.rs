@@ -2,7 +2,9 @@
 //! the bridge's layout on every bus, and each MIT-mode codec on its bytes.
 #![no_main]
 
-use eatr_drivers::can::{ActuatorRanges, BusItem, CanLayout, ImuFrame, MitCommand, MitReply, SpecialFrame};
+use eatr_drivers::can::{
+    ActuatorRanges, BusItem, CanLayout, ImuFrame, MitCommand, MitReply, SpecialFrame,
+};
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
 
@@ -12,7 +14,11 @@ fn layout() -> &'static (CanLayout, ActuatorRanges, usize) {
         let config = eatr_rt_config::Config::load(None).expect("built-in config");
         let ranges = ActuatorRanges::from(&config.robot.actuator_models[0]);
         let buses = config.proprio.buses.len();
-        (CanLayout::from_config(&config).expect("layout"), ranges, buses)
+        (
+            CanLayout::from_config(&config).expect("layout"),
+            ranges,
+            buses,
+        )
     })
 }
 

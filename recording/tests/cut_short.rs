@@ -240,7 +240,10 @@ proptest! {
 fn every_input_that_crashed_the_fuzzer_reads_without_a_panic() {
     use std::sync::atomic::{AtomicUsize, Ordering};
     static PANICS: AtomicUsize = AtomicUsize::new(0);
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../fuzz/regressions/mcap_reader");
+    let dir = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../fuzz/regressions/mcap_reader"
+    );
     let mut inputs: Vec<_> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().path())
