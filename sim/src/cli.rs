@@ -217,17 +217,19 @@ fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), Sim
         path: path.display().to_string(),
         source,
     };
-    let file = std::fs::File::create(path).map_err(io)?;
-    let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder
-        .write_header()
-        .map_err(|e| io(std::io::Error::other(e.to_string())))?;
-    writer
-        .write_image_data(rgb)
-        .map_err(|e| io(std::io::Error::other(e.to_string())))?;
-    Ok(())
+    let mut bytes = Vec::new();
+    {
+        let mut encoder = png::Encoder::new(&mut bytes, width, height);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder
+            .write_header()
+            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
+        writer
+            .write_image_data(rgb)
+            .map_err(|e| io(std::io::Error::other(e.to_string())))?;
+    }
+    eatr_rt_config::files::write_output(path, &bytes).map_err(|e| io(std::io::Error::other(e)))
 }
 
 #[cfg(test)]

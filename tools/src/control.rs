@@ -24,10 +24,10 @@ pub struct FaultOptions {
     #[arg(long)]
     pub clear: bool,
     /// Probability that a motor does not answer a frame, 0..1.
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", value_parser = eatr_tools::args::probability)]
     pub drop: Option<f64>,
     /// Probability that an answer is corrupted (wrong length or motor id), 0..1.
-    #[arg(long, value_name = "P")]
+    #[arg(long, value_name = "P", value_parser = eatr_tools::args::probability)]
     pub corrupt: Option<f64>,
     /// Kill the motor of this joint (no answers, no torque); repeatable.
     #[arg(long, value_name = "JOINT")]

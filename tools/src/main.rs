@@ -40,7 +40,7 @@ enum Cmd {
         #[arg(long)]
         json: bool,
         /// How long to wait for health samples, in ms.
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// A live view in the terminal: roles, executor mode, buffer depth, clamps and deadline
@@ -57,24 +57,24 @@ enum Cmd {
     ///
     /// Exit code 0: done; 1: refused; 3: no executor running; 4: no answer in time.
     Estop {
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// Leave ESTOP (or a safety trip): re-anchor at the measured pose in a new epoch.
     Resume {
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// Drop the planned trajectory and hold the measured pose in a new epoch.
     Reset {
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// Set the instruction the policy follows (starts a new epoch).
     Instruct {
         /// The instruction, e.g. "put the bottle in the blue basket" (at most 256 bytes).
         text: String,
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// Record the running system's streams to MCAP (Foxglove opens it): stereo views (PNG),
@@ -117,7 +117,7 @@ enum Cmd {
     SimFault {
         #[command(flatten)]
         faults: control::FaultOptions,
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// Decode a `candump -L` log (FILE or `-`) into one JSON object per frame.

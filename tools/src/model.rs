@@ -66,9 +66,9 @@ pub enum ModelCmd {
         /// A weights file to time instead of seeded weights.
         #[arg(long, value_name = "W.safetensors")]
         weights: Option<PathBuf>,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = eatr_tools::args::steps)]
         steps: usize,
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = eatr_tools::args::warmup_steps)]
         warmup: usize,
         /// Print one JSON object instead of text.
         #[arg(long)]
@@ -89,7 +89,7 @@ pub enum ModelCmd {
         stride: usize,
         #[arg(long)]
         text: Option<String>,
-        #[arg(long, default_value_t = 32)]
+        #[arg(long, default_value_t = 32, value_parser = eatr_tools::args::max_tokens)]
         max_tokens: usize,
         #[arg(long, value_name = "F.safetensors")]
         out: PathBuf,

@@ -135,7 +135,14 @@ impl JointTrace {
         }
         let pad = ((hi - lo) * 0.15).max(1e-3);
         let (y0, y1) = (lo - pad, hi + pad);
-        let root = SVGBackend::new(out, (1200, 500)).into_drawing_area();
+        let mut svg = String::new();
+        self.draw_into(&mut svg, t1, y0, y1)?;
+        eatr_rt_config::files::write_output(out, svg.as_bytes())
+    }
+
+    /// Draws the trace into `svg` over `0..t1` s and `y0..y1` rad.
+    fn draw_into(&self, svg: &mut String, t1: f64, y0: f64, y1: f64) -> Result<(), String> {
+        let root = SVGBackend::with_string(svg, (1200, 500)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let mut chart = ChartBuilder::on(&root)
             .caption(
@@ -214,8 +221,7 @@ impl JointTrace {
             .position(SeriesLabelPosition::UpperRight)
             .draw()
             .map_err(|e| e.to_string())?;
-        root.present()
-            .map_err(|e| format!("cannot write {}: {e}", out.display()))
+        root.present().map_err(|e| e.to_string())
     }
 }
 

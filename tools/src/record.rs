@@ -53,7 +53,7 @@ pub struct RecordArgs {
     #[arg(long, value_name = "F.mcap.partial", conflicts_with_all = ["out", "duration", "topics"])]
     pub recover: Option<PathBuf>,
     /// Stop after this many seconds (default: at Ctrl-C / SIGTERM).
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", value_parser = eatr_tools::args::duration_s)]
     duration: Option<f64>,
     /// Streams to record, comma-separated: camera, proprio, chunks, commands, modes,
     /// instructions, task (default: all).
@@ -61,7 +61,7 @@ pub struct RecordArgs {
     topics: Vec<String>,
     /// Stereo pairs per second kept (PNG encoding costs a few ms per view); 0 keeps every
     /// frame. The default is the policy rate: what the network sees.
-    #[arg(long, default_value_t = 10.0, value_name = "HZ")]
+    #[arg(long, default_value_t = 10.0, value_name = "HZ", value_parser = eatr_tools::args::rate_hz)]
     camera_rate_hz: f64,
 }
 
@@ -153,19 +153,6 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
         eprintln!(
             "eatrctl record: unknown topic {bad:?}; choose from {}",
             TOPICS.join(", ")
-        );
-        return 2;
-    }
-    if let Some(d) = args.duration {
-        if !(d.is_finite() && d > 0.0) {
-            eprintln!("eatrctl record: --duration must be a positive number of seconds, got {d}");
-            return 2;
-        }
-    }
-    if !(args.camera_rate_hz.is_finite() && args.camera_rate_hz >= 0.0) {
-        eprintln!(
-            "eatrctl record: --camera-rate-hz must be >= 0, got {}",
-            args.camera_rate_hz
         );
         return 2;
     }
@@ -342,7 +329,7 @@ fn poll(
             // Frames: only the newest counts (the camera's QoS keeps one), thinned to the rate.
             let frame = sub.with_latest(|f| {
                 let due = frame_period_ns == 0
-                    || f.header.t_ns >= last_frame_ns + frame_period_ns * 9 / 10;
+                    || f.header.t_ns >= last_frame_ns.saturating_add(frame_period_ns / 10 * 9);
                 due.then(|| {
                     last_frame_ns = f.header.t_ns;
                     Item::Frame {

@@ -15,14 +15,14 @@ pub struct SceneArgs {
     #[arg(long, value_name = "R.png")]
     right: PathBuf,
     /// Seconds after capture start: `camera.sim.occlusion` applies as it would then.
-    #[arg(long, default_value_t = 0.0, value_name = "S")]
+    #[arg(long, default_value_t = 0.0, value_name = "S", value_parser = eatr_tools::args::delay_s)]
     time_s: f64,
     /// Show the occluder regardless of the schedule (at `camera.sim.occlusion`'s place, or
     /// the default one).
     #[arg(long)]
     occluder: bool,
     /// Head and waist angles for head motion, rad: `HEAD_YAW,HEAD_PITCH,WAIST_YAW,WAIST_PITCH`.
-    #[arg(long, value_delimiter = ',', num_args = 4, value_name = "RAD")]
+    #[arg(long, value_delimiter = ',', num_args = 4, value_name = "RAD", value_parser = eatr_tools::args::angle_rad)]
     head: Option<Vec<f64>>,
 }
 
@@ -49,7 +49,7 @@ pub fn run(config: &Config, args: &SceneArgs) -> Result<String, String> {
     for (path, rgb) in [(&args.left, &left), (&args.right, &right)] {
         let png = eatr_recording::encode_png_rgb(rgb, camera.width_px, camera.height_px)
             .map_err(|e| e.to_string())?;
-        std::fs::write(path, png).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        eatr_rt_config::files::write_output(path, &png)?;
     }
     Ok(format!(
         "{}x{} per view at t = {} s, occluder {}: {} and {}",

@@ -52,7 +52,7 @@ pub struct RenderOpts {
     #[arg(long, value_name = "R.png")]
     right: PathBuf,
     /// Settling time before the views are taken, s.
-    #[arg(long, default_value_t = 1.5)]
+    #[arg(long, default_value_t = 1.5, value_parser = eatr_tools::args::delay_s)]
     settle_s: f64,
 }
 
@@ -74,10 +74,10 @@ pub struct EpisodeOpts {
     /// Default: `policy.instruction` of the config.
     #[arg(long, value_name = "TEXT")]
     instruction: Option<String>,
-    #[arg(long, default_value_t = 120.0)]
+    #[arg(long, default_value_t = 120.0, value_parser = eatr_tools::args::duration_s)]
     timeout_s: f64,
     /// Compute time charged per policy step, in simulated ms.
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = 50.0, value_parser = eatr_tools::args::latency_ms)]
     latency_ms: f64,
     /// Print the JSON object (otherwise a one-line summary).
     #[arg(long)]

@@ -67,17 +67,19 @@ pub fn plot(
         ));
     }
     let height = 320 * joints.len() as u32;
-    let root = SVGBackend::new(out, (900, height)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
-    let panels = root.split_evenly((joints.len(), 1));
-    let x_range = ticks_shown(case, outcome);
-    for (panel, &joint) in panels.iter().zip(joints) {
-        let series = JointSeries::new(case, outcome, joint);
-        draw_joint(panel, case, outcome, joint, &series, x_range)?;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (900, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let panels = root.split_evenly((joints.len(), 1));
+        let x_range = ticks_shown(case, outcome);
+        for (panel, &joint) in panels.iter().zip(joints) {
+            let series = JointSeries::new(case, outcome, joint);
+            draw_joint(panel, case, outcome, joint, &series, x_range)?;
+        }
+        root.present().map_err(|e| e.to_string())?;
     }
-    root.present()
-        .map_err(|e| format!("cannot write {}: {e}", out.display()))?;
-    Ok(())
+    eatr_rt_config::files::write_output(out, svg.as_bytes())
 }
 
 /// The ticks every panel shows: from the first committed or chunk row to a little past the

@@ -14,7 +14,7 @@ use std::time::Duration;
 pub enum TaskCmd {
     /// Where the sequencer is: subtask, phase, epoch.
     Status {
-        #[arg(long, default_value_t = 1000, value_name = "MS")]
+        #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
         timeout_ms: u64,
     },
     /// The current subtask is complete: switch to the next one (new instruction, new epoch).
@@ -34,7 +34,7 @@ pub struct ProgressArgs {
     /// Why, for the sequencer's log (at most 128 bytes).
     #[arg(long, default_value = "eatrctl", value_name = "TEXT")]
     note: String,
-    #[arg(long, default_value_t = 1000, value_name = "MS")]
+    #[arg(long, default_value_t = 1000, value_name = "MS", value_parser = eatr_tools::args::timeout_ms)]
     timeout_ms: u64,
 }
 

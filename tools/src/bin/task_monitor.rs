@@ -40,13 +40,13 @@ struct Cli {
     config: Option<PathBuf>,
     /// Seconds of executed instruction (executor RUNNING in the subtask's epoch) after which a
     /// subtask counts as complete.
-    #[arg(long, default_value_t = 5.0, value_name = "S")]
+    #[arg(long, default_value_t = 5.0, value_name = "S", value_parser = eatr_tools::args::delay_s)]
     dwell_s: f64,
     /// Give up after this many seconds.
-    #[arg(long, default_value_t = 600.0, value_name = "S")]
+    #[arg(long, default_value_t = 600.0, value_name = "S", value_parser = eatr_tools::args::duration_s)]
     timeout_s: f64,
     /// Observation period, in ms.
-    #[arg(long, default_value_t = 100, value_name = "MS")]
+    #[arg(long, default_value_t = 100, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..=60_000))]
     period_ms: u64,
 }
 
@@ -113,13 +113,6 @@ impl CompletionJudge for DwellJudge {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
-    if !(cli.dwell_s.is_finite() && cli.dwell_s >= 0.0) {
-        eprintln!(
-            "eatr-task-monitor: --dwell-s must be >= 0, got {}",
-            cli.dwell_s
-        );
-        return ExitCode::from(2);
-    }
     let config = match Config::load(cli.config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
