@@ -107,7 +107,7 @@ fn cases() -> Vec<Case> {
             args: &["record", "--out", "{dir}/x.mcap", "--duration", "1e300"],
             input: None,
             exit_code: 2,
-            says: "must be in 0 (exclusive)..=86400 s",
+            says: "must be more than 0 and at most 86400 s, got 1e300",
         },
         Case {
             class: "2 numbers",

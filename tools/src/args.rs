@@ -5,7 +5,7 @@
 //!
 //! ```
 //! assert_eq!(eatr_tools::args::duration_s("2.5"), Ok(2.5));
-//! assert!(eatr_tools::args::duration_s("1e300").unwrap_err().contains("0..=86400"));
+//! assert!(eatr_tools::args::duration_s("1e300").unwrap_err().contains("at most 86400 s"));
 //! ```
 
 /// A day, s: the longest wait or run any argument asks for.
@@ -31,8 +31,18 @@ fn within(text: &str, lo: f64, lo_open: bool, hi: f64, unit: &str) -> Result<f64
     if low_ok && value <= hi {
         Ok(value)
     } else {
-        let open = if lo_open { "(exclusive) " } else { "" };
-        Err(format!("must be in {lo}{open}..={hi} {unit}, got {text}"))
+        let unit = if unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {unit}")
+        };
+        if lo_open {
+            Err(format!(
+                "must be more than {lo} and at most {hi}{unit}, got {text}"
+            ))
+        } else {
+            Err(format!("must be in {lo}..={hi}{unit}, got {text}"))
+        }
     }
 }
 
@@ -117,9 +127,10 @@ mod tests {
         for bad in ["0", "-1", "1e300", "inf", "NaN", "soon"] {
             assert!(duration_s(bad).is_err(), "{bad}");
         }
-        assert!(duration_s("0")
-            .unwrap_err()
-            .contains("must be in 0 (exclusive)..=86400 s"));
+        assert_eq!(
+            duration_s("0").unwrap_err(),
+            "must be more than 0 and at most 86400 s, got 0"
+        );
         assert_eq!(delay_s("0"), Ok(0.0));
         assert!(
             rate_hz("1e-300").is_ok(),
