@@ -7,11 +7,10 @@
 //! `.partial` input, the input itself otherwise.
 
 use std::collections::BTreeMap;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use crate::reader::Truncation;
-use crate::writer::{create_partial, partial_path, publish, SyncedFile};
+use crate::writer::{create_partial, finish_and_publish, open_mcap, partial_path};
 use crate::{ReadError, Reader, WriteError, METADATA_NAME};
 
 /// Why a recording could not be recovered.
@@ -78,16 +77,11 @@ pub fn recover(input: &Path) -> Result<Recovery, RecoverError> {
         path: staging.clone(),
         message: e.to_string(),
     };
-    let mut writer = mcap::WriteOptions::new()
-        .profile("")
-        .library(concat!(
-            "eatr-recording ",
-            env!("CARGO_PKG_VERSION"),
-            " (recovered)"
-        ))
-        .compression(None)
-        .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
-        .map_err(mcap_error)?;
+    let mut writer = open_mcap(
+        file,
+        concat!("eatr-recording ", env!("CARGO_PKG_VERSION"), " (recovered)"),
+    )
+    .map_err(mcap_error)?;
     if !reader.joint_names().is_empty() {
         let names = serde_json::to_string(reader.joint_names()).expect("names serialise");
         writer
@@ -111,17 +105,7 @@ pub fn recover(input: &Path) -> Result<Recovery, RecoverError> {
     if let Some(e) = write_failure {
         return Err(mcap_error(e).into());
     }
-    writer.finish().map_err(mcap_error)?;
-    let finish_error = |source| WriteError::Finish {
-        path: staging.clone(),
-        source,
-    };
-    let file = writer
-        .into_inner()
-        .into_inner()
-        .map_err(|e| finish_error(e.into_error()))?;
-    file.0.sync_all().map_err(finish_error)?;
-    publish(&staging, &output)?;
+    finish_and_publish(writer, &staging, &output)?;
     if output != input {
         std::fs::remove_file(input).map_err(|source| WriteError::Finish {
             path: input.to_path_buf(),

@@ -69,6 +69,41 @@ impl Seek for SyncedFile {
     }
 }
 
+/// An MCAP writer on a file being written (`<name>.partial`).
+pub(crate) type McapFile = mcap::Writer<BufWriter<SyncedFile>>;
+
+/// An MCAP writer on `file` as eatr writes recordings (no profile, uncompressed chunks:
+/// views are PNG already), naming `library` as the writer.
+pub(crate) fn open_mcap(file: File, library: &str) -> Result<McapFile, mcap::McapError> {
+    mcap::WriteOptions::new()
+        .profile("")
+        .library(library)
+        .compression(None)
+        .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
+}
+
+/// Writes `mcap`'s summary and index, syncs the file at `staging` and moves it to `path`.
+pub(crate) fn finish_and_publish(
+    mut mcap: McapFile,
+    staging: &Path,
+    path: &Path,
+) -> Result<(), WriteError> {
+    mcap.finish().map_err(|e| WriteError::Mcap {
+        path: staging.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let io_error = |source| WriteError::Finish {
+        path: staging.to_path_buf(),
+        source,
+    };
+    let file = mcap
+        .into_inner()
+        .into_inner()
+        .map_err(|e| io_error(e.into_error()))?;
+    file.0.sync_all().map_err(io_error)?;
+    publish(staging, path)
+}
+
 /// `path` with `.partial` appended: where a recording is written until it is finished.
 pub fn partial_path(path: &Path) -> PathBuf {
     let mut name = path.as_os_str().to_owned();
@@ -119,7 +154,7 @@ pub(crate) fn publish(partial: &Path, path: &Path) -> Result<(), WriteError> {
 /// up to its last complete chunk (`eatrctl record --recover` makes it whole).
 /// [`Writer::finish`] writes the summary and index and moves the file to `path`.
 pub struct Writer {
-    mcap: mcap::Writer<BufWriter<SyncedFile>>,
+    mcap: McapFile,
     path: PathBuf,
     partial: PathBuf,
     last_sync_ns: u64,
@@ -154,11 +189,7 @@ impl Writer {
             path: partial.clone(),
             message: e.to_string(),
         };
-        let mut mcap = mcap::WriteOptions::new()
-            .profile("")
-            .library(concat!("eatr-recording ", env!("CARGO_PKG_VERSION")))
-            .compression(None)
-            .create(BufWriter::with_capacity(1 << 20, SyncedFile(file)))
+        let mut mcap = open_mcap(file, concat!("eatr-recording ", env!("CARGO_PKG_VERSION")))
             .map_err(mcap_error)?;
         let schemas = [
             (
@@ -361,25 +392,12 @@ impl Writer {
     pub fn finish(self) -> Result<BTreeMap<&'static str, u32>, WriteError> {
         let counts = self.counts();
         let Writer {
-            mut mcap,
+            mcap,
             path,
             partial,
             ..
         } = self;
-        mcap.finish().map_err(|e| WriteError::Mcap {
-            path: partial.clone(),
-            message: e.to_string(),
-        })?;
-        let io_error = |source| WriteError::Finish {
-            path: partial.clone(),
-            source,
-        };
-        let file = mcap
-            .into_inner()
-            .into_inner()
-            .map_err(|e| io_error(e.into_error()))?;
-        file.0.sync_all().map_err(io_error)?;
-        publish(&partial, &path)?;
+        finish_and_publish(mcap, &partial, &path)?;
         Ok(counts)
     }
 }
