@@ -8,7 +8,8 @@
 # 2. builds once in release and runs every unit, property and multi-process test; the
 #    fault-injection suite and the soak run last with their output shown (kill counts,
 #    recovery times, RSS, lateness);
-#    then every fuzz target for 10 s (tools/fuzz.sh; installs nightly and cargo-fuzz);
+#    then every fuzz target for 10 s (tools/fuzz.sh, unoptimised build; installs nightly and
+#    cargo-fuzz);
 # 3. cross-builds eatr-policy for aarch64 and runs its unit tests (NEON kernels) and numpy
 #    parity test under qemu-user (tests/aarch64.sh; installs its cross linker and qemu-user);
 # 4. runs the hardware-in-the-loop suite over real kernel SocketCAN (tests/hil/run.sh: on
@@ -32,7 +33,8 @@ cargo test --workspace --release --features eatr-sim/mujoco -- \
 # The same feature selection as above, so nothing is built again.
 cargo test --workspace --release --features eatr-sim/mujoco --test fault_injection --test soak -- --nocapture
 # Every parser and decoder under coverage-guided fuzzing for a bounded time, from the
-# repository's seeds and every input that once crashed a target (docs/fuzzing.md).
-tools/fuzz.sh 10
+# repository's seeds and every input that once crashed a target (docs/fuzzing.md); built
+# unoptimised, with overflow checks, in half the build time of an optimised campaign.
+EATR_FUZZ_PROFILE=dev tools/fuzz.sh 10
 tests/aarch64.sh
 tests/hil/run.sh

@@ -22,6 +22,15 @@ if ! [[ "$seconds" =~ ^[0-9]+$ ]] || [ "$seconds" -lt 1 ] || [ "$seconds" -gt 86
     exit 2
 fi
 
+case "${EATR_FUZZ_PROFILE:-release}" in
+    release) profile=(-O) ;;
+    dev) profile=(--dev) ;;
+    *)
+        echo "fuzz: EATR_FUZZ_PROFILE must be release or dev, got '$EATR_FUZZ_PROFILE'" >&2
+        exit 2
+        ;;
+esac
+
 CARGO_FUZZ_VERSION=0.13.2
 if ! rustup toolchain list | grep -q '^nightly'; then
     echo "fuzz: installing the nightly toolchain (cargo-fuzz needs it)"
@@ -77,7 +86,7 @@ fi
 
 cd fuzz
 echo "fuzz: building the targets"
-cargo +nightly fuzz build -O --sanitizer none 2>&1 | tail -3
+cargo +nightly fuzz build "${profile[@]}" --sanitizer none 2>&1 | tail -3
 failed=()
 for target in "${targets[@]}"; do
     corpus="$seeds/$target"
@@ -87,7 +96,7 @@ for target in "${targets[@]}"; do
     mkdir -p "artifacts/$target"
     log="$seeds/$target.log"
     # -rss_limit_mb: no input may allocate without bound; -timeout: none may hang.
-    if cargo +nightly fuzz run -O --sanitizer none "$target" "$corpus" -- \
+    if cargo +nightly fuzz run "${profile[@]}" --sanitizer none "$target" "$corpus" -- \
         -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 -max_len=65536 \
         -print_final_stats=1 > "$log" 2>&1; then
         runs="$(grep -o 'Done [0-9]* runs' "$log" | grep -o '[0-9]*' || echo '?')"
