@@ -253,11 +253,7 @@ impl Reader {
             path: self.path.clone(),
             message,
         };
-        let options = if strict {
-            enumset::EnumSet::empty()
-        } else {
-            enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
-        };
+        let options = read_options(strict);
         let mut stream = guarded(|| {
             mcap::MessageStream::new_with_options(&self.data, options).map_err(|e| e.to_string())
         })
@@ -395,14 +391,20 @@ impl Reader {
     }
 }
 
-/// The joint names of the file's `eatr` metadata record (empty if absent). `finished`: every
-/// record must read; otherwise the scan ends at the first unreadable one (a file cut short).
-fn read_joint_names(data: &[u8], finished: bool) -> Result<Vec<String>, String> {
-    let options = if finished {
+/// The MCAP library's reading options: a finished file must end with its magic; a file cut
+/// short may end anywhere.
+fn read_options(finished: bool) -> enumset::EnumSet<mcap::read::Options> {
+    if finished {
         enumset::EnumSet::empty()
     } else {
         enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic)
-    };
+    }
+}
+
+/// The joint names of the file's `eatr` metadata record (empty if absent). `finished`: every
+/// record must read; otherwise the scan ends at the first unreadable one (a file cut short).
+fn read_joint_names(data: &[u8], finished: bool) -> Result<Vec<String>, String> {
+    let options = read_options(finished);
     let records =
         mcap::read::LinearReader::new_with_options(data, options).map_err(|e| e.to_string())?;
     for record in records {
