@@ -33,6 +33,10 @@ struct RoleArgs {
     /// the sequencer, e.g. `--task config/tasks/bottle-to-basket.toml`.
     #[arg(long, value_name = "FILE")]
     task: Option<PathBuf>,
+    /// The policy to run (overrides `policy.kind`): `model` (the EATR-Stereo network),
+    /// `scripted`, or `expert` (the MuJoCo world's scripted expert; with --sim only).
+    #[arg(long, value_name = "KIND", value_parser = clap::value_parser!(eatr_rt_config::PolicyKind))]
+    policy: Option<eatr_rt_config::PolicyKind>,
     /// Replay a recording (`eatrctl record`): capture plays its stereo pairs, proprio its
     /// states (no CAN, no simulated robot), at the recorded pace; the policy and executor run
     /// on them live. Offline debugging: nothing moves.
@@ -157,6 +161,9 @@ fn load(args: &RoleArgs) -> Result<Config, ExitCode> {
     if let Some(recording) = &args.replay {
         config.use_replay(recording);
     }
+    if let Some(kind) = args.policy {
+        config.policy.kind = kind;
+    }
     if let Some(task) = &args.task {
         if let Err(e) = eatr_rt_config::task::TaskFile::load(task) {
             eprintln!("eatrd: {e}");
@@ -197,6 +204,7 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
     let options = UpOptions {
         config_path: args.config,
         task_path: args.task,
+        policy_kind: args.policy,
         // Time for every role to start before the first recorded sample plays.
         replay_anchor_ns: args
             .replay

@@ -7,12 +7,15 @@
 //!
 //! ```
 //! let mut config = eatr_rt_config::Config::load(None).unwrap();
+//! config.simrobot.engine = eatr_rt_config::SimEngine::FirstOrder;
 //! config.use_simulation();
 //! let roles = eatr_daemon::supervisor::start_order(&config, false);
 //! assert!(eatr_daemon::preflight::check(&config, &roles).is_empty());
 //! ```
 
-use eatr_rt_config::{BackboneKind, BusTransport, CameraSource, Config, PolicyKind, Problem};
+use eatr_rt_config::{
+    BackboneKind, BusTransport, CameraSource, Config, PolicyKind, Problem, SimEngine,
+};
 use eatr_shm_schema::Role;
 use std::path::Path;
 
@@ -37,7 +40,10 @@ pub fn check(config: &Config, roles: &[Role]) -> Vec<Problem> {
                     readable(recording, "proprio.replay", &mut problems);
                 }
             }
-            Role::Simrobot => can_layout(config, &mut problems),
+            Role::Simrobot => {
+                can_layout(config, &mut problems);
+                mujoco_engine(config, &mut problems);
+            }
             Role::Capture => camera(config, &mut problems),
             Role::Policy => policy(config, &mut problems),
             Role::Task => task(config, &mut problems),
@@ -89,7 +95,7 @@ fn can_interfaces(config: &Config, problems: &mut Vec<Problem>) {
 
 fn camera(config: &Config, problems: &mut Vec<Problem>) {
     match config.camera.source {
-        CameraSource::Sim => {}
+        CameraSource::Sim => mujoco_engine(config, problems),
         CameraSource::V4l2 => {
             let device = &config.camera.v4l2.device;
             if !device.exists() {
@@ -115,6 +121,17 @@ fn camera(config: &Config, problems: &mut Vec<Problem>) {
 
 fn policy(config: &Config, problems: &mut Vec<Problem>) {
     match config.policy.kind {
+        PolicyKind::Expert => {
+            if !config.is_mujoco_world() {
+                problems.push(problem(
+                    "policy.kind",
+                    "\"expert\" plans on the MuJoCo world's privileged state: it runs only in simulation \
+                     (--sim) with simrobot.engine = \"mujoco\"",
+                ));
+            } else {
+                mujoco_engine(config, problems);
+            }
+        }
         PolicyKind::Scripted => {
             if let Err(e) = eatr_policy::scripted::ScriptedPolicy::from_config(config) {
                 problems.push(problem("policy.scripted", e.to_string()));
@@ -165,17 +182,28 @@ fn policy(config: &Config, problems: &mut Vec<Problem>) {
 }
 
 fn task(config: &Config, problems: &mut Vec<Problem>) {
-    match &config.task.file {
-        None => problems.push(problem(
+    match config.task() {
+        Ok(None) => problems.push(problem(
             "task.file",
             "is not set: the task sequencer needs a task file: set task.file or run `eatrd task --task FILE` \
              (an example is config/tasks/bottle-to-basket.toml)",
         )),
-        Some(path) => {
-            if let Err(e) = eatr_rt_config::task::TaskFile::load(path) {
-                problems.push(problem("task.file", e.to_string()));
-            }
-        }
+        Ok(Some(_)) => {}
+        Err(e) => problems.push(problem("task.file", e.to_string())),
+    }
+}
+
+/// The MuJoCo world needs a build with MuJoCo: named before anything starts.
+fn mujoco_engine(config: &Config, problems: &mut Vec<Problem>) {
+    if config.simrobot.engine == SimEngine::Mujoco && !eatr_sim::mujoco_available() {
+        problems.push(problem(
+            "simrobot.engine",
+            format!(
+                "\"mujoco\": {} (tools/run-sim.sh does both), or set simrobot.engine = \"first-order\" \
+                 for the light simulated robot",
+                eatr_sim::SimError::NoMujoco
+            ),
+        ));
     }
 }
 
@@ -253,6 +281,44 @@ mod tests {
     fn the_simulated_default_config_has_nothing_to_refuse() {
         let config = sim_config();
         let roles = crate::supervisor::start_order(&config, false);
-        assert_eq!(check(&config, &roles), Vec::new());
+        let found = check(&config, &roles);
+        if eatr_sim::mujoco_available() {
+            assert_eq!(found, Vec::new());
+        } else {
+            // The default --sim is the MuJoCo world: a build without MuJoCo says so, once.
+            assert_eq!(found.len(), 1, "{found:#?}");
+            assert_eq!(found[0].path, "simrobot.engine");
+            assert!(found[0].message.contains("first-order"), "{found:#?}");
+        }
+        let mut light = sim_config();
+        light.simrobot.engine = SimEngine::FirstOrder;
+        let roles = crate::supervisor::start_order(&light, false);
+        assert_eq!(check(&light, &roles), Vec::new());
+    }
+
+    #[test]
+    fn the_expert_runs_only_in_the_mujoco_world() {
+        let mut config = sim_config();
+        config.policy.kind = PolicyKind::Expert;
+        config.simrobot.engine = SimEngine::FirstOrder;
+        let found = check(&config, &[Role::Policy]);
+        assert_eq!(found.len(), 1, "{found:#?}");
+        assert_eq!(found[0].path, "policy.kind");
+        let mut robot = Config::load(None).unwrap();
+        robot.policy.kind = PolicyKind::Expert;
+        assert_eq!(check(&robot, &[Role::Policy])[0].path, "policy.kind");
+    }
+
+    #[test]
+    fn the_mujoco_world_runs_the_built_in_task() {
+        let config = sim_config();
+        assert!(config.runs_task());
+        assert!(crate::supervisor::start_order(&config, false).contains(&Role::Task));
+        let (task, origin) = config.task().unwrap().unwrap();
+        assert_eq!(task.name, "bottle-to-basket");
+        assert!(origin.contains("built-in"));
+        let mut light = sim_config();
+        light.simrobot.engine = SimEngine::FirstOrder;
+        assert!(!crate::supervisor::start_order(&light, false).contains(&Role::Task));
     }
 }

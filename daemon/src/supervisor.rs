@@ -33,6 +33,8 @@ pub struct UpOptions {
     pub config_path: Option<PathBuf>,
     /// `--task` given to `up`, passed on to every role.
     pub task_path: Option<PathBuf>,
+    /// `--policy` given to `up`, passed on to every role.
+    pub policy_kind: Option<eatr_rt_config::PolicyKind>,
     /// `--replay` given to `up`, passed on to every role with one common anchor.
     pub replay_path: Option<PathBuf>,
     /// When the recording's first stamp plays (`CLOCK_MONOTONIC` ns), the same for every role
@@ -94,7 +96,7 @@ pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
     }
     roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Policy]);
     // The sequencer asks the executor for instructions: after it.
-    if config.task.file.is_some() {
+    if config.runs_task() {
         roles.push(Role::Task);
     }
     roles
@@ -295,6 +297,9 @@ fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child
     }
     if let Some(path) = &options.task_path {
         command.arg("--task").arg(path);
+    }
+    if let Some(kind) = options.policy_kind {
+        command.arg("--policy").arg(kind.as_str());
     }
     if let Some(path) = &options.replay_path {
         command.arg("--replay").arg(path);

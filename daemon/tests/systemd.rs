@@ -104,6 +104,7 @@ fn a_role_pets_the_watchdog_only_while_its_loop_runs() {
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("eatr.toml");
     let text = eatr_rt_config::BUILTIN_CONFIG
+        .replacen("engine = \"mujoco\"", "engine = \"first-order\"", 1)
         .replacen(
             "service_prefix = \"eatr\"",
             &format!("service_prefix = \"{tag}\""),

@@ -353,7 +353,10 @@ mod tests {
             "fought the operator"
         );
         assert!(s.signal(Signal::Done, 0).accepted);
-        assert_eq!(s.instruction_due(10 * RETRY_NS), Some("walk to the bottle"));
+        assert_eq!(
+            s.instruction_due(10 * RETRY_NS),
+            Some("reach toward the bottle, leaning in")
+        );
     }
 
     #[test]

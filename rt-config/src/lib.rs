@@ -168,6 +168,34 @@ impl Config {
         }
     }
 
+    /// Whether this is the MuJoCo task world: every source simulated and
+    /// `simrobot.engine = "mujoco"`.
+    pub fn is_mujoco_world(&self) -> bool {
+        self.is_simulation() && self.simrobot.engine == SimEngine::Mujoco
+    }
+
+    /// The task the sequencer runs: `task.file`, else in the MuJoCo world the built-in
+    /// bottle-to-basket task, else none (`Ok(None)`: no sequencer, instructions come from
+    /// `eatrctl instruct`). The text is read and validated.
+    pub fn task(&self) -> Result<Option<(task::TaskFile, String)>, ConfigError> {
+        match &self.task.file {
+            Some(path) => Ok(Some((
+                task::TaskFile::load(path)?,
+                path.display().to_string(),
+            ))),
+            None if self.is_mujoco_world() => Ok(Some((
+                task::TaskFile::bottle_to_basket(),
+                task::BOTTLE_TO_BASKET_ORIGIN.to_string(),
+            ))),
+            None => Ok(None),
+        }
+    }
+
+    /// Whether a task sequencer runs (see [`Config::task`]).
+    pub fn runs_task(&self) -> bool {
+        self.task.file.is_some() || self.is_mujoco_world()
+    }
+
     /// Whether every source is simulated (camera and all buses).
     pub fn is_simulation(&self) -> bool {
         self.camera.source == CameraSource::Sim

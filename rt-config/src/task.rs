@@ -49,7 +49,19 @@ pub struct Subtask {
     pub instruction: String,
 }
 
+/// The method's task, built in: what the MuJoCo simulation runs when no `task.file` is set.
+pub const BOTTLE_TO_BASKET_TOML: &str = include_str!("../../config/tasks/bottle-to-basket.toml");
+/// How the built-in task is named where a file path would be.
+pub const BOTTLE_TO_BASKET_ORIGIN: &str =
+    "built-in bottle-to-basket (config/tasks/bottle-to-basket.toml)";
+
 impl TaskFile {
+    /// The built-in bottle-to-basket task.
+    pub fn bottle_to_basket() -> TaskFile {
+        Self::from_toml_str(BOTTLE_TO_BASKET_TOML, BOTTLE_TO_BASKET_ORIGIN)
+            .expect("the shipped task file is valid (tested)")
+    }
+
     /// Reads and validates a task file.
     pub fn load(path: &Path) -> Result<TaskFile, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {

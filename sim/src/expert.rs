@@ -21,7 +21,8 @@ use mujoco_rs::prelude::*;
 use nalgebra::{DMatrix, DVector, Matrix3, UnitQuaternion, Vector3};
 
 use crate::episode::{BasketColour, Side};
-use crate::instruction::{basket_target, hand_named, BasketTarget};
+use crate::instruction::hand_named;
+use crate::judge::SubtaskJudge;
 use crate::mjcf::{
     MjcfOptions, BASKET_WALL_THICKNESS_M, BOTTLE_HEIGHT_M, BOTTLE_MASS_KG, CAMERA_TILT_RAD,
     PINION_RADIUS_M, TABLE_TOP_Z_M,
@@ -32,7 +33,7 @@ use crate::truth::TaskTruth;
 use crate::SimError;
 
 /// Rows per chunk and their spacing (the executor's tick), s.
-pub const CHUNK_ROWS: usize = 30;
+pub const CHUNK_ROWS: usize = crate::live::EXPERT_CHUNK_ROWS;
 
 /// The expert's phase.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -445,17 +446,7 @@ impl Expert {
     /// The basket the instruction names, if it names one (it then stays the target), and that
     /// basket's pose in `truth`.
     fn choose_target(&mut self, instruction: &str, truth: &TaskTruth) -> Option<Pose> {
-        if let Some(target) = basket_target(instruction) {
-            let colour = match target {
-                BasketTarget::Colour(c) => c,
-                BasketTarget::Side(s) => {
-                    let red_left = truth.baskets[0].pos_m[1] > truth.baskets[1].pos_m[1];
-                    match (s, red_left) {
-                        (Side::Left, true) | (Side::Right, false) => BasketColour::Red,
-                        _ => BasketColour::Blue,
-                    }
-                }
-            };
+        if let Some(colour) = SubtaskJudge::target(instruction, truth) {
             self.target = Some(colour);
         }
         self.target.map(|c| match c {

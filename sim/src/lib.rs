@@ -11,6 +11,9 @@
 //! - [`truth`]: [`task_truth`], pure over a `SimState`: bottle pose, grasped, placed_in,
 //!   returned.
 //! - [`occlusion`]: the occluder placement from the two camera frusta.
+//! - [`topics`]: `sim/state` and `sim/task`, the world's services in the running system.
+//! - [`live`]: the world, the renderer and the expert for the roles, behind traits, so that a
+//!   build without MuJoCo compiles the roles and refuses the MuJoCo engine with a clear error.
 //! - With the `mujoco` feature: [`World`] (physics), [`Renderer`] (EGL offscreen, own model
 //!   copy), [`Expert`] (scripted, privileged), [`Lockstep`] (world + expert + executor core in
 //!   simulated time), and [`cli`]'s `render` and `episode`.
@@ -25,10 +28,13 @@ pub mod cli;
 pub mod episode;
 pub mod error;
 pub mod instruction;
+pub mod judge;
+pub mod live;
 pub mod mjcf;
 pub mod occlusion;
 mod rng;
 pub mod state;
+pub mod topics;
 pub mod truth;
 
 #[cfg(feature = "mujoco")]
@@ -45,6 +51,7 @@ pub mod render;
 pub mod world;
 
 pub use actuator::{mit_torque_nm, MitCommand};
+pub use camera::BottleView;
 pub use episode::{BasketColour, Condition, EpisodeSpec, PositionSet, Side};
 pub use error::SimError;
 pub use state::{JointState, Pose, SimState};
@@ -55,7 +62,7 @@ pub use expert::{Expert, Phase};
 #[cfg(feature = "mujoco")]
 pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings};
 #[cfg(feature = "mujoco")]
-pub use render::{BottleView, Renderer};
+pub use render::Renderer;
 #[cfg(feature = "mujoco")]
 pub use world::World;
 

@@ -15,6 +15,7 @@ use crate::episode::{BasketColour, EpisodeSpec, Side};
 use crate::executor::{ClampKind, ExecutorCore, ExecutorParams, ProprioInput, TickOutput};
 use crate::expert::{Expert, Phase};
 use crate::instruction::basket_target;
+use crate::judge::{Subtask, SubtaskJudge};
 use crate::state::JointState;
 use crate::truth::{task_truth, TaskParams, TaskTruth};
 use crate::world::World;
@@ -229,19 +230,16 @@ impl Lockstep {
         if truth.grasped && grasp_t.is_none() {
             *grasp_t = Some(t_s);
         }
-        let hand = match expert.hand() {
-            Some(Side::Left) => 0,
-            _ => 1,
+        let judge = SubtaskJudge {
+            approach_done_m: self.settings.approach_done_m,
         };
-        let conditions = [
-            truth.bottle_in_view[0],
-            truth.hand_to_bottle_m[hand] < self.settings.approach_done_m,
-            truth.grasped,
-            target.is_some() && truth.placed_in == target,
-            truth.returned && target.is_some() && truth.placed_in == target,
-        ];
-        for k in 0..5 {
-            if done[k].is_none() && (k == 0 || done[k - 1].is_some()) && conditions[k] {
+        // The hand the expert grasps with (the right one until it has chosen).
+        let hand = Some(expert.hand().unwrap_or(Side::Right));
+        for (k, subtask) in Subtask::ALL.into_iter().enumerate() {
+            if done[k].is_none()
+                && (k == 0 || done[k - 1].is_some())
+                && judge.done(subtask, truth, target, hand)
+            {
                 done[k] = Some(t_s);
             }
         }

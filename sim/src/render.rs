@@ -19,16 +19,7 @@ use crate::state::SimState;
 use crate::world::apply_look;
 use crate::SimError;
 
-/// What the two views show of the bottle.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct BottleView {
-    /// Pixel of the bottle's centre per view (left, right) when any of it is visible.
-    pub bottle_px: [Option<[f64; 2]>; 2],
-    /// Visible fraction of the bottle's silhouette per view, 0..=1 (0 when out of view).
-    pub visible_fraction: [f64; 2],
-    /// Silhouette pixels (rays) per view.
-    pub silhouette_px: [usize; 2],
-}
+pub use crate::camera::BottleView;
 
 /// Renders both head views from world states.
 pub struct Renderer {

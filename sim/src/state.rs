@@ -5,6 +5,7 @@
 //! renders from it with its own copy of the model.
 
 use eatr_shm_schema::MAX_DOF;
+use iceoryx2::prelude::ZeroCopySend;
 
 use crate::episode::{Condition, PositionSet};
 use crate::mjcf::MOCAP_BODIES;
@@ -18,7 +19,8 @@ pub const N_MOCAP: usize = MOCAP_BODIES.len();
 
 /// Position and orientation in the world frame.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, ZeroCopySend)]
+#[type_name("eatr::SimPose")]
 pub struct Pose {
     pub pos_m: [f64; 3],
     /// Unit quaternion w, x, y, z.
@@ -56,7 +58,8 @@ pub mod contact {
 
 /// The world at one instant.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("eatr::SimState")]
 pub struct SimState {
     pub schema_version: u32,
     /// `Condition::code`.
@@ -137,6 +140,49 @@ impl SimState {
 
     pub fn t_s(&self) -> f64 {
         self.t_ns as f64 * 1e-9
+    }
+
+    /// Checks a state read from outside (shared memory, a file) before anything indexes with
+    /// its lengths or feeds its numbers to the physics: the layout version, `nq` and `njoints`
+    /// within their capacities, every number used finite, the codes known.
+    pub fn check(&self) -> Result<(), String> {
+        if self.schema_version != SIM_STATE_VERSION {
+            return Err(format!(
+                "world state of layout version {}, this binary reads {SIM_STATE_VERSION}",
+                self.schema_version
+            ));
+        }
+        if self.nq as usize > MAX_QPOS {
+            return Err(format!("nq = {} exceeds {MAX_QPOS}", self.nq));
+        }
+        if self.njoints as usize > MAX_DOF {
+            return Err(format!("njoints = {} exceeds {MAX_DOF}", self.njoints));
+        }
+        if Condition::from_code(self.condition).is_none() || self.positions > 1 {
+            return Err(format!(
+                "unknown condition {} or position set {}",
+                self.condition, self.positions
+            ));
+        }
+        let n = self.njoints as usize;
+        let poses = [self.base, self.bottle]
+            .into_iter()
+            .chain(self.mocap)
+            .chain(self.cameras);
+        let finite = self.qpos[..self.nq as usize]
+            .iter()
+            .chain(&self.joint_q_rad[..n])
+            .chain(&self.joint_dq_rad_s[..n])
+            .chain(&self.bottle_vel_m_s)
+            .chain(self.grasp_site_m.iter().flatten())
+            .all(|v| v.is_finite())
+            && poses
+                .into_iter()
+                .all(|p| p.pos_m.iter().chain(&p.quat_wxyz).all(|v| v.is_finite()));
+        if !finite {
+            return Err("a position, velocity or pose is not finite".into());
+        }
+        Ok(())
     }
 
     pub fn condition(&self) -> Condition {

@@ -302,6 +302,20 @@ impl World {
         });
     }
 
+    /// `(q_rad, dq_rad_s, tau_nm)` of configured joint `j` (what its motor measures).
+    pub fn joint(&self, j: usize) -> (f64, f64, f64) {
+        (
+            self.data.qpos()[self.map.qpos_adr[j]],
+            self.data.qvel()[self.map.dof_adr[j]],
+            self.tau_nm[j],
+        )
+    }
+
+    /// The pelvis's orientation w, x, y, z (where the IMU sits).
+    pub fn base_quat_wxyz(&self) -> [f64; 4] {
+        self.data.xquat()[self.map.pelvis_body]
+    }
+
     /// The configured joints' measured state (config order) and the IMU's quaternion.
     pub fn joint_state(&self) -> JointState {
         let qpos = self.data.qpos();

@@ -160,7 +160,7 @@ pub fn edit_config(settings: &Settings, text: String) -> String {
         );
         text = replace_once(
             &text,
-            "physics_rate_hz = 400.0",
+            "physics_rate_hz = 500.0",
             &format!("physics_rate_hz = {:.1}", 2.0 * settings.bus_rate_hz),
         );
         text = replace_once(

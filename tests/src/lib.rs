@@ -85,6 +85,9 @@ impl TestSystem {
             "kind = \"scripted\"          # the EATR-Stereo network",
             1,
         );
+        // They run the light simulated robot (first-order joints, the ray-cast camera scene):
+        // the MuJoCo world has tests of its own (`sim_world.rs`), which switch back in `edit`.
+        let text = text.replacen("engine = \"mujoco\"", "engine = \"first-order\"", 1);
         let config_path = dir.join("eatr.toml");
         std::fs::write(&config_path, edit(text)).expect("write config");
         Self {

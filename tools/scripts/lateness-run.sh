@@ -13,6 +13,7 @@ trap 'rm -rf "$dir"' EXIT
 prefix="lateness-$$"
 sed -e "s/^service_prefix = \"eatr\"/service_prefix = \"$prefix\"/" \
     -e "s/^iceoryx2_prefix = \"iox2_\"/iceoryx2_prefix = \"lat$$_\"/" \
+    -e "s/^engine = \"mujoco\"/engine = \"first-order\"/" \
     -e "s/^compute_ms = 0.0/compute_ms = $compute/" config/humanoid-33dof.toml > "$dir/eatr.toml"
 target/release/eatrd up --sim --config "$dir/eatr.toml" --duration "$((duration + 3))" > "$dir/up.log" 2>&1 &
 up=$!

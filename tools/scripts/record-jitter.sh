@@ -17,6 +17,7 @@ run() { # $1 = label, $2 = record yes/no
     local prefix="recjit-$$-$1"
     sed -e "s/^service_prefix = \"eatr\"/service_prefix = \"$prefix\"/" \
         -e "s/^iceoryx2_prefix = \"iox2_\"/iceoryx2_prefix = \"rj$$$1_\"/" \
+        -e "s/^engine = \"mujoco\"/engine = \"first-order\"/" \
         config/humanoid-33dof.toml > "$dir/eatr.toml"
     target/release/eatrd up --sim --config "$dir/eatr.toml" --duration "$((duration + warmup + 3))" > "$dir/up.log" 2>&1 &
     local up=$!

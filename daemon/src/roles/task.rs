@@ -6,7 +6,6 @@
 //! normal scheduling.
 
 use eatr_executor::sequencer::{Sequencer, Signal};
-use eatr_rt_config::task::TaskFile;
 use eatr_shm_schema::control_port::ControlClient;
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
 use eatr_shm_schema::services::{ExecutorStateTopic, TaskInstructionTopic, TaskStateTopic};
@@ -25,19 +24,18 @@ const INSTRUCTION_ANSWER_TIMEOUT: Duration = Duration::from_millis(300);
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let config = &ctx.config;
-    let Some(path) = &config.task.file else {
+    let Some((task, origin)) = config.task().map_err(|e| RoleError::Setup(e.to_string()))? else {
         return Err(RoleError::Setup(
             "no task file: set task.file in the config or run `eatrd task --task FILE` \
              (an example is config/tasks/bottle-to-basket.toml)"
                 .into(),
         ));
     };
-    let task = TaskFile::load(path).map_err(|e| RoleError::Setup(e.to_string()))?;
     ctx.apply_rt();
     tracing::info!(
         task = %task.name,
         subtasks = task.subtask.len(),
-        file = %path.display(),
+        file = %origin,
         "task: sequencer ready"
     );
     let mut role = TaskRole {

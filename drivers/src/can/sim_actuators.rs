@@ -11,7 +11,7 @@ use eatr_rt_config::Config;
 use super::bridge::CanLayout;
 use super::frame::{BusError, CanFrame};
 use super::mit::{ImuFrame, MitCommand, MitReply, SpecialFrame};
-use crate::sim::{ActuatorCommand, SimRobot};
+use crate::sim::{ActuatorCommand, JointPhysics, SimRobot};
 
 /// Faults the simulated robot injects (all off by default).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -166,10 +166,10 @@ pub struct DeviceCounters {
     pub undecodable: u64,
 }
 
-/// Every simulated actuator and the IMU.
-pub struct SimActuators {
+/// Every simulated actuator and the IMU, on the joints of physics `P`.
+pub struct SimActuators<P: JointPhysics = SimRobot> {
     layout: CanLayout,
-    robot: SimRobot,
+    robot: P,
     motors: Vec<Motor>,
     pub faults: FaultSettings,
     /// Per bus: whether the bus-off state has been announced.
@@ -178,12 +178,20 @@ pub struct SimActuators {
     pub counters: DeviceCounters,
 }
 
-impl SimActuators {
+impl SimActuators<SimRobot> {
+    /// The actuators on the first-order joints of `config`.
     pub fn new(config: &Config, layout: CanLayout) -> Self {
+        Self::with_physics(config, layout, SimRobot::new(config))
+    }
+}
+
+impl<P: JointPhysics> SimActuators<P> {
+    /// The actuators on the joints of `physics` (config order, `layout.dof` of them).
+    pub fn with_physics(config: &Config, layout: CanLayout, physics: P) -> Self {
         let buses = layout.buses.len();
         Self {
             motors: vec![Motor::default(); layout.dof],
-            robot: SimRobot::new(config),
+            robot: physics,
             layout,
             faults: FaultSettings {
                 bus_off_until_ns: vec![0; buses],
@@ -199,7 +207,8 @@ impl SimActuators {
         &self.layout
     }
 
-    pub fn robot(&self) -> &SimRobot {
+    /// The physics the actuators move.
+    pub fn robot(&self) -> &P {
         &self.robot
     }
 
@@ -315,7 +324,7 @@ impl SimActuators {
     pub fn step(&mut self, dt_s: f64) {
         let motors = &self.motors;
         let dead = self.faults.dead_joints;
-        self.robot.step(dt_s, |j| {
+        self.robot.step(dt_s, &mut |j| {
             let m = &motors[j];
             if dead & (1 << j) != 0 || !m.enabled {
                 None

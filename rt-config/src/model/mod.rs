@@ -36,7 +36,9 @@ pub use policy::{
 pub use proprio::{BusConfig, BusTransport, ProprioConfig};
 pub use robot::{ActuatorModel, PoseConfig, RobotConfig};
 pub use rt::{RtConfig, RtRoleConfig};
-pub use simrobot::SimRobotConfig;
+pub use simrobot::{
+    SimCondition, SimEngine, SimPositions, SimRobotConfig, MUJOCO_MIN_PHYSICS_RATE_HZ,
+};
 pub use supervisor::{RestartPolicies, RestartPolicy, SupervisorConfig};
 pub use task::TaskConfig;
 

@@ -15,6 +15,34 @@ pub enum PolicyKind {
     Scripted,
     /// The EATR-Stereo network.
     Model,
+    /// The scripted expert of the MuJoCo task world (`eatr-sim`): reads the task truth
+    /// (privileged) and plans with MuJoCo's kinematics. Simulation only (`simrobot.engine =
+    /// "mujoco"`).
+    Expert,
+}
+
+impl PolicyKind {
+    pub const ALL: [PolicyKind; 3] = [PolicyKind::Model, PolicyKind::Scripted, PolicyKind::Expert];
+
+    /// The name the config uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PolicyKind::Scripted => "scripted",
+            PolicyKind::Model => "model",
+            PolicyKind::Expert => "expert",
+        }
+    }
+}
+
+impl std::str::FromStr for PolicyKind {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        PolicyKind::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| format!("unknown policy kind {s:?}: one of model, scripted, expert"))
+    }
 }
 
 /// The policy role.

@@ -7,10 +7,14 @@
 //! `<prefix>/task/progress` naming the subtask it judged (so a late verdict about a subtask an
 //! operator already skipped is refused, not applied to the next one).
 //!
-//! The judge here, [`DwellJudge`], has no vision: it calls a subtask complete once its
+//! Two judges. [`DwellJudge`] has no vision: it calls a subtask complete once its
 //! instruction has been executed — the executor RUNNING on chunks of the subtask's epoch — for
 //! `--dwell-s` seconds, with a live camera. Replace `judge` with a VLM query on `frame` for a
-//! real robot; the protocol stays the same.
+//! real robot; the protocol stays the same. [`SimTruthJudge`] (`--sim-truth`, the MuJoCo
+//! simulation only) judges from the world's task truth on `sim/task` — the bottle in the
+//! primary view, a gripper at the bottle, the bottle lifted in a gripper, resting in the
+//! instructed basket, the arms home — so the five subtasks of bottle-to-basket switch when the
+//! robot has really done them.
 //!
 //! Exit codes: 0 the task finished; 1 gave up (`--timeout-s`); 2 bad arguments or config;
 //! 3 no sequencer runs.
@@ -19,11 +23,16 @@ use clap::Parser;
 use eatr_rt_config::Config;
 use eatr_shm_schema::control_port::ControlError;
 use eatr_shm_schema::ipc::{monotonic_ns, Ipc, IpcOptions};
-use eatr_shm_schema::services::{ExecutorStateTopic, StereoFrameTopic, TaskStateTopic};
+use eatr_shm_schema::services::{
+    ExecutorStateTopic, StereoFrameTopic, TaskInstructionTopic, TaskStateTopic,
+};
 use eatr_shm_schema::task_port::TaskClient;
 use eatr_shm_schema::{
     ExecutorState, Mode, StereoFrame, TaskPhase, TaskProgressKind, TaskState, ZeroValid,
 };
+use eatr_sim::judge::{Subtask, SubtaskJudge};
+use eatr_sim::topics::SimTaskTopic;
+use eatr_sim::{BasketColour, TaskTruth};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -45,6 +54,10 @@ struct Cli {
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 600.0, value_name = "S", value_parser = eatr_tools::args::duration_s)]
     timeout_s: f64,
+    /// Judge from the MuJoCo world's task truth (`sim/task`) instead of the dwell time: each
+    /// subtask of bottle-to-basket is complete when the world says it is done.
+    #[arg(long)]
+    sim_truth: bool,
     /// Observation period, in ms.
     #[arg(long, default_value_t = 100, value_name = "MS", value_parser = clap::value_parser!(u64).range(1..=60_000))]
     period_ms: u64,
@@ -57,6 +70,10 @@ pub struct Observation<'a> {
     pub executor: Option<&'a ExecutorState>,
     /// The newest stereo pair, if one arrived within the last second.
     pub frame: Option<&'a StereoFrame>,
+    /// The instruction in force.
+    pub instruction: Option<&'a str>,
+    /// The MuJoCo world's task truth (`--sim-truth`), if one arrived within the last second.
+    pub truth: Option<&'a TaskTruth>,
 }
 
 /// Decides whether the current subtask is complete.
@@ -110,6 +127,46 @@ impl CompletionJudge for DwellJudge {
     }
 }
 
+/// Complete when the MuJoCo world's task truth says so (see [`SubtaskJudge`]).
+#[derive(Default)]
+pub struct SimTruthJudge {
+    judge: SubtaskJudge,
+    /// The basket the instructions named last: the return subtask's instruction names none.
+    target: Option<BasketColour>,
+    /// Subtask names that are not one of the five, already reported.
+    unknown: Vec<String>,
+}
+
+impl CompletionJudge for SimTruthJudge {
+    fn judge(&mut self, obs: &Observation) -> Option<String> {
+        let truth = obs.truth?;
+        if let Some(target) = obs
+            .instruction
+            .and_then(|text| SubtaskJudge::target(text, truth))
+        {
+            self.target = Some(target);
+        }
+        if obs.task.phase().ok()? != TaskPhase::Running {
+            return None;
+        }
+        let name = obs.task.subtask_name()?;
+        let Some(subtask) = Subtask::from_name(name) else {
+            if !self.unknown.iter().any(|n| n == name) {
+                eprintln!(
+                    "eatr-task-monitor: subtask {name:?} is not one of {:?}: the sim truth cannot judge it \
+                     (complete it with `eatrctl task done`)",
+                    Subtask::ALL.map(Subtask::name)
+                );
+                self.unknown.push(name.to_string());
+            }
+            return None;
+        };
+        self.judge
+            .done(subtask, truth, self.target, None)
+            .then(|| SubtaskJudge::reason(subtask, truth))
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
@@ -146,8 +203,26 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
     let mut frames = ipc
         .subscriber::<StereoFrameTopic>()
         .map_err(|e| e.to_string())?;
+    let mut instructions = ipc
+        .subscriber::<TaskInstructionTopic>()
+        .map_err(|e| e.to_string())?;
+    let mut truths = if cli.sim_truth {
+        Some(
+            ipc.subscriber::<SimTaskTopic>()
+                .map_err(|e| e.to_string())?,
+        )
+    } else {
+        None
+    };
     let mut client = TaskClient::new(&ipc).map_err(|e| e.to_string())?;
-    let mut judge = DwellJudge::new(cli.dwell_s);
+    let mut judge: Box<dyn CompletionJudge> = if cli.sim_truth {
+        Box::new(SimTruthJudge::default())
+    } else {
+        Box::new(DwellJudge::new(cli.dwell_s))
+    };
+    let mut instruction = String::new();
+    let mut truth: Option<(TaskTruth, u64)> = None;
+    let mut bad_truths = 0u64;
     let mut task: Option<TaskState> = None;
     let mut executor: Option<ExecutorState> = None;
     // Frames are large: keep the newest in one heap buffer instead of copying each.
@@ -176,6 +251,24 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
                 frame_t_ns = f.header.t_ns;
             })
             .map_err(|e| e.to_string())?;
+        if let Some(latest) = instructions.latest().map_err(|e| e.to_string())? {
+            if let Some(text) = latest.text() {
+                instruction = text.to_string();
+            }
+        }
+        if let Some(truths) = truths.as_mut() {
+            match truths.with_latest(|t| (t.truth(), t.header.t_ns)) {
+                Ok(Some((Ok(t), t_ns))) => truth = Some((t, t_ns)),
+                Ok(Some((Err(e), _))) => {
+                    bad_truths += 1;
+                    if bad_truths.is_power_of_two() {
+                        eprintln!("eatr-task-monitor: {e} ({bad_truths} refused)");
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => return Err(e.to_string()),
+            }
+        }
         let Some(state) = task else {
             if !client.has_server() && started.elapsed() > Duration::from_secs(5) {
                 eprintln!("eatr-task-monitor: no task sequencer runs (start one with `eatrd up --task FILE`)");
@@ -193,11 +286,17 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
         }
         let now_ns = monotonic_ns();
         let fresh = frame_t_ns > 0 && now_ns.saturating_sub(frame_t_ns) < 1_000_000_000;
+        let truth_fresh = truth
+            .as_ref()
+            .filter(|(_, t_ns)| now_ns.saturating_sub(*t_ns) < 1_000_000_000)
+            .map(|(t, _)| t);
         let obs = Observation {
             now_ns,
             task: &state,
             executor: executor.as_ref(),
             frame: fresh.then_some(&*frame),
+            instruction: (!instruction.is_empty()).then_some(instruction.as_str()),
+            truth: truth_fresh,
         };
         let Some(reason) = judge.judge(&obs) else {
             continue;

@@ -89,6 +89,13 @@ fn role_details(report: &RoleReport, names: &HealthNames) -> String {
         AnyHealth::Capture(c) if c.counters.source == 1 => v4l2_capture_details(c),
         // Replaying roles (capture, proprio) say what they play and how far they are.
         _ if detail(h).is_some_and(|d| d.starts_with("replay ")) => replay_details(sample),
+        // The MuJoCo world (simrobot: episode, simulated time, task truth; capture: render).
+        _ if detail(h).is_some_and(|d| d.starts_with("mujoco ")) => format!(
+            "{} overruns={} jitter_p99={}us",
+            detail(h).unwrap_or("-"),
+            h.overruns,
+            cell(jitter_us(h.jitter_us_p99))
+        ),
         _ => format!(
             "overruns={} jitter_p99={}us",
             h.overruns,

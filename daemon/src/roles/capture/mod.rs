@@ -1,10 +1,11 @@
 //! `capture`: stereo pairs straight into loaned frame samples on `<prefix>/camera/stereo`,
-//! from one of the [`StereoSource`]s: the synthetic scene rendered at `camera.rate_hz`
-//! ([`sim`]), V4L2 devices at their own rate ([`v4l2`]), or a recording or PNG folder at its
+//! from one of the [`StereoSource`]s: the MuJoCo world's head cameras rendered at
+//! `simrobot.render_rate_hz` ([`mujoco`]), the ray-cast scene of the first-order simulation at
+//! `camera.rate_hz` ([`sim`]), V4L2 devices at their own rate ([`v4l2`]), or a recording or PNG folder at its
 //! recorded pace ([`replay`]). One loop for all of them: the runtime paces it (the schedule,
 //! or the source's own wait), the source fills the views, the role publishes and counts.
 
-use eatr_rt_config::CameraSource;
+use eatr_rt_config::{CameraSource, SimEngine};
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher};
 use eatr_shm_schema::services::StereoFrameTopic;
 use eatr_shm_schema::{RoleState, StereoFrame};
@@ -15,6 +16,7 @@ use crate::runtime::{
 use crate::timing::LatencyStats;
 use eatr_shm_schema::health::CaptureHealth;
 
+mod mujoco;
 mod replay;
 mod sim;
 mod v4l2;
@@ -82,7 +84,10 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let source: Box<dyn StereoSource> = match camera.source {
         CameraSource::Replay => Box::new(replay::ReplaySource::open(&ctx)?),
         CameraSource::V4l2 => Box::new(v4l2::V4l2Source::new(camera)),
-        CameraSource::Sim => Box::new(sim::SimSource::new(&ctx)?),
+        CameraSource::Sim => match ctx.config.simrobot.engine {
+            SimEngine::Mujoco => Box::new(mujoco::MujocoSource::new(&ctx)?),
+            SimEngine::FirstOrder => Box::new(sim::SimSource::new(&ctx)?),
+        },
     };
     ctx.apply_rt();
     let mut role = Capture {

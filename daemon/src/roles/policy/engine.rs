@@ -11,13 +11,15 @@ use std::collections::VecDeque;
 
 use eatr_policy::gate::ObservationStamp;
 
-use crate::runtime::RoleError;
+use super::expert::ExpertEngine;
+use crate::runtime::{RoleContext, RoleError};
 use crate::timing::sleep_until_ns;
 
 /// What computes the chunks.
 pub(super) enum Engine {
     Scripted(ScriptedPolicy),
     Model(Box<ModelEngine>),
+    Expert(Box<ExpertEngine>),
 }
 
 /// The network and the inputs it keeps between steps.
@@ -122,8 +124,10 @@ pub(super) struct ScriptedTiming {
 impl Engine {
     /// The engine `policy.kind` names, loaded (the model's weights are created from
     /// `policy.model.seed` on first use).
-    pub(super) fn from_config(config: &eatr_rt_config::Config) -> Result<Self, RoleError> {
+    pub(super) fn from_config(ctx: &RoleContext) -> Result<Self, RoleError> {
+        let config = &ctx.config;
         Ok(match config.policy.kind {
+            PolicyKind::Expert => Engine::Expert(Box::new(ExpertEngine::new(ctx)?)),
             PolicyKind::Scripted => Engine::Scripted(
                 ScriptedPolicy::from_config(config)
                     .map_err(|e| RoleError::Setup(format!("policy: {e}")))?,
@@ -137,6 +141,7 @@ impl Engine {
         match self {
             Engine::Scripted(scripted) => scripted.horizon(),
             Engine::Model(model) => model.policy.config().horizon,
+            Engine::Expert(expert) => expert.horizon(),
         }
     }
 
@@ -146,6 +151,10 @@ impl Engine {
             Engine::Scripted(scripted) => (
                 scripted.name().to_string(),
                 format!("scripted {}", scripted.name()),
+            ),
+            Engine::Expert(_) => (
+                "expert".to_string(),
+                "expert (MuJoCo, privileged)".to_string(),
             ),
             Engine::Model(model) => (
                 model.policy.model_id().to_string(),
@@ -158,6 +167,23 @@ impl Engine {
         }
     }
 
+    /// The health detail when it changes as the engine runs (the expert's phase).
+    pub(super) fn live_detail(&self) -> Option<String> {
+        match self {
+            Engine::Expert(expert) => {
+                let mut text = format!("expert phase={}", expert.phase_name());
+                if expert.no_world > 0 {
+                    text.push_str(&format!(" no_world={}", expert.no_world));
+                }
+                if expert.bad_world_samples > 0 {
+                    text.push_str(&format!(" bad_world_samples={}", expert.bad_world_samples));
+                }
+                Some(text)
+            }
+            _ => None,
+        }
+    }
+
     /// The newest frame's `(seq, capture t_ns)`; the model also copies its pixels out of
     /// shared memory, once per policy tick (the scripted policy needs only the stamp).
     pub(super) fn read_frame(
@@ -165,7 +191,9 @@ impl Engine {
         frames: &mut Subscriber<StereoFrame>,
     ) -> Option<(u64, u64)> {
         let newest = match self {
-            Engine::Scripted(_) => frames.with_latest(|f| (f.header.seq, f.header.t_ns)),
+            Engine::Scripted(_) | Engine::Expert(_) => {
+                frames.with_latest(|f| (f.header.seq, f.header.t_ns))
+            }
             Engine::Model(model) => frames.with_latest(|f| {
                 let bytes = f.view_bytes();
                 model.left.clear();
@@ -221,6 +249,7 @@ impl Engine {
                 }
                 true
             }
+            Engine::Expert(expert) => expert.compute(stamp.obs_tick, instruction, targets),
             Engine::Model(model) => match model.infer(instruction, targets) {
                 Ok(()) => true,
                 Err(e) => {

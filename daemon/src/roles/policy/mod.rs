@@ -5,7 +5,8 @@
 //!
 //! Two kinds: `model` runs the EATR-Stereo network (`eatr_policy::net`) on the newest stereo
 //! pair, the last K states sampled at the policy rate and the current instruction;
-//! `scripted` needs no model and exercises the robot loop exactly as a model would.
+//! `scripted` needs no model and exercises the robot loop exactly as a model would; `expert`
+//! (MuJoCo simulation only) is the task world's scripted expert on privileged state.
 
 use eatr_policy::gate::{ExecutorStamp, GateLimits, ObservationGate, ObservationStamp, Refusal};
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
@@ -21,6 +22,7 @@ use crate::timing::LatencyStats;
 use eatr_shm_schema::health::PolicyHealth;
 
 mod engine;
+mod expert;
 mod health;
 mod publish;
 use engine::{Engine, ScriptedTiming};
@@ -36,7 +38,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     // The network allocates and frees a few MB of tensors per step: keep them in the heap
     // instead of page-faulting them in again every step.
     eatr_rt_config::rt::keep_heap_memory();
-    let engine = Engine::from_config(config)?;
+    let engine = Engine::from_config(&ctx)?;
     let mut role = PolicyRole::new(&ctx, engine)?;
     tracing::info!(kind = %role.model_id, rate_hz = config.policy.rate_hz, "policy: started");
     let pace = Pace::Periodic {
@@ -239,7 +241,10 @@ impl Role for PolicyRole {
         report_latency(&mut h.common, &self.latency);
         h.common.deadline_misses = self.deadline_misses;
         h.common.epoch = self.executor.map_or(0, |e| e.epoch);
-        h.common.set_detail(&self.detail);
+        match self.engine.live_detail() {
+            Some(detail) => h.common.set_detail(&detail),
+            None => h.common.set_detail(&self.detail),
+        }
         health::fill_counters(
             &mut h.counters,
             self.chunks_out.next_seq() - 1,

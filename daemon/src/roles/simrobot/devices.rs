@@ -6,6 +6,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use eatr_drivers::can::{BusItem, CanBus, CanTx, RxFilter, SimActuators};
+use eatr_drivers::sim::JointPhysics;
 use eatr_shm_schema::ipc::monotonic_ns;
 
 use crate::runtime::{RoleError, StopFlag};
@@ -13,7 +14,9 @@ use crate::runtime::{RoleError, StopFlag};
 /// How long a device thread blocks before it checks the stop flag and due bus errors.
 const DEVICE_POLL: Duration = Duration::from_millis(10);
 
-pub(super) fn lock(devices: &Mutex<SimActuators>) -> MutexGuard<'_, SimActuators> {
+pub(super) fn lock<P: JointPhysics>(
+    devices: &Mutex<SimActuators<P>>,
+) -> MutexGuard<'_, SimActuators<P>> {
     // A panicking device thread must not take the whole simulated robot down with it.
     devices
         .lock()
@@ -22,9 +25,9 @@ pub(super) fn lock(devices: &Mutex<SimActuators>) -> MutexGuard<'_, SimActuators
 
 /// Starts one device thread per bus and waits until every bus is open: a missing interface
 /// fails the start (and the threads already started end).
-pub(super) fn start(
+pub(super) fn start<P: JointPhysics + 'static>(
     buses: &[Arc<dyn CanBus>],
-    devices: &Arc<Mutex<SimActuators>>,
+    devices: &Arc<Mutex<SimActuators<P>>>,
     stop: &StopFlag,
 ) -> Result<Vec<std::thread::JoinHandle<()>>, RoleError> {
     let mut threads = Vec::new();
@@ -64,14 +67,14 @@ pub(super) fn start(
 }
 
 /// Answers the frames of one bus.
-struct DeviceWorker {
+struct DeviceWorker<P: JointPhysics> {
     bus_index: usize,
     bus: Arc<dyn CanBus>,
-    devices: Arc<Mutex<SimActuators>>,
+    devices: Arc<Mutex<SimActuators<P>>>,
     stop: StopFlag,
 }
 
-impl DeviceWorker {
+impl<P: JointPhysics> DeviceWorker<P> {
     fn run(self, ready: std::sync::mpsc::Sender<Result<(), String>>) {
         let ids: Vec<u16> = lock(&self.devices).layout().buses[self.bus_index]
             .joints

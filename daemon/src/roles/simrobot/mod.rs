@@ -1,7 +1,12 @@
 //! `simrobot`: the simulated robot as CAN devices on the configured buses (SocketCAN or the
 //! shared-memory simulation bus, the same frames either way).
 //!
-//! The main thread integrates the joint dynamics at `simrobot.physics_rate_hz`, sends the
+//! Two engines (`simrobot.engine`): the MuJoCo task world of `eatr-sim` (the humanoid's
+//! dynamics under the MIT law, the bottle, the baskets), whose state it also publishes on
+//! `<prefix>/sim/state` at `simrobot.world_rate_hz` (capture renders from it) and whose task
+//! truth on `<prefix>/sim/task` at `simrobot.task_rate_hz`; or the first-order joints.
+//!
+//! The main thread steps the physics at `simrobot.physics_rate_hz`, sends the
 //! IMU's quaternion frame at `proprio.imu_rate_hz` on its bus, and serves fault requests on
 //! `<prefix>/sim/robot/faults` (`eatrctl sim-fault`). One thread per bus answers every MIT-mode
 //! frame addressed to one of its motors at once (like real actuators, which reply within
@@ -11,6 +16,8 @@
 use std::sync::{Arc, Mutex};
 
 use eatr_drivers::can::{apply_fault_spec, open_bus, CanBus, CanLayout, CanTx, SimActuators};
+use eatr_drivers::sim::{JointPhysics, SimRobot};
+use eatr_rt_config::SimEngine;
 use eatr_shm_schema::control_port::{ControlAnswer, ControlServer};
 use eatr_shm_schema::ipc::monotonic_ns;
 use eatr_shm_schema::services::sim_fault_service_name;
@@ -20,9 +27,34 @@ use crate::runtime::{self, Cycle, Outputs, Pace, Role, RoleContext, RoleError, S
 use eatr_shm_schema::health::SimrobotHealth;
 
 mod devices;
+mod world;
 use devices::lock;
+use world::{Engine, WorldOut};
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
+    let config = &ctx.config;
+    match config.simrobot.engine {
+        SimEngine::FirstOrder => run_engine(&ctx, SimRobot::new(config), None),
+        SimEngine::Mujoco => {
+            let world = eatr_sim::live::open_world(config)
+                .map_err(|e| RoleError::Setup(format!("simrobot: {e}")))?;
+            let out = WorldOut::new(&ctx, world.time_s())?;
+            tracing::info!(
+                seed = world.spec().seed,
+                condition = %world.spec().condition,
+                positions = %world.spec().positions,
+                "simrobot: MuJoCo task world"
+            );
+            run_engine(&ctx, world, Some(out))
+        }
+    }
+}
+
+fn run_engine<P: Engine>(
+    ctx: &RoleContext,
+    physics: P,
+    world_out: Option<WorldOut>,
+) -> Result<(), RoleError> {
     let config = &ctx.config;
     let sim = &config.simrobot;
     let layout =
@@ -33,7 +65,11 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     let imu_tx = buses[layout.imu_bus]
         .open_tx()
         .map_err(|e| RoleError::Setup(format!("simrobot: IMU bus: {e}")))?;
-    let devices = Arc::new(Mutex::new(SimActuators::new(config, layout.clone())));
+    let devices = Arc::new(Mutex::new(SimActuators::with_physics(
+        config,
+        layout.clone(),
+        physics,
+    )));
     ctx.apply_rt();
 
     let threads = devices::start(&buses, &devices, &ctx.stop)?;
@@ -45,6 +81,7 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     tracing::info!(
         dof = layout.dof,
         rate_hz = sim.physics_rate_hz,
+        engine = sim.engine.as_str(),
         buses = buses.len(),
         transport = %buses[0].describe(),
         "simrobot: simulated actuators and IMU on CAN"
@@ -63,17 +100,19 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         imu_this_cycle: false,
         threads,
         stop_flag: ctx.stop.clone(),
+        world_out,
     };
     let pace = Pace::Periodic {
         rate_hz: sim.physics_rate_hz,
     };
-    runtime::run(&ctx, pace, &mut role)
+    runtime::run(ctx, pace, &mut role)
 }
 
-/// The physics loop: integrates the joints, sends the IMU frame when due, serves faults.
-struct SimRobotRole {
+/// The physics loop: steps the physics, sends the IMU frame when due, serves faults, publishes
+/// the MuJoCo world.
+struct SimRobotRole<P: JointPhysics> {
     config: eatr_rt_config::Config,
-    devices: Arc<Mutex<SimActuators>>,
+    devices: Arc<Mutex<SimActuators<P>>>,
     imu_tx: Box<dyn CanTx>,
     faults: ControlServer,
     dt_s: f64,
@@ -87,9 +126,11 @@ struct SimRobotRole {
     threads: Vec<std::thread::JoinHandle<()>>,
     /// Raised when the loop ends for any reason, so the bus threads end too.
     stop_flag: StopFlag,
+    /// The MuJoCo engine's publications.
+    world_out: Option<WorldOut>,
 }
 
-impl SimRobotRole {
+impl<P: Engine> SimRobotRole<P> {
     fn serve_faults(&mut self) {
         let (config, devices, fault_requests) =
             (&self.config, &self.devices, &mut self.fault_requests);
@@ -125,7 +166,7 @@ impl SimRobotRole {
     }
 }
 
-impl Role for SimRobotRole {
+impl<P: Engine> Role for SimRobotRole<P> {
     type Health = SimrobotHealth;
 
     fn name(&self) -> &'static str {
@@ -158,6 +199,9 @@ impl Role for SimRobotRole {
             }
         }
         self.serve_faults();
+        if let Some(out) = self.world_out.as_mut() {
+            out.publish_due(now, &self.devices);
+        }
     }
 
     fn write(&mut self, cycle: &Cycle, out: &mut Outputs) {
@@ -178,6 +222,9 @@ impl Role for SimRobotRole {
         h.counters.imu_frames = self.imu_frames;
         h.counters.imu_send_errors = self.imu_send_errors;
         h.counters.fault_requests = self.fault_requests;
+        if let Some(out) = &self.world_out {
+            h.common.set_detail(&out.detail());
+        }
         RoleState::Ok
     }
 
