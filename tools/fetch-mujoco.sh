@@ -39,28 +39,30 @@ case "$(uname -m)" in
     *) die "no MuJoCo wheel for $(uname -m) on PyPI (x86_64 and aarch64 only)" ;;
 esac
 
-install_render_packages() {
-    # libEGL.so.1 (glvnd) and Mesa's EGL vendor + swrast driver: what glutin opens at run time.
+# Installs the Debian packages given that are missing (as root or through sudo); $1 says why.
+apt_install_missing() {
+    local why="$1"; shift
     local missing=()
-    for pkg in libegl1 libgl1-mesa-dri; do
+    for pkg in "$@"; do
         dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" \
             || missing+=("$pkg")
     done
     [[ ${#missing[@]} == 0 ]] && return 0
-    command -v apt-get >/dev/null || die "missing ${missing[*]} and no apt-get: install EGL and Mesa's DRI drivers by hand"
+    command -v apt-get >/dev/null || die "missing ${missing[*]} ($why) and no apt-get: install them by hand"
     local sudo=()
     if [[ $(id -u) != 0 ]]; then
         command -v sudo >/dev/null || die "missing ${missing[*]}: run as root or install sudo (apt-get install ${missing[*]})"
         sudo=(sudo)
     fi
-    say "installing ${missing[*]} (offscreen rendering through EGL)"
+    say "installing ${missing[*]} ($why)"
     DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y "${missing[@]}" >&2 \
         || { "${sudo[@]}" apt-get update >&2 && DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y "${missing[@]}" >&2; } \
         || die "apt-get install ${missing[*]} failed"
 }
 
 if command -v dpkg-query >/dev/null; then
-    install_render_packages
+    # libEGL.so.1 (glvnd) and Mesa's EGL vendor + swrast driver: what glutin opens at run time.
+    apt_install_missing "offscreen rendering through EGL" libegl1 libgl1-mesa-dri
 else
     say "not a Debian system: make sure libEGL and Mesa's DRI drivers are installed"
 fi
@@ -70,6 +72,9 @@ if [[ -f "$DIR/$LIB" && -L "$DIR/libmujoco.so" && "$(readlink "$DIR/libmujoco.so
     exit 0
 fi
 
+if ! python3 -m pip --version >/dev/null 2>&1 && command -v dpkg-query >/dev/null; then
+    apt_install_missing "pip downloads the wheel from PyPI" python3 python3-pip
+fi
 command -v python3 >/dev/null || die "python3 not found (needed for pip)"
 python3 -m pip --version >/dev/null 2>&1 || die "pip is not available (python3 -m pip)"
 

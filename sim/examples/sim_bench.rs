@@ -40,6 +40,7 @@ fn main() {
             dq_rad_s: 0.0,
             kp_nm_per_rad: j.kp_nm_per_rad,
             kd_nm_s_per_rad: j.kd_nm_s_per_rad,
+            tau_ff_nm: 0.0,
         })
         .collect();
     let t = Instant::now();

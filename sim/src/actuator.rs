@@ -24,7 +24,7 @@ impl From<ActuatorCommand> for MitCommand {
             dq_rad_s: c.dq_rad_s,
             kp_nm_per_rad: c.kp_nm_per_rad,
             kd_nm_s_per_rad: c.kd_nm_s_per_rad,
-            tau_ff_nm: 0.0,
+            tau_ff_nm: c.tau_ff_nm,
         }
     }
 }
@@ -71,12 +71,13 @@ mod tests {
     }
 
     #[test]
-    fn a_can_command_converts_without_feed_forward_torque() {
+    fn a_can_command_converts_with_its_feed_forward_torque() {
         let a = ActuatorCommand {
             q_rad: 0.1,
             dq_rad_s: 0.2,
             kp_nm_per_rad: 3.0,
             kd_nm_s_per_rad: 4.0,
+            tau_ff_nm: 0.5,
         };
         let m = MitCommand::from(a);
         assert_eq!(
@@ -87,7 +88,7 @@ mod tests {
                 m.kd_nm_s_per_rad,
                 m.tau_ff_nm
             ),
-            (0.1, 0.2, 3.0, 4.0, 0.0)
+            (0.1, 0.2, 3.0, 4.0, 0.5)
         );
     }
 

@@ -402,6 +402,8 @@ impl Episode {
                     dq_rad_s: c.dq_ff_rad_s[j],
                     kp_nm_per_rad: c.kp_nm_per_rad[j],
                     kd_nm_s_per_rad: c.kd_nm_s_per_rad[j],
+                    // The executor commands no feed-forward torque (its frames carry 0).
+                    tau_ff_nm: 0.0,
                 })
             });
         }

@@ -10,7 +10,7 @@
 //! world.step(0.01, |j| Some(eatr_drivers::sim::ActuatorCommand {
 //!     q_rad: joints.q_rad[j], dq_rad_s: 0.0,
 //!     kp_nm_per_rad: config.robot.joints[j].kp_nm_per_rad,
-//!     kd_nm_s_per_rad: config.robot.joints[j].kd_nm_s_per_rad }));
+//!     kd_nm_s_per_rad: config.robot.joints[j].kd_nm_s_per_rad, tau_ff_nm: 0.0 }));
 //! let state = world.state();
 //! assert!(state.t_s() > 1.0);
 //! ```

@@ -280,6 +280,7 @@ impl<P: JointPhysics> SimActuators<P> {
                             dq_rad_s: cmd.dq_rad_s,
                             kp_nm_per_rad: cmd.kp,
                             kd_nm_s_per_rad: cmd.kd,
+                            tau_ff_nm: cmd.tau_nm,
                         });
                     }
                 }

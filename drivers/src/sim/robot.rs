@@ -27,6 +27,8 @@ pub struct ActuatorCommand {
     pub dq_rad_s: f64,
     pub kp_nm_per_rad: f64,
     pub kd_nm_s_per_rad: f64,
+    /// Feed-forward torque, N·m (the MIT frame's torque field).
+    pub tau_ff_nm: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -99,7 +101,8 @@ impl SimRobot {
                     let wanted = (cmd.q_rad - joint.q_rad) / tau_s.max(dt_s) + cmd.dq_rad_s;
                     let vel = wanted.clamp(-joint.limits.vel_rad_s, joint.limits.vel_rad_s);
                     let tau = cmd.kp_nm_per_rad * (cmd.q_rad - joint.q_rad)
-                        + cmd.kd_nm_s_per_rad * (cmd.dq_rad_s - joint.dq_rad_s);
+                        + cmd.kd_nm_s_per_rad * (cmd.dq_rad_s - joint.dq_rad_s)
+                        + cmd.tau_ff_nm;
                     let effort = joint.limits.effort_nm;
                     // Torque-limited: the joint can only accelerate as fast as the effort allows.
                     let max_dv = effort / LINK_INERTIA_KG_M2 * dt_s;
@@ -173,6 +176,7 @@ mod tests {
             dq_rad_s: 0.0,
             kp_nm_per_rad: joint.kp_nm_per_rad,
             kd_nm_s_per_rad: joint.kd_nm_s_per_rad,
+            tau_ff_nm: 0.0,
         };
         let dt = 1.0 / 400.0;
         let mut previous = robot.joint(3).0;
@@ -194,6 +198,7 @@ mod tests {
             dq_rad_s: 0.0,
             kp_nm_per_rad: 50.0,
             kd_nm_s_per_rad: 1.0,
+            tau_ff_nm: 0.0,
         };
         for _ in 0..2000 {
             robot.step(0.0025, |_| Some(cmd));
@@ -212,6 +217,7 @@ mod tests {
             dq_rad_s: 0.0,
             kp_nm_per_rad: 150.0,
             kd_nm_s_per_rad: 3.0,
+            tau_ff_nm: 0.0,
         };
         for _ in 0..10 {
             robot.step(0.0025, |_| Some(drive));
