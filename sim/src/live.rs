@@ -123,7 +123,9 @@ mod imp {
             world.settle_at_home(config, SETTLE_S);
             let joints = &config.robot.joints;
             Ok(LiveWorld {
-                brake_q_rad: (0..joints.len()).map(|j| world.joint(j).0).collect(),
+                // The pose it settled at: the home targets under the same gains (the sag
+                // against gravity included).
+                brake_q_rad: joints.iter().map(|j| j.home_rad).collect(),
                 brake_kp: joints.iter().map(|j| j.kp_nm_per_rad).collect(),
                 brake_kd: joints.iter().map(|j| j.kd_nm_s_per_rad).collect(),
                 driven: vec![false; joints.len()],

@@ -401,3 +401,50 @@ fn the_free_base_switch_frees_the_pelvis() {
         "the mount holds the pelvis"
     );
 }
+
+#[test]
+fn the_live_world_holds_its_brakes_until_driven_and_publishes_a_checked_state() {
+    use eatr_drivers::sim::{ActuatorCommand, JointPhysics};
+    let config = config();
+    let mut world = eatr_sim::live::open_world(&config).unwrap();
+    let elbow = config
+        .robot
+        .joints
+        .iter()
+        .position(|j| j.name == "left_elbow")
+        .unwrap();
+    let start = world.joint(elbow).0;
+    // No motor has been driven: every joint is held where it settled.
+    for _ in 0..500 {
+        world.step(0.002, &mut |_| None);
+    }
+    assert!(
+        (world.joint(elbow).0 - start).abs() < 0.01,
+        "brakes slipped"
+    );
+    // Driven once, then released: the motor is passive and the forearm sags under gravity.
+    let joints = &config.robot.joints;
+    world.step(0.002, &mut |j| {
+        Some(ActuatorCommand {
+            q_rad: start,
+            dq_rad_s: 0.0,
+            kp_nm_per_rad: joints[j].kp_nm_per_rad,
+            kd_nm_s_per_rad: joints[j].kd_nm_s_per_rad,
+            tau_ff_nm: 0.0,
+        })
+    });
+    for _ in 0..500 {
+        world.step(0.002, &mut |_| None);
+    }
+    assert!(
+        (world.joint(elbow).0 - start).abs() > 0.05,
+        "a passive elbow did not move: {} -> {}",
+        start,
+        world.joint(elbow).0
+    );
+    let mut state = eatr_sim::SimState::empty();
+    world.state_into(&mut state);
+    assert_eq!(state.check(), Ok(()));
+    assert_eq!(state.seed, config.simrobot.seed);
+    assert!(world.time_s() > eatr_sim::live::SETTLE_S);
+}

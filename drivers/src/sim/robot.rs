@@ -13,7 +13,7 @@
 //! let mut robot = SimRobot::new(&config);
 //! let target = config.robot.joints[0].home_rad + 0.1;
 //! let command = ActuatorCommand { q_rad: target, dq_rad_s: 0.0,
-//!     kp_nm_per_rad: config.robot.joints[0].kp_nm_per_rad, kd_nm_s_per_rad: 1.0 };
+//!     kp_nm_per_rad: config.robot.joints[0].kp_nm_per_rad, kd_nm_s_per_rad: 1.0, tau_ff_nm: 0.0 };
 //! for _ in 0..400 { robot.step(1.0 / 400.0, |j| (j == 0).then_some(command)); }
 //! assert!((robot.q_rad()[0] - target).abs() < 1e-3);
 //! ```

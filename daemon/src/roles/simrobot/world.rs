@@ -111,7 +111,7 @@ impl WorldOut {
     pub(super) fn detail(&self) -> String {
         let s = &*self.scratch;
         let mut text = format!(
-            "mujoco seed={} {} {} t_sim={:.1}s",
+            "mujoco seed={} {} {} t={:.1}s",
             s.seed,
             s.condition(),
             s.positions(),
@@ -120,7 +120,7 @@ impl WorldOut {
         if let Some(t) = &self.last_truth {
             let placed = t.placed_in.map_or("none", |b| b.as_str());
             text.push_str(&format!(
-                " grasped={} placed_in={placed} returned={}",
+                " grasp={} in={placed} home={}",
                 u8::from(t.grasped),
                 u8::from(t.returned)
             ));
