@@ -55,6 +55,9 @@ enum Cmd {
         /// Check it as `eatrd up --sim` runs it (simulated camera and buses).
         #[arg(long)]
         sim: bool,
+        /// Check it with this policy (as `eatrd up --policy KIND`).
+        #[arg(long, value_name = "KIND", value_parser = clap::value_parser!(eatr_rt_config::PolicyKind))]
+        policy: Option<eatr_rt_config::PolicyKind>,
     },
     /// Start every role, supervise them, stop all on SIGINT/SIGTERM or after --duration.
     Up {
@@ -85,7 +88,7 @@ enum Cmd {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Cmd::CheckConfig { file, sim } => check_config(file, sim),
+        Cmd::CheckConfig { file, sim, policy } => check_config(file, sim, policy),
         Cmd::Up {
             args,
             duration,
@@ -113,30 +116,40 @@ fn preflight_ok(origin: &str, config: &Config, roles: &[Role]) -> bool {
     false
 }
 
-fn check_config(file: Option<PathBuf>, sim: bool) -> ExitCode {
+fn check_config(
+    file: Option<PathBuf>,
+    sim: bool,
+    policy: Option<eatr_rt_config::PolicyKind>,
+) -> ExitCode {
     let origin = file
         .as_ref()
         .map_or(BUILTIN_CONFIG_NAME.to_string(), |p| p.display().to_string());
     match load_config(file.as_deref(), sim) {
-        Ok(config) => {
+        Ok(mut config) => {
+            if let Some(kind) = policy {
+                config.policy.kind = kind;
+            }
             if !preflight_ok(&origin, &config, &supervisor::start_order(&config, false)) {
                 return ExitCode::from(1);
             }
-            println!(
-                "{origin}: ok ({} joints, {}-D state, {} buses)",
+            let mut report = format!(
+                "{origin}: ok ({} joints, {}-D state, {} buses)\n",
                 config.robot.dof(),
                 config.robot.state_dim(),
                 config.proprio.buses.len()
             );
             for load in eatr_rt_config::busload::estimate(&config) {
-                println!(
-                    "  bus {}: {} joints{}, estimated load {:.1}%",
+                report.push_str(&format!(
+                    "  bus {}: {} joints{}, estimated load {:.1}%\n",
                     load.bus,
                     load.joints,
                     if load.carries_imu { " + IMU" } else { "" },
                     load.load_pct
-                );
+                ));
             }
+            // A reader that went away (`| head -1`) is not an error of the config.
+            use std::io::Write;
+            let _ = std::io::stdout().lock().write_all(report.as_bytes());
             ExitCode::SUCCESS
         }
         Err(ConfigError::Invalid { origin, problems }) => {
