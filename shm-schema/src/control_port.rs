@@ -18,7 +18,7 @@ use std::time::Duration;
 use crate::ipc::{ConnectError, Ipc};
 pub use crate::request_port::ControlError;
 use crate::request_port::{RequestClient, RequestServer, ResponsePayload};
-use crate::services::control_service_name;
+use crate::services::{control_service_name, estop_alarm_service_name};
 use crate::{ControlKind, ControlRequest, ControlResponse, Mode, SampleHeader};
 
 /// The executor's answer to one request.
@@ -62,9 +62,14 @@ impl RequestServer<ControlRequest, ControlResponse> {
 }
 
 impl RequestClient<ControlRequest, ControlResponse> {
-    /// A client of `<prefix>/control`.
+    /// A client of `<prefix>/control`. It also fires `<prefix>/control/estop` before every
+    /// e-stop request, so the CAN bridge damps at its next cycle (best effort: without that
+    /// port the e-stop still goes through the executor, at its next tick).
     pub fn new(ipc: &Ipc) -> Result<Self, ConnectError> {
-        Self::on_service(ipc, &control_service_name(&ipc.options().service_prefix))
+        let prefix = &ipc.options().service_prefix;
+        let mut client = Self::on_service(ipc, &control_service_name(prefix))?;
+        client.estop_alarm = ipc.notifier_on(&estop_alarm_service_name(prefix)).ok();
+        Ok(client)
     }
 
     /// Sends `kind` (with `text` for `SetInstruction`) and waits up to `timeout` for the answer.
@@ -84,6 +89,11 @@ impl RequestClient<ControlRequest, ControlResponse> {
         text: &str,
         timeout: Duration,
     ) -> Result<ControlResponse, ControlError> {
+        if kind == ControlKind::Estop {
+            if let Some(alarm) = &self.estop_alarm {
+                let _ = alarm.notify();
+            }
+        }
         self.request_with(
             requester_pid,
             |request| {

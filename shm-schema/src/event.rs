@@ -13,6 +13,9 @@
 //! assert!(!listener.wait(Duration::from_millis(1)).unwrap());
 //! notifier.notify().unwrap();
 //! assert!(listener.wait(Duration::from_secs(1)).unwrap());
+//! notifier.notify().unwrap();
+//! assert!(listener.take().unwrap()); // without blocking
+//! assert!(!listener.take().unwrap());
 //! drop((listener, notifier, ipc));
 //! eatr_shm_schema::ipc::cleanup_domain(&options).unwrap();
 //! ```
@@ -95,6 +98,17 @@ impl Notifier {
 }
 
 impl Listener {
+    /// Whether notifications arrived since the last call (all consumed), without blocking.
+    pub fn take(&self) -> Result<bool, ReceiveError> {
+        self.port
+            .try_wait(|_| {})
+            .map(|count| count > 0)
+            .map_err(|e| ReceiveError {
+                service: self.service.clone(),
+                reason: format!("{e:?}"),
+            })
+    }
+
     /// Waits up to `timeout` for a notification; `true` when one (or several, all consumed)
     /// arrived. Notifications sent before the call are not lost: they end the wait at once.
     pub fn wait(&self, timeout: Duration) -> Result<bool, ReceiveError> {

@@ -172,6 +172,8 @@ pub struct RequestClient<Req: RequestPayload, Resp: ResponsePayload> {
     factory: Factory<Req, Resp>,
     service: String,
     next_seq: u64,
+    /// `<prefix>/control/estop` (control clients only): fired before an e-stop request.
+    pub(crate) estop_alarm: Option<crate::event::Notifier>,
 }
 
 impl<Req: RequestPayload, Resp: ResponsePayload> RequestClient<Req, Resp> {
@@ -188,6 +190,7 @@ impl<Req: RequestPayload, Resp: ResponsePayload> RequestClient<Req, Resp> {
             factory,
             service,
             next_seq: 1,
+            estop_alarm: None,
         })
     }
 

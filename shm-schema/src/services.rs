@@ -152,6 +152,13 @@ pub fn control_service_name(prefix: &str) -> String {
     format!("{prefix}/control")
 }
 
+/// Name of the event service an e-stop requester fires along with its request to the
+/// executor: the CAN bridge damps every joint at its next cycle instead of waiting for the
+/// executor's next tick.
+pub fn estop_alarm_service_name(prefix: &str) -> String {
+    format!("{prefix}/control/estop")
+}
+
 /// Name of the task sequencer's request-response progress service.
 pub fn task_progress_service_name(prefix: &str) -> String {
     format!("{prefix}/task/progress")

@@ -1,6 +1,7 @@
 //! E-stop latency, request to damping on the bus: `eatr/control` e-stop sent from this
-//! process, then the first damping command of the executor and the first damping MIT frame of
-//! the bridge on the simulated CAN bus `can0`. Prints the numbers (BENCHMARKS.md, "E-stop");
+//! process (with its alarm on `eatr/control/estop`), then the first damping MIT frame of the
+//! bridge on the simulated CAN bus `can0` (the alarm: the bridge's next cycle) and the first
+//! damping command of the executor (its next tick). Prints the numbers (BENCHMARKS.md, "E-stop");
 //! asserts only what must hold: every e-stop is answered, the executor's next command damps,
 //! and damping frames (zero stiffness) reach the bus where stiff frames were before.
 
@@ -75,6 +76,22 @@ fn estop_reaches_the_bus_as_damping_within_one_tick() {
             .request(ControlKind::Estop, "", Duration::from_secs(2))
             .unwrap();
         assert_eq!(answer.accepted, 1, "{:?}", answer.message());
+        // The bridge damps on the requester's alarm, before the executor's next tick.
+        let bus_ns = wait_for(Duration::from_secs(2), || {
+            let mut at = None;
+            bus.for_each(|b| {
+                let damping = b
+                    .frames()
+                    .iter()
+                    .any(|f| is_command(f.can_id, f.len, &f.data) && kp_code(&f.data) == 0);
+                if at.is_none() && damping && b.header.t_ns >= requested_ns {
+                    at = Some(b.header.t_ns);
+                }
+            })
+            .unwrap();
+            at
+        })
+        .expect("damping frames on can0");
         let command_ns = wait_for(Duration::from_secs(2), || {
             let mut at = None;
             commands
@@ -88,21 +105,6 @@ fn estop_reaches_the_bus_as_damping_within_one_tick() {
             at
         })
         .expect("a damping command");
-        let bus_ns = wait_for(Duration::from_secs(2), || {
-            let mut at = None;
-            bus.for_each(|b| {
-                let damping = b
-                    .frames()
-                    .iter()
-                    .any(|f| is_command(f.can_id, f.len, &f.data) && kp_code(&f.data) == 0);
-                if at.is_none() && damping && b.header.t_ns >= command_ns {
-                    at = Some(b.header.t_ns);
-                }
-            })
-            .unwrap();
-            at
-        })
-        .expect("damping frames on can0");
         to_command_us.push(command_ns.saturating_sub(requested_ns) / 1000);
         to_bus_us.push(bus_ns.saturating_sub(requested_ns) / 1000);
         let answer = client

@@ -47,6 +47,10 @@ pub struct BridgeCounters {
     pub out_of_range_fields: u64,
     /// Joints damped because their command was not finite.
     pub non_finite_holds: u64,
+    /// E-stop alarms taken (`<prefix>/control/estop`): every joint damped from the next cycle.
+    pub estop_alarms: u64,
+    /// Cycles damped by an e-stop alarm the executor had not yet taken over.
+    pub estop_hold_cycles: u64,
 }
 
 /// What one bus sends this cycle.
@@ -77,6 +81,8 @@ pub struct BridgeCycle {
     holding: u64,
     held_mask: u64,
     hold_since_ns: u64,
+    /// An e-stop alarm came at this time and no executor command in ESTOP was taken since.
+    estop_latched_since_ns: Option<u64>,
     counters: BridgeCounters,
 }
 
@@ -106,8 +112,25 @@ impl BridgeCycle {
             holding: 0,
             held_mask: 0,
             hold_since_ns: 0,
+            estop_latched_since_ns: None,
             counters: BridgeCounters::default(),
         }
+    }
+
+    /// An e-stop was requested (the alarm of `<prefix>/control/estop`, sent by the requester
+    /// along with its request to the executor): every joint gets the damping hold from this
+    /// cycle on, without waiting for the executor's next tick, until an executor command in
+    /// ESTOP mode taken after the alarm shows the executor has taken over. If none ever
+    /// comes (the executor missed the request), the robot stays damped: e-stop again (the
+    /// executor then takes over) and resume.
+    pub fn estop_alarm(&mut self, now_ns: u64) {
+        self.counters.estop_alarms += 1;
+        self.estop_latched_since_ns.get_or_insert(now_ns);
+    }
+
+    /// Whether an e-stop alarm holds the robot now (the executor has not taken over yet).
+    pub fn estop_latched(&self) -> bool {
+        self.estop_latched_since_ns.is_some()
     }
 
     pub fn layout(&self) -> &Arc<CanLayout> {
@@ -136,6 +159,12 @@ impl BridgeCycle {
             self.counters.commands_wrong_dof += 1;
             return;
         }
+        // The first ESTOP command taken after the alarm: the requester fires the alarm before
+        // it sends its request, so the executor's answer to it comes after the alarm in this
+        // order (its stamp may be earlier: the executor stamps the tick it was scheduled at).
+        if self.estop_latched() && command.mode() == Ok(eatr_shm_schema::Mode::Estop) {
+            self.estop_latched_since_ns = None;
+        }
         *self.command = *command;
         for j in 0..dof {
             let limited = self.guard.limit(
@@ -153,8 +182,12 @@ impl BridgeCycle {
     /// Starts the cycle's transmission at `now_ns`: whether the executor's command is fresh
     /// (otherwise every joint gets the damping hold, counted).
     pub fn begin(&mut self, now_ns: u64) -> bool {
-        let fresh = self.command_rx_ns != 0
+        let mut fresh = self.command_rx_ns != 0
             && now_ns.saturating_sub(self.command_rx_ns) <= self.command_timeout_ns;
+        if fresh && self.estop_latched() {
+            self.counters.estop_hold_cycles += 1;
+            fresh = false;
+        }
         if !fresh {
             self.counters.hold_cycles += 1;
         }
@@ -344,6 +377,12 @@ mod tests {
         c
     }
 
+    /// The stiffness of bus 0's first joint in the batch transmitted at `now_ns`.
+    fn kp_at(cycle: &mut BridgeCycle, now_ns: u64) -> f64 {
+        let frames = transmit(cycle, now_ns);
+        first_kp(cycle, &frames)
+    }
+
     /// The stiffness of bus 0's first joint in a transmitted batch.
     fn first_kp(cycle: &BridgeCycle, frames: &[Vec<CanFrame>]) -> f64 {
         let slot = &cycle.layout().buses[0].joints[0];
@@ -380,6 +419,41 @@ mod tests {
             "the hold's start, not this cycle's"
         );
         assert_eq!(cycle.counters().hold_cycles, 3);
+    }
+
+    #[test]
+    fn an_estop_alarm_damps_at_once_until_the_executor_commands_estop() {
+        let (config, mut cycle) = cycle();
+        all_reply(&mut cycle, 0.1, MS);
+        cycle.take_command(&command(&config, 0.1, 20.0), 10 * MS);
+        assert!(kp_at(&mut cycle, 10 * MS) > 0.0);
+        // The alarm between two executor ticks: the next bridge cycle damps every joint,
+        // although the executor's (stiff, RUNNING) command is still fresh.
+        cycle.estop_alarm(12 * MS);
+        assert!(cycle.estop_latched());
+        assert_eq!(kp_at(&mut cycle, 15 * MS), 0.0);
+        let mut state = ProprioState::zeroed_box();
+        cycle.fill_state(16 * MS, 15 * MS, &mut state);
+        assert_eq!(state.held_mask.count_ones() as usize, config.robot.dof());
+        // A stiff command of the tick before the e-stop took effect changes nothing.
+        let mut running = command(&config, 0.1, 20.0);
+        running.mode = eatr_shm_schema::Mode::Running.into();
+        running.header.t_ns = 20 * MS;
+        cycle.take_command(&running, 20 * MS);
+        assert_eq!(kp_at(&mut cycle, 20 * MS), 0.0);
+        // The executor's ESTOP command after the alarm (stamped with the tick it was
+        // scheduled at, which may precede the alarm): it is in charge again (and damps).
+        let mut estop = command(&config, 0.1, 0.0);
+        estop.mode = eatr_shm_schema::Mode::Estop.into();
+        estop.header.t_ns = 11 * MS;
+        cycle.take_command(&estop, 30 * MS);
+        assert!(!cycle.estop_latched());
+        // After a resume its stiff commands go through.
+        running.header.t_ns = 500 * MS;
+        cycle.take_command(&running, 500 * MS);
+        assert!(kp_at(&mut cycle, 500 * MS) > 0.0);
+        let c = cycle.counters();
+        assert_eq!((c.estop_alarms, c.estop_hold_cycles), (1, 2));
     }
 
     #[test]

@@ -110,6 +110,9 @@ pub struct ProprioCounters {
     pub hold_cycles: u64,
     pub out_of_range_fields: u64,
     pub non_finite_holds: u64,
+    /// E-stop alarms taken, and cycles damped by one before the executor took over.
+    pub estop_alarms: u64,
+    pub estop_hold_cycles: u64,
     /// Executor targets the bridge's guard had to clamp (the executor broke its invariant).
     pub guard_clamps: u64,
     pub guard_refused: u64,

@@ -69,6 +69,8 @@ pub(super) fn report(
     h.counters.commands_received = c.commands_received;
     h.counters.commands_wrong_dof = c.commands_wrong_dof;
     h.counters.hold_cycles = c.hold_cycles;
+    h.counters.estop_alarms = c.estop_alarms;
+    h.counters.estop_hold_cycles = c.estop_hold_cycles;
     h.counters.out_of_range_fields = c.out_of_range_fields;
     h.counters.non_finite_holds = c.non_finite_holds;
     h.counters.guard_clamps = guard.total_clamps();

@@ -5,9 +5,10 @@
 //! 1. **read** the new `<prefix>/executor/command`s: each passes the [`BridgeCycle`]'s command
 //!    guard (the executor's limits once more, against what each actuator holds); a clamp
 //!    there is the executor breaking its invariant, counted and logged as an error;
-//! 2. **write** every joint its MIT-mode target on its bus — or, before the first command and
-//!    whenever the executor has been silent for `command_timeout_ms`, a damping hold (zero
-//!    stiffness, `executor.safe_damping`), never a jump;
+//! 2. **write** every joint its MIT-mode target on its bus — or, before the first command,
+//!    whenever the executor has been silent for `command_timeout_ms`, and from the cycle after
+//!    an e-stop alarm (`<prefix>/control/estop`) until the executor commands ESTOP, a damping
+//!    hold (zero stiffness, `executor.safe_damping`), never a jump;
 //! 3. **collect** the replies the receive threads decoded, until every joint of the cycle has
 //!    answered or `reply_window_ms` has passed;
 //! 4. **publish** `<prefix>/proprio/state` with per-joint age and valid bits (a joint without
@@ -25,8 +26,9 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, RecvTimeoutError};
 use eatr_drivers::can::{open_bus, BridgeCycle, BusTransition, CanBus, CanFrame, CanLayout, CanTx};
+use eatr_shm_schema::event::Listener;
 use eatr_shm_schema::ipc::{monotonic_ns, Publisher, Subscriber};
-use eatr_shm_schema::services::{JointCommandTopic, ProprioStateTopic};
+use eatr_shm_schema::services::{estop_alarm_service_name, JointCommandTopic, ProprioStateTopic};
 use eatr_shm_schema::{JointCommand, ProprioState, RoleState};
 
 use crate::runtime::{
@@ -82,6 +84,9 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
         events: receivers.events,
         rx_overflow: receivers.overflow,
         commands: ctx.ipc.subscriber::<JointCommandTopic>()?,
+        estop_alarm: ctx
+            .ipc
+            .listener_on(&estop_alarm_service_name(&ctx.ipc.options().service_prefix))?,
         state_out: ctx.ipc.publisher::<ProprioStateTopic>()?,
         reply_window: Duration::from_secs_f64(config.proprio.reply_window_ms / 1000.0),
         frames: Vec::with_capacity(4 * layout.dof),
@@ -103,6 +108,8 @@ struct Bridge {
     events: Receiver<RxEvent>,
     rx_overflow: Arc<AtomicU64>,
     commands: Subscriber<JointCommand>,
+    /// `<prefix>/control/estop`: an e-stop requester's alarm, polled every cycle.
+    estop_alarm: Listener,
     state_out: Publisher<ProprioState>,
     reply_window: Duration,
     /// One bus's frames, reused every cycle.
@@ -196,6 +203,18 @@ impl Role for Bridge {
     }
 
     fn read(&mut self, _cycle: &Cycle) -> Result<(), RoleError> {
+        // The e-stop alarm first: this very cycle damps, whatever the executor's last command.
+        match self.estop_alarm.take() {
+            Ok(true) => {
+                let first = !self.cycle.estop_latched();
+                self.cycle.estop_alarm(monotonic_ns());
+                if first {
+                    tracing::warn!("proprio: e-stop requested: every joint damped until the executor takes over");
+                }
+            }
+            Ok(false) => {}
+            Err(e) => tracing::warn!("proprio: {e}"),
+        }
         let cycle = &mut self.cycle;
         let _ = self
             .commands
