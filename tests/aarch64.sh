@@ -1,20 +1,29 @@
 #!/usr/bin/env bash
-# tests/aarch64.sh — eatr-policy on aarch64: cross-builds the crate and runs its unit tests
-# (the NEON kernels against plain products and candle's attention, the kernel selection)
-# and its numpy parity test under qemu-user. Correctness only: emulated speed means nothing.
+# tests/aarch64.sh [--build-only] — eatr on aarch64: cross-builds the whole workspace (without
+# MuJoCo: the robot's build) and runs under qemu-user the unit tests of every crate, the
+# policy's NEON kernels and its numpy parity test among them. Correctness only: emulated speed
+# means nothing. `--build-only` builds the binaries of the arm64 package and stops.
+#
+# Not run here: the multi-process tests of eatr-tests and the daemon's integration tests (they
+# spawn eatrd, an aarch64 binary this x86-64 host runs only through qemu, with every role's
+# real-time loop emulated 20x slower), and eatr-sim's MuJoCo world (no aarch64 libmujoco in
+# this build; the arm64 package has none, docs/deploy.md).
 #
 # Installs what it needs when missing (Debian: gcc-aarch64-linux-gnu, libc6-dev-arm64-cross,
-# qemu-user; rustup: the aarch64-unknown-linux-gnu target). The linker and the qemu runner
-# are set in .cargo/config.toml. Its own target directory, no debug info: it is a second,
-# small build beside CI's one release build of the workspace.
+# linux-libc-dev-arm64-cross, qemu-user; rustup: the aarch64-unknown-linux-gnu target). The
+# linker and the qemu runner are set in .cargo/config.toml; bindgen (iceoryx2's POSIX layer,
+# the V4L2 bindings) reads the target's headers from the cross sysroot. Its own target
+# directory, no debug info: a second build beside CI's one release build of the workspace.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+build_only=0
+[[ ${1:-} == --build-only ]] && build_only=1
 log() { printf 'aarch64: %s\n' "$*" >&2; }
 [ "$(id -u)" = 0 ] || SUDO=sudo
 SUDO="${SUDO:-}"
 
-pkgs=(gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user)
+pkgs=(gcc-aarch64-linux-gnu libc6-dev-arm64-cross linux-libc-dev-arm64-cross qemu-user)
 missing=()
 for p in "${pkgs[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
@@ -29,7 +38,21 @@ if ! rustup target list --installed | grep -qx aarch64-unknown-linux-gnu; then
     rustup target add aarch64-unknown-linux-gnu
 fi
 
-# Doctests are left out (--lib --tests): each would be one more cross-linked binary.
-CARGO_PROFILE_RELEASE_DEBUG=0 cargo test --release -p eatr-policy \
-    --target aarch64-unknown-linux-gnu --target-dir target/aarch64 --lib --tests -- --nocapture 2>&1 \
+export CARGO_PROFILE_RELEASE_DEBUG=0
+export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
+cross=(--release --target aarch64-unknown-linux-gnu --target-dir target/aarch64)
+
+log "cross-building the workspace"
+cargo build "${cross[@]}" --workspace --bins
+[[ $build_only == 1 ]] && exit 0
+
+# Doctests are left out (--lib, and --tests only where named): each would be one more
+# cross-linked binary.
+log "unit tests under qemu-aarch64"
+cargo test "${cross[@]}" --lib \
+    -p eatr-shm-schema -p eatr-rt-config -p eatr-drivers -p eatr-executor -p eatr-recording \
+    -p eatr-sim -p eatr-daemon -p eatr-tools -- --nocapture 2>&1 \
+    | grep -v '^test .* \.\.\. ok$'
+log "eatr-policy: unit tests and numpy parity under qemu-aarch64"
+cargo test "${cross[@]}" -p eatr-policy --lib --tests -- --nocapture 2>&1 \
     | grep -v '^test .* \.\.\. ok$'

@@ -10,9 +10,12 @@
 #    recovery times, RSS, lateness);
 #    then every fuzz target for 10 s (tools/fuzz.sh, unoptimised build; installs nightly and
 #    cargo-fuzz);
-# 3. cross-builds eatr-policy for aarch64 and runs its unit tests (NEON kernels) and numpy
-#    parity test under qemu-user (tests/aarch64.sh; installs its cross linker and qemu-user);
-# 4. runs the hardware-in-the-loop suite over real kernel SocketCAN (tests/hil/run.sh: on
+# 3. cross-builds the workspace for aarch64 and runs the unit tests of every crate (the
+#    policy's NEON kernels and numpy parity among them) under qemu-user (tests/aarch64.sh;
+#    installs its cross linker and qemu-user);
+# 4. builds the Debian packages (amd64, arm64) and installs, verifies, upgrades, removes and
+#    purges the amd64 one on this machine (tests/package.sh; installs cargo-deb and lintian);
+# 5. runs the hardware-in-the-loop suite over real kernel SocketCAN (tests/hil/run.sh: on
 #    this host's vcan where the kernel has CAN, otherwise in a qemu VM).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,4 +40,5 @@ cargo test --workspace --release --features eatr-sim/mujoco --test fault_injecti
 # unoptimised, with overflow checks, in half the build time of an optimised campaign.
 EATR_FUZZ_PROFILE=dev tools/fuzz.sh 10
 tests/aarch64.sh
+tests/package.sh
 tests/hil/run.sh

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# daemon/systemd/install.sh — install eatr on a robot computer (run as root from the repo).
+# daemon/systemd/install.sh — install eatr from a source checkout (run as root from the repo).
+# The Debian package (tools/package-deb.sh) is the usual way; this is for a machine without dpkg.
 #
 #   cargo build --release --workspace
 #   sudo daemon/systemd/install.sh [--prefix /usr/local] [--config FILE] [--no-enable]
@@ -46,8 +47,8 @@ else
 fi
 install -m 0644 "$repo/docs/deploy.md" "$repo/docs/can.md" "$repo/docs/operations.md" "$prefix/share/doc/eatr/"
 for unit in "$here"/eatr-*.service "$here"/eatr.target; do
-    sed -e "s#/usr/local/bin/eatrd#$prefix/bin/eatrd#" \
-        -e "s#/usr/local/share/doc/eatr#$prefix/share/doc/eatr#" \
+    sed -e "s#/usr/bin/eatrd#$prefix/bin/eatrd#" \
+        -e "s#/usr/share/doc/eatr#$prefix/share/doc/eatr#" \
         "$unit" >"/etc/systemd/system/$(basename "$unit")"
     chmod 0644 "/etc/systemd/system/$(basename "$unit")"
 done

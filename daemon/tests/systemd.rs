@@ -35,7 +35,7 @@ fn every_unit_passes_systemd_analyze_verify() {
         .map(|f| {
             let text = std::fs::read_to_string(f)
                 .unwrap()
-                .replace("/usr/local/bin/eatrd", env!("CARGO_BIN_EXE_eatrd"));
+                .replace("/usr/bin/eatrd", env!("CARGO_BIN_EXE_eatrd"));
             let copy = dir.join(f.file_name().unwrap());
             std::fs::write(&copy, text).unwrap();
             copy
