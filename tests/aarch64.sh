@@ -46,13 +46,11 @@ log "cross-building the workspace"
 cargo build "${cross[@]}" --workspace --bins
 [[ $build_only == 1 ]] && exit 0
 
-# Doctests are left out (--lib, and --tests only where named): each would be one more
-# cross-linked binary.
-log "unit tests under qemu-aarch64"
-cargo test "${cross[@]}" --lib \
-    -p eatr-shm-schema -p eatr-rt-config -p eatr-drivers -p eatr-executor -p eatr-recording \
-    -p eatr-sim -p eatr-daemon -p eatr-tools -- --nocapture 2>&1 \
-    | grep -v '^test .* \.\.\. ok$'
-log "eatr-policy: unit tests and numpy parity under qemu-aarch64"
-cargo test "${cross[@]}" -p eatr-policy --lib --tests -- --nocapture 2>&1 \
-    | grep -v '^test .* \.\.\. ok$'
+# One feature resolution for every step (`--workspace` each time), so the test build reuses the
+# dependencies the binaries were built with: selecting packages with `-p` resolves features
+# anew and rebuilt candle and iceoryx2 twice more (45 of this script's 50 minutes in one CI
+# run). Doctests are left out (`--lib`, and only the named integration tests): each would be
+# one more cross-linked binary.
+log "unit tests of every crate and the policy's numpy parity under qemu-aarch64"
+cargo test "${cross[@]}" --workspace --lib --test numpy_parity --test policy_runner \
+    -- --nocapture 2>&1 | grep -v '^test .* \.\.\. ok$'

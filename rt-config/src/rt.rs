@@ -59,6 +59,15 @@ pub fn vm_steal_ms() -> Option<f64> {
     Some(ticks as f64 * 1e3 / if per_s > 0 { per_s as f64 } else { 100.0 })
 }
 
+/// The CPUs this machine has online. Not `available_parallelism`: that counts the CPUs of the
+/// inherited affinity mask, so a role started under `taskset -c 1` or systemd's `CPUAffinity=1`
+/// would find one CPU and refuse `cpus = [1]` as a CPU that does not exist.
+pub fn cpus_online() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    usize::try_from(online).unwrap_or(1).max(1)
+}
+
 /// Locks memory (process-wide) and sets the calling thread's scheduling and affinity as
 /// `settings` asks. Warnings are logged and returned; nothing here fails.
 pub fn setup_current_thread(role: &str, settings: &RtRoleConfig) -> RtReport {
@@ -98,9 +107,7 @@ pub fn setup_current_thread(role: &str, settings: &RtRoleConfig) -> RtReport {
     }
 
     if !settings.cpus.is_empty() {
-        let online = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1);
+        let online = cpus_online();
         let (usable, missing): (Vec<usize>, Vec<usize>) =
             settings.cpus.iter().partition(|&&cpu| cpu < online);
         if !missing.is_empty() {
@@ -155,5 +162,36 @@ mod tests {
     fn nothing_requested_changes_nothing() {
         let report = setup_current_thread("test", &RtRoleConfig::default());
         assert_eq!(report, RtReport::default());
+    }
+
+    /// A thread already restricted to its last CPU (as `taskset` or systemd's `CPUAffinity=`
+    /// leave a role) can still be pinned to that CPU: the CPU count is the machine's, not the
+    /// mask's. Runs in its own thread, so the test harness's threads keep their affinity.
+    #[test]
+    fn pinning_inside_a_narrowed_mask_finds_the_machines_cpus() {
+        let last = cpus_online() - 1;
+        std::thread::spawn(move || {
+            let narrowed = setup_current_thread(
+                "test",
+                &RtRoleConfig {
+                    cpus: vec![last],
+                    ..RtRoleConfig::default()
+                },
+            );
+            assert_eq!(narrowed.cpus, vec![last]);
+            let again = setup_current_thread(
+                "test",
+                &RtRoleConfig {
+                    cpus: vec![last],
+                    ..RtRoleConfig::default()
+                },
+            );
+            assert!(again.warnings.is_empty(), "{:?}", again.warnings);
+            assert_eq!(again.cpus, vec![last]);
+            // SAFETY: sched_getcpu has no preconditions.
+            assert_eq!(unsafe { libc::sched_getcpu() }, last as i32);
+        })
+        .join()
+        .unwrap();
     }
 }

@@ -66,9 +66,7 @@ impl RtConfig {
     /// Problems of `[rt.*]`: priorities in range, CPU numbers that can exist.
     pub(crate) fn validate(&self, p: &mut Problems) {
         let rt = self;
-        let ncpu = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1);
+        let ncpu = crate::rt::cpus_online();
         for (role, cfg) in rt.roles() {
             if let Some(priority) = cfg.fifo_priority {
                 if !(1..=99).contains(&priority) {
