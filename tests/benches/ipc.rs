@@ -480,7 +480,7 @@ enum PingPorts {
         _services: (DirectService, DirectService),
     },
     Eatr {
-        _ipc: Ipc,
+        _ipc: Box<Ipc>,
         publisher: eatr_shm_schema::ipc::BytesPublisher,
         subscriber: eatr_shm_schema::ipc::BytesSubscriber,
     },
@@ -528,7 +528,7 @@ impl PingPorts {
                 let publisher = ipc.bytes_publisher(&send, len, PING_QOS).unwrap();
                 let subscriber = ipc.bytes_subscriber(&receive, PING_QOS).unwrap();
                 PingPorts::Eatr {
-                    _ipc: ipc,
+                    _ipc: Box::new(ipc),
                     publisher,
                     subscriber,
                 }
