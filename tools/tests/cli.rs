@@ -396,3 +396,19 @@ fn sim_fault_needs_a_fault_and_a_running_simulated_robot() {
     assert_eq!(nobody.status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("sim/robot/faults"), "{stderr}");
 }
+
+/// A reader that went away is not a reason to panic: the task monitor's report of a bad config
+/// to a standard error whose reading end is already closed still ends with its exit code 2
+/// (with `eprintln!` it died with a panic, exit code 101).
+#[test]
+fn the_task_monitor_reports_into_a_closed_pipe_without_panicking() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    // Closed before the monitor starts, so its first write meets EPIPE, every time.
+    drop(reader);
+    let status = Command::new(env!("CARGO_BIN_EXE_eatr-task-monitor"))
+        .args(["--config", "/nonexistent/eatr.toml"])
+        .stderr(writer)
+        .status()
+        .unwrap();
+    assert_eq!(status.code(), Some(2));
+}
