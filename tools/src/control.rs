@@ -63,7 +63,7 @@ impl FaultOptions {
 pub fn sim_fault(config: &Config, faults: &FaultOptions, timeout: Duration) -> u8 {
     let spec = faults.spec();
     if spec.is_empty() {
-        eprintln!("eatrctl sim-fault: nothing to do; give --clear, --drop, --corrupt, --dead, --alive or --bus-off");
+        eatr_tools::esay!("eatrctl sim-fault: nothing to do; give --clear, --drop, --corrupt, --dead, --alive or --bus-off");
         return 2;
     }
     let service = eatr_shm_schema::services::sim_fault_service_name(&config.ipc.service_prefix);
@@ -114,11 +114,11 @@ fn request_on(
     });
     match result {
         Err(e) => {
-            eprintln!("eatrctl {kind}: {e}");
+            eatr_tools::esay!("eatrctl {kind}: {e}");
             2
         }
         Ok(Err(e)) => {
-            eprintln!("eatrctl {kind}: {e}");
+            eatr_tools::esay!("eatrctl {kind}: {e}");
             no_answer_code(&e)
         }
         Ok(Ok(response)) => {
@@ -126,7 +126,7 @@ fn request_on(
             let message =
                 crate::printable::printable(response.message().unwrap_or("<unreadable message>"));
             let accepted = response.accepted == 1;
-            println!(
+            eatr_tools::say!(
                 "{kind}: {} — {message} (epoch {}, mode {mode})",
                 if accepted { "done" } else { "refused" },
                 response.epoch

@@ -180,7 +180,7 @@ fn main() -> ExitCode {
     let config = match Config::load(cli.config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("eatrctl: {e}");
+            eatr_tools::esay!("eatrctl: {e}");
             return ExitCode::from(2);
         }
     };
@@ -192,11 +192,11 @@ fn main() -> ExitCode {
         Cmd::Record(args) => ExitCode::from(record::run(&config, &args)),
         Cmd::Scene(args) => match scene::run(&config, &args) {
             Ok(line) => {
-                println!("{line}");
+                eatr_tools::say!("{line}");
                 ExitCode::SUCCESS
             }
             Err(e) => {
-                eprintln!("eatrctl scene: {e}");
+                eatr_tools::esay!("eatrctl scene: {e}");
                 ExitCode::from(2)
             }
         },
@@ -231,7 +231,7 @@ fn main() -> ExitCode {
         )),
         Cmd::Instruct { text, timeout_ms } => {
             if text.len() > eatr_shm_schema::MAX_INSTRUCTION_BYTES {
-                eprintln!(
+                eatr_tools::esay!(
                     "eatrctl instruct: the instruction has {} bytes, at most {} fit",
                     text.len(),
                     eatr_shm_schema::MAX_INSTRUCTION_BYTES
@@ -250,14 +250,14 @@ fn main() -> ExitCode {
             match status::query(&config, Duration::from_millis(timeout_ms)) {
                 Ok(status) => {
                     if json {
-                        println!(
+                        eatr_tools::say!(
                             "{}",
                             serde_json::to_string_pretty(&status.json()).expect("json")
                         );
                     } else {
-                        print!("{}", status::render_table(&status));
+                        eatr_tools::say_raw!("{}", status::render_table(&status));
                         if status.exit_code() == 3 {
-                            eprintln!(
+                            eatr_tools::esay!(
                                 "eatrctl: no eatr process runs with service prefix {:?}; start one with `eatrd up --sim`",
                                 config.ipc.service_prefix
                             );
@@ -266,7 +266,7 @@ fn main() -> ExitCode {
                     ExitCode::from(status.exit_code())
                 }
                 Err(e) => {
-                    eprintln!("eatrctl status: {e}");
+                    eatr_tools::esay!("eatrctl status: {e}");
                     ExitCode::from(2)
                 }
             }
@@ -282,24 +282,24 @@ fn run_stitch(
     let case = match stitch::read_case(input) {
         Ok(case) => case,
         Err(e) => {
-            eprintln!("eatrctl stitch: {e}");
+            eatr_tools::esay!("eatrctl stitch: {e}");
             return ExitCode::from(2);
         }
     };
     let outcome = match case.run() {
         Ok(outcome) => outcome,
         Err(e) => {
-            eprintln!("eatrctl stitch: {}: {e}", input.display());
+            eatr_tools::esay!("eatrctl stitch: {}: {e}", input.display());
             return ExitCode::from(2);
         }
     };
-    println!(
+    eatr_tools::say!(
         "{}",
         serde_json::to_string(&outcome).expect("outcome serialises")
     );
     if let Some(out) = plot {
         if let Err(e) = stitch::plot(&case, &outcome, joints, out) {
-            eprintln!("eatrctl stitch: {e}");
+            eatr_tools::esay!("eatrctl stitch: {e}");
             return ExitCode::from(2);
         }
     }
@@ -311,7 +311,7 @@ fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> 
         .map_err(|e| e.to_string())
         .inspect(|reader| {
             if let Some(cut) = reader.truncation() {
-                eprintln!(
+                eatr_tools::esay!(
                     "eatrctl plot: warning: {} was {cut}; plotting what it holds \
                      (`eatrctl record --recover` makes it whole)",
                     recording.display()
@@ -326,14 +326,14 @@ fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> 
     match result {
         Ok(trace) => {
             if trace.left_out > 0 {
-                eprintln!(
+                eatr_tools::esay!(
                     "eatrctl plot: warning: {} values of {} left out (not finite, or beyond {} rad)",
                     trace.left_out,
                     trace.joint,
                     plot::MAX_PLOT_RAD
                 );
             }
-            println!(
+            eatr_tools::say!(
                 "{}: {} commands, {} states, {} chunks, {} mode changes -> {}",
                 trace.joint,
                 trace.commanded.len(),
@@ -345,7 +345,7 @@ fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> 
             ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("eatrctl plot: {e}");
+            eatr_tools::esay!("eatrctl plot: {e}");
             ExitCode::from(2)
         }
     }
@@ -358,12 +358,12 @@ fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) 
     {
         Ok(d) => d,
         Err(e) => {
-            eprintln!("eatrctl can-decode: {e}");
+            eatr_tools::esay!("eatrctl can-decode: {e}");
             return ExitCode::from(2);
         }
     };
     if file.is_dir() {
-        eprintln!(
+        eatr_tools::esay!(
             "eatrctl can-decode: {} is a directory; give a `candump -L` log file (or - for stdin)",
             file.display()
         );
@@ -375,7 +375,7 @@ fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) 
         match std::fs::File::open(file) {
             Ok(f) => Box::new(std::io::BufReader::new(f)),
             Err(e) => {
-                eprintln!("eatrctl can-decode: cannot read {}: {e}", file.display());
+                eatr_tools::esay!("eatrctl can-decode: cannot read {}: {e}", file.display());
                 return ExitCode::from(2);
             }
         }
@@ -388,7 +388,7 @@ fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) 
         // A closed pipe (`| head`) is the reader's choice, not a failure.
         Err(can_decode::LogError::Write(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
         Err(e) => {
-            eprintln!("eatrctl can-decode: {}: {e}", file.display());
+            eatr_tools::esay!("eatrctl can-decode: {}: {e}", file.display());
             return ExitCode::from(2);
         }
     }

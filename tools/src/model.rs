@@ -205,7 +205,7 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, message)) => {
-            eprintln!("eatrctl model: {message}");
+            eatr_tools::esay!("eatrctl model: {message}");
             ExitCode::from(code)
         }
     }
@@ -238,7 +238,7 @@ fn init(
         .filter(|(name, _)| !name.starts_with("norm."))
         .map(|(_, t)| t.elem_count())
         .sum();
-    println!(
+    eatr_tools::say!(
         "{}: {} {} seed {seed}, {} tensors, {:.2} M parameters",
         out.display(),
         shape.variant,
@@ -334,7 +334,7 @@ fn eval(
     outputs.insert("chunk".into(), net.sample(&ctx, noise).map_err(failed)?);
     write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
     let names: Vec<&String> = outputs.keys().collect();
-    println!("{}: {names:?} (kernels: {path})", out.display());
+    eatr_tools::say!("{}: {names:?} (kernels: {path})", out.display());
     Ok(())
 }
 
@@ -410,7 +410,7 @@ fn bench(
     };
     let report = run.report(&policy);
     if json {
-        println!("{report}");
+        eatr_tools::say!("{report}");
     } else {
         run.print_summary(&policy, &report);
     }
@@ -527,7 +527,7 @@ impl BenchRun {
         let (tokens, threads, steps, warmup) =
             (self.tokens, &self.threads, self.steps, self.warmup);
         let t = &self.timings;
-        println!(
+        eatr_tools::say!(
             "{} ({}), 2 x {tokens} visual tokens, {threads} threads, kernels {}, {}: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms, mean {:.2} ms over {steps} steps after {warmup} warm-up",
             policy.model_id(),
             policy.backbone_name(),
@@ -549,7 +549,7 @@ impl BenchRun {
                 ),
                 _ => "no step was without it".to_string(),
             };
-            println!(
+            eatr_tools::say!(
                 "the hypervisor took {:.0} ms of CPU during {} of the {steps} steps (steal time); {others}",
                 t.steal_ms, t.stolen_steps
             );
@@ -635,7 +635,7 @@ fn features(
         .iter()
         .map(|(k, t)| format!("{k} {:?}", t.dims()))
         .collect();
-    println!("{}: {}", out.display(), shapes.join(", "));
+    eatr_tools::say!("{}: {}", out.display(), shapes.join(", "));
     Ok(())
 }
 
@@ -644,10 +644,10 @@ fn info(weights: &Path) -> CmdResult {
     let mut metadata: Vec<_> = file.metadata.iter().collect();
     metadata.sort();
     for (key, value) in metadata {
-        println!("{key}: {value}");
+        eatr_tools::say!("{key}: {value}");
     }
     let params: usize = file.tensors.values().map(|t| t.elem_count()).sum();
-    println!(
+    eatr_tools::say!(
         "{} tensors, {:.2} M values",
         file.tensors.len(),
         params as f64 / 1e6

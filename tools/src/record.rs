@@ -117,7 +117,7 @@ pub fn recover(input: &std::path::Path) -> u8 {
     match eatr_recording::recover(input) {
         Ok(recovery) => {
             match &recovery.cut {
-                Some(cut) => println!(
+                Some(cut) => eatr_tools::say!(
                     "recovered {} messages of {} (cut after {} bytes: {}) -> {}",
                     recovery.messages,
                     input.display(),
@@ -125,7 +125,7 @@ pub fn recover(input: &std::path::Path) -> u8 {
                     cut.reason,
                     recovery.output.display()
                 ),
-                None => println!(
+                None => eatr_tools::say!(
                     "{} is a finished recording ({} messages): nothing to recover",
                     input.display(),
                     recovery.messages
@@ -134,7 +134,7 @@ pub fn recover(input: &std::path::Path) -> u8 {
             0
         }
         Err(e) => {
-            eprintln!("eatrctl record --recover: {e}");
+            eatr_tools::esay!("eatrctl record --recover: {e}");
             2
         }
     }
@@ -150,7 +150,7 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
         args.topics.clone()
     };
     if let Some(bad) = topics.iter().find(|t| !TOPICS.contains(&t.as_str())) {
-        eprintln!(
+        eatr_tools::esay!(
             "eatrctl record: unknown topic {bad:?}; choose from {}",
             TOPICS.join(", ")
         );
@@ -164,11 +164,11 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
                 .iter()
                 .any(|n| n.alive && n.name.starts_with(&format!("{prefix}."))) => {}
         Ok(_) => {
-            eprintln!("eatrctl record: no eatr process runs with service prefix {prefix:?}; start one with `eatrd up --sim`");
+            eatr_tools::esay!("eatrctl record: no eatr process runs with service prefix {prefix:?}; start one with `eatrd up --sim`");
             return 3;
         }
         Err(e) => {
-            eprintln!("eatrctl record: {e}");
+            eatr_tools::esay!("eatrctl record: {e}");
             return 2;
         }
     }
@@ -176,14 +176,14 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
     let writer = match Writer::create(out, &joint_names) {
         Ok(w) => w,
         Err(e) => {
-            eprintln!("eatrctl record: {e}");
+            eatr_tools::esay!("eatrctl record: {e}");
             return 2;
         }
     };
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&stop)) {
-            eprintln!("eatrctl record: cannot handle signals: {e}");
+            eatr_tools::esay!("eatrctl record: cannot handle signals: {e}");
             return 2;
         }
     }
@@ -219,7 +219,7 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
     let (gaps, dropped) = match polled {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("eatrctl record: {e}");
+            eatr_tools::esay!("eatrctl record: {e}");
             return 2;
         }
     };
@@ -227,7 +227,7 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
         Ok(c) => c,
         Err(e) => {
             let partial = eatr_recording::partial_path(out);
-            eprintln!(
+            eatr_tools::esay!(
                 "eatrctl record: {e}; recording stopped. {} holds what was synced before \
                  (up to the last second): free space, then `eatrctl record --recover {}`",
                 partial.display(),
@@ -237,22 +237,25 @@ pub fn run(config: &Config, args: &RecordArgs) -> u8 {
         }
     };
     let size = std::fs::metadata(out).map_or(0, |m| m.len());
-    println!(
+    eatr_tools::say!(
         "recorded {:.1} s to {} ({:.1} MB)",
         elapsed_s,
         out.display(),
         size as f64 / 1e6
     );
-    println!(
+    eatr_tools::say!(
         "{:<20} {:>9} {:>8} {:>8}",
-        "CHANNEL", "MESSAGES", "MISSED", "DROPPED"
+        "CHANNEL",
+        "MESSAGES",
+        "MISSED",
+        "DROPPED"
     );
     let mut lost = 0;
     for (channel, count) in &counts {
         let missed = gaps.get(channel).copied().unwrap_or(0);
         let dropped = dropped.get(channel).copied().unwrap_or(0);
         lost += missed + dropped;
-        println!("{channel:<20} {count:>9} {missed:>8} {dropped:>8}");
+        eatr_tools::say!("{channel:<20} {count:>9} {missed:>8} {dropped:>8}");
     }
     u8::from(lost > 0)
 }
@@ -364,7 +367,7 @@ fn poll(
         std::thread::sleep(Duration::from_millis(2));
     }
     if receive_errors > 0 {
-        eprintln!("eatrctl record: {receive_errors} receive errors");
+        eatr_tools::esay!("eatrctl record: {receive_errors} receive errors");
     }
     Ok((
         gaps.into_iter().map(|(k, g)| (k, g.missed)).collect(),

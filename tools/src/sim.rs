@@ -85,7 +85,7 @@ pub struct EpisodeOpts {
 }
 
 fn fail(what: &str, e: &SimError) -> ExitCode {
-    eprintln!("eatrctl sim {what}: {e}");
+    eatr_tools::esay!("eatrctl sim {what}: {e}");
     match e {
         SimError::BadInput { .. } | SimError::Config { .. } => ExitCode::from(2),
         _ => ExitCode::from(1),
@@ -114,7 +114,7 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
             };
             match eatr_sim::cli::render(config, &args) {
                 Ok(json) => {
-                    println!("{json}");
+                    eatr_tools::say!("{json}");
                     ExitCode::SUCCESS
                 }
                 Err(e) => fail("render", &e),
@@ -140,11 +140,11 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
             };
             match eatr_sim::cli::episode(config, &args) {
                 Ok(json) if o.json => {
-                    println!("{json}");
+                    eatr_tools::say!("{json}");
                     ExitCode::SUCCESS
                 }
                 Ok(json) => {
-                    println!(
+                    eatr_tools::say!(
                         "seed {} {}: success={} grasp={} placed_in={} returned={} t_total_s={}",
                         args.seed,
                         args.condition,
@@ -169,7 +169,7 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
             };
             match eatr_sim::mjcf::scene_mjcf(config, options) {
                 Ok(text) => {
-                    print!("{text}");
+                    eatr_tools::say_raw!("{text}");
                     ExitCode::SUCCESS
                 }
                 Err(e) => fail("mjcf", &e),

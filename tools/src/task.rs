@@ -61,7 +61,7 @@ pub fn run(config: &Config, cmd: TaskCmd) -> u8 {
         ),
     };
     if note.len() > eatr_shm_schema::MAX_TASK_NOTE_BYTES {
-        eprintln!(
+        eatr_tools::esay!(
             "eatrctl task: --note has {} bytes, at most {} fit",
             note.len(),
             eatr_shm_schema::MAX_TASK_NOTE_BYTES
@@ -79,7 +79,7 @@ pub fn run(config: &Config, cmd: TaskCmd) -> u8 {
     });
     match result {
         Err(e) => {
-            eprintln!("eatrctl task {kind}: {e}");
+            eatr_tools::esay!("eatrctl task {kind}: {e}");
             2
         }
         Ok(Err(e)) => {
@@ -89,13 +89,13 @@ pub fn run(config: &Config, cmd: TaskCmd) -> u8 {
                 }
                 _ => "",
             };
-            eprintln!("eatrctl task {kind}: {e}{hint}");
+            eatr_tools::esay!("eatrctl task {kind}: {e}{hint}");
             crate::control::no_answer_code(&e)
         }
         Ok(Ok(response)) => {
             let phase = TaskPhase::try_from(response.phase).map_or("unknown", TaskPhase::as_str);
             let accepted = response.accepted == 1;
-            println!(
+            eatr_tools::say!(
                 "task {kind}: {} — {} (subtask {}/{}, {phase}, epoch {})",
                 if accepted { "done" } else { "refused" },
                 crate::printable::printable(response.message().unwrap_or("<unreadable message>")),

@@ -412,3 +412,20 @@ fn the_task_monitor_reports_into_a_closed_pipe_without_panicking() {
         .unwrap();
     assert_eq!(status.code(), Some(2));
 }
+
+/// `eatrctl status --json | head -0`: the report meets a closed pipe and the exit code still
+/// says what the status is (3: nothing runs), as before the reader left.
+#[test]
+fn status_into_a_closed_pipe_keeps_its_exit_code() {
+    let path = config_with_prefix(&format!("eatrctl-pipe-{}", std::process::id()));
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let status = Command::new(env!("CARGO_BIN_EXE_eatrctl"))
+        .args(["status", "--json", "--config"])
+        .arg(&path)
+        .stdout(writer)
+        .status()
+        .unwrap();
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(status.code(), Some(3));
+}

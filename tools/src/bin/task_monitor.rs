@@ -37,24 +37,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-/// Prints a report line. The monitor's job is to judge subtasks, not to be read: a reader that
-/// went away (`| head -3`, a closed terminal) must not stop the judging, so a failed write is
-/// dropped where `println!` would panic.
-macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
-    }};
-}
-
-/// [`say!`] for standard error.
-macro_rules! esay {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let _ = writeln!(std::io::stderr().lock(), $($arg)*);
-    }};
-}
-
 #[derive(Parser)]
 #[command(
     name = "eatr-task-monitor",
@@ -170,7 +152,7 @@ impl CompletionJudge for SimTruthJudge {
         let name = obs.task.subtask_name()?;
         let Some(subtask) = Subtask::from_name(name) else {
             if !self.unknown.iter().any(|n| n == name) {
-                esay!(
+                eatr_tools::esay!(
                     "eatr-task-monitor: subtask {name:?} is not one of {:?}: the sim truth cannot judge it \
                      (complete it with `eatrctl task done`)",
                     Subtask::ALL.map(Subtask::name)
@@ -191,14 +173,14 @@ fn main() -> ExitCode {
     let config = match Config::load(cli.config.as_deref()) {
         Ok(c) => c,
         Err(e) => {
-            esay!("eatr-task-monitor: {e}");
+            eatr_tools::esay!("eatr-task-monitor: {e}");
             return ExitCode::from(2);
         }
     };
     match monitor(&config, &cli) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            esay!("eatr-task-monitor: {e}");
+            eatr_tools::esay!("eatr-task-monitor: {e}");
             ExitCode::from(2)
         }
     }
@@ -249,7 +231,7 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
     let started = Instant::now();
     loop {
         if started.elapsed().as_secs_f64() > cli.timeout_s {
-            esay!(
+            eatr_tools::esay!(
                 "eatr-task-monitor: gave up after {} s (subtask {})",
                 cli.timeout_s,
                 task.map_or(0, |t| t.subtask)
@@ -280,7 +262,7 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
                 Ok(Some((Err(e), _))) => {
                     bad_truths += 1;
                     if bad_truths.is_power_of_two() {
-                        esay!("eatr-task-monitor: {e} ({bad_truths} refused)");
+                        eatr_tools::esay!("eatr-task-monitor: {e} ({bad_truths} refused)");
                     }
                 }
                 Ok(None) => {}
@@ -289,13 +271,13 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
         }
         let Some(state) = task else {
             if !client.has_server() && started.elapsed() > Duration::from_secs(5) {
-                esay!("eatr-task-monitor: no task sequencer runs (start one with `eatrd up --task FILE`)");
+                eatr_tools::esay!("eatr-task-monitor: no task sequencer runs (start one with `eatrd up --task FILE`)");
                 return Ok(3);
             }
             continue;
         };
         if state.phase() == Ok(TaskPhase::Finished) {
-            say!(
+            eatr_tools::say!(
                 "task {:?} finished after {} switches",
                 state.task_name().unwrap_or("?"),
                 state.switches
@@ -325,7 +307,7 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
             &reason,
             Duration::from_secs(1),
         ) {
-            Ok(answer) => say!(
+            Ok(answer) => eatr_tools::say!(
                 "subtask {} {:?}: {} — {}",
                 state.subtask,
                 state.subtask_name().unwrap_or("?"),
@@ -337,10 +319,10 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
                 answer.message().unwrap_or("?")
             ),
             Err(e @ ControlError::NoServer(_)) => {
-                esay!("eatr-task-monitor: {e}");
+                eatr_tools::esay!("eatr-task-monitor: {e}");
                 return Ok(3);
             }
-            Err(e) => esay!("eatr-task-monitor: {e}"),
+            Err(e) => eatr_tools::esay!("eatr-task-monitor: {e}"),
         }
         // The next task/state shows the switch; until then the judge must not fire again.
         task = None;

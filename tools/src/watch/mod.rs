@@ -108,12 +108,12 @@ pub fn run(config: &Config, args: &WatchArgs) -> u8 {
     let joint = match find_joint(&names, args.joint.as_deref()) {
         Ok(j) => j,
         Err(e) => {
-            eprintln!("eatrctl watch: {e}");
+            eatr_tools::esay!("eatrctl watch: {e}");
             return 2;
         }
     };
     if !args.plain && !std::io::stdout().is_terminal() {
-        eprintln!(
+        eatr_tools::esay!(
             "eatrctl watch: standard output is not a terminal; run it in a terminal, or pass \
              --plain for one plain-text snapshot per refresh (for logs and pipes)"
         );
@@ -128,7 +128,7 @@ pub fn run(config: &Config, args: &WatchArgs) -> u8 {
         signal_hook::consts::SIGINT,
     ] {
         if let Err(e) = signal_hook::flag::register(signal, Arc::clone(&stop)) {
-            eprintln!("eatrctl watch: cannot handle signal {signal}: {e}");
+            eatr_tools::esay!("eatrctl watch: cannot handle signal {signal}: {e}");
             return 1;
         }
     }
@@ -143,7 +143,7 @@ pub fn run(config: &Config, args: &WatchArgs) -> u8 {
     match result {
         Ok(()) => 0,
         Err(e) => {
-            eprintln!("eatrctl watch: {e}");
+            eatr_tools::esay!("eatrctl watch: {e}");
             1
         }
     }
