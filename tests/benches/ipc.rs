@@ -49,9 +49,7 @@ const QOS: Qos = Qos {
 /// within it would pin both sides to the same CPU, where the spinning receiver must be
 /// preempted for the sender to run (what this benchmark measured until 2026-12-18).
 fn pin_to_cpu(cpu: usize) {
-    // SAFETY: sysconf has no preconditions.
-    let online = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
-    let cpu = cpu % online;
+    let cpu = cpu % eatr_rt_config::rt::cpus_online();
     // SAFETY: a zeroed cpu_set_t is the empty set; cpu is below the online count.
     let pinned = unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -274,6 +272,33 @@ fn direct_service(node: &Node<ipc::Service>, name: &str, buffer: usize) -> Direc
         .unwrap()
 }
 
+type DirectPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, [u8], SampleHeader>;
+
+/// A publisher of up to `len` bytes on iceoryx2's API, allocated as eatr's are.
+fn direct_publisher(service: &DirectService, len: usize) -> DirectPublisher {
+    service
+        .publisher_builder()
+        .initial_max_slice_len(len)
+        .allocation_strategy(AllocationStrategy::Static)
+        .create()
+        .unwrap()
+}
+
+/// Produces `len` bytes in a loaned sample, stamps the header with the time after producing
+/// and sends; returns that time.
+fn direct_send(publisher: &DirectPublisher, len: usize, seq: u64) -> u64 {
+    let mut sample = publisher.loan_slice_uninit(len).unwrap();
+    for byte in sample.payload_mut() {
+        byte.write(seq as u8);
+    }
+    // SAFETY: every byte of the payload was written just above.
+    let mut sample = unsafe { sample.assume_init() };
+    let t_ns = monotonic_ns();
+    *sample.user_header_mut() = SampleHeader::new(seq, t_ns);
+    sample.send().unwrap();
+    t_ns
+}
+
 fn read_exact_spin(stream: &mut UnixStream, buf: &mut [u8], spin: bool) {
     let mut filled = 0;
     while filled < buf.len() {
@@ -386,12 +411,7 @@ fn bench_iceoryx2_direct(size: usize, all: bool) -> Result {
             &format!("{}/bench", options.service_prefix),
             QOS.subscriber_buffer,
         );
-        let publisher = service
-            .publisher_builder()
-            .initial_max_slice_len(size)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .unwrap();
+        let publisher = direct_publisher(&service, size);
         let (child, out) = spawn_receiver(&[
             "iceoryx2-direct",
             &options.service_prefix,
@@ -403,14 +423,7 @@ fn bench_iceoryx2_direct(size: usize, all: bool) -> Result {
         for seq in 1..=WARMUP + COUNT {
             sleep_until(next);
             next += interval_ns(size);
-            let mut sample = publisher.loan_slice_uninit(size).unwrap();
-            for byte in sample.payload_mut() {
-                byte.write(seq as u8);
-            }
-            // SAFETY: every byte of the payload was written just above.
-            let mut sample = unsafe { sample.assume_init() };
-            *sample.user_header_mut() = SampleHeader::new(seq, monotonic_ns());
-            sample.send().unwrap();
+            direct_send(&publisher, size, seq);
         }
         finish(child, out)
     };
@@ -475,7 +488,7 @@ impl Ports {
 enum PingPorts {
     Direct {
         _node: Node<ipc::Service>,
-        publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u8], SampleHeader>,
+        publisher: DirectPublisher,
         subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], SampleHeader>,
         _services: (DirectService, DirectService),
     },
@@ -507,12 +520,7 @@ impl PingPorts {
                 let node = direct_node(options, role);
                 let out = direct_service(&node, &send, 1);
                 let inp = direct_service(&node, &receive, 1);
-                let publisher = out
-                    .publisher_builder()
-                    .initial_max_slice_len(len)
-                    .allocation_strategy(AllocationStrategy::Static)
-                    .create()
-                    .unwrap();
+                let publisher = direct_publisher(&out, len);
                 let subscriber = inp.subscriber_builder().create().unwrap();
                 PingPorts::Direct {
                     _node: node,
@@ -540,18 +548,7 @@ impl PingPorts {
     /// returns that time.
     fn send(&mut self, len: usize, seq: u64) -> u64 {
         match self {
-            PingPorts::Direct { publisher, .. } => {
-                let mut sample = publisher.loan_slice_uninit(len).unwrap();
-                for byte in sample.payload_mut() {
-                    byte.write(seq as u8);
-                }
-                // SAFETY: every byte of the payload was written just above.
-                let mut sample = unsafe { sample.assume_init() };
-                let t_ns = monotonic_ns();
-                *sample.user_header_mut() = SampleHeader::new(seq, t_ns);
-                sample.send().unwrap();
-                t_ns
-            }
+            PingPorts::Direct { publisher, .. } => direct_send(publisher, len, seq),
             PingPorts::Eatr { publisher, .. } => {
                 let mut t_send = 0;
                 publisher

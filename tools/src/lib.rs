@@ -1,5 +1,6 @@
-//! The parts of `eatrctl` other crates use: the ranges of the tools' numeric arguments, and
-//! the `candump` log decoder (the fuzz targets drive it as `eatrctl can-decode` does).
+//! The parts of `eatrctl` other crates use: the ranges of the tools' numeric arguments, the
+//! `candump` log decoder (the fuzz targets drive it as `eatrctl can-decode` does), and the
+//! report macros [`say!`], [`say_raw!`] and [`esay!`] every tool of this crate prints with.
 
 pub mod args;
 pub mod can_decode;
