@@ -8,6 +8,14 @@ header and raw little-endian data), so it needs nothing but numpy.
     eatr_ref.py inputs --out I --batch 2 --tokens 12 --text-tokens 5 --seed 1 [--preset P]
     eatr_ref.py compare --reference O1 --candidate O2 [--tolerance 1e-4]
     eatr_ref.py rewrite --weights W --out W2 --seed 5    # same names/shapes, new values, no metadata
+    eatr_ref.py inputs --objective ...                   # plus actions, t, noise for `loss`
+    eatr_ref.py loss  --weights W --inputs I --out O [--variant V --preset P]
+    eatr_ref.py gradcheck --weights W --inputs I --grads G [--variant V --preset P]
+
+`loss` is POLICY-SPEC's training objective (loss, x_t, v). `gradcheck` checks the
+gradients another implementation wrote (`eatrctl model loss --grads G`) against central
+finite differences of this file's objective, in float64: per tensor along a random
+direction, and element by element at the tensor's largest gradient entries.
 
 The stereo-fusion module of the `stereopolicy` and `stereo-route` variants follows the
 module documentation of policy/src/net/stereo_fusion.rs (it is not part of POLICY-SPEC).
@@ -74,10 +82,12 @@ class Net:
     def __init__(self, weights, config):
         self.w = {k: v.astype(np.float64) for k, v in weights.items()}
         self.c = config
+        self.read = set()  # names the forward pass read (every trainable tensor of the variant)
 
     def t(self, name):
         if name not in self.w:
             raise KeyError(f"tensor `{name}` missing")
+        self.read.add(name)
         return self.w[name]
 
     def linear(self, name, x):
@@ -222,6 +232,15 @@ class Net:
         xs = self.linear("expert.out.proj_2", xs)
         return self.linear("expert.dec.fc2", relu(self.linear("expert.dec.fc1", xs[:, 1:, :])))
 
+    def loss(self, m, a, l, s, actions, t, noise):
+        """POLICY-SPEC's flow-matching objective: (loss, x_t, v)."""
+        t = t.astype(np.float64)
+        tau = np.floor(1000.0 * t)
+        x_t = (1.0 - t)[:, None, None] * noise + t[:, None, None] * actions
+        e, _ = self.context(m, a, l, s)
+        v = self.velocity(e, s, x_t, tau)
+        return float(np.mean((v - (actions - noise)) ** 2)), x_t, v
+
     def sample(self, e, s, noise, steps=4):
         x = noise
         for k in range(steps):
@@ -318,6 +337,100 @@ def cmd_eval(args):
     write_safetensors(args.out, {k: v.astype(np.float32) for k, v in out.items()})
 
 
+def network_config(args, meta):
+    if args.variant and args.preset:
+        return preset_config(args.variant, args.preset)
+    if "eatr.network" in meta:
+        return json.loads(meta["eatr.network"])
+    sys.exit(f"{args.weights}: no `eatr.network` metadata; give --variant and --preset")
+
+
+def objective_inputs(path):
+    inputs, _ = read_safetensors(path)
+    return [inputs[k].astype(np.float64) for k in ("M", "A", "L", "S", "actions", "t", "noise")]
+
+
+def cmd_loss(args):
+    weights, meta = read_safetensors(args.weights)
+    net = Net(weights, network_config(args, meta))
+    loss, x_t, v = net.loss(*objective_inputs(args.inputs))
+    write_safetensors(args.out, {"loss": np.array([loss], dtype=np.float32),
+                                 "x_t": x_t.astype(np.float32), "v": v.astype(np.float32)})
+
+
+def cmd_gradcheck(args):
+    """Every trainable tensor (every float tensor but norm.*) must have a gradient in G that
+    agrees with central differences: along a random unit direction d, (L(w + eps d) -
+    L(w - eps d)) / 2 eps against <G, d>; and at the `--elements` largest |G| entries."""
+    weights, meta = read_safetensors(args.weights)
+    grads, _ = read_safetensors(args.grads)
+    net = Net(weights, network_config(args, meta))
+    inputs = objective_inputs(args.inputs)
+    net.loss(*inputs)  # fills net.read: the tensors this variant's objective depends on
+    rng = np.random.default_rng(args.seed)
+    trainable = sorted(n for n in net.w if not n.startswith("norm.") and n in grads)
+    missing = sorted(n for n in net.w if not n.startswith("norm.") and n not in grads
+                     and n in net.read)
+    extra = sorted(set(grads) - set(net.w))
+    failed = bool(missing or extra)
+    for n in missing:
+        print(f"{n}: no gradient in {args.grads}")
+    for n in extra:
+        print(f"{n}: a gradient for a tensor the weights do not have")
+    eps = args.eps
+
+    def loss_with(name, delta):
+        original = net.w[name]
+        net.w[name] = original + delta
+        try:
+            return net.loss(*inputs)[0]
+        finally:
+            net.w[name] = original
+
+    def bound(fd, scale):
+        # f32 gradients against a float64 difference: relative to the tensor's gradient
+        # scale, so a near-zero directional derivative is not held to a relative bound; atol
+        # is above the difference's own rounding (|L| 1e-16 / eps).
+        return args.rtol * max(abs(fd), scale) + args.atol
+
+    def agree(fd, an, scale):
+        return abs(fd - an) <= bound(fd, scale)
+
+    worst = 0.0
+    for name in trainable:
+        g = grads[name].astype(np.float64)
+        if g.shape != net.w[name].shape:
+            print(f"{name}: gradient shape {list(g.shape)}, tensor {list(net.w[name].shape)}")
+            failed = True
+            continue
+        d = rng.standard_normal(g.shape)
+        d /= np.linalg.norm(d)
+        fd = (loss_with(name, eps * d) - loss_with(name, -eps * d)) / (2 * eps)
+        an = float(np.sum(g * d))
+        scale = float(np.linalg.norm(g)) / np.sqrt(g.size)
+        ok = agree(fd, an, scale)
+        worst = max(worst, abs(fd - an) / bound(fd, scale))
+        checks = [("direction", fd, an, ok)]
+        for flat in np.argsort(-np.abs(g).ravel())[:args.elements]:
+            e = np.zeros(g.size)
+            e[flat] = eps
+            e = e.reshape(g.shape)
+            fd_e = (loss_with(name, e) - loss_with(name, -e)) / (2 * eps)
+            an_e = float(g.ravel()[flat])
+            ok_e = agree(fd_e, an_e, float(np.abs(g).max()))
+            worst = max(worst, abs(fd_e - an_e) / bound(fd_e, float(np.abs(g).max())))
+            checks.append((f"[{flat}]", fd_e, an_e, ok_e))
+        bad = [c for c in checks if not c[3]]
+        failed |= bool(bad)
+        if bad or args.verbose:
+            for what, f_, a_, ok_ in checks:
+                print(f"{name} {what}: finite difference {f_:.6e} gradient {a_:.6e} "
+                      f"{'ok' if ok_ else 'FAIL'}")
+    print(f"{len(trainable)} tensors checked; worst difference {worst:.3f} of its bound "
+          f"(rtol {args.rtol:g} of the gradient's scale + atol {args.atol:g}; above 1 fails)")
+    sys.exit(1 if failed else 0)
+
+
 def cmd_inputs(args):
     d = PRESETS[args.preset][0]
     rng = np.random.default_rng(args.seed)
@@ -330,6 +443,12 @@ def cmd_inputs(args):
         "x": rng.standard_normal((b, 30, 33)),
         "noise": rng.standard_normal((b, 30, 33)),
     }
+    if args.objective:
+        tensors["actions"] = rng.standard_normal((b, 30, 33))
+        # One t on a bucket edge (0.25: tau 250), the rest drawn like training's.
+        t = 0.999 * (1.0 - rng.uniform(size=b) ** (1 / 1.5))
+        t[0] = 0.25
+        tensors["t"] = t
     tensors = {k: v.astype(np.float32) for k, v in tensors.items()}
     tensors["tau"] = rng.integers(0, 1000, size=b).astype(np.int64)
     write_safetensors(args.out, tensors)
@@ -393,6 +512,26 @@ def main():
     i.add_argument("--text-tokens", type=int, default=5)
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--preset", default="tiny")
+    i.add_argument("--objective", action="store_true",
+                   help="also write actions (B,30,33), t (B) f32 and noise for `loss`")
+    lo = sub.add_parser("loss")
+    lo.add_argument("--weights", required=True)
+    lo.add_argument("--inputs", required=True)
+    lo.add_argument("--out", required=True)
+    lo.add_argument("--variant")
+    lo.add_argument("--preset")
+    gc = sub.add_parser("gradcheck")
+    gc.add_argument("--weights", required=True)
+    gc.add_argument("--inputs", required=True)
+    gc.add_argument("--grads", required=True)
+    gc.add_argument("--variant")
+    gc.add_argument("--preset")
+    gc.add_argument("--eps", type=float, default=1e-6)
+    gc.add_argument("--rtol", type=float, default=1e-3)
+    gc.add_argument("--atol", type=float, default=1e-9)
+    gc.add_argument("--elements", type=int, default=2)
+    gc.add_argument("--seed", type=int, default=0)
+    gc.add_argument("--verbose", action="store_true")
     w = sub.add_parser("rewrite")
     w.add_argument("--weights", required=True)
     w.add_argument("--out", required=True)
@@ -403,7 +542,7 @@ def main():
     c.add_argument("--tolerance", type=float, default=1e-4)
     args = p.parse_args()
     {"eval": cmd_eval, "inputs": cmd_inputs, "compare": cmd_compare,
-     "rewrite": cmd_rewrite}[args.cmd](args)
+     "rewrite": cmd_rewrite, "loss": cmd_loss, "gradcheck": cmd_gradcheck}[args.cmd](args)
 
 
 if __name__ == "__main__":

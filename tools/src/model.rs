@@ -1,4 +1,4 @@
-//! `eatrctl model init | eval | bench | info`: the EATR-Stereo network offline (POLICY-SPEC's
+//! `eatrctl model init | eval | loss | bench | info`: the EATR-Stereo network offline (POLICY-SPEC's
 //! command-line contract).
 
 use candle_core::{DType, Device, Tensor};
@@ -52,6 +52,29 @@ pub enum ModelCmd {
         inputs: PathBuf,
         #[arg(long, value_name = "O.safetensors")]
         out: PathBuf,
+    },
+    /// The flow-matching training objective on given inputs (POLICY-SPEC, "Training
+    /// objective"): writes `loss` (1), `x_t` and `v`; with --grads, d loss / d tensor for
+    /// every trainable tensor, under the tensor's own name.
+    ///
+    /// Exit code 0: written; 1: the computation failed; 2: bad arguments or files.
+    Loss {
+        /// Variant; with --preset, the weights file needs no metadata.
+        #[arg(long)]
+        variant: Option<Variant>,
+        #[arg(long)]
+        preset: Option<Preset>,
+        #[arg(long, value_name = "W.safetensors")]
+        weights: PathBuf,
+        /// M (B,N,d), A (B,N,d), L (B,N_L,d), S (B,K,D_s), actions (B,H,D_a), t (B) f32 in
+        /// [0, 1), noise (B,H,D_a).
+        #[arg(long, value_name = "I.safetensors")]
+        inputs: PathBuf,
+        #[arg(long, value_name = "O.safetensors")]
+        out: PathBuf,
+        /// Where to write the gradients (f32, one per trainable tensor).
+        #[arg(long, value_name = "G.safetensors")]
+        grads: Option<PathBuf>,
     },
     /// Time full policy steps (backbone on two 240x320 views, context, router, 4 Euler
     /// steps) on this machine: p50/p99 after warm-up.
@@ -153,6 +176,14 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
             inputs,
             out,
         } => eval(variant, preset, &weights, &inputs, &out),
+        ModelCmd::Loss {
+            variant,
+            preset,
+            weights,
+            inputs,
+            out,
+            grads,
+        } => loss(variant, preset, &weights, &inputs, &out, grads.as_deref()),
         ModelCmd::Bench {
             shape,
             backbone,
@@ -272,22 +303,7 @@ fn eval(
     let path = kernels::selected().map_err(bad)?;
     let device = Device::Cpu;
     let file = WeightsFile::read(weights, &device).map_err(bad)?;
-    let config = match (variant, preset, &file.network) {
-        (Some(v), Some(p), _) => NetConfig::preset(v, p),
-        (None, None, Some(c)) => c.clone(),
-        (Some(v), None, Some(c)) if c.variant == v => c.clone(),
-        (None, None, None) => {
-            return Err(bad(format!(
-                "{} has no `eatr.network` metadata: give --variant and --preset",
-                weights.display()
-            )))
-        }
-        _ => {
-            return Err(bad(
-                "give both --variant and --preset, or neither (to use the file's metadata)",
-            ))
-        }
-    };
+    let config = network_of(variant, preset, &file)?;
     let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
     let net = EatrStereo::load(&config, &Scope::from_tensors(file.tensors, &device))
         .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
@@ -301,22 +317,11 @@ fn eval(
     let obs = Observation { m, a, l, s };
     net.check(&obs)
         .map_err(|e| bad(format!("{}: {e}", inputs.display())))?;
-    let expect = |name: &str, t: &Tensor, shape: &[usize]| {
-        if t.dims() == shape {
-            Ok(())
-        } else {
-            Err(bad(format!(
-                "{}: input `{name}` has shape {:?}, expected {shape:?}",
-                inputs.display(),
-                t.dims()
-            )))
-        }
-    };
     let batch = m.dims()[0];
     let chunk_shape = [batch, config.horizon, config.action_dim];
-    expect("x", x, &chunk_shape)?;
-    expect("noise", noise, &chunk_shape)?;
-    expect("tau", tau, &[batch])?;
+    expect_shape(inputs, "x", x, &chunk_shape)?;
+    expect_shape(inputs, "noise", noise, &chunk_shape)?;
+    expect_shape(inputs, "tau", tau, &[batch])?;
 
     let ctx = net.step_context(&obs).map_err(failed)?;
     let mut outputs = BTreeMap::new();
@@ -336,6 +341,137 @@ fn eval(
     let names: Vec<&String> = outputs.keys().collect();
     eatr_tools::say!("{}: {names:?} (kernels: {path})", out.display());
     Ok(())
+}
+
+/// `eatrctl model loss`: the objective, and with `grads` its gradient for every tensor the
+/// network reads (trainable variables: the differentiable path, not the fast kernels).
+fn loss(
+    variant: Option<Variant>,
+    preset: Option<Preset>,
+    weights: &Path,
+    inputs: &Path,
+    out: &Path,
+    grads: Option<&Path>,
+) -> CmdResult {
+    kernels::selected().map_err(bad)?;
+    let device = Device::Cpu;
+    let file = WeightsFile::read(weights, &device).map_err(bad)?;
+    let config = network_of(variant, preset, &file)?;
+    let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
+    let scope = Scope::trainable(file.tensors, &device);
+    let net = EatrStereo::load(&config, &scope)
+        .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
+    let m = input(&inputs_file, "M", DType::F32)?;
+    let a = input(&inputs_file, "A", DType::F32)?;
+    let l = input(&inputs_file, "L", DType::F32)?;
+    let s = input(&inputs_file, "S", DType::F32)?;
+    let actions = input(&inputs_file, "actions", DType::F32)?;
+    let t = input(&inputs_file, "t", DType::F32)?;
+    let noise = input(&inputs_file, "noise", DType::F32)?;
+    let obs = Observation { m, a, l, s };
+    net.check(&obs)
+        .map_err(|e| bad(format!("{}: {e}", inputs.display())))?;
+    let batch = m.dims()[0];
+    let chunk_shape = [batch, config.horizon, config.action_dim];
+    expect_shape(inputs, "actions", actions, &chunk_shape)?;
+    expect_shape(inputs, "noise", noise, &chunk_shape)?;
+    expect_shape(inputs, "t", t, &[batch])?;
+    let times = t.to_vec1::<f32>().map_err(failed)?;
+    if let Some((i, bad_t)) = times
+        .iter()
+        .enumerate()
+        .find(|(_, t)| !(0.0..1.0).contains(*t))
+    {
+        return Err(bad(format!(
+            "{}: input `t`[{i}] = {bad_t} is outside [0, 1)",
+            inputs.display()
+        )));
+    }
+
+    let objective = eatr_policy::net::objective::flow_matching_loss(&net, &obs, actions, t, noise)
+        .map_err(failed)?;
+    let mut outputs = BTreeMap::new();
+    outputs.insert("loss".to_string(), objective.loss.clone());
+    outputs.insert("x_t".to_string(), objective.x_t.clone());
+    outputs.insert("v".to_string(), objective.v.clone());
+    write_tensors(out, &outputs, &BTreeMap::new()).map_err(bad)?;
+    let value = objective
+        .loss
+        .to_vec1::<f32>()
+        .map_err(failed)?
+        .first()
+        .copied()
+        .unwrap_or(f32::NAN);
+    eatr_tools::say!("{}: loss {value:.6}", out.display());
+    if let Some(grads_path) = grads {
+        let store = objective.loss.backward().map_err(failed)?;
+        let mut gradients = BTreeMap::new();
+        let mut unreached = Vec::new();
+        for (name, var) in scope.vars() {
+            let gradient = match store.get(var.as_tensor()) {
+                Some(g) => g.clone(),
+                None => {
+                    unreached.push(name.clone());
+                    var.as_tensor().zeros_like().map_err(failed)?
+                }
+            };
+            gradients.insert(name, gradient);
+        }
+        write_tensors(grads_path, &gradients, &BTreeMap::new()).map_err(bad)?;
+        eatr_tools::say!(
+            "{}: gradients of {} tensors",
+            grads_path.display(),
+            gradients.len()
+        );
+        if !unreached.is_empty() {
+            // Written as zeros, but a tensor the loss never reaches is a bug worth seeing.
+            eatr_tools::esay!(
+                "eatrctl model: no gradient reached {} tensors (written as zeros): {}",
+                unreached.len(),
+                unreached.join(", ")
+            );
+        }
+    }
+    Ok(())
+}
+
+/// An input's shape, or an error naming the input, the file and both shapes.
+fn expect_shape(inputs: &Path, name: &str, t: &Tensor, shape: &[usize]) -> CmdResult {
+    if t.dims() == shape {
+        Ok(())
+    } else {
+        Err(bad(format!(
+            "{}: input `{name}` has shape {:?}, expected {shape:?}",
+            inputs.display(),
+            t.dims()
+        )))
+    }
+}
+
+/// The network a command runs: `--variant`/`--preset`, else the file's metadata.
+fn network_of(
+    variant: Option<Variant>,
+    preset: Option<Preset>,
+    file: &WeightsFile,
+) -> Result<NetConfig, (u8, String)> {
+    let weights = &file.path;
+    let config = match (variant, preset, &file.network) {
+        (Some(v), Some(p), _) => NetConfig::preset(v, p),
+        (None, None, Some(c)) => c.clone(),
+        (Some(v), None, Some(c)) if c.variant == v => c.clone(),
+        (None, None, None) => {
+            return Err(bad(format!(
+                "{} has no `eatr.network` metadata: give --variant and --preset",
+                weights.display()
+            )))
+        }
+        _ => {
+            return Err(bad(
+                "give both --variant and --preset, or neither (to use the file's metadata)",
+            ))
+        }
+    };
+    Ok(config)
 }
 
 /// A deterministic textured test view (the backbone's cost does not depend on content).

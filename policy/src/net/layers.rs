@@ -41,7 +41,13 @@ impl Linear {
         // The one check of EATR_POLICY_KERNELS: a bad value fails every load here, with
         // the variable's own error, before any weight is packed.
         let path = super::kernels::selected().map_err(WeightError::Kernels)?;
-        if weight.device().is_cpu() && weight.dtype() == DType::F32 && path != KernelPath::Candle {
+        // A trainable weight stays a tensor: the packed kernel has no backward pass and
+        // would keep a copy that the optimizer's updates never reach.
+        if weight.device().is_cpu()
+            && weight.dtype() == DType::F32
+            && path != KernelPath::Candle
+            && !weight.is_variable()
+        {
             let host_weight = weight
                 .flatten_all()
                 .and_then(|w| w.to_vec1::<f32>())
@@ -67,6 +73,11 @@ impl Linear {
     /// in the cache.
     pub fn forward_act(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
         match &self.weights {
+            // A gradient would stop here without a word: refuse instead.
+            LinearWeights::Packed(_) if x.track_op() => candle_core::bail!(
+                "a packed (frozen) linear layer got an input that tracks gradients: load \
+                 the network from a trainable scope"
+            ),
             LinearWeights::Packed(packed) if x.device().is_cpu() && x.dtype() == DType::F32 => {
                 packed_linear::apply(x, packed, activation)
             }
@@ -120,8 +131,15 @@ impl LayerNorm {
                 source,
             })
         };
+        // Trainable weights get no host copies: they would go stale at the first update
+        // (and the forward pass takes the differentiable path for them anyway).
+        let affine = if weight.is_variable() || bias.is_variable() {
+            None
+        } else {
+            Some((host(&weight, "weight")?, host(&bias, "bias")?))
+        };
         Ok(Self {
-            affine: Some((host(&weight, "weight")?, host(&bias, "bias")?)),
+            affine,
             weight: Some(weight),
             bias: Some(bias),
             eps: 1e-5,

@@ -6,7 +6,8 @@
 //! two of the baselines), [`expert`] (the flow-matching action expert), assembled by
 //! [`model`] for each of the nine [`Variant`]s. [`backbone`] holds the frozen encoders,
 //! [`file`] the weights-file format, [`policy`] the whole observation → chunk path,
-//! [`kernels`] the hand-written CPU kernels and the choice among them. The robot glue
+//! [`kernels`] the hand-written CPU kernels and the choice among them, [`objective`] the
+//! flow-matching training loss. The robot glue
 //! (a robot config's network shape, normalisation and file locations) is
 //! [`crate::robot`], outside `net`.
 //!
@@ -39,6 +40,7 @@ pub mod file;
 pub mod kernels;
 pub mod layers;
 pub mod model;
+pub mod objective;
 pub mod policy;
 pub mod pretrained;
 pub mod rng;

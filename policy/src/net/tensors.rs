@@ -1,9 +1,14 @@
-//! Where the network's tensors come from: a weights file, or a seeded initialisation that
-//! records every tensor it creates so it can be written out. Both are read through
+//! Where the network's tensors come from: a weights file, a seeded initialisation that
+//! records every tensor it creates so it can be written out, or trainable variables (a
+//! file's tensors made [`Var`]s, for training: [`Scope::trainable`]). All are read through
 //! [`Scope`], whose dotted paths (`scope.pp("cvat").pp("attn")`) read exactly like the names
 //! in POLICY-SPEC.
+//!
+//! A network loaded from a trainable scope is differentiable end to end: its layers see
+//! that their weights are variables and take candle's composed ops instead of the fast
+//! kernels, which have no backward pass (see [`super::kernels`]).
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device, Tensor, Var};
 use std::cell::RefCell;
 use std::collections::{BTreeMap, HashMap};
 use std::rc::Rc;
@@ -44,6 +49,12 @@ pub enum Init {
 
 enum Origin {
     File(HashMap<String, Tensor>),
+    /// A file's tensors, each handed out as a [`Var`] (created on first read, so only the
+    /// tensors the variant reads are trained).
+    Trainable {
+        tensors: HashMap<String, Tensor>,
+        vars: BTreeMap<String, Var>,
+    },
     Seeded {
         rng: SplitMix64,
         created: BTreeMap<String, Tensor>,
@@ -67,6 +78,18 @@ impl Scope {
     /// Tensors of a loaded file (already f32 or converted by the caller).
     pub fn from_tensors(tensors: HashMap<String, Tensor>, device: &Device) -> Self {
         Self::new(Origin::File(tensors), device)
+    }
+
+    /// `tensors` as trainable variables: every tensor the network reads becomes a [`Var`]
+    /// (a copy: `tensors` are not changed by training), listed by [`Scope::vars`].
+    pub fn trainable(tensors: HashMap<String, Tensor>, device: &Device) -> Self {
+        Self::new(
+            Origin::Trainable {
+                tensors,
+                vars: BTreeMap::new(),
+            },
+            device,
+        )
     }
 
     /// A seeded initialisation: the same seed gives bit-identical tensors.
@@ -124,27 +147,25 @@ impl Scope {
         let device = store.device.clone();
         store.used.push(full.clone());
         match &mut store.origin {
-            Origin::File(tensors) => {
-                let Some(tensor) = tensors.get(&full) else {
-                    return Err(WeightError::Missing {
-                        name: full,
-                        expected: shape.to_vec(),
-                    });
-                };
-                if tensor.dims() != shape {
-                    return Err(WeightError::WrongShape {
-                        name: full,
-                        expected: shape.to_vec(),
-                        found: tensor.dims().to_vec(),
-                    });
+            Origin::File(tensors) => checked(tensors, full, shape).cloned(),
+            Origin::Trainable { tensors, vars } => {
+                if let Some(var) = vars.get(&full) {
+                    return Ok(var.as_tensor().clone());
                 }
-                if tensor.dtype() != DType::F32 {
-                    return Err(WeightError::WrongDtype {
-                        name: full,
-                        found: tensor.dtype(),
-                    });
-                }
-                Ok(tensor.clone())
+                let tensor = checked(tensors, full.clone(), shape)?;
+                // A copy of the storage: the update of a step must not reach the source.
+                let var =
+                    Var::from_tensor(&tensor.copy().map_err(|source| WeightError::Candle {
+                        name: full.clone(),
+                        source,
+                    })?)
+                    .map_err(|source| WeightError::Candle {
+                        name: full.clone(),
+                        source,
+                    })?;
+                let tensor = var.as_tensor().clone();
+                vars.insert(full, var);
+                Ok(tensor)
             }
             Origin::Seeded { rng, created } => {
                 let count: usize = shape.iter().product();
@@ -166,6 +187,15 @@ impl Scope {
         }
     }
 
+    /// The trainable variables the network read, by name; empty unless the scope is
+    /// [`Scope::trainable`].
+    pub fn vars(&self) -> BTreeMap<String, Var> {
+        match &self.store.borrow().origin {
+            Origin::Trainable { vars, .. } => vars.clone(),
+            _ => BTreeMap::new(),
+        }
+    }
+
     /// Every tensor name the network read, in reading order.
     pub fn used_names(&self) -> Vec<String> {
         self.store.borrow().used.clone()
@@ -176,7 +206,7 @@ impl Scope {
     pub fn unused_names(&self) -> Vec<String> {
         let store = self.store.borrow();
         match &store.origin {
-            Origin::File(tensors) => {
+            Origin::File(tensors) | Origin::Trainable { tensors, .. } => {
                 let used: std::collections::HashSet<&String> = store.used.iter().collect();
                 let mut unused: Vec<String> = tensors
                     .keys()
@@ -194,7 +224,35 @@ impl Scope {
     pub fn created(&self) -> BTreeMap<String, Tensor> {
         match &self.store.borrow().origin {
             Origin::Seeded { created, .. } => created.clone(),
-            Origin::File(_) => BTreeMap::new(),
+            _ => BTreeMap::new(),
         }
     }
+}
+
+/// The tensor `name` of `tensors`, checked to be f32 of exactly `shape`.
+fn checked<'a>(
+    tensors: &'a HashMap<String, Tensor>,
+    name: String,
+    shape: &[usize],
+) -> Result<&'a Tensor, WeightError> {
+    let Some(tensor) = tensors.get(&name) else {
+        return Err(WeightError::Missing {
+            name,
+            expected: shape.to_vec(),
+        });
+    };
+    if tensor.dims() != shape {
+        return Err(WeightError::WrongShape {
+            name,
+            expected: shape.to_vec(),
+            found: tensor.dims().to_vec(),
+        });
+    }
+    if tensor.dtype() != DType::F32 {
+        return Err(WeightError::WrongDtype {
+            name,
+            found: tensor.dtype(),
+        });
+    }
+    Ok(tensor)
 }

@@ -70,7 +70,10 @@ pub fn attention_with(
         KeyValues::Merged { k, v } => (k, v, false),
         KeyValues::Split { k_t, v } => (k_t, v, true),
     };
+    // The fused kernel has no backward pass: anything that tracks gradients (training)
+    // takes the composed path.
     let fused = path.runs_here()
+        && !(q.track_op() || k.track_op() || v.track_op())
         && fused_head_width(path, head_width)
         && heads * head_width == width
         && [q, k, v]

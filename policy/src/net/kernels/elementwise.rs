@@ -334,6 +334,10 @@ pub fn layer_norm(
     eps: f64,
 ) -> Result<Tensor> {
     let width = x.dim(candle_core::D::Minus1)?;
+    let tracked = x.track_op() || tensors.is_some_and(|(w, b)| w.track_op() || b.track_op());
+    if tracked {
+        return differentiable::layer_norm(x, tensors, eps);
+    }
     if on_cpu_f32(x) {
         if let Some((w, b)) = affine {
             if w.len() != width || b.len() != width {
@@ -363,7 +367,10 @@ fn on_cpu_f32(x: &Tensor) -> bool {
 
 /// GELU (tanh approximation).
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
-    if on_cpu_f32(x) {
+    if x.track_op() {
+        // candle's tanh GELU has a backward pass.
+        x.gelu()
+    } else if on_cpu_f32(x) {
         x.contiguous()?.apply_op1_no_bwd(&Gelu)
     } else {
         x.gelu()
@@ -372,10 +379,39 @@ pub fn gelu(x: &Tensor) -> Result<Tensor> {
 
 /// Softmax over the last axis.
 pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
-    if on_cpu_f32(x) {
+    if x.track_op() {
+        differentiable::softmax_last_dim(x)
+    } else if on_cpu_f32(x) {
         x.contiguous()?.apply_op1_no_bwd(&SoftmaxLastDim)
     } else {
         candle_nn::ops::softmax_last_dim(x)
+    }
+}
+
+/// The same functions composed of candle ops that have a backward pass: what a tensor
+/// that tracks gradients (a trainable weight, or anything computed from one) goes through.
+/// The fast kernels above would silently cut the graph (`apply_op1_no_bwd`).
+pub mod differentiable {
+    use candle_core::{Result, Tensor, D};
+
+    /// LayerNorm over the last axis, `(x - mean) / sqrt(var + eps) * w + b` (biased variance).
+    pub fn layer_norm(x: &Tensor, affine: Option<(&Tensor, &Tensor)>, eps: f64) -> Result<Tensor> {
+        let width = x.dim(D::Minus1)? as f64;
+        let centred = x.broadcast_sub(&(x.sum_keepdim(D::Minus1)? / width)?)?;
+        let variance = (centred.sqr()?.sum_keepdim(D::Minus1)? / width)?;
+        let normed = centred.broadcast_div(&(variance + eps)?.sqrt()?)?;
+        match affine {
+            Some((w, b)) => normed.broadcast_mul(w)?.broadcast_add(b),
+            None => Ok(normed),
+        }
+    }
+
+    /// Softmax over the last axis. The row maximum is subtracted for range and detached:
+    /// softmax does not depend on it, so no gradient should flow through it.
+    pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+        let shifted = x.broadcast_sub(&x.max_keepdim(D::Minus1)?.detach())?;
+        let exp = shifted.exp()?;
+        exp.broadcast_div(&exp.sum_keepdim(D::Minus1)?)
     }
 }
 
