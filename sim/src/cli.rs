@@ -211,6 +211,103 @@ pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value,
     serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
 }
 
+/// One frame of a demonstration: an executor tick as the lockstep saw it, and the two views
+/// rendered from the world at that tick.
+#[derive(Debug)]
+pub struct DemoFrame<'a> {
+    /// Episode time, s.
+    pub t_s: f64,
+    /// Joint positions at the tick, config order, rad.
+    pub q_rad: &'a [f64],
+    /// The base's orientation, w x y z.
+    pub base_quat_wxyz: [f64; 4],
+    /// The executor's command of the tick, config order, rad.
+    pub q_target_rad: &'a [f64],
+    /// The subtask in progress.
+    pub subtask: Option<&'static str>,
+    /// Primary (left) and auxiliary (right) views, RGB8, row-major, top row first.
+    pub left_rgb: &'a [u8],
+    pub right_rgb: &'a [u8],
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+/// Records expert episodes in lockstep with both views rendered at every executor tick
+/// (`eatrctl demo`): one EGL context for every episode it records.
+pub struct DemoRecorder {
+    #[cfg(feature = "mujoco")]
+    renderer: crate::Renderer,
+    #[cfg(feature = "mujoco")]
+    views: (Vec<u8>, Vec<u8>),
+}
+
+impl DemoRecorder {
+    /// Opens the renderer (EGL) for the task world of `config`.
+    #[cfg(feature = "mujoco")]
+    pub fn new(config: &Config) -> Result<Self, SimError> {
+        let renderer = crate::Renderer::new(config)?;
+        let n = renderer.view_bytes();
+        Ok(Self {
+            renderer,
+            views: (vec![0u8; n], vec![0u8; n]),
+        })
+    }
+
+    #[cfg(not(feature = "mujoco"))]
+    pub fn new(_config: &Config) -> Result<Self, SimError> {
+        Err(SimError::NoMujoco)
+    }
+
+    /// Runs one expert episode (as `sim episode` would) and hands every tick with its two
+    /// views to `on_frame`; returns the episode's result object (`sim episode`'s JSON).
+    #[cfg(feature = "mujoco")]
+    pub fn record(
+        &mut self,
+        config: &Config,
+        args: &EpisodeArgs,
+        mut on_frame: impl FnMut(&DemoFrame<'_>) -> Result<(), SimError>,
+    ) -> Result<serde_json::Value, SimError> {
+        use crate::{EpisodeSpec, Lockstep, LockstepSettings};
+        check_episode(config, args)?;
+        let mut settings = LockstepSettings::from_config(config);
+        if let Some(text) = &args.instruction {
+            settings.instruction = text.clone();
+        }
+        settings.timeout_s = args.timeout_s;
+        settings.policy_latency_s = args.latency_s;
+        let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
+        let k = self.renderer.intrinsics();
+        let Self { renderer, views } = self;
+        let result = Lockstep::new(config, settings)?.run_episode_observed(spec, |tick| {
+            let (left, right) = (&mut views.0, &mut views.1);
+            renderer.render(tick.world, left, right)?;
+            on_frame(&DemoFrame {
+                t_s: tick.t_s,
+                q_rad: tick.q_rad,
+                base_quat_wxyz: tick.base_quat_wxyz,
+                q_target_rad: tick.q_target_rad,
+                subtask: tick.subtask,
+                left_rgb: left,
+                right_rgb: right,
+                width_px: k.width_px,
+                height_px: k.height_px,
+            })
+        })?;
+        serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
+    }
+
+    #[cfg(not(feature = "mujoco"))]
+    pub fn record(
+        &mut self,
+        config: &Config,
+        args: &EpisodeArgs,
+        _on_frame: impl FnMut(&DemoFrame<'_>) -> Result<(), SimError>,
+    ) -> Result<serde_json::Value, SimError> {
+        check_episode(config, args)?;
+        Err(SimError::NoMujoco)
+    }
+}
+
 #[cfg(feature = "mujoco")]
 fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), SimError> {
     let io = |source| SimError::Io {

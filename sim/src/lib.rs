@@ -60,7 +60,7 @@ pub use truth::{task_truth, TaskParams, TaskTruth};
 #[cfg(feature = "mujoco")]
 pub use expert::{Expert, Phase};
 #[cfg(feature = "mujoco")]
-pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings};
+pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings, TickRecord};
 #[cfg(feature = "mujoco")]
 pub use render::Renderer;
 #[cfg(feature = "mujoco")]

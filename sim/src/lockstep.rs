@@ -16,7 +16,7 @@ use crate::executor::{ClampKind, ExecutorCore, ExecutorParams, ProprioInput, Tic
 use crate::expert::{Expert, Phase};
 use crate::instruction::basket_target;
 use crate::judge::{Subtask, SubtaskJudge};
-use crate::state::JointState;
+use crate::state::{JointState, SimState};
 use crate::truth::{task_truth, TaskParams, TaskTruth};
 use crate::world::World;
 use crate::SimError;
@@ -92,6 +92,26 @@ pub struct EpisodeResult {
     pub phases: Vec<(Phase, f64)>,
 }
 
+/// One executor tick of a lockstep episode: what a demonstration frame records. The
+/// joints are those the executor read at the tick, before its command moved anything.
+#[derive(Debug)]
+pub struct TickRecord<'a> {
+    pub tick: u64,
+    /// Episode time, s.
+    pub t_s: f64,
+    /// The world at the tick (what the cameras see).
+    pub world: &'a SimState,
+    /// Joint positions at the tick (what the executor read), config order, rad.
+    pub q_rad: &'a [f64],
+    /// The base's orientation, w x y z.
+    pub base_quat_wxyz: [f64; 4],
+    /// The executor's command of the tick (its first sub-step): target positions, config
+    /// order, rad — what was sent.
+    pub q_target_rad: &'a [f64],
+    /// The subtask in progress (the first not yet done), `None` once all are.
+    pub subtask: Option<&'static str>,
+}
+
 /// The episode runner.
 pub struct Lockstep {
     config: Config,
@@ -126,6 +146,16 @@ impl Lockstep {
 
     /// Runs episode `spec` with the scripted expert as the policy.
     pub fn run_episode(&self, spec: EpisodeSpec) -> Result<EpisodeResult, SimError> {
+        self.run_episode_observed(spec, |_| Ok(()))
+    }
+
+    /// [`Lockstep::run_episode`], handing every executor tick to `on_tick` (a demonstration
+    /// recorder renders and stores it); an error from `on_tick` ends the episode with it.
+    pub fn run_episode_observed(
+        &self,
+        spec: EpisodeSpec,
+        mut on_tick: impl FnMut(&TickRecord<'_>) -> Result<(), SimError>,
+    ) -> Result<EpisodeResult, SimError> {
         let config = &self.config;
         let s = &self.settings;
         let wall = Instant::now();
@@ -177,7 +207,21 @@ impl Lockstep {
             if success_t.is_some() || tick >= max_ticks {
                 break;
             }
-            if ep.step(tick, now_ns, t_ep, &truth, &s.instruction) {
+            let base_quat_wxyz = ep.world.base_quat_wxyz();
+            let (tripped, command) = ep.step(tick, now_ns, t_ep, &truth, &s.instruction);
+            on_tick(&TickRecord {
+                tick,
+                t_s: t_ep,
+                world: &state,
+                q_rad: &state.joint_q_rad[..dof],
+                base_quat_wxyz,
+                q_target_rad: &command.q_target_rad,
+                subtask: subtask_t
+                    .iter()
+                    .position(Option::is_none)
+                    .map(|k| SUBTASKS[k]),
+            })?;
+            if tripped {
                 // A safety trip ends the episode as a failure: nothing moves any more.
                 break;
             }
@@ -302,8 +346,8 @@ struct Episode {
 
 impl Episode {
     /// One executor tick at `now_ns` (episode time `t_ep`): the ready chunk in, the executor's
-    /// step, the policy's observation when due, the physics through the actuator law. True
-    /// when a safety trip stopped the executor.
+    /// step, the policy's observation when due, the physics through the actuator law.
+    /// Whether a safety trip stopped the executor, and the tick's command.
     fn step(
         &mut self,
         tick: u64,
@@ -311,7 +355,7 @@ impl Episode {
         t_ep: f64,
         truth: &TaskTruth,
         instruction: &str,
-    ) -> bool {
+    ) -> (bool, TickOutput) {
         let joints = self.world.joint_state();
         self.read_joints(&joints);
         self.deliver(tick, now_ns);
@@ -330,8 +374,8 @@ impl Episode {
         if self.pending.is_none() && tick >= self.next_obs_tick {
             self.observe(tick, now_ns, truth, &joints, instruction);
         }
-        self.actuate(now_ns, out);
-        matches!(self.core.mode(), Mode::Safe | Mode::Estop)
+        self.actuate(now_ns, out.clone());
+        (matches!(self.core.mode(), Mode::Safe | Mode::Estop), out)
     }
 
     fn read_joints(&mut self, joints: &JointState) {

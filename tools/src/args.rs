@@ -117,6 +117,39 @@ pub fn max_tokens(text: &str) -> Result<usize, String> {
     count(text, 2, 512)
 }
 
+/// Demonstration episodes one `eatrctl demo` records: 1 to a hundred thousand.
+pub fn episodes(text: &str) -> Result<usize, String> {
+    count(text, 1, 100_000)
+}
+
+/// Training steps of one run: 1 to a hundred million.
+pub fn train_steps(text: &str) -> Result<usize, String> {
+    count(text, 1, 100_000_000)
+}
+
+/// Samples per training batch: 1 to 4096.
+pub fn batch(text: &str) -> Result<usize, String> {
+    count(text, 1, 4096)
+}
+
+/// A step interval (logging, checkpoints): 1 to a hundred million.
+pub fn every_steps(text: &str) -> Result<usize, String> {
+    count(text, 1, 100_000_000)
+}
+
+/// A learning rate: finite, in (0, 1].
+pub fn learning_rate(text: &str) -> Result<f64, String> {
+    let value: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number"))?;
+    if value > 0.0 && value <= 1.0 {
+        Ok(value)
+    } else {
+        Err(format!("must be in (0, 1], got {value}"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

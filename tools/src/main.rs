@@ -2,6 +2,8 @@
 
 use eatr_tools::can_decode;
 mod control;
+mod dataset;
+mod demo;
 mod model;
 mod plot;
 mod printable;
@@ -11,6 +13,7 @@ mod sim;
 mod status;
 mod stitch;
 mod task;
+mod train;
 mod watch;
 
 use clap::{Parser, Subcommand};
@@ -137,6 +140,23 @@ enum Cmd {
         #[command(subcommand)]
         cmd: model::ModelCmd,
     },
+    /// Record expert demonstrations of the MuJoCo task in lockstep, straight into a LeRobot
+    /// v2.1 dataset (both views as PNG, the state, the executor's commands, the subtasks).
+    ///
+    /// Exit code 0: written; 1: MuJoCo unavailable, a failed episode run or too few expert
+    /// successes; 2: bad arguments, config or output directory.
+    Demo(demo::DemoArgs),
+    /// Train EATR-Stereo on a LeRobot v2.1 dataset (flow matching, AdamW, warm-up + cosine),
+    /// with checkpoints and --resume; writes a weights file the policy runs.
+    ///
+    /// Exit code 0: trained; 1: a step or a write failed; 2: bad arguments, dataset or
+    /// weights; 130: stopped by a signal (a checkpoint was written).
+    Train(train::TrainArgs),
+    /// LeRobot v2.1 datasets: `info`.
+    Dataset {
+        #[command(subcommand)]
+        cmd: dataset::DatasetCmd,
+    },
     /// The MuJoCo task world offline: `render` an episode's head views, run a lockstep
     /// `episode`, print the `mjcf` (needs a build with `--features eatr-sim/mujoco`).
     Sim {
@@ -188,6 +208,9 @@ fn main() -> ExitCode {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::Model { cmd } => model::run(&config, cmd),
         Cmd::Sim { cmd } => sim::run(&config, cmd),
+        Cmd::Demo(args) => demo::run(&config, &args),
+        Cmd::Dataset { cmd } => dataset::run(cmd),
+        Cmd::Train(args) => train::run(&config, &args),
         Cmd::Task { cmd } => ExitCode::from(task::run(&config, cmd)),
         Cmd::Record(args) => ExitCode::from(record::run(&config, &args)),
         Cmd::Scene(args) => match scene::run(&config, &args) {

@@ -76,6 +76,21 @@ pub enum ModelCmd {
         #[arg(long, value_name = "G.safetensors")]
         grads: Option<PathBuf>,
     },
+    /// Time training steps on one fixed batch (an inputs file of `loss`): the objective,
+    /// its gradients, clipping and one AdamW update, as `eatrctl train` steps — the side by
+    /// side of tools/bench/train_torch.py (BENCHMARKS.md).
+    ///
+    /// Exit code 0: timed; 1: a step failed; 2: bad arguments or files.
+    TrainBench {
+        #[arg(long, value_name = "W.safetensors")]
+        weights: PathBuf,
+        #[arg(long, value_name = "I.safetensors")]
+        inputs: PathBuf,
+        #[arg(long, default_value_t = 20, value_parser = eatr_tools::args::steps)]
+        steps: usize,
+        #[arg(long, default_value_t = 3, value_parser = eatr_tools::args::warmup_steps)]
+        warmup: usize,
+    },
     /// Time full policy steps (backbone on two 240x320 views, context, router, 4 Euler
     /// steps) on this machine: p50/p99 after warm-up.
     Bench {
@@ -184,6 +199,12 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
             out,
             grads,
         } => loss(variant, preset, &weights, &inputs, &out, grads.as_deref()),
+        ModelCmd::TrainBench {
+            weights,
+            inputs,
+            steps,
+            warmup,
+        } => train_bench(&weights, &inputs, steps, warmup),
         ModelCmd::Bench {
             shape,
             backbone,
@@ -432,6 +453,59 @@ fn loss(
             );
         }
     }
+    Ok(())
+}
+
+/// `eatrctl model train-bench`: training steps on one fixed batch, timed.
+fn train_bench(weights: &Path, inputs: &Path, steps: usize, warmup: usize) -> CmdResult {
+    kernels::selected().map_err(bad)?;
+    eatr_train::memory::keep_freed_memory();
+    let device = Device::Cpu;
+    let file = WeightsFile::read(weights, &device).map_err(bad)?;
+    let config = network_of(None, None, &file)?;
+    let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
+    let scope = Scope::trainable(file.tensors, &device);
+    let net = EatrStereo::load(&config, &scope)
+        .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
+    let get = |name| input(&inputs_file, name, DType::F32);
+    let (m, a, l, s) = (get("M")?, get("A")?, get("L")?, get("S")?);
+    let (actions, t, noise) = (get("actions")?, get("t")?, get("noise")?);
+    let obs = Observation { m, a, l, s };
+    net.check(&obs)
+        .map_err(|e| bad(format!("{}: {e}", inputs.display())))?;
+    let mut optimizer =
+        eatr_train::AdamW::new(scope.vars(), eatr_train::AdamWConfig::default()).map_err(failed)?;
+    let mut step = || -> candle_core::Result<f32> {
+        let objective =
+            eatr_policy::net::objective::flow_matching_loss(&net, &obs, actions, t, noise)?;
+        let grads = objective.loss.backward()?;
+        optimizer.step(&grads, 1e-4)?;
+        Ok(objective.loss.to_vec1::<f32>()?[0])
+    };
+    let first_loss = step().map_err(failed)?;
+    for _ in 1..warmup {
+        step().map_err(failed)?;
+    }
+    let start = Instant::now();
+    let mut last_loss = first_loss;
+    for _ in 0..steps {
+        last_loss = step().map_err(failed)?;
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    eatr_tools::say!(
+        "{}",
+        serde_json::json!({
+            "impl": "eatr-candle",
+            "variant": config.variant.to_string(),
+            "threads": candle_core::utils::get_num_threads(),
+            "batch": m.dims()[0],
+            "steps": steps,
+            "steps_per_s": steps as f64 / elapsed,
+            "ms_per_step": 1e3 * elapsed / steps as f64,
+            "first_loss": first_loss,
+            "last_loss": last_loss,
+        })
+    );
     Ok(())
 }
 

@@ -1,0 +1,260 @@
+//! `eatrctl demo`: expert demonstrations of the MuJoCo task, recorded in lockstep straight
+//! into a LeRobot v2.1 dataset (issue 16). Each frame is one executor tick: the policy's
+//! state vector at the tick, the executor's command of the tick (what was sent) as the
+//! action, both views rendered from the world at the tick, and the subtask in progress.
+//!
+//! A dataset's `fps` is `executor.rate_hz`, and a sample's action row k is the command at tick
+//! t + k: that is the policy's chunk only when the policy runs at the executor's rate, so a
+//! config where `policy.rate_hz` differs is refused.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::Args;
+use eatr_dataset::{DatasetSpec, DatasetWriter, Frame};
+use eatr_rt_config::Config;
+use eatr_sim::cli::{DemoFrame, DemoRecorder, EpisodeArgs};
+use eatr_sim::{Condition, PositionSet, SimError};
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Successful episodes to record.
+    #[arg(long, value_parser = eatr_tools::args::episodes)]
+    episodes: usize,
+    /// Seed of the first episode; each attempt takes the next seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(
+        long,
+        default_value = "clean",
+        value_name = "clean|occluded|head-motion"
+    )]
+    condition: String,
+    #[arg(long, default_value = "id", value_name = "id|ood")]
+    positions: String,
+    /// Default: `policy.instruction` of the config.
+    #[arg(long, value_name = "TEXT")]
+    instruction: Option<String>,
+    /// Simulated time after which an episode fails, s.
+    #[arg(long, default_value_t = 120.0, value_parser = eatr_tools::args::duration_s)]
+    timeout_s: f64,
+    /// Compute time charged per policy step, in simulated ms.
+    #[arg(long, default_value_t = 50.0, value_parser = eatr_tools::args::latency_ms)]
+    latency_ms: f64,
+    /// Keep the expert's failed episodes too (by default a failure is counted and skipped:
+    /// it would teach the failure).
+    #[arg(long)]
+    keep_failures: bool,
+    /// Give up after this many attempts in all (default: 2 x --episodes + 10).
+    #[arg(long, value_parser = eatr_tools::args::episodes)]
+    max_attempts: Option<usize>,
+    /// The dataset directory (must not exist, or be empty).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
+/// The LeRobot layout of this robot: state and action names, GR00T's modality groups.
+pub fn dataset_spec(config: &Config) -> Result<DatasetSpec, String> {
+    let robot = &config.robot;
+    if (config.executor.rate_hz - config.policy.rate_hz).abs() > 1e-9 {
+        return Err(format!(
+            "executor.rate_hz = {} but policy.rate_hz = {}: a dataset's frames are executor \
+             ticks and a sample's actions the next ticks' commands, which is the policy's \
+             chunk only when both run at one rate; set them equal",
+            config.executor.rate_hz, config.policy.rate_hz
+        ));
+    }
+    let mut state_names = vec![String::new(); robot.state_dim()];
+    for joint in &robot.joints {
+        state_names[joint.state_index] = joint.name.clone();
+    }
+    for (index, axis) in robot.pose.state_index_wxyz.iter().zip(["w", "x", "y", "z"]) {
+        state_names[*index] = format!("base_quat_{axis}");
+    }
+    let action_names = robot.joints.iter().map(|j| j.name.clone()).collect();
+    let contiguous = |name: &str, indices: &[usize]| -> Result<(String, usize, usize), String> {
+        let (first, last) = match (indices.first(), indices.last()) {
+            (Some(f), Some(l)) => (*f, *l),
+            _ => return Err(format!("body group {name:?} has no entries")),
+        };
+        if last + 1 - first != indices.len() {
+            return Err(format!(
+                "body group {name:?} is not one contiguous slice ({indices:?}): GR00T's \
+                 meta/modality.json needs each group's entries side by side"
+            ));
+        }
+        Ok((name.to_string(), first, last + 1))
+    };
+    let mut state_groups = Vec::new();
+    let mut action_groups = Vec::new();
+    for group in robot.body_groups() {
+        state_groups.push(contiguous(&group.name, &group.state_indices)?);
+        let joints: Vec<usize> = robot
+            .joints
+            .iter()
+            .enumerate()
+            .filter(|(_, j)| j.group == group.name)
+            .map(|(k, _)| k)
+            .collect();
+        if !joints.is_empty() {
+            action_groups.push(contiguous(&group.name, &joints)?);
+        }
+    }
+    Ok(DatasetSpec {
+        fps: config.executor.rate_hz,
+        robot_type: format!("eatr-{}dof", robot.dof()),
+        state_names,
+        action_names,
+        image_height_px: config.camera.height_px,
+        image_width_px: config.camera.width_px,
+        state_groups,
+        action_groups,
+    })
+}
+
+/// PNG bytes of an RGB8 view.
+fn png(rgb: &[u8], width_px: u32, height_px: u32) -> Result<Vec<u8>, String> {
+    let mut bytes = Vec::with_capacity(rgb.len() / 2);
+    let mut encoder = png::Encoder::new(&mut bytes, width_px, height_px);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    // Fast: the views are re-read once per training run, written once.
+    encoder.set_compression(png::Compression::Fast);
+    let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
+    writer.write_image_data(rgb).map_err(|e| e.to_string())?;
+    writer.finish().map_err(|e| e.to_string())?;
+    Ok(bytes)
+}
+
+/// The dataset frame of one recorded tick.
+fn frame(config: &Config, tick: &DemoFrame<'_>) -> Result<Frame, String> {
+    let q: Vec<f32> = tick.q_rad.iter().map(|&q| q as f32).collect();
+    let quat = tick.base_quat_wxyz.map(|v| v as f32);
+    let mut state = vec![0f32; config.robot.state_dim()];
+    eatr_policy::robot::state_vector(&config.robot, &q, quat, &mut state);
+    Ok(Frame {
+        state,
+        action: tick.q_target_rad.iter().map(|&q| q as f32).collect(),
+        timestamp_s: tick.t_s as f32,
+        left_png: png(tick.left_rgb, tick.width_px, tick.height_px)?,
+        right_png: png(tick.right_rgb, tick.width_px, tick.height_px)?,
+        subtask: tick.subtask.map(str::to_string),
+    })
+}
+
+pub fn run(config: &Config, args: &DemoArgs) -> ExitCode {
+    match record(config, args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err((code, message)) => {
+            eatr_tools::esay!("eatrctl demo: {message}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
+    let bad = |e: String| (2u8, e);
+    let condition: Condition = args
+        .condition
+        .parse()
+        .map_err(|e: SimError| bad(e.to_string()))?;
+    let positions: PositionSet = args
+        .positions
+        .parse()
+        .map_err(|e: SimError| bad(e.to_string()))?;
+    let spec = dataset_spec(config).map_err(bad)?;
+    let instruction = args
+        .instruction
+        .clone()
+        .unwrap_or_else(|| config.policy.instruction.clone());
+    let mut episode = EpisodeArgs {
+        policy: "expert".into(),
+        seed: args.seed,
+        condition,
+        positions,
+        instruction: Some(instruction.clone()),
+        timeout_s: args.timeout_s,
+        latency_s: args.latency_ms / 1000.0,
+    };
+    eatr_sim::cli::check_episode(config, &episode).map_err(|e| bad(e.to_string()))?;
+    let mut writer = DatasetWriter::create(&args.out, spec).map_err(|e| bad(e.to_string()))?;
+    let sim_failed = |e: SimError| match e {
+        SimError::BadInput { .. } | SimError::Config { .. } => (2u8, e.to_string()),
+        _ => (1u8, e.to_string()),
+    };
+    let mut recorder = DemoRecorder::new(config).map_err(sim_failed)?;
+    let max_attempts = args.max_attempts.unwrap_or(2 * args.episodes + 10);
+    let progress = indicatif::ProgressBar::new(args.episodes as u64);
+    progress.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} demo [{elapsed_precise}] {bar:30} {pos}/{len} episodes, {msg} (ETA {eta})",
+        )
+        .expect("a valid template"),
+    );
+    let wall = Instant::now();
+    let (mut kept, mut failed, mut attempts, mut frames_total) = (0usize, 0usize, 0usize, 0u64);
+    while kept < args.episodes {
+        if attempts >= max_attempts {
+            progress.abandon();
+            return Err((
+                1,
+                format!(
+                    "only {kept} of {} episodes succeeded in {attempts} attempts (seeds {}..{}): \
+                     the dataset in {} is incomplete (no meta files); try other seeds or \
+                     --keep-failures",
+                    args.episodes,
+                    args.seed,
+                    episode.seed,
+                    args.out.display()
+                ),
+            ));
+        }
+        let mut frames = Vec::new();
+        let mut frame_error = None;
+        let result = recorder.record(config, &episode, |tick| match frame(config, tick) {
+            Ok(f) => {
+                frames.push(f);
+                Ok(())
+            }
+            Err(e) => {
+                frame_error = Some(e.clone());
+                Err(SimError::State(e))
+            }
+        });
+        if let Some(e) = frame_error {
+            return Err((1, format!("seed {}: {e}", episode.seed)));
+        }
+        let result = result.map_err(sim_failed)?;
+        attempts += 1;
+        let success = result["success"].as_bool().unwrap_or(false);
+        if success || args.keep_failures {
+            frames_total += frames.len() as u64;
+            writer
+                .write_episode(&instruction, &frames)
+                .map_err(|e| (1, e.to_string()))?;
+            kept += 1;
+            progress.inc(1);
+        } else {
+            failed += 1;
+        }
+        progress.set_message(format!(
+            "{frames_total} frames, {failed} expert failures skipped"
+        ));
+        episode.seed += 1;
+    }
+    progress.finish_and_clear();
+    let summary = writer.finish().map_err(|e| (1, e.to_string()))?;
+    eatr_tools::say!(
+        "{}: {} episodes, {} frames at {} fps ({} expert failures skipped, seeds {}..{}), {:.1} s",
+        args.out.display(),
+        summary.episodes,
+        summary.frames,
+        summary.fps,
+        failed,
+        args.seed,
+        episode.seed,
+        wall.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

@@ -1,0 +1,469 @@
+//! `eatrctl train`: EATR-Stereo from demonstrations (issue 16), a thin shell around
+//! `eatr-train`: the dataset through the frozen backbone once, then AdamW steps on the
+//! flow-matching objective, with a progress bar, a JSON-lines log, checkpoints (every
+//! `--checkpoint-every` steps and when stopped by SIGINT/SIGTERM) and `--resume`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use clap::Args;
+use eatr_dataset::Dataset;
+use eatr_policy::net::file::{WeightsFile, BACKBONE_KEY, NETWORK_KEY};
+use eatr_policy::net::{
+    init_weights, BackboneConfig, NetConfig, Normalisation, Preset, SeededBackbone, Variant,
+};
+use eatr_policy::robot::robot_net_config;
+use eatr_rt_config::Config;
+use eatr_train::checkpoint::{self, RunRecord};
+use eatr_train::features::featurise;
+use eatr_train::{AdamWConfig, TrainConfig, Trainer};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// A LeRobot v2.1 dataset (`eatrctl demo`, `eatrctl dataset build`).
+    #[arg(long, value_name = "DIR")]
+    dataset: PathBuf,
+    #[arg(long, default_value = "eatr")]
+    variant: Variant,
+    #[arg(long, default_value = "tiny")]
+    preset: Preset,
+    /// Steps of the run (the schedule's length: 5% warm-up, then cosine to zero).
+    #[arg(long, value_parser = eatr_tools::args::train_steps)]
+    steps: usize,
+    #[arg(long, default_value_t = 16, value_parser = eatr_tools::args::batch)]
+    batch: usize,
+    /// Peak learning rate (AdamW, beta 0.95/0.999, weight decay 1e-5, clip 1.0).
+    #[arg(long, default_value_t = 1e-4, value_parser = eatr_tools::args::learning_rate)]
+    lr: f64,
+    /// Seed of the initial weights (without --init), the data order, times and noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start from these weights (same variant and preset) instead of seeded ones.
+    #[arg(long, value_name = "W0.safetensors", conflicts_with = "resume")]
+    init: Option<PathBuf>,
+    /// The frozen backbone, without --init (`seeded`; `pretrained` is not trainable yet).
+    #[arg(long, default_value = "seeded", value_parser = ["seeded", "pretrained"])]
+    backbone: String,
+    /// A JSON object per logged step: step, loss, lr, grad_norm, steps_per_s, epoch, wall_s.
+    #[arg(long, value_name = "L.jsonl")]
+    log: Option<PathBuf>,
+    #[arg(long, default_value_t = 1, value_parser = eatr_tools::args::every_steps)]
+    log_every: usize,
+    /// Write a checkpoint every this many steps (and when stopped); default: every 10% of
+    /// the run.
+    #[arg(long, value_parser = eatr_tools::args::every_steps)]
+    checkpoint_every: Option<usize>,
+    /// Where checkpoints go (default: `<out>.checkpoints/` beside --out); the last two stay.
+    #[arg(long, value_name = "DIR")]
+    checkpoint_dir: Option<PathBuf>,
+    /// Continue the run of this checkpoint: same dataset and settings, the data order and
+    /// the optimizer's state restored exactly.
+    #[arg(long, value_name = "CKPT.safetensors")]
+    resume: Option<PathBuf>,
+    /// The trained weights (a weights file `eatrd policy` and `eatrctl model` load).
+    #[arg(long, value_name = "W.safetensors")]
+    out: PathBuf,
+}
+
+type Failure = (u8, String);
+
+fn bad(e: impl std::fmt::Display) -> Failure {
+    (2, e.to_string())
+}
+
+fn failed(e: impl std::fmt::Display) -> Failure {
+    (1, e.to_string())
+}
+
+pub fn run(config: &Config, args: &TrainArgs) -> ExitCode {
+    match train(config, args) {
+        Ok(code) => code,
+        Err((code, message)) => {
+            eatr_tools::esay!("eatrctl train: {message}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+/// The network and backbone a run trains, from --init, --resume or the arguments.
+struct Start {
+    net: NetConfig,
+    backbone: BackboneConfig,
+    /// Initial tensors (the network's, perhaps more).
+    tensors: HashMap<String, Tensor>,
+    init: String,
+    resume: Option<checkpoint::Checkpoint>,
+}
+
+fn network_of_file(
+    metadata: &HashMap<String, String>,
+    path: &Path,
+    args: &TrainArgs,
+    robot_net: &NetConfig,
+) -> Result<(NetConfig, BackboneConfig), Failure> {
+    let net: NetConfig = metadata
+        .get(NETWORK_KEY)
+        .ok_or_else(|| bad(format!("{}: no `{NETWORK_KEY}` metadata", path.display())))
+        .and_then(|json| {
+            serde_json::from_str(json)
+                .map_err(|e| bad(format!("{}: `{NETWORK_KEY}`: {e}", path.display())))
+        })?;
+    if net.variant != args.variant || net.preset != Some(args.preset) {
+        return Err(bad(format!(
+            "{} holds a {} {} network; this run trains {} {} (give the same --variant and \
+             --preset, or other weights)",
+            path.display(),
+            net.variant,
+            net.preset.map_or("custom".into(), |p| p.to_string()),
+            args.variant,
+            args.preset
+        )));
+    }
+    if net != *robot_net {
+        return Err(bad(format!(
+            "{}: its network differs from this robot's {} {} network (widths or body groups)",
+            path.display(),
+            args.variant,
+            args.preset
+        )));
+    }
+    let backbone: BackboneConfig = metadata
+        .get(BACKBONE_KEY)
+        .ok_or_else(|| bad(format!("{}: no `{BACKBONE_KEY}` metadata", path.display())))
+        .and_then(|json| {
+            serde_json::from_str(json)
+                .map_err(|e| bad(format!("{}: `{BACKBONE_KEY}`: {e}", path.display())))
+        })?;
+    Ok((net, backbone))
+}
+
+fn start(config: &Config, args: &TrainArgs) -> Result<Start, Failure> {
+    let robot_net = robot_net_config(args.variant, args.preset, &config.robot);
+    if let Some(path) = &args.resume {
+        let ckpt = checkpoint::read(path).map_err(bad)?;
+        let (net, backbone) = network_of_file(&ckpt.metadata, path, args, &robot_net)?;
+        return Ok(Start {
+            net,
+            backbone,
+            tensors: ckpt.weights.clone(),
+            init: ckpt.record.init.clone(),
+            resume: Some(ckpt),
+        });
+    }
+    if let Some(path) = &args.init {
+        let file = WeightsFile::read(path, &Device::Cpu).map_err(bad)?;
+        let (net, backbone) = network_of_file(&file.metadata, path, args, &robot_net)?;
+        return Ok(Start {
+            net,
+            backbone,
+            tensors: file.tensors,
+            init: path.display().to_string(),
+            resume: None,
+        });
+    }
+    if args.backbone == "pretrained" {
+        return Err(bad(
+            "--backbone pretrained: training the pretrained backbone's adapters is not built \
+             yet; train on the seeded backbone (the default)",
+        ));
+    }
+    let backbone = BackboneConfig::seeded(args.seed);
+    let weights = init_weights(
+        &robot_net,
+        &backbone,
+        &Normalisation::identity(robot_net.state_dim, robot_net.action_dim),
+        args.seed,
+    )
+    .map_err(bad)?;
+    Ok(Start {
+        net: robot_net,
+        backbone,
+        tensors: weights.tensors.into_iter().collect(),
+        init: format!("seed {}", args.seed),
+        resume: None,
+    })
+}
+
+fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
+    args.checkpoint_dir.clone().unwrap_or_else(|| {
+        let mut dir = args.out.as_os_str().to_owned();
+        dir.push(".checkpoints");
+        PathBuf::from(dir)
+    })
+}
+
+fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
+    let wall = Instant::now();
+    eatr_train::memory::keep_freed_memory();
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        if !parent.is_dir() {
+            return Err(bad(format!(
+                "--out {}: the folder {} does not exist",
+                args.out.display(),
+                parent.display()
+            )));
+        }
+    }
+    let dataset = Dataset::open(&args.dataset).map_err(bad)?;
+    let summary = dataset.summary();
+    if (summary.fps - config.executor.rate_hz).abs() > 1e-9
+        || (config.policy.rate_hz - config.executor.rate_hz).abs() > 1e-9
+    {
+        return Err(bad(format!(
+            "the dataset runs at {} fps, executor.rate_hz is {} and policy.rate_hz {}: a \
+             sample's actions are the next ticks' commands, the policy's chunk only when all \
+             three are equal",
+            summary.fps, config.executor.rate_hz, config.policy.rate_hz
+        )));
+    }
+    let start = start(config, args)?;
+    let BackboneConfig::Seeded {
+        seed,
+        patch_px,
+        max_text_tokens,
+    } = start.backbone
+    else {
+        return Err(bad(
+            "the weights use the pretrained backbone, whose adapters are not trainable yet",
+        ));
+    };
+    let device = Device::Cpu;
+    let backbone = SeededBackbone::new(
+        seed,
+        patch_px,
+        max_text_tokens,
+        start.net.token_width,
+        &device,
+    )
+    .map_err(failed)?;
+
+    let bar = indicatif::ProgressBar::new(summary.frames);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} features [{elapsed_precise}] {bar:30} {pos}/{len} frames (ETA {eta})",
+        )
+        .expect("a valid template"),
+    );
+    let featurised = featurise(&dataset, &backbone, &start.net, |done, _| {
+        bar.set_position(done)
+    })
+    .map_err(|e| bad(format!("{}: {e}", args.dataset.display())))?;
+    bar.finish_and_clear();
+    let features_s = wall.elapsed().as_secs_f64();
+
+    let train_config = TrainConfig {
+        steps: args.steps as u64,
+        batch: args.batch,
+        lr: args.lr,
+        seed: args.seed,
+        optimizer: AdamWConfig::default(),
+    };
+    let mut trainer =
+        Trainer::new(&start.net, start.tensors, featurised.set, train_config).map_err(bad)?;
+    let mut wall_before = 0.0;
+    if let Some(ckpt) = &start.resume {
+        let r = &ckpt.record;
+        if r.config != train_config {
+            return Err(bad(format!(
+                "the checkpoint's run had --steps {} --batch {} --lr {} --seed {}; give the \
+                 same to resume it",
+                r.config.steps, r.config.batch, r.config.lr, r.config.seed
+            )));
+        }
+        if r.dataset != featurised.fingerprint {
+            return Err(bad(format!(
+                "{} is not the dataset the checkpoint trained on ({} episodes, {} frames, \
+                 digest {}; this one: {} episodes, {} frames, digest {})",
+                args.dataset.display(),
+                r.dataset.episodes,
+                r.dataset.frames,
+                &r.dataset.digest[..12.min(r.dataset.digest.len())],
+                featurised.fingerprint.episodes,
+                featurised.fingerprint.frames,
+                &featurised.fingerprint.digest[..12]
+            )));
+        }
+        trainer
+            .restore_optimizer(&ckpt.optimizer, r.steps_done)
+            .map_err(bad)?;
+        wall_before = r.wall_s;
+    }
+
+    let device_tensors = featurised.normalisation.tensors(&device).map_err(failed)?;
+    let mut metadata = BTreeMap::new();
+    metadata.insert(
+        NETWORK_KEY.to_string(),
+        serde_json::to_string(&start.net).expect("the network config serialises"),
+    );
+    metadata.insert(
+        BACKBONE_KEY.to_string(),
+        serde_json::to_string(&start.backbone).expect("the backbone config serialises"),
+    );
+    let record = |trainer: &Trainer, wall_s: f64| RunRecord {
+        steps_done: trainer.steps_done(),
+        config: train_config,
+        dataset: featurised.fingerprint.clone(),
+        init: start.init.clone(),
+        wall_s,
+    };
+
+    let mut log = match &args.log {
+        Some(path) => {
+            // A resumed run appends to its log; a new one starts it afresh.
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(start.resume.is_some())
+                .truncate(start.resume.is_none())
+                .open(path)
+                .map_err(|e| bad(format!("--log {}: {e}", path.display())))?;
+            Some(std::io::BufWriter::new(file))
+        }
+        None => None,
+    };
+    let ckpt_dir = checkpoint_dir(args);
+    let ckpt_every = args
+        .checkpoint_every
+        .map(|k| k as u64)
+        .unwrap_or((args.steps as u64 / 10).max(1));
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone()).map_err(failed)?;
+    }
+
+    let total = train_config.steps;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} train [{elapsed_precise}] {bar:30} {pos}/{len} {msg} (ETA {eta})",
+        )
+        .expect("a valid template"),
+    );
+    bar.set_position(trainer.steps_done());
+    eatr_tools::say!(
+        "{} {} on {}: {} samples ({} episodes), batch {}, {} steps from step {} ({:.1} s of features)",
+        args.variant,
+        args.preset,
+        args.dataset.display(),
+        trainer.samples(),
+        summary.episodes,
+        args.batch,
+        total,
+        trainer.steps_done(),
+        features_s
+    );
+    let loop_start = Instant::now();
+    let steps_at_start = trainer.steps_done();
+    let (mut first_loss, mut last_loss) = (None, None);
+    while trainer.steps_done() < total {
+        if stop.load(Ordering::Relaxed) {
+            bar.abandon();
+            let path = write_checkpoint(
+                &ckpt_dir,
+                &trainer,
+                &device_tensors,
+                &metadata,
+                &record(&trainer, wall_before + wall.elapsed().as_secs_f64()),
+            )?;
+            eatr_tools::esay!(
+                "eatrctl train: stopped at step {}; checkpoint {} (continue with --resume {})",
+                trainer.steps_done(),
+                path.display(),
+                path.display()
+            );
+            return Ok(ExitCode::from(130));
+        }
+        let step = trainer.step().map_err(failed)?;
+        first_loss.get_or_insert(step.loss);
+        last_loss = Some(step.loss);
+        let elapsed = loop_start.elapsed().as_secs_f64();
+        let steps_per_s = (step.step - steps_at_start) as f64 / elapsed.max(1e-9);
+        bar.set_position(step.step);
+        bar.set_message(format!(
+            "loss {:.4} lr {:.2e} |g| {:.3} {:.2} steps/s",
+            step.loss, step.lr, step.grad_norm, steps_per_s
+        ));
+        if let Some(out) = log.as_mut() {
+            if step.step % args.log_every as u64 == 0 || step.step == total {
+                let line = serde_json::json!({
+                    "step": step.step,
+                    "loss": step.loss,
+                    "lr": step.lr,
+                    "grad_norm": step.grad_norm,
+                    "clipped": step.clipped,
+                    "steps_per_s": steps_per_s,
+                    "epoch": step.epoch,
+                    "wall_s": wall_before + wall.elapsed().as_secs_f64(),
+                });
+                writeln!(out, "{line}")
+                    .and_then(|()| out.flush())
+                    .map_err(|e| failed(format!("--log: {e}")))?;
+            }
+        }
+        if step.step % ckpt_every == 0 && step.step < total {
+            write_checkpoint(
+                &ckpt_dir,
+                &trainer,
+                &device_tensors,
+                &metadata,
+                &record(&trainer, wall_before + wall.elapsed().as_secs_f64()),
+            )?;
+        }
+    }
+    bar.finish_and_clear();
+    let wall_s = wall_before + wall.elapsed().as_secs_f64();
+    checkpoint::write(
+        &args.out,
+        &trainer,
+        &device_tensors,
+        &metadata,
+        &record(&trainer, wall_s),
+        false,
+    )
+    .map_err(bad)?;
+    let steps_run = trainer.steps_done() - steps_at_start;
+    eatr_tools::say!(
+        "{}: {} steps, loss {} -> {}, {:.2} steps/s, {:.1} s in all",
+        args.out.display(),
+        trainer.steps_done(),
+        first_loss.map_or("-".into(), |l| format!("{l:.4}")),
+        last_loss.map_or("-".into(), |l| format!("{l:.4}")),
+        steps_run as f64 / loop_start.elapsed().as_secs_f64().max(1e-9),
+        wall_s
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes `step-NNNNNNNN.safetensors` into `dir` and keeps the newest two.
+fn write_checkpoint(
+    dir: &Path,
+    trainer: &Trainer,
+    norm: &BTreeMap<String, Tensor>,
+    metadata: &BTreeMap<String, String>,
+    record: &RunRecord,
+) -> Result<PathBuf, Failure> {
+    std::fs::create_dir_all(dir)
+        .map_err(|e| failed(format!("checkpoint folder {}: {e}", dir.display())))?;
+    let path = dir.join(format!("step-{:08}.safetensors", trainer.steps_done()));
+    checkpoint::write(&path, trainer, norm, metadata, record, true).map_err(failed)?;
+    let mut existing: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| failed(format!("checkpoint folder {}: {e}", dir.display())))?
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("step-") && n.ends_with(".safetensors"))
+        })
+        .collect();
+    existing.sort();
+    for old in existing.iter().rev().skip(2) {
+        let _ = std::fs::remove_file(old);
+    }
+    Ok(path)
+}

@@ -1,0 +1,407 @@
+//! The loop record → dataset → train → run (issue 16), through `eatrctl` as a user runs it:
+//! `eatrctl demo` writes a LeRobot v2.1 dataset of MuJoCo expert episodes (checked with
+//! pyarrow and against the LeRobot meta layout), `eatrctl dataset info` summarises it,
+//! `eatrctl train` lowers the flow-matching loss on it and writes weights the policy loads and
+//! runs; a run stopped by SIGTERM resumes from its checkpoint to the same weights as an
+//! uninterrupted run; bad datasets and weights are refused with what is wrong.
+
+mod common;
+
+use common::{eatrctl, run, temp_dir};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn path(p: &Path) -> &str {
+    p.to_str().expect("temporary paths are UTF-8")
+}
+
+/// Where `tools/fetch-python-tools.sh` put pyarrow (its lookup).
+fn python_dir() -> PathBuf {
+    if let Some(dir) = std::env::var_os("EATR_PYTHON_DIR") {
+        return dir.into();
+    }
+    let cache = std::env::var_os("EATR_CACHE_DIR")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("eatr")))
+        .unwrap_or_else(|| PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/eatr"));
+    cache.join("python")
+}
+
+fn losses(log: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .map(|line| {
+            let v: serde_json::Value = serde_json::from_str(line).unwrap();
+            for key in ["step", "loss", "lr", "grad_norm", "steps_per_s"] {
+                assert!(v.get(key).is_some(), "log line without {key}: {line}");
+            }
+            (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap())
+        })
+        .collect()
+}
+
+fn tensors_equal(a: &Path, b: &Path) {
+    let device = candle_core::Device::Cpu;
+    let a = eatr_policy::net::WeightsFile::read(a, &device).unwrap();
+    let b = eatr_policy::net::WeightsFile::read(b, &device).unwrap();
+    let mut names: Vec<&String> = a.tensors.keys().collect();
+    names.sort();
+    assert_eq!(
+        names,
+        {
+            let mut n: Vec<&String> = b.tensors.keys().collect();
+            n.sort();
+            n
+        },
+        "the same tensors"
+    );
+    for name in names {
+        let x = a.tensors[name]
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let y = b.tensors[name]
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert!(x == y, "{name} differs");
+    }
+}
+
+#[test]
+fn demonstrations_train_a_policy_that_loads_and_runs() {
+    let dir = temp_dir("learning");
+    let d = &dir.0;
+    let data = d.join("demo");
+    if !eatr_sim::mujoco_available() {
+        let out = eatrctl()
+            .args([
+                "demo",
+                "--episodes",
+                "2",
+                "--seed",
+                "1",
+                "--out",
+                path(&data),
+            ])
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        eprintln!("built without MuJoCo: only the refusal is checked");
+        return;
+    }
+    let said = run(eatrctl().args([
+        "demo",
+        "--episodes",
+        "2",
+        "--seed",
+        "1",
+        "--out",
+        path(&data),
+    ]));
+    println!("{said}");
+
+    // The contract: info --json, LeRobot v2.1 meta, parquet columns of widths 37 and 33.
+    let info = run(eatrctl().args(["dataset", "info", path(&data), "--json"]));
+    let info: serde_json::Value = serde_json::from_str(info.trim()).unwrap();
+    assert_eq!(info["episodes"], 2, "{info}");
+    assert_eq!(info["fps"], 10.0, "{info}");
+    let frames = info["frames"].as_u64().unwrap();
+    assert!(
+        frames > 100,
+        "two successful expert episodes are longer: {info}"
+    );
+    assert!(info["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|t| t.as_str().unwrap().contains("red basket")));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("meta/info.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["codebase_version"], "v2.1");
+    for file in [
+        "episodes.jsonl",
+        "tasks.jsonl",
+        "stats.json",
+        "modality.json",
+    ] {
+        assert!(data.join("meta").join(file).is_file(), "meta/{file}");
+    }
+    let script = format!(
+        r#"
+import json, sys
+import pyarrow.parquet as pq
+t = pq.read_table({file:?})
+cols = set(t.column_names)
+need = {{"observation.state", "action", "observation.images.left", "observation.images.right",
+        "timestamp", "frame_index", "episode_index", "index", "task_index"}}
+assert need <= cols, cols
+s = t.column("observation.state").to_pylist()
+a = t.column("action").to_pylist()
+assert len(s[0]) == 37 and len(a[0]) == 33, (len(s[0]), len(a[0]))
+img = t.column("observation.images.left").to_pylist()[0]
+assert img["bytes"][:8] == b"\x89PNG\r\n\x1a\n", img["bytes"][:8]
+fi = t.column("frame_index").to_pylist()
+assert fi == list(range(len(fi))), fi[:5]
+print(len(fi))
+"#,
+        file = path(&data.join("data/chunk-000/episode_000000.parquet"))
+    );
+    let rows = run(Command::new("python3")
+        .env("PYTHONPATH", python_dir())
+        .args(["-c", &script]));
+    assert!(rows.trim().parse::<u64>().unwrap() > 50, "{rows}");
+
+    // 100 steps lower the loss clearly; the weights load and run.
+    let weights = d.join("w.safetensors");
+    let log = d.join("log.jsonl");
+    let said = run(eatrctl().args([
+        "train",
+        "--dataset",
+        path(&data),
+        "--variant",
+        "eatr",
+        "--preset",
+        "tiny",
+        "--steps",
+        "100",
+        "--batch",
+        "8",
+        "--seed",
+        "0",
+        "--lr",
+        "3e-3",
+        "--log",
+        path(&log),
+        "--out",
+        path(&weights),
+    ]));
+    println!("{said}");
+    let curve = losses(&log);
+    assert_eq!(curve.len(), 100);
+    assert_eq!(curve.last().unwrap().0, 100);
+    let first: f64 = curve[..10].iter().map(|c| c.1).sum::<f64>() / 10.0;
+    let last: f64 = curve[90..].iter().map(|c| c.1).sum::<f64>() / 10.0;
+    // Measured on two expert episodes: 1.49 -> 1.19 (the first steps mostly learn the
+    // noise part of the target); an untrained or broken step stays near the first value.
+    assert!(last < 0.9 * first, "loss {first:.4} -> {last:.4}");
+    println!("loss over the first 10 steps {first:.4}, the last 10 {last:.4}");
+    let bench = run(eatrctl().args([
+        "model",
+        "bench",
+        "--preset",
+        "tiny",
+        "--weights",
+        path(&weights),
+        "--steps",
+        "2",
+        "--warmup",
+        "0",
+        "--json",
+    ]));
+    assert!(bench.contains("p50"), "{bench}");
+    let info = run(eatrctl().args(["model", "info", path(&weights)]));
+    assert!(
+        info.contains("eatr.train"),
+        "the weights say how they were made: {info}"
+    );
+}
+
+#[test]
+fn a_stopped_run_resumes_to_the_weights_of_an_uninterrupted_one() {
+    let dir = temp_dir("resume");
+    let d = &dir.0;
+    if !eatr_sim::mujoco_available() {
+        eprintln!("built without MuJoCo: no demonstrations to train on");
+        return;
+    }
+    let data = d.join("demo");
+    run(eatrctl().args([
+        "demo",
+        "--episodes",
+        "1",
+        "--seed",
+        "3",
+        "--out",
+        path(&data),
+    ]));
+    let train = |out: &Path, extra: &[&str]| {
+        let mut cmd = eatrctl();
+        cmd.args([
+            "train",
+            "--dataset",
+            path(&data),
+            "--preset",
+            "tiny",
+            "--steps",
+            "24",
+            "--batch",
+            "4",
+            "--seed",
+            "2",
+            "--checkpoint-every",
+            "5",
+            "--out",
+            path(out),
+        ])
+        .args(extra);
+        cmd
+    };
+    let straight = d.join("straight.safetensors");
+    run(&mut train(&straight, &[]));
+
+    // Stopped once its log shows step 8 (a checkpoint at step 5 exists by then).
+    let stopped = d.join("stopped.safetensors");
+    let log = d.join("stopped.jsonl");
+    let mut child = train(&stopped, &["--log", path(&log)])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    loop {
+        let steps = std::fs::read_to_string(&log)
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if steps >= 8 {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before it was stopped"
+        );
+        assert!(std::time::Instant::now() < deadline, "no progress in 600 s");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(!stopped.exists(), "a stopped run writes no final weights");
+    let ckpt = stderr
+        .split("--resume ")
+        .nth(1)
+        .and_then(|rest| rest.split(')').next())
+        .map(PathBuf::from)
+        .unwrap_or_else(|| panic!("no checkpoint named: {stderr}"));
+    assert!(ckpt.is_file(), "{}", ckpt.display());
+    // Other settings are refused; the same ones continue the run.
+    let refused = train(&stopped, &["--resume", path(&ckpt), "--lr", "5e-4"])
+        .output()
+        .unwrap();
+    assert_eq!(refused.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("give the same to resume it"));
+    run(&mut train(
+        &stopped,
+        &["--resume", path(&ckpt), "--log", path(&log)],
+    ));
+    let curve = losses(&log);
+    assert_eq!(curve.last().unwrap().0, 24, "the log goes on to the end");
+    tensors_equal(&straight, &stopped);
+}
+
+#[test]
+fn bad_datasets_and_weights_are_refused_with_what_is_wrong() {
+    let dir = temp_dir("train-bad");
+    let d = &dir.0;
+    let out = d.join("w.safetensors");
+    let refuse = |args: &[&str], says: &str| {
+        let result = eatrctl().args(args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&result.stderr);
+        assert_eq!(result.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains(says),
+            "{args:?}: expected {says:?} in: {stderr}"
+        );
+        assert!(!out.exists(), "{args:?} wrote weights");
+    };
+    // Not a dataset at all.
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    refuse(
+        &[
+            "train",
+            "--dataset",
+            path(&empty),
+            "--steps",
+            "2",
+            "--out",
+            path(&out),
+        ],
+        "info.json",
+    );
+    refuse(&["dataset", "info", path(&empty)], "info.json");
+    // --init of another variant.
+    let mono = d.join("mono.safetensors");
+    run(eatrctl().args([
+        "model",
+        "init",
+        "--variant",
+        "mono",
+        "--preset",
+        "tiny",
+        "--out",
+        path(&mono),
+    ]));
+    if eatr_sim::mujoco_available() {
+        let data = d.join("demo");
+        run(eatrctl().args([
+            "demo",
+            "--episodes",
+            "1",
+            "--seed",
+            "5",
+            "--out",
+            path(&data),
+        ]));
+        refuse(
+            &[
+                "train",
+                "--dataset",
+                path(&data),
+                "--variant",
+                "eatr",
+                "--steps",
+                "2",
+                "--init",
+                path(&mono),
+                "--out",
+                path(&out),
+            ],
+            "holds a mono tiny network; this run trains eatr tiny",
+        );
+        // A NaN written into an episode file by another tool.
+        let script = format!(
+            r#"
+import pyarrow as pa, pyarrow.parquet as pq
+f = {file:?}
+t = pq.read_table(f)
+s = t.column("observation.state").to_pylist()
+s[3][7] = float("nan")
+i = t.column_names.index("observation.state")
+t = t.set_column(i, t.schema.field(i), pa.array(s, type=t.schema.field(i).type))
+pq.write_table(t, f)
+"#,
+            file = path(&data.join("data/chunk-000/episode_000000.parquet"))
+        );
+        run(Command::new("python3")
+            .env("PYTHONPATH", python_dir())
+            .args(["-c", &script]));
+        refuse(
+            &[
+                "train",
+                "--dataset",
+                path(&data),
+                "--steps",
+                "2",
+                "--out",
+                path(&out),
+            ],
+            "observation.state",
+        );
+    }
+}

@@ -1,0 +1,241 @@
+//! A LeRobot dataset through the frozen backbone, once: every frame's two views become the
+//! tokens the network sees (for `wide`, the side-by-side image's; for variants without the
+//! auxiliary view, the primary's alone), every state and action is normalised with the
+//! dataset's own statistics, and every task's text is tokenised. A training step then never
+//! decodes an image or runs the backbone.
+
+use eatr_dataset::Dataset;
+use eatr_policy::net::backbone::side_by_side;
+use eatr_policy::net::{Backbone, Image, NetConfig, Normalisation};
+
+use crate::checkpoint::{fingerprint, DatasetFingerprint};
+use crate::samples::{EpisodeFeatures, SampleShape, TrainingSet};
+
+/// The smallest standard deviation a dimension is scaled by: a joint the demonstrations
+/// never move (the legs of the fixed-base simulation, the base's orientation) would
+/// otherwise divide by zero.
+pub const STD_FLOOR: f32 = 1e-2;
+
+/// A dataset ready to train on.
+pub struct Featurised {
+    pub set: TrainingSet,
+    /// The dataset's statistics, as the weights file carries them.
+    pub normalisation: Normalisation,
+    pub fingerprint: DatasetFingerprint,
+    pub tasks: Vec<String>,
+}
+
+/// Mean and standard deviation (population) of each dimension, the std floored at
+/// [`STD_FLOOR`].
+fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut sum = vec![0f64; width];
+    let mut sum_sq = vec![0f64; width];
+    let mut n = 0f64;
+    for row in rows {
+        for (k, &v) in row.iter().enumerate() {
+            sum[k] += f64::from(v);
+            sum_sq[k] += f64::from(v) * f64::from(v);
+        }
+        n += 1.0;
+    }
+    let mean: Vec<f64> = sum.iter().map(|s| s / n.max(1.0)).collect();
+    let std = sum_sq
+        .iter()
+        .zip(&mean)
+        .map(|(sq, m)| ((sq / n.max(1.0) - m * m).max(0.0).sqrt() as f32).max(STD_FLOOR))
+        .collect();
+    (mean.iter().map(|&m| m as f32).collect(), std)
+}
+
+fn decode_png(bytes: &[u8], what: &str) -> Result<(Vec<u8>, usize, usize), String> {
+    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
+    decoder.set_transformations(png::Transformations::EXPAND);
+    let mut reader = decoder
+        .read_info()
+        .map_err(|e| format!("{what}: not a PNG: {e}"))?;
+    let (width, height) = (reader.info().width as usize, reader.info().height as usize);
+    let mut rgb = vec![0u8; reader.output_buffer_size().ok_or("PNG too large")?];
+    let info = reader
+        .next_frame(&mut rgb)
+        .map_err(|e| format!("{what}: {e}"))?;
+    if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
+        return Err(format!(
+            "{what}: a {:?} {:?}-bit PNG; the views must be RGB, 8 bits",
+            info.color_type, info.bit_depth
+        ));
+    }
+    rgb.truncate(width * height * 3);
+    Ok((rgb, width, height))
+}
+
+fn tokens(backbone: &dyn Backbone, image: &Image<'_>) -> Result<(Vec<f32>, usize), String> {
+    let t = backbone.encode_image(image).map_err(|e| e.to_string())?;
+    let n = t.dims().get(1).copied().unwrap_or(0);
+    let flat = t
+        .flatten_all()
+        .and_then(|t| t.to_vec1::<f32>())
+        .map_err(|e| e.to_string())?;
+    Ok((flat, n))
+}
+
+/// Featurises every episode of `dataset` for the network `net`; `progress(frames_done,
+/// frames_total)` after each episode.
+pub fn featurise(
+    dataset: &Dataset,
+    backbone: &dyn Backbone,
+    net: &NetConfig,
+    mut progress: impl FnMut(u64, u64),
+) -> Result<Featurised, String> {
+    let spec = dataset.spec();
+    if spec.state_names.len() != net.state_dim || spec.action_names.len() != net.action_dim {
+        return Err(format!(
+            "the dataset has {}-D states and {}-D actions, the network takes {} and {}",
+            spec.state_names.len(),
+            spec.action_names.len(),
+            net.state_dim,
+            net.action_dim
+        ));
+    }
+    let summary = dataset.summary();
+    if summary.frames == 0 {
+        return Err("the dataset has no frames".into());
+    }
+    // Pass 1, no images: the statistics.
+    let mut raw = Vec::new();
+    for meta in dataset.episodes() {
+        let episode = dataset
+            .read_episode(meta.episode_index, false)
+            .map_err(|e| e.to_string())?;
+        raw.push(episode);
+    }
+    let (state_mean, state_std) = mean_std(
+        raw.iter()
+            .flat_map(|e| e.frames.iter().map(|f| f.state.as_slice())),
+        net.state_dim,
+    );
+    let (action_mean, action_std) = mean_std(
+        raw.iter()
+            .flat_map(|e| e.frames.iter().map(|f| f.action.as_slice())),
+        net.action_dim,
+    );
+    let normalisation = Normalisation {
+        state_mean,
+        state_std,
+        action_mean,
+        action_std,
+    };
+    let normalise = |x: &[f32], mean: &[f32], std: &[f32]| -> Vec<f32> {
+        x.iter()
+            .zip(mean.iter().zip(std))
+            .map(|(v, (m, s))| (v - m) / s)
+            .collect()
+    };
+    let mut tasks: Vec<String> = Vec::new();
+    let mut episodes = Vec::new();
+    let mut done = 0u64;
+    let mut token_count = None;
+    for (meta, raw_episode) in dataset.episodes().iter().zip(&raw) {
+        let task = match tasks.iter().position(|t| *t == raw_episode.task) {
+            Some(k) => k,
+            None => {
+                tasks.push(raw_episode.task.clone());
+                tasks.len() - 1
+            }
+        };
+        let with_images = dataset
+            .read_episode(meta.episode_index, true)
+            .map_err(|e| e.to_string())?;
+        let mut features = EpisodeFeatures {
+            task,
+            primary: Vec::new(),
+            auxiliary: Vec::new(),
+            states: Vec::new(),
+            actions: Vec::new(),
+        };
+        for (t, frame) in with_images.frames.iter().enumerate() {
+            let what = |view: &str| format!("episode {} frame {t} {view} view", meta.episode_index);
+            let (left, w, h) = decode_png(&frame.left_png, &what("left"))?;
+            let (right, w2, h2) = decode_png(&frame.right_png, &what("right"))?;
+            if (w, h) != (w2, h2) {
+                return Err(format!(
+                    "{}: {w}x{h}, the right view {w2}x{h2}",
+                    what("left")
+                ));
+            }
+            let primary = Image::new(w, h, &left).ok_or_else(|| what("left"))?;
+            let auxiliary = Image::new(w, h, &right).ok_or_else(|| what("right"))?;
+            let (m, n) = if net.variant.wide_image() {
+                let wide = side_by_side(&primary, &auxiliary);
+                let image = Image::new(w, h, &wide).ok_or_else(|| what("wide"))?;
+                tokens(backbone, &image)?
+            } else {
+                tokens(backbone, &primary)?
+            };
+            if *token_count.get_or_insert(n) != n {
+                return Err(format!(
+                    "{}: {n} tokens, earlier frames {}: every view must have one size",
+                    what("left"),
+                    token_count.unwrap_or(0)
+                ));
+            }
+            features.primary.push(m);
+            if net.variant.uses_auxiliary() && !net.variant.wide_image() {
+                features.auxiliary.push(tokens(backbone, &auxiliary)?.0);
+            }
+            features.states.push(normalise(
+                &frame.state,
+                &normalisation.state_mean,
+                &normalisation.state_std,
+            ));
+            features.actions.push(normalise(
+                &frame.action,
+                &normalisation.action_mean,
+                &normalisation.action_std,
+            ));
+        }
+        done += features.states.len() as u64;
+        progress(done, summary.frames);
+        episodes.push(features);
+    }
+    let texts = tasks
+        .iter()
+        .map(|task| backbone.encode_text(task).map_err(|e| e.to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let shape = SampleShape {
+        tokens: token_count.unwrap_or(0),
+        token_width: net.token_width,
+        history: net.history,
+        horizon: net.horizon,
+        state_dim: net.state_dim,
+        action_dim: net.action_dim,
+    };
+    let fingerprint = fingerprint(
+        episodes.len() as u64,
+        episodes.iter().flat_map(|e| {
+            e.states
+                .iter()
+                .zip(&e.actions)
+                .map(|(s, a)| (s.as_slice(), a.as_slice()))
+        }),
+    );
+    let set = TrainingSet::new(shape, episodes, texts)?;
+    Ok(Featurised {
+        set,
+        normalisation,
+        fingerprint,
+        tasks,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn statistics_floor_a_dimension_that_never_moves() {
+        let rows = [vec![1.0f32, 5.0], vec![3.0, 5.0]];
+        let (mean, std) = mean_std(rows.iter().map(|r| r.as_slice()), 2);
+        assert_eq!(mean, [2.0, 5.0]);
+        assert_eq!(std, [1.0, STD_FLOOR]);
+    }
+}

@@ -1,0 +1,373 @@
+//! One training run: the network as trainable variables, AdamW, the schedule and the data
+//! order, stepped one batch at a time. No I/O: the shell (`eatrctl train`) logs, draws the
+//! progress bar and writes checkpoints ([`crate::checkpoint`]).
+
+use candle_core::{Device, Tensor};
+use std::collections::{BTreeMap, HashMap};
+
+use eatr_policy::net::objective::flow_matching_loss;
+use eatr_policy::net::{BuildError, EatrStereo, NetConfig, Observation, Scope};
+
+use crate::optimizer::{AdamW, AdamWConfig};
+use crate::order::DataOrder;
+use crate::samples::TrainingSet;
+use crate::schedule::WarmupCosine;
+
+/// What a run is asked to do.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainConfig {
+    /// Steps of the whole run (the schedule's length).
+    pub steps: u64,
+    /// Samples per step.
+    pub batch: usize,
+    /// The peak learning rate.
+    pub lr: f64,
+    /// Seed of the data order, the times and the noise.
+    pub seed: u64,
+    pub optimizer: AdamWConfig,
+}
+
+/// A run cannot start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("the network: {0}")]
+    Build(#[from] BuildError),
+    #[error("training data: {0}")]
+    Data(String),
+    #[error("a training step: {0}")]
+    Step(#[from] candle_core::Error),
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepLog {
+    /// Steps done after this one (1 after the first).
+    pub step: u64,
+    pub loss: f64,
+    pub lr: f64,
+    /// The gradients' global norm before clipping.
+    pub grad_norm: f64,
+    pub clipped: bool,
+    /// Passes over the data so far.
+    pub epoch: f64,
+}
+
+pub struct Trainer {
+    net: EatrStereo,
+    scope: Scope,
+    optimizer: AdamW,
+    schedule: WarmupCosine,
+    order: DataOrder,
+    set: TrainingSet,
+    config: TrainConfig,
+    device: Device,
+}
+
+impl Trainer {
+    /// A run from `initial` (every tensor the variant reads; more are ignored).
+    pub fn new(
+        net_config: &NetConfig,
+        initial: HashMap<String, Tensor>,
+        set: TrainingSet,
+        config: TrainConfig,
+    ) -> Result<Self, TrainError> {
+        if set.is_empty() {
+            return Err(TrainError::Data("the training set has no samples".into()));
+        }
+        let shape = set.shape();
+        let want = [
+            (shape.token_width, net_config.token_width, "token width"),
+            (shape.history, net_config.history, "history"),
+            (shape.horizon, net_config.horizon, "horizon"),
+            (shape.state_dim, net_config.state_dim, "state width"),
+            (shape.action_dim, net_config.action_dim, "action width"),
+        ];
+        for (got, expected, what) in want {
+            if got != expected {
+                return Err(TrainError::Data(format!(
+                    "the samples' {what} is {got}, the network's {expected}"
+                )));
+            }
+        }
+        let device = Device::Cpu;
+        let scope = Scope::trainable(initial, &device);
+        let net = EatrStereo::load(net_config, &scope)?;
+        let optimizer = AdamW::new(scope.vars(), config.optimizer)?;
+        Ok(Self {
+            net,
+            optimizer,
+            schedule: WarmupCosine::new(config.lr, config.steps),
+            order: DataOrder::new(config.seed, set.len(), config.batch),
+            set,
+            config,
+            device,
+            scope,
+        })
+    }
+
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    pub fn steps_done(&self) -> u64 {
+        self.optimizer.steps_done()
+    }
+
+    pub fn samples(&self) -> usize {
+        self.set.len()
+    }
+
+    /// The objective on step `step`'s batch without updating anything (the loss a step
+    /// would see), batch-mean over its task groups.
+    fn batch_loss(&mut self, step: u64) -> candle_core::Result<Tensor> {
+        let shape = self.set.shape();
+        let indices = self.order.batch(step);
+        let per_sample = shape.horizon * shape.action_dim;
+        let draws = self.order.draws(step, per_sample);
+        // Group by task, keeping each sample's position for its draws.
+        let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+        for (position, &sample) in indices.iter().enumerate() {
+            groups
+                .entry(self.set.task_of(sample))
+                .or_default()
+                .push(position);
+        }
+        let batch = indices.len() as f64;
+        let mut total: Option<Tensor> = None;
+        for positions in groups.values() {
+            let samples: Vec<usize> = positions.iter().map(|&p| indices[p]).collect();
+            let data = self.set.batch(&samples, &self.device)?;
+            let t: Vec<f32> = positions.iter().map(|&p| draws.t[p]).collect();
+            let noise: Vec<f32> = positions
+                .iter()
+                .flat_map(|&p| {
+                    draws.noise[p * per_sample..(p + 1) * per_sample]
+                        .iter()
+                        .copied()
+                })
+                .collect();
+            let n = positions.len();
+            let t = Tensor::from_vec(t, n, &self.device)?;
+            let noise =
+                Tensor::from_vec(noise, (n, shape.horizon, shape.action_dim), &self.device)?;
+            let obs = Observation {
+                m: &data.m,
+                a: &data.a,
+                l: &data.l,
+                s: &data.s,
+            };
+            let part = flow_matching_loss(&self.net, &obs, &data.actions, &t, &noise)?.loss;
+            let weighted = (part * (n as f64 / batch))?;
+            total = Some(match total {
+                Some(sum) => (sum + weighted)?,
+                None => weighted,
+            });
+        }
+        total.ok_or_else(|| candle_core::Error::Msg("an empty batch".into()))
+    }
+
+    /// One step: the batch's loss, its gradients, one AdamW update at the schedule's rate.
+    pub fn step(&mut self) -> Result<StepLog, TrainError> {
+        let step = self.steps_done();
+        let loss = self.batch_loss(step)?;
+        let value = f64::from(loss.to_vec1::<f32>()?[0]);
+        if !value.is_finite() {
+            return Err(TrainError::Data(format!(
+                "the loss of step {} is {value}: a NaN or infinity in the data or the weights",
+                step + 1
+            )));
+        }
+        let grads = loss.backward()?;
+        let lr = self.schedule.lr(step);
+        let report = self.optimizer.step(&grads, lr)?;
+        Ok(StepLog {
+            step: step + 1,
+            loss: value,
+            lr,
+            grad_norm: report.grad_norm,
+            clipped: report.clipped,
+            epoch: self.order.epochs_after(step + 1),
+        })
+    }
+
+    /// The current value of every trained tensor, by name (copies: later steps do not
+    /// change them).
+    pub fn weights(&self) -> Result<BTreeMap<String, Tensor>, TrainError> {
+        self.scope
+            .vars()
+            .into_iter()
+            .map(|(name, var)| Ok((name, var.as_tensor().detach().copy()?)))
+            .collect()
+    }
+
+    /// AdamW's moments, by `adamw.m.<name>` / `adamw.v.<name>`.
+    pub fn optimizer_state(&self) -> BTreeMap<String, Tensor> {
+        self.optimizer.state()
+    }
+
+    /// Continues a run: the moments and the step count of a checkpoint (the weights came in
+    /// through [`Trainer::new`]'s `initial`).
+    pub fn restore_optimizer(
+        &mut self,
+        state: &BTreeMap<String, Tensor>,
+        steps_done: u64,
+    ) -> Result<(), TrainError> {
+        if steps_done > self.config.steps {
+            return Err(TrainError::Data(format!(
+                "the checkpoint has done {steps_done} steps, more than the run's {}",
+                self.config.steps
+            )));
+        }
+        self.optimizer
+            .restore(state, steps_done)
+            .map_err(TrainError::Data)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::samples::{EpisodeFeatures, SampleShape};
+    use eatr_policy::net::rng::SplitMix64;
+    use eatr_policy::net::{Preset, Variant};
+
+    /// A small learnable problem: tokens and states random, each episode's actions a fixed
+    /// function of its tokens (the network can fit it).
+    fn set(config: &NetConfig, episodes: usize, frames: usize) -> TrainingSet {
+        let mut rng = SplitMix64::new(11);
+        let tokens = 6;
+        let d = config.token_width;
+        let eps = (0..episodes)
+            .map(|_| {
+                let level = rng.uniform_f32(-1.0, 1.0);
+                EpisodeFeatures {
+                    task: 0,
+                    primary: (0..frames)
+                        .map(|_| (0..tokens * d).map(|_| rng.normal_f32() + level).collect())
+                        .collect(),
+                    auxiliary: (0..frames)
+                        .map(|_| (0..tokens * d).map(|_| rng.normal_f32()).collect())
+                        .collect(),
+                    states: (0..frames)
+                        .map(|_| (0..config.state_dim).map(|_| rng.normal_f32()).collect())
+                        .collect(),
+                    actions: (0..frames)
+                        .map(|t| {
+                            (0..config.action_dim)
+                                .map(|k| level * (1.0 + k as f32 / 10.0) + 0.05 * t as f32)
+                                .collect()
+                        })
+                        .collect(),
+                }
+            })
+            .collect();
+        let text = Tensor::ones((1, 3, d), candle_core::DType::F32, &Device::Cpu).unwrap();
+        TrainingSet::new(
+            SampleShape {
+                tokens,
+                token_width: d,
+                history: config.history,
+                horizon: config.horizon,
+                state_dim: config.state_dim,
+                action_dim: config.action_dim,
+            },
+            eps,
+            vec![text],
+        )
+        .unwrap()
+    }
+
+    fn initial(config: &NetConfig) -> HashMap<String, Tensor> {
+        let seeded = Scope::seeded(1, &Device::Cpu);
+        EatrStereo::load(config, &seeded).unwrap();
+        seeded.created().into_iter().collect()
+    }
+
+    fn train_config(steps: u64) -> TrainConfig {
+        TrainConfig {
+            steps,
+            batch: 4,
+            lr: 1e-3,
+            seed: 5,
+            optimizer: AdamWConfig::default(),
+        }
+    }
+
+    #[test]
+    fn training_lowers_the_loss() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        let mut trainer = Trainer::new(
+            &config,
+            initial(&config),
+            set(&config, 3, 8),
+            train_config(60),
+        )
+        .unwrap();
+        let losses: Vec<f64> = (0..60).map(|_| trainer.step().unwrap().loss).collect();
+        let first = losses[..10].iter().sum::<f64>() / 10.0;
+        let last = losses[50..].iter().sum::<f64>() / 10.0;
+        assert!(
+            last < 0.6 * first,
+            "loss {first:.4} -> {last:.4}: {losses:?}"
+        );
+        assert_eq!(trainer.steps_done(), 60);
+    }
+
+    #[test]
+    fn a_resumed_run_is_bit_identical_to_an_uninterrupted_one() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        let data = set(&config, 2, 5);
+        let mut straight =
+            Trainer::new(&config, initial(&config), data.clone(), train_config(6)).unwrap();
+        for _ in 0..6 {
+            straight.step().unwrap();
+        }
+        let mut first =
+            Trainer::new(&config, initial(&config), data.clone(), train_config(6)).unwrap();
+        for _ in 0..3 {
+            first.step().unwrap();
+        }
+        let (weights, state) = (first.weights().unwrap(), first.optimizer_state());
+        drop(first);
+        let mut resumed = Trainer::new(
+            &config,
+            weights.into_iter().collect(),
+            data,
+            train_config(6),
+        )
+        .unwrap();
+        resumed.restore_optimizer(&state, 3).unwrap();
+        let mut last = None;
+        for _ in 3..6 {
+            last = Some(resumed.step().unwrap());
+        }
+        assert_eq!(last.unwrap().step, 6);
+        let (a, b) = (straight.weights().unwrap(), resumed.weights().unwrap());
+        assert_eq!(a.len(), b.len());
+        for (name, tensor) in &a {
+            let x = tensor.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let y = b[name].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert!(x == y, "{name} differs after resuming");
+        }
+    }
+
+    #[test]
+    fn samples_of_another_width_are_refused() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        let mut other = config.clone();
+        other.action_dim = 12;
+        let err = Trainer::new(
+            &config,
+            initial(&config),
+            set(&other, 1, 3),
+            train_config(2),
+        )
+        .err()
+        .expect("refused");
+        assert!(
+            err.to_string()
+                .contains("action width is 12, the network's 33"),
+            "{err}"
+        );
+    }
+}
