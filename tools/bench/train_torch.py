@@ -147,7 +147,7 @@ def main():
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
         opt.step()
-        return float(loss)
+        return float(loss.detach())
 
     first = step()
     if args.check:

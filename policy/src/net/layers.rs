@@ -94,7 +94,11 @@ impl Linear {
                         .reshape((*b, *t, ()))?,
                     _ => x.matmul(weight_t)?,
                 };
-                let y = y.broadcast_add(bias)?;
+                let y = if y.track_op() || bias.track_op() {
+                    super::kernels::elementwise::differentiable::bias_add(&y, bias)?
+                } else {
+                    y.broadcast_add(bias)?
+                };
                 match activation {
                     Activation::None => Ok(y),
                     Activation::Gelu => super::kernels::elementwise::gelu(&y),

@@ -368,8 +368,7 @@ fn on_cpu_f32(x: &Tensor) -> bool {
 /// GELU (tanh approximation).
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
     if x.track_op() {
-        // candle's tanh GELU has a backward pass.
-        x.gelu()
+        differentiable::gelu(x)
     } else if on_cpu_f32(x) {
         x.contiguous()?.apply_op1_no_bwd(&Gelu)
     } else {
@@ -388,30 +387,570 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
     }
 }
 
-/// The same functions composed of candle ops that have a backward pass: what a tensor
-/// that tracks gradients (a trainable weight, or anything computed from one) goes through.
-/// The fast kernels above would silently cut the graph (`apply_op1_no_bwd`).
+/// GELU, softmax and LayerNorm for tensors that track gradients (a trainable weight, or
+/// anything computed from one): the forward kernels above wrapped with a backward pass, so
+/// training runs at the kernels' speed (`apply_op1_no_bwd` would silently cut the graph).
+/// On other devices, or for other dtypes, candle's composed ops (`composed`) do the same.
 pub mod differentiable {
-    use candle_core::{Result, Tensor, D};
+    use super::{
+        contiguous_f32, exp_approx, gelu_rows, lane_reduce, layer_norm_rows, on_cpu_f32,
+        softmax_rows, sum_of_squares, LayerNormOp,
+    };
+    use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 
-    /// LayerNorm over the last axis, `(x - mean) / sqrt(var + eps) * w + b` (biased variance).
+    /// GELU (tanh approximation), with its derivative as the backward pass.
+    pub fn gelu(x: &Tensor) -> Result<Tensor> {
+        if on_cpu_f32(x) {
+            x.contiguous()?.apply_op1(GeluTrainable)
+        } else {
+            x.gelu()
+        }
+    }
+
+    /// Softmax over the last axis, backward `y (g - sum(g y))` per row.
+    pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+        if on_cpu_f32(x) {
+            x.contiguous()?.apply_op1(SoftmaxTrainable)
+        } else {
+            composed::softmax_last_dim(x)
+        }
+    }
+
+    /// LayerNorm over the last axis: the normalisation by the kernel (with its backward
+    /// pass), the affine part as candle ops (their gradients reach `weight` and `bias`).
     pub fn layer_norm(x: &Tensor, affine: Option<(&Tensor, &Tensor)>, eps: f64) -> Result<Tensor> {
-        let width = x.dim(D::Minus1)? as f64;
-        let centred = x.broadcast_sub(&(x.sum_keepdim(D::Minus1)? / width)?)?;
-        let variance = (centred.sqr()?.sum_keepdim(D::Minus1)? / width)?;
-        let normed = centred.broadcast_div(&(variance + eps)?.sqrt()?)?;
+        if !on_cpu_f32(x) {
+            return composed::layer_norm(x, affine, eps);
+        }
+        let normed = x
+            .contiguous()?
+            .apply_op1(LayerNorm0Trainable { eps: eps as f32 })?;
         match affine {
-            Some((w, b)) => normed.broadcast_mul(w)?.broadcast_add(b),
+            Some((w, b)) => scale_shift(&normed, w, b),
             None => Ok(normed),
         }
     }
 
-    /// Softmax over the last axis. The row maximum is subtracted for range and detached:
-    /// softmax does not depend on it, so no gradient should flow through it.
-    pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
-        let shifted = x.broadcast_sub(&x.max_keepdim(D::Minus1)?.detach())?;
-        let exp = shifted.exp()?;
-        exp.broadcast_div(&exp.sum_keepdim(D::Minus1)?)
+    /// `y + b` over the last axis (`b: (D)`), with the bias gradient summed over rows by a
+    /// contiguous loop (candle's backward pass of a broadcast sums over the leading axes
+    /// element by element: a quarter of a training step).
+    pub fn bias_add(y: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        if on_cpu_f32(y) && on_cpu_f32(bias) {
+            y.contiguous()?
+                .apply_op2(&bias.contiguous()?, RowAffine { scale: false })
+        } else {
+            y.broadcast_add(bias)
+        }
+    }
+
+    /// `x * w + b` over the last axis (`w, b: (D)`): LayerNorm's affine part, its weight and
+    /// bias gradients summed over rows as in [`bias_add`].
+    pub fn scale_shift(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+        if on_cpu_f32(x) && on_cpu_f32(weight) && on_cpu_f32(bias) {
+            x.contiguous()?
+                .apply_op3(&weight.contiguous()?, &bias.contiguous()?, ScaleShift)
+        } else {
+            x.broadcast_mul(weight)?.broadcast_add(bias)
+        }
+    }
+
+    /// Column sums of a row-major `(rows, D)` view of `values` (times `other` elementwise,
+    /// when given): the gradient of a per-column parameter.
+    fn column_sums(values: &[f32], other: Option<&[f32]>, width: usize) -> Vec<f32> {
+        let mut sums = vec![0f32; width];
+        match other {
+            Some(other) => {
+                for (row, orow) in values.chunks_exact(width).zip(other.chunks_exact(width)) {
+                    for ((s, &v), &o) in sums.iter_mut().zip(row).zip(orow) {
+                        *s += v * o;
+                    }
+                }
+            }
+            None => {
+                for row in values.chunks_exact(width) {
+                    for (s, &v) in sums.iter_mut().zip(row) {
+                        *s += v;
+                    }
+                }
+            }
+        }
+        sums
+    }
+
+    /// `(grad (N, D), x (N, D)) -> sum_rows(grad * x) (D)`, or `sum_rows(grad)` with one
+    /// input.
+    struct ColumnSums;
+
+    impl CustomOp1 for ColumnSums {
+        fn name(&self) -> &'static str {
+            "eatr-column-sums"
+        }
+
+        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+            let values = contiguous_f32(storage, layout, CustomOp1::name(self))?;
+            let width = width_of(layout);
+            Ok((
+                CpuStorage::F32(column_sums(values, None, width)),
+                Shape::from(width),
+            ))
+        }
+    }
+
+    impl CustomOp2 for ColumnSums {
+        fn name(&self) -> &'static str {
+            "eatr-column-sums-of-products"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let (a, b) = pair(CustomOp2::name(self), s1, l1, s2, l2)?;
+            let width = width_of(l1);
+            Ok((
+                CpuStorage::F32(column_sums(a, Some(b), width)),
+                Shape::from(width),
+            ))
+        }
+    }
+
+    /// `x + b`, `b (D)` broadcast over the rows.
+    struct BiasAdd;
+
+    impl CustomOp2 for BiasAdd {
+        fn name(&self) -> &'static str {
+            "eatr-bias-add"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let x = contiguous_f32(s1, l1, self.name())?;
+            let b = contiguous_f32(s2, l2, self.name())?;
+            let width = width_of(l1);
+            if b.len() != width {
+                candle_core::bail!("{}: a bias of {} for rows of {width}", self.name(), b.len());
+            }
+            let mut out = x.to_vec();
+            for row in out.chunks_exact_mut(width) {
+                for (o, &bv) in row.iter_mut().zip(b) {
+                    *o += bv;
+                }
+            }
+            Ok((CpuStorage::F32(out), l1.shape().clone()))
+        }
+
+        fn bwd(
+            &self,
+            _x: &Tensor,
+            _b: &Tensor,
+            _res: &Tensor,
+            grad: &Tensor,
+        ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+            let grad = grad.contiguous()?;
+            let bias_grad = grad.apply_op1_no_bwd(&ColumnSums)?;
+            Ok((Some(grad), Some(bias_grad)))
+        }
+    }
+
+    /// `x * w + b`, `w, b (D)` broadcast over the rows.
+    struct ScaleShift;
+
+    impl candle_core::CustomOp3 for ScaleShift {
+        fn name(&self) -> &'static str {
+            "eatr-scale-shift"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+            s3: &CpuStorage,
+            l3: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let x = contiguous_f32(s1, l1, self.name())?;
+            let w = contiguous_f32(s2, l2, self.name())?;
+            let b = contiguous_f32(s3, l3, self.name())?;
+            let width = width_of(l1);
+            if w.len() != width || b.len() != width {
+                candle_core::bail!(
+                    "{}: weight {} and bias {} for rows of {width}",
+                    self.name(),
+                    w.len(),
+                    b.len()
+                );
+            }
+            let mut out = vec![0f32; x.len()];
+            for (o, xr) in out.chunks_exact_mut(width).zip(x.chunks_exact(width)) {
+                for (((o, &xv), &wv), &bv) in o.iter_mut().zip(xr).zip(w).zip(b) {
+                    *o = xv * wv + bv;
+                }
+            }
+            Ok((CpuStorage::F32(out), l1.shape().clone()))
+        }
+
+        fn bwd(
+            &self,
+            x: &Tensor,
+            w: &Tensor,
+            _b: &Tensor,
+            _res: &Tensor,
+            grad: &Tensor,
+        ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+            let grad = grad.contiguous()?;
+            let x_grad = grad.broadcast_mul(w)?;
+            let w_grad = grad.apply_op2_no_bwd(x, &ColumnSums)?;
+            let b_grad = grad.apply_op1_no_bwd(&ColumnSums)?;
+            Ok((Some(x_grad), Some(w_grad), Some(b_grad)))
+        }
+    }
+
+    fn width_of(layout: &Layout) -> usize {
+        layout.shape().dims().last().copied().unwrap_or(1).max(1)
+    }
+
+    /// Two contiguous f32 inputs of one shape.
+    fn pair<'a>(
+        name: &str,
+        s1: &'a CpuStorage,
+        l1: &Layout,
+        s2: &'a CpuStorage,
+        l2: &Layout,
+    ) -> Result<(&'a [f32], &'a [f32])> {
+        if l1.shape() != l2.shape() {
+            candle_core::bail!(
+                "{name}: shapes {:?} and {:?} differ",
+                l1.shape(),
+                l2.shape()
+            );
+        }
+        Ok((contiguous_f32(s1, l1, name)?, contiguous_f32(s2, l2, name)?))
+    }
+
+    struct GeluTrainable;
+
+    impl CustomOp1 for GeluTrainable {
+        fn name(&self) -> &'static str {
+            "eatr-gelu-tanh-trainable"
+        }
+
+        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+            let input = contiguous_f32(storage, layout, self.name())?;
+            let mut output = vec![0f32; input.len()];
+            gelu_rows(input, &mut output);
+            Ok((CpuStorage::F32(output), layout.shape().clone()))
+        }
+
+        fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+            Ok(Some(grad.contiguous()?.apply_op2_no_bwd(arg, &GeluGrad)?))
+        }
+    }
+
+    /// `g * gelu'(x)`: with `z = c (x + a x^3)`, `gelu = x s`, `s = sigmoid(2 z)`,
+    /// `gelu' = s + 2 x s (1 - s) c (1 + 3 a x^2)`.
+    struct GeluGrad;
+
+    impl CustomOp2 for GeluGrad {
+        fn name(&self) -> &'static str {
+            "eatr-gelu-tanh-grad"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let (grad, x) = pair(self.name(), s1, l1, s2, l2)?;
+            const C: f32 = 0.797_884_6;
+            const A: f32 = 0.044_715;
+            let output = grad
+                .iter()
+                .zip(x)
+                .map(|(&g, &x)| {
+                    let z = C * (x + A * x * x * x);
+                    let s = 1.0 / (1.0 + exp_approx(-2.0 * z));
+                    g * (s + 2.0 * x * s * (1.0 - s) * C * (1.0 + 3.0 * A * x * x))
+                })
+                .collect();
+            Ok((CpuStorage::F32(output), l1.shape().clone()))
+        }
+    }
+
+    struct SoftmaxTrainable;
+
+    impl CustomOp1 for SoftmaxTrainable {
+        fn name(&self) -> &'static str {
+            "eatr-softmax-trainable"
+        }
+
+        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+            let input = contiguous_f32(storage, layout, self.name())?;
+            let mut output = vec![0f32; input.len()];
+            softmax_rows(input, &mut output, width_of(layout));
+            Ok((CpuStorage::F32(output), layout.shape().clone()))
+        }
+
+        fn bwd(&self, _arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+            Ok(Some(
+                res.contiguous()?
+                    .apply_op2_no_bwd(&grad.contiguous()?, &SoftmaxGrad)?,
+            ))
+        }
+    }
+
+    /// `y (g - sum(g y))` per row, from the softmax's output `y` and the incoming `g`.
+    struct SoftmaxGrad;
+
+    impl CustomOp2 for SoftmaxGrad {
+        fn name(&self) -> &'static str {
+            "eatr-softmax-grad"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let (y, grad) = pair(self.name(), s1, l1, s2, l2)?;
+            let width = width_of(l1);
+            let mut output = vec![0f32; y.len()];
+            for ((y, g), out) in y
+                .chunks_exact(width)
+                .zip(grad.chunks_exact(width))
+                .zip(output.chunks_exact_mut(width))
+            {
+                let mut lanes = [0f32; 8];
+                let mut dot_tail = 0f32;
+                let mut chunks = y.chunks_exact(8).zip(g.chunks_exact(8));
+                for (yc, gc) in &mut chunks {
+                    for ((lane, &a), &b) in lanes.iter_mut().zip(yc).zip(gc) {
+                        *lane += a * b;
+                    }
+                }
+                let tail = width - width % 8;
+                for (a, b) in y[tail..].iter().zip(&g[tail..]) {
+                    dot_tail += a * b;
+                }
+                let dot = dot_tail + lanes.iter().sum::<f32>();
+                for ((o, &a), &b) in out.iter_mut().zip(y).zip(g) {
+                    *o = a * (b - dot);
+                }
+            }
+            Ok((CpuStorage::F32(output), l1.shape().clone()))
+        }
+    }
+
+    /// `(x - mean) / sqrt(var + eps)` per row (LN0).
+    struct LayerNorm0Trainable {
+        eps: f32,
+    }
+
+    impl CustomOp1 for LayerNorm0Trainable {
+        fn name(&self) -> &'static str {
+            "eatr-layer-norm0-trainable"
+        }
+
+        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+            let input = contiguous_f32(storage, layout, self.name())?;
+            let mut output = vec![0f32; input.len()];
+            let op = LayerNormOp {
+                weight: None,
+                bias: None,
+                eps: self.eps,
+            };
+            layer_norm_rows(&op, input, &mut output, width_of(layout));
+            Ok((CpuStorage::F32(output), layout.shape().clone()))
+        }
+
+        fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+            Ok(Some(arg.contiguous()?.apply_op2_no_bwd(
+                &grad.contiguous()?,
+                &LayerNorm0Grad { eps: self.eps },
+            )?))
+        }
+    }
+
+    /// `(g - mean(g) - y mean(g y)) / sqrt(var + eps)` per row, `y` the normalised `x`.
+    struct LayerNorm0Grad {
+        eps: f32,
+    }
+
+    impl CustomOp2 for LayerNorm0Grad {
+        fn name(&self) -> &'static str {
+            "eatr-layer-norm0-grad"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let (x, grad) = pair(self.name(), s1, l1, s2, l2)?;
+            let width = width_of(l1);
+            let n = width as f32;
+            let mut output = vec![0f32; x.len()];
+            for ((x, g), out) in x
+                .chunks_exact(width)
+                .zip(grad.chunks_exact(width))
+                .zip(output.chunks_exact_mut(width))
+            {
+                let mean = lane_reduce(x, 0.0, |a, b| a + b) / n;
+                // `out` holds the centred row first, then the gradient.
+                for (o, &v) in out.iter_mut().zip(x) {
+                    *o = v - mean;
+                }
+                let inv = 1.0 / (sum_of_squares(out) / n + self.eps).sqrt();
+                let mean_g = lane_reduce(g, 0.0, |a, b| a + b) / n;
+                let mut mean_gy = 0f32;
+                for (&c, &gv) in out.iter().zip(g) {
+                    mean_gy += c * inv * gv;
+                }
+                mean_gy /= n;
+                for (o, &gv) in out.iter_mut().zip(g) {
+                    let y = *o * inv;
+                    *o = inv * (gv - mean_g - y * mean_gy);
+                }
+            }
+            Ok((CpuStorage::F32(output), l1.shape().clone()))
+        }
+    }
+
+    /// The same functions composed of candle ops: other devices, and the reference the
+    /// kernels' backward passes are tested against.
+    pub mod composed {
+        use candle_core::{Result, Tensor, D};
+
+        /// LayerNorm over the last axis, `(x - mean) / sqrt(var + eps) * w + b` (biased
+        /// variance).
+        pub fn layer_norm(
+            x: &Tensor,
+            affine: Option<(&Tensor, &Tensor)>,
+            eps: f64,
+        ) -> Result<Tensor> {
+            let width = x.dim(D::Minus1)? as f64;
+            let centred = x.broadcast_sub(&(x.sum_keepdim(D::Minus1)? / width)?)?;
+            let variance = (centred.sqr()?.sum_keepdim(D::Minus1)? / width)?;
+            let normed = centred.broadcast_div(&(variance + eps)?.sqrt()?)?;
+            match affine {
+                Some((w, b)) => normed.broadcast_mul(w)?.broadcast_add(b),
+                None => Ok(normed),
+            }
+        }
+
+        /// Softmax over the last axis. The row maximum is subtracted for range and
+        /// detached: softmax does not depend on it, so no gradient should flow through it.
+        pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
+            let shifted = x.broadcast_sub(&x.max_keepdim(D::Minus1)?.detach())?;
+            let exp = shifted.exp()?;
+            exp.broadcast_div(&exp.sum_keepdim(D::Minus1)?)
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use candle_core::{Device, Var};
+
+        /// d/dx of `sum(f(x) * w)` by the kernel's backward pass and by candle's composed
+        /// ops.
+        fn gradients(
+            f: impl Fn(&Tensor) -> Result<Tensor>,
+            reference: impl Fn(&Tensor) -> Result<Tensor>,
+        ) -> (Vec<f32>, Vec<f32>, f32) {
+            let device = Device::Cpu;
+            let x = Var::from_tensor(&(Tensor::randn(0f32, 2.0, (3, 5, 37), &device).unwrap()))
+                .unwrap();
+            let w = Tensor::randn(0f32, 1.0, (3, 5, 37), &device).unwrap();
+            let grad = |f: &dyn Fn(&Tensor) -> Result<Tensor>| {
+                let y = f(x.as_tensor()).unwrap();
+                let loss = (y * &w).unwrap().sum_all().unwrap();
+                let g = loss.backward().unwrap();
+                g.get(x.as_tensor())
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            };
+            let (a, b) = (grad(&f), grad(&reference));
+            let worst = a
+                .iter()
+                .zip(&b)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0f32, f32::max);
+            (a, b, worst)
+        }
+
+        #[test]
+        fn the_kernels_backward_passes_match_candles_composed_ops() {
+            let (_, _, worst) = gradients(gelu, |x| x.gelu());
+            assert!(worst < 1e-5, "GELU: {worst}");
+            let (_, _, worst) = gradients(softmax_last_dim, composed::softmax_last_dim);
+            assert!(worst < 1e-5, "softmax: {worst}");
+            let (_, _, worst) = gradients(
+                |x| layer_norm(x, None, 1e-5),
+                |x| composed::layer_norm(x, None, 1e-5),
+            );
+            assert!(worst < 1e-4, "LayerNorm: {worst}");
+        }
+
+        #[test]
+        fn bias_and_affine_gradients_are_the_column_sums_candle_computes() {
+            let device = Device::Cpu;
+            let x =
+                Var::from_tensor(&Tensor::randn(0f32, 1.0, (4, 7, 19), &device).unwrap()).unwrap();
+            let w = Var::from_tensor(&Tensor::randn(1f32, 0.1, 19, &device).unwrap()).unwrap();
+            let b = Var::from_tensor(&Tensor::randn(0f32, 0.1, 19, &device).unwrap()).unwrap();
+            let probe = Tensor::randn(0f32, 1.0, (4, 7, 19), &device).unwrap();
+            let grads = |y: Tensor| {
+                let g = (y * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+                [x.as_tensor(), w.as_tensor(), b.as_tensor()].map(|t| {
+                    g.get(t)
+                        .unwrap()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap()
+                })
+            };
+            let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
+            let ours = grads(scale_shift(xt, wt, bt).unwrap());
+            let theirs = grads(xt.broadcast_mul(wt).unwrap().broadcast_add(bt).unwrap());
+            for (a, c) in ours.iter().zip(&theirs) {
+                let worst = a
+                    .iter()
+                    .zip(c)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0f32, f32::max);
+                assert!(worst < 1e-4, "{worst}");
+            }
+            let g = (bias_add(xt, bt).unwrap() * &probe)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let sums = probe.sum((0, 1)).unwrap().to_vec1::<f32>().unwrap();
+            let got = g.get(bt).unwrap().to_vec1::<f32>().unwrap();
+            for (p, q) in got.iter().zip(&sums) {
+                assert!((p - q).abs() < 1e-4, "{got:?} vs {sums:?}");
+            }
+        }
     }
 }
 
