@@ -436,8 +436,7 @@ pub mod differentiable {
     /// element by element: a quarter of a training step).
     pub fn bias_add(y: &Tensor, bias: &Tensor) -> Result<Tensor> {
         if on_cpu_f32(y) && on_cpu_f32(bias) {
-            y.contiguous()?
-                .apply_op2(&bias.contiguous()?, RowAffine { scale: false })
+            y.contiguous()?.apply_op2(&bias.contiguous()?, BiasAdd)
         } else {
             y.broadcast_add(bias)
         }
