@@ -150,6 +150,19 @@ pub fn learning_rate(text: &str) -> Result<f64, String> {
     }
 }
 
+/// A memory budget: finite, in (0, 1024] GiB.
+pub fn memory_gib(text: &str) -> Result<f64, String> {
+    let value: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of GiB"))?;
+    if value > 0.0 && value <= 1024.0 {
+        Ok(value)
+    } else {
+        Err(format!("must be in (0, 1024] GiB, got {value}"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

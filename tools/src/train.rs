@@ -66,6 +66,10 @@ pub struct TrainArgs {
     /// the optimizer's state restored exactly.
     #[arg(long, value_name = "CKPT.safetensors")]
     resume: Option<PathBuf>,
+    /// Most memory the frames' backbone tokens may take (they are computed once and kept),
+    /// GiB.
+    #[arg(long, default_value_t = 8.0, value_parser = eatr_tools::args::memory_gib)]
+    max_feature_gib: f64,
     /// The trained weights (a weights file `eatrd policy` and `eatrctl model` load).
     #[arg(long, value_name = "W.safetensors")]
     out: PathBuf,
@@ -250,9 +254,18 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         )
         .expect("a valid template"),
     );
-    let featurised = featurise(&dataset, &backbone, &start.net, |done, _| {
-        bar.set_position(done)
-    })
+    let spec = dataset.spec();
+    let tokens_per_view =
+        backbone.tokens_per_view(spec.image_width_px as usize, spec.image_height_px as usize);
+    let max_bytes = (args.max_feature_gib * f64::from(1u32 << 30)) as u64;
+    let featurised = featurise(
+        &dataset,
+        &backbone,
+        &start.net,
+        tokens_per_view,
+        max_bytes,
+        |done, _| bar.set_position(done),
+    )
     .map_err(|e| bad(format!("{}: {e}", args.dataset.display())))?;
     bar.finish_and_clear();
     let features_s = wall.elapsed().as_secs_f64();

@@ -403,5 +403,30 @@ pq.write_table(t, f)
             ],
             "observation.state",
         );
+        // More frames' tokens than the memory budget allows.
+        let data2 = d.join("demo2");
+        run(eatrctl().args([
+            "demo",
+            "--episodes",
+            "1",
+            "--seed",
+            "6",
+            "--out",
+            path(&data2),
+        ]));
+        refuse(
+            &[
+                "train",
+                "--dataset",
+                path(&data2),
+                "--steps",
+                "2",
+                "--max-feature-gib",
+                "0.001",
+                "--out",
+                path(&out),
+            ],
+            "over the limit of",
+        );
     }
 }

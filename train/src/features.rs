@@ -78,14 +78,39 @@ fn tokens(backbone: &dyn Backbone, image: &Image<'_>) -> Result<(Vec<f32>, usize
     Ok((flat, n))
 }
 
+/// Bytes the tokens of `frames` frames take in memory: `tokens_per_view` tokens of
+/// `net.token_width` f32 values for each view the variant encodes (one for `wide` and the
+/// variants without the auxiliary view, else two).
+pub fn feature_bytes(frames: u64, tokens_per_view: usize, net: &NetConfig) -> u64 {
+    let views = if net.variant.uses_auxiliary() && !net.variant.wide_image() {
+        2
+    } else {
+        1
+    };
+    frames * views * tokens_per_view as u64 * net.token_width as u64 * 4
+}
+
 /// Featurises every episode of `dataset` for the network `net`; `progress(frames_done,
-/// frames_total)` after each episode.
+/// frames_total)` after each episode. The tokens stay in memory: a dataset whose
+/// [`feature_bytes`] exceed `max_feature_bytes` is refused before anything is read.
 pub fn featurise(
     dataset: &Dataset,
     backbone: &dyn Backbone,
     net: &NetConfig,
+    tokens_per_view: usize,
+    max_feature_bytes: u64,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<Featurised, String> {
+    let needed = feature_bytes(dataset.summary().frames, tokens_per_view, net);
+    if needed > max_feature_bytes {
+        return Err(format!(
+            "its {} frames' tokens would take {:.1} GiB of memory, over the limit of {:.1} GiB: \
+             raise --max-feature-gib if the machine has the memory, or train on fewer episodes",
+            dataset.summary().frames,
+            needed as f64 / f64::from(1u32 << 30),
+            max_feature_bytes as f64 / f64::from(1u32 << 30)
+        ));
+    }
     let spec = dataset.spec();
     if spec.state_names.len() != net.state_dim || spec.action_names.len() != net.action_dim {
         return Err(format!(
