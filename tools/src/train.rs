@@ -226,6 +226,37 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
             summary.fps, config.executor.rate_hz, config.policy.rate_hz
         )));
     }
+    // Widths first, then the names: the columns must be this robot's joints, in its order.
+    let robot_spec = crate::demo::dataset_spec(config).map_err(bad)?;
+    let spec = dataset.spec();
+    let columns = [
+        ("state", &robot_spec.state_names, &spec.state_names),
+        ("action", &robot_spec.action_names, &spec.action_names),
+    ];
+    for (what, ours, theirs) in columns {
+        if ours.len() != theirs.len() {
+            return Err(bad(format!(
+                "{}: {what} width {}, this robot's {}",
+                args.dataset.display(),
+                theirs.len(),
+                ours.len()
+            )));
+        }
+    }
+    for (what, ours, theirs) in columns {
+        if let Some((i, (a, b))) = ours
+            .iter()
+            .zip(theirs)
+            .enumerate()
+            .find(|(_, (a, b))| a != b)
+        {
+            return Err(bad(format!(
+                "{}: {what} entry {i} is {b:?}, this robot's is {a:?}: a dataset of another \
+                 robot or joint order",
+                args.dataset.display()
+            )));
+        }
+    }
     let start = start(config, args)?;
     let BackboneConfig::Seeded {
         seed,
@@ -254,7 +285,6 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         )
         .expect("a valid template"),
     );
-    let spec = dataset.spec();
     let tokens_per_view =
         backbone.tokens_per_view(spec.image_width_px as usize, spec.image_height_px as usize);
     let max_bytes = (args.max_feature_gib * f64::from(1u32 << 30)) as u64;

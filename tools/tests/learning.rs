@@ -71,6 +71,46 @@ fn tensors_equal(a: &Path, b: &Path) {
     }
 }
 
+/// A small dataset of `state_dim`-D states and `action_dim`-D actions (8x6 views), written by
+/// `eatr-dataset` as another robot's recorder would.
+fn write_dataset(dir: &Path, state_dim: usize, action_dim: usize) {
+    let png = {
+        let mut bytes = Vec::new();
+        let mut encoder = png::Encoder::new(&mut bytes, 8, 6);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header().unwrap();
+        writer.write_image_data(&[90u8; 8 * 6 * 3]).unwrap();
+        writer.finish().unwrap();
+        bytes
+    };
+    let spec = eatr_dataset::DatasetSpec {
+        fps: 10.0,
+        robot_type: "other".into(),
+        state_names: (0..state_dim).map(|i| format!("s{i}")).collect(),
+        action_names: (0..action_dim).map(|i| format!("a{i}")).collect(),
+        image_height_px: 6,
+        image_width_px: 8,
+        state_groups: vec![("all".into(), 0, state_dim)],
+        action_groups: vec![("all".into(), 0, action_dim)],
+    };
+    let mut writer = eatr_dataset::DatasetWriter::create(dir, spec).unwrap();
+    let frames: Vec<eatr_dataset::Frame> = (0..4)
+        .map(|t| eatr_dataset::Frame {
+            state: vec![0.1 * t as f32; state_dim],
+            action: vec![0.2 * t as f32; action_dim],
+            timestamp_s: 0.1 * t as f32,
+            left_png: png.clone(),
+            right_png: png.clone(),
+            subtask: None,
+        })
+        .collect();
+    writer
+        .write_episode("put it in the red basket", &frames)
+        .unwrap();
+    writer.finish().unwrap();
+}
+
 #[test]
 fn demonstrations_train_a_policy_that_loads_and_runs() {
     let dir = temp_dir("learning");
@@ -335,6 +375,49 @@ fn bad_datasets_and_weights_are_refused_with_what_is_wrong() {
         "info.json",
     );
     refuse(&["dataset", "info", path(&empty)], "info.json");
+    // A dataset of another robot: 36-D states.
+    let narrow = d.join("narrow");
+    write_dataset(&narrow, 36, 33);
+    refuse(
+        &[
+            "train",
+            "--dataset",
+            path(&narrow),
+            "--steps",
+            "2",
+            "--out",
+            path(&out),
+        ],
+        "state width 36, this robot's 37",
+    );
+    let short = d.join("short");
+    write_dataset(&short, 37, 32);
+    refuse(
+        &[
+            "train",
+            "--dataset",
+            path(&short),
+            "--steps",
+            "2",
+            "--out",
+            path(&out),
+        ],
+        "action width 32, this robot's 33",
+    );
+    let renamed = d.join("renamed");
+    write_dataset(&renamed, 37, 33);
+    refuse(
+        &[
+            "train",
+            "--dataset",
+            path(&renamed),
+            "--steps",
+            "2",
+            "--out",
+            path(&out),
+        ],
+        "state entry 0 is \"s0\", this robot's is \"left_hip_pitch\"",
+    );
     // --init of another variant.
     let mono = d.join("mono.safetensors");
     run(eatrctl().args([
