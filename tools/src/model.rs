@@ -364,6 +364,84 @@ fn eval(
     Ok(())
 }
 
+/// A network as trainable variables and the objective's inputs, every shape and `t`
+/// checked: what `loss` and `train-bench` start from.
+struct Trainable {
+    config: NetConfig,
+    scope: Scope,
+    net: EatrStereo,
+    inputs: WeightsFile,
+}
+
+impl Trainable {
+    fn load(
+        variant: Option<Variant>,
+        preset: Option<Preset>,
+        weights: &Path,
+        inputs: &Path,
+    ) -> Result<Self, (u8, String)> {
+        kernels::selected().map_err(bad)?;
+        let device = Device::Cpu;
+        let file = WeightsFile::read(weights, &device).map_err(bad)?;
+        let config = network_of(variant, preset, &file)?;
+        let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
+        let scope = Scope::trainable(file.tensors, &device);
+        let net = EatrStereo::load(&config, &scope)
+            .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
+        let this = Self {
+            config,
+            scope,
+            net,
+            inputs: inputs_file,
+        };
+        this.check()?;
+        Ok(this)
+    }
+
+    fn get(&self, name: &str) -> Result<&Tensor, (u8, String)> {
+        input(&self.inputs, name, DType::F32)
+    }
+
+    /// `(M, A, L, S)` as an observation, then `actions`, `t`, `noise`.
+    fn batch(&self) -> Result<(Observation<'_>, [&Tensor; 3]), (u8, String)> {
+        let obs = Observation {
+            m: self.get("M")?,
+            a: self.get("A")?,
+            l: self.get("L")?,
+            s: self.get("S")?,
+        };
+        Ok((
+            obs,
+            [self.get("actions")?, self.get("t")?, self.get("noise")?],
+        ))
+    }
+
+    fn check(&self) -> CmdResult {
+        let path = self.inputs.path.clone();
+        let (obs, [actions, t, noise]) = self.batch()?;
+        self.net
+            .check(&obs)
+            .map_err(|e| bad(format!("{}: {e}", path.display())))?;
+        let batch = obs.m.dims()[0];
+        let chunk_shape = [batch, self.config.horizon, self.config.action_dim];
+        expect_shape(&path, "actions", actions, &chunk_shape)?;
+        expect_shape(&path, "noise", noise, &chunk_shape)?;
+        expect_shape(&path, "t", t, &[batch])?;
+        let times = t.to_vec1::<f32>().map_err(failed)?;
+        if let Some((i, bad_t)) = times
+            .iter()
+            .enumerate()
+            .find(|(_, t)| !(0.0..1.0).contains(*t))
+        {
+            return Err(bad(format!(
+                "{}: input `t`[{i}] = {bad_t} is outside [0, 1)",
+                path.display()
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// `eatrctl model loss`: the objective, and with `grads` its gradient for every tensor the
 /// network reads (trainable variables: the differentiable path, not the fast kernels).
 fn loss(
@@ -374,42 +452,10 @@ fn loss(
     out: &Path,
     grads: Option<&Path>,
 ) -> CmdResult {
-    kernels::selected().map_err(bad)?;
-    let device = Device::Cpu;
-    let file = WeightsFile::read(weights, &device).map_err(bad)?;
-    let config = network_of(variant, preset, &file)?;
-    let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
-    let scope = Scope::trainable(file.tensors, &device);
-    let net = EatrStereo::load(&config, &scope)
-        .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
-    let m = input(&inputs_file, "M", DType::F32)?;
-    let a = input(&inputs_file, "A", DType::F32)?;
-    let l = input(&inputs_file, "L", DType::F32)?;
-    let s = input(&inputs_file, "S", DType::F32)?;
-    let actions = input(&inputs_file, "actions", DType::F32)?;
-    let t = input(&inputs_file, "t", DType::F32)?;
-    let noise = input(&inputs_file, "noise", DType::F32)?;
-    let obs = Observation { m, a, l, s };
-    net.check(&obs)
-        .map_err(|e| bad(format!("{}: {e}", inputs.display())))?;
-    let batch = m.dims()[0];
-    let chunk_shape = [batch, config.horizon, config.action_dim];
-    expect_shape(inputs, "actions", actions, &chunk_shape)?;
-    expect_shape(inputs, "noise", noise, &chunk_shape)?;
-    expect_shape(inputs, "t", t, &[batch])?;
-    let times = t.to_vec1::<f32>().map_err(failed)?;
-    if let Some((i, bad_t)) = times
-        .iter()
-        .enumerate()
-        .find(|(_, t)| !(0.0..1.0).contains(*t))
-    {
-        return Err(bad(format!(
-            "{}: input `t`[{i}] = {bad_t} is outside [0, 1)",
-            inputs.display()
-        )));
-    }
-
-    let objective = eatr_policy::net::objective::flow_matching_loss(&net, &obs, actions, t, noise)
+    let trainable = Trainable::load(variant, preset, weights, inputs)?;
+    let (obs, [actions, t, noise]) = trainable.batch()?;
+    let (net, scope) = (&trainable.net, &trainable.scope);
+    let objective = eatr_policy::net::objective::flow_matching_loss(net, &obs, actions, t, noise)
         .map_err(failed)?;
     let mut outputs = BTreeMap::new();
     outputs.insert("loss".to_string(), objective.loss.clone());
@@ -458,26 +504,15 @@ fn loss(
 
 /// `eatrctl model train-bench`: training steps on one fixed batch, timed.
 fn train_bench(weights: &Path, inputs: &Path, steps: usize, warmup: usize) -> CmdResult {
-    kernels::selected().map_err(bad)?;
     eatr_train::memory::keep_freed_memory();
-    let device = Device::Cpu;
-    let file = WeightsFile::read(weights, &device).map_err(bad)?;
-    let config = network_of(None, None, &file)?;
-    let inputs_file = WeightsFile::read(inputs, &device).map_err(bad)?;
-    let scope = Scope::trainable(file.tensors, &device);
-    let net = EatrStereo::load(&config, &scope)
-        .map_err(|e| bad(format!("{}: {e}", weights.display())))?;
-    let get = |name| input(&inputs_file, name, DType::F32);
-    let (m, a, l, s) = (get("M")?, get("A")?, get("L")?, get("S")?);
-    let (actions, t, noise) = (get("actions")?, get("t")?, get("noise")?);
-    let obs = Observation { m, a, l, s };
-    net.check(&obs)
-        .map_err(|e| bad(format!("{}: {e}", inputs.display())))?;
+    let trainable = Trainable::load(None, None, weights, inputs)?;
+    let (obs, [actions, t, noise]) = trainable.batch()?;
+    let (net, scope, config) = (&trainable.net, &trainable.scope, &trainable.config);
     let mut optimizer =
         eatr_train::AdamW::new(scope.vars(), eatr_train::AdamWConfig::default()).map_err(failed)?;
     let mut step = || -> candle_core::Result<f32> {
         let objective =
-            eatr_policy::net::objective::flow_matching_loss(&net, &obs, actions, t, noise)?;
+            eatr_policy::net::objective::flow_matching_loss(net, &obs, actions, t, noise)?;
         let grads = objective.loss.backward()?;
         optimizer.step(&grads, 1e-4)?;
         Ok(objective.loss.to_vec1::<f32>()?[0])
@@ -498,7 +533,7 @@ fn train_bench(weights: &Path, inputs: &Path, steps: usize, warmup: usize) -> Cm
             "impl": "eatr-candle",
             "variant": config.variant.to_string(),
             "threads": candle_core::utils::get_num_threads(),
-            "batch": m.dims()[0],
+            "batch": obs.m.dims()[0],
             "steps": steps,
             "steps_per_s": steps as f64 / elapsed,
             "ms_per_step": 1e3 * elapsed / steps as f64,

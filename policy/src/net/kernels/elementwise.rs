@@ -90,6 +90,8 @@ pub(crate) fn contiguous_f32<'a>(
     Ok(&data[start..end])
 }
 
+/// GELU; its backward pass is taken by [`differentiable::gelu`] (inference applies it
+/// without one).
 struct Gelu;
 
 impl CustomOp1 for Gelu {
@@ -102,6 +104,10 @@ impl CustomOp1 for Gelu {
         let mut output = vec![0f32; input.len()];
         gelu_rows(input, &mut output);
         Ok((CpuStorage::F32(output), layout.shape().clone()))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        differentiable::gelu_backward(arg, grad).map(Some)
     }
 }
 
@@ -145,6 +151,7 @@ fn sum_of_squares(values: &[f32]) -> f32 {
     chunks.remainder().iter().map(|v| v * v).sum::<f32>() + lanes.iter().sum::<f32>()
 }
 
+/// Softmax over the last axis; backward pass as for [`Gelu`].
 struct SoftmaxLastDim;
 
 impl CustomOp1 for SoftmaxLastDim {
@@ -158,6 +165,10 @@ impl CustomOp1 for SoftmaxLastDim {
         let mut output = vec![0f32; input.len()];
         softmax_rows(input, &mut output, width);
         Ok((CpuStorage::F32(output), layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        differentiable::softmax_backward(res, grad).map(Some)
     }
 }
 
@@ -292,6 +303,15 @@ impl CustomOp1 for LayerNormOp<'_> {
         layer_norm_rows(self, input, &mut output, width);
         Ok((CpuStorage::F32(output), layout.shape().clone()))
     }
+
+    /// LN0's backward pass ([`differentiable::layer_norm`] applies the affine part as
+    /// tensors, so their gradients reach the weights).
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        if self.weight.is_some() || self.bias.is_some() {
+            candle_core::bail!("{}: the affine form has no backward pass", self.name());
+        }
+        differentiable::layer_norm0_backward(arg, grad, self.eps).map(Some)
+    }
 }
 
 #[inline(always)]
@@ -392,16 +412,13 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 /// training runs at the kernels' speed (`apply_op1_no_bwd` would silently cut the graph).
 /// On other devices, or for other dtypes, candle's composed ops (`composed`) do the same.
 pub mod differentiable {
-    use super::{
-        contiguous_f32, exp_approx, gelu_rows, lane_reduce, layer_norm_rows, on_cpu_f32,
-        softmax_rows, sum_of_squares, LayerNormOp,
-    };
+    use super::{contiguous_f32, exp_approx, lane_reduce, on_cpu_f32, sum_of_squares, LayerNormOp};
     use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 
     /// GELU (tanh approximation), with its derivative as the backward pass.
     pub fn gelu(x: &Tensor) -> Result<Tensor> {
         if on_cpu_f32(x) {
-            x.contiguous()?.apply_op1(GeluTrainable)
+            x.contiguous()?.apply_op1(super::Gelu)
         } else {
             x.gelu()
         }
@@ -410,7 +427,7 @@ pub mod differentiable {
     /// Softmax over the last axis, backward `y (g - sum(g y))` per row.
     pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
         if on_cpu_f32(x) {
-            x.contiguous()?.apply_op1(SoftmaxTrainable)
+            x.contiguous()?.apply_op1(super::SoftmaxLastDim)
         } else {
             composed::softmax_last_dim(x)
         }
@@ -422,9 +439,11 @@ pub mod differentiable {
         if !on_cpu_f32(x) {
             return composed::layer_norm(x, affine, eps);
         }
-        let normed = x
-            .contiguous()?
-            .apply_op1(LayerNorm0Trainable { eps: eps as f32 })?;
+        let normed = x.contiguous()?.apply_op1(LayerNormOp {
+            weight: None,
+            bias: None,
+            eps: eps as f32,
+        })?;
         match affine {
             Some((w, b)) => scale_shift(&normed, w, b),
             None => Ok(normed),
@@ -635,23 +654,21 @@ pub mod differentiable {
         Ok((contiguous_f32(s1, l1, name)?, contiguous_f32(s2, l2, name)?))
     }
 
-    struct GeluTrainable;
+    /// `g * gelu'(x)`: the backward pass of [`super::Gelu`].
+    pub(super) fn gelu_backward(x: &Tensor, grad: &Tensor) -> Result<Tensor> {
+        grad.contiguous()?.apply_op2_no_bwd(x, &GeluGrad)
+    }
 
-    impl CustomOp1 for GeluTrainable {
-        fn name(&self) -> &'static str {
-            "eatr-gelu-tanh-trainable"
-        }
+    /// `y (g - sum(g y))` per row: the backward pass of [`super::SoftmaxLastDim`].
+    pub(super) fn softmax_backward(y: &Tensor, grad: &Tensor) -> Result<Tensor> {
+        y.contiguous()?
+            .apply_op2_no_bwd(&grad.contiguous()?, &SoftmaxGrad)
+    }
 
-        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-            let input = contiguous_f32(storage, layout, self.name())?;
-            let mut output = vec![0f32; input.len()];
-            gelu_rows(input, &mut output);
-            Ok((CpuStorage::F32(output), layout.shape().clone()))
-        }
-
-        fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-            Ok(Some(grad.contiguous()?.apply_op2_no_bwd(arg, &GeluGrad)?))
-        }
+    /// The backward pass of LN0 ([`super::LayerNormOp`] without affine).
+    pub(super) fn layer_norm0_backward(x: &Tensor, grad: &Tensor, eps: f32) -> Result<Tensor> {
+        x.contiguous()?
+            .apply_op2_no_bwd(&grad.contiguous()?, &LayerNorm0Grad { eps })
     }
 
     /// `g * gelu'(x)`: with `z = c (x + a x^3)`, `gelu = x s`, `s = sigmoid(2 z)`,
@@ -683,28 +700,6 @@ pub mod differentiable {
                 })
                 .collect();
             Ok((CpuStorage::F32(output), l1.shape().clone()))
-        }
-    }
-
-    struct SoftmaxTrainable;
-
-    impl CustomOp1 for SoftmaxTrainable {
-        fn name(&self) -> &'static str {
-            "eatr-softmax-trainable"
-        }
-
-        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-            let input = contiguous_f32(storage, layout, self.name())?;
-            let mut output = vec![0f32; input.len()];
-            softmax_rows(input, &mut output, width_of(layout));
-            Ok((CpuStorage::F32(output), layout.shape().clone()))
-        }
-
-        fn bwd(&self, _arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-            Ok(Some(
-                res.contiguous()?
-                    .apply_op2_no_bwd(&grad.contiguous()?, &SoftmaxGrad)?,
-            ))
         }
     }
 
@@ -749,36 +744,6 @@ pub mod differentiable {
                 }
             }
             Ok((CpuStorage::F32(output), l1.shape().clone()))
-        }
-    }
-
-    /// `(x - mean) / sqrt(var + eps)` per row (LN0).
-    struct LayerNorm0Trainable {
-        eps: f32,
-    }
-
-    impl CustomOp1 for LayerNorm0Trainable {
-        fn name(&self) -> &'static str {
-            "eatr-layer-norm0-trainable"
-        }
-
-        fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-            let input = contiguous_f32(storage, layout, self.name())?;
-            let mut output = vec![0f32; input.len()];
-            let op = LayerNormOp {
-                weight: None,
-                bias: None,
-                eps: self.eps,
-            };
-            layer_norm_rows(&op, input, &mut output, width_of(layout));
-            Ok((CpuStorage::F32(output), layout.shape().clone()))
-        }
-
-        fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-            Ok(Some(arg.contiguous()?.apply_op2_no_bwd(
-                &grad.contiguous()?,
-                &LayerNorm0Grad { eps: self.eps },
-            )?))
         }
     }
 
