@@ -14,8 +14,8 @@ use std::time::Instant;
 use clap::Args;
 use eatr_dataset::{DatasetSpec, DatasetWriter, Frame};
 use eatr_rt_config::Config;
-use eatr_sim::cli::{DemoFrame, DemoRecorder, EpisodeArgs};
-use eatr_sim::{Condition, PositionSet, SimError};
+use eatr_sim::cli::{DemoFrame, DemoRecorder};
+use eatr_sim::SimError;
 
 #[derive(Args)]
 pub struct DemoArgs {
@@ -25,23 +25,8 @@ pub struct DemoArgs {
     /// Seed of the first episode; each attempt takes the next seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(
-        long,
-        default_value = "clean",
-        value_name = "clean|occluded|head-motion"
-    )]
-    condition: String,
-    #[arg(long, default_value = "id", value_name = "id|ood")]
-    positions: String,
-    /// Default: `policy.instruction` of the config.
-    #[arg(long, value_name = "TEXT")]
-    instruction: Option<String>,
-    /// Simulated time after which an episode fails, s.
-    #[arg(long, default_value_t = 120.0, value_parser = eatr_tools::args::duration_s)]
-    timeout_s: f64,
-    /// Compute time charged per policy step, in simulated ms.
-    #[arg(long, default_value_t = 50.0, value_parser = eatr_tools::args::latency_ms)]
-    latency_ms: f64,
+    #[command(flatten)]
+    world: crate::sim::WorldOpts,
     /// Keep the expert's failed episodes too (by default a failure is counted and skipped:
     /// it would teach the failure).
     #[arg(long)]
@@ -155,28 +140,16 @@ pub fn run(config: &Config, args: &DemoArgs) -> ExitCode {
 
 fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
     let bad = |e: String| (2u8, e);
-    let condition: Condition = args
-        .condition
-        .parse()
-        .map_err(|e: SimError| bad(e.to_string()))?;
-    let positions: PositionSet = args
-        .positions
-        .parse()
-        .map_err(|e: SimError| bad(e.to_string()))?;
+    let mut episode = args
+        .world
+        .episode("expert", args.seed)
+        .map_err(|e| bad(e.to_string()))?;
     let spec = dataset_spec(config).map_err(bad)?;
-    let instruction = args
+    let instruction = episode
         .instruction
         .clone()
         .unwrap_or_else(|| config.policy.instruction.clone());
-    let mut episode = EpisodeArgs {
-        policy: "expert".into(),
-        seed: args.seed,
-        condition,
-        positions,
-        instruction: Some(instruction.clone()),
-        timeout_s: args.timeout_s,
-        latency_s: args.latency_ms / 1000.0,
-    };
+    episode.instruction = Some(instruction.clone());
     eatr_sim::cli::check_episode(config, &episode).map_err(|e| bad(e.to_string()))?;
     let mut writer = DatasetWriter::create(&args.out, spec).map_err(|e| bad(e.to_string()))?;
     let sim_failed = |e: SimError| match e {

@@ -63,25 +63,48 @@ pub struct EpisodeOpts {
     policy: String,
     #[arg(long)]
     seed: u64,
+    #[command(flatten)]
+    world: WorldOpts,
+    /// Print the JSON object (otherwise a one-line summary).
+    #[arg(long)]
+    json: bool,
+}
+
+/// How a lockstep episode is set up: shared by `sim episode` and `eatrctl demo`.
+#[derive(Args)]
+pub struct WorldOpts {
     #[arg(
         long,
         default_value = "clean",
         value_name = "clean|occluded|head-motion"
     )]
-    condition: String,
+    pub condition: String,
     #[arg(long, default_value = "id", value_name = "id|ood")]
-    positions: String,
+    pub positions: String,
     /// Default: `policy.instruction` of the config.
     #[arg(long, value_name = "TEXT")]
-    instruction: Option<String>,
+    pub instruction: Option<String>,
+    /// Simulated time after which an episode fails, s.
     #[arg(long, default_value_t = 120.0, value_parser = eatr_tools::args::duration_s)]
-    timeout_s: f64,
+    pub timeout_s: f64,
     /// Compute time charged per policy step, in simulated ms.
     #[arg(long, default_value_t = 50.0, value_parser = eatr_tools::args::latency_ms)]
-    latency_ms: f64,
-    /// Print the JSON object (otherwise a one-line summary).
-    #[arg(long)]
-    json: bool,
+    pub latency_ms: f64,
+}
+
+impl WorldOpts {
+    /// The episode arguments of `seed` with `policy`.
+    pub fn episode(&self, policy: &str, seed: u64) -> Result<EpisodeArgs, SimError> {
+        Ok(EpisodeArgs {
+            policy: policy.to_string(),
+            seed,
+            condition: self.condition.parse::<Condition>()?,
+            positions: self.positions.parse::<PositionSet>()?,
+            instruction: self.instruction.clone(),
+            timeout_s: self.timeout_s,
+            latency_s: self.latency_ms / 1000.0,
+        })
+    }
 }
 
 fn fail(what: &str, e: &SimError) -> ExitCode {
@@ -121,22 +144,9 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
             }
         }
         SimCmd::Episode(o) => {
-            let parsed = o
-                .condition
-                .parse::<Condition>()
-                .and_then(|c| o.positions.parse::<PositionSet>().map(|p| (c, p)));
-            let (condition, positions) = match parsed {
-                Ok(v) => v,
+            let args = match o.world.episode(&o.policy, o.seed) {
+                Ok(args) => args,
                 Err(e) => return fail("episode", &e),
-            };
-            let args = EpisodeArgs {
-                policy: o.policy,
-                seed: o.seed,
-                condition,
-                positions,
-                instruction: o.instruction,
-                timeout_s: o.timeout_s,
-                latency_s: o.latency_ms / 1000.0,
             };
             match eatr_sim::cli::episode(config, &args) {
                 Ok(json) if o.json => {
