@@ -27,8 +27,9 @@ pub(crate) fn check_png(bytes: &[u8], width_px: u32, height_px: u32) -> Result<(
     Ok(())
 }
 
-/// Decodes a PNG that [`check_png`] accepts into `width_px * height_px * 3` bytes, row-major RGB.
-pub(crate) fn decode_rgb8(bytes: &[u8], width_px: u32, height_px: u32) -> Result<Vec<u8>, String> {
+/// Decodes a PNG that [`check_png`] accepts into `width_px * height_px * 3` bytes, row-major RGB
+/// (the decoder's memory bounded by the image's size). `Err(reason)` otherwise.
+pub fn decode_rgb8(bytes: &[u8], width_px: u32, height_px: u32) -> Result<Vec<u8>, String> {
     check_png(bytes, width_px, height_px)?;
     let decoder = png::Decoder::new_with_limits(Cursor::new(bytes), limits(width_px, height_px));
     let mut reader = decoder

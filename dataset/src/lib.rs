@@ -79,6 +79,7 @@ mod stats;
 mod writer;
 
 pub use error::DatasetError;
+pub use image::decode_rgb8;
 pub use reader::Dataset;
 pub use spec::{
     limits, DatasetSpec, DatasetSummary, EpisodeData, EpisodeMeta, Frame, CHUNKS_SIZE,

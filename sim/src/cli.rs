@@ -195,19 +195,11 @@ pub fn render(config: &Config, args: &RenderArgs) -> Result<serde_json::Value, S
 /// Runs one lockstep episode and returns the contract's JSON object.
 #[cfg(feature = "mujoco")]
 pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value, SimError> {
-    use crate::{EpisodeSpec, Lockstep, LockstepSettings};
+    use crate::{EpisodeSpec, Lockstep};
     check_episode(config, args)?;
-    let mut settings = LockstepSettings::from_config(config);
-    if let Some(text) = &args.instruction {
-        settings.instruction = text.clone();
-    }
-    settings.timeout_s = args.timeout_s;
-    settings.policy_latency_s = args.latency_s;
-    let result = Lockstep::new(config, settings)?.run_episode(EpisodeSpec::sample(
-        args.seed,
-        args.condition,
-        args.positions,
-    ))?;
+    let result = Lockstep::new(config, lockstep_settings(config, args))?.run_episode(
+        EpisodeSpec::sample(args.seed, args.condition, args.positions),
+    )?;
     serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
 }
 
@@ -267,14 +259,9 @@ impl DemoRecorder {
         args: &EpisodeArgs,
         mut on_frame: impl FnMut(&DemoFrame<'_>) -> Result<(), SimError>,
     ) -> Result<serde_json::Value, SimError> {
-        use crate::{EpisodeSpec, Lockstep, LockstepSettings};
+        use crate::{EpisodeSpec, Lockstep};
         check_episode(config, args)?;
-        let mut settings = LockstepSettings::from_config(config);
-        if let Some(text) = &args.instruction {
-            settings.instruction = text.clone();
-        }
-        settings.timeout_s = args.timeout_s;
-        settings.policy_latency_s = args.latency_s;
+        let settings = lockstep_settings(config, args);
         let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
         let k = self.renderer.intrinsics();
         let Self { renderer, views } = self;
@@ -306,6 +293,19 @@ impl DemoRecorder {
         check_episode(config, args)?;
         Err(SimError::NoMujoco)
     }
+}
+
+/// The lockstep's settings for `args`: the config's, with the episode's instruction,
+/// timeout and charged latency.
+#[cfg(feature = "mujoco")]
+fn lockstep_settings(config: &Config, args: &EpisodeArgs) -> crate::LockstepSettings {
+    let mut settings = crate::LockstepSettings::from_config(config);
+    if let Some(text) = &args.instruction {
+        settings.instruction = text.clone();
+    }
+    settings.timeout_s = args.timeout_s;
+    settings.policy_latency_s = args.latency_s;
+    settings
 }
 
 #[cfg(feature = "mujoco")]

@@ -137,30 +137,14 @@ pub fn every_steps(text: &str) -> Result<usize, String> {
     count(text, 1, 100_000_000)
 }
 
-/// A learning rate: finite, in (0, 1].
+/// A learning rate: more than 0, at most 1.
 pub fn learning_rate(text: &str) -> Result<f64, String> {
-    let value: f64 = text
-        .trim()
-        .parse()
-        .map_err(|_| format!("{text:?} is not a number"))?;
-    if value > 0.0 && value <= 1.0 {
-        Ok(value)
-    } else {
-        Err(format!("must be in (0, 1], got {value}"))
-    }
+    within(text, 0.0, true, 1.0, "")
 }
 
-/// A memory budget: finite, in (0, 1024] GiB.
+/// A memory budget, GiB: more than 0, at most 1024.
 pub fn memory_gib(text: &str) -> Result<f64, String> {
-    let value: f64 = text
-        .trim()
-        .parse()
-        .map_err(|_| format!("{text:?} is not a number of GiB"))?;
-    if value > 0.0 && value <= 1024.0 {
-        Ok(value)
-    } else {
-        Err(format!("must be in (0, 1024] GiB, got {value}"))
-    }
+    within(text, 0.0, true, 1024.0, "GiB")
 }
 
 #[cfg(test)]

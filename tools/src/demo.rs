@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use clap::Args;
 use eatr_dataset::{DatasetSpec, DatasetWriter, Frame};
+use eatr_recording::encode_png_rgb;
 use eatr_rt_config::Config;
 use eatr_sim::cli::{DemoFrame, DemoRecorder};
 use eatr_sim::SimError;
@@ -98,20 +99,6 @@ pub fn dataset_spec(config: &Config) -> Result<DatasetSpec, String> {
     })
 }
 
-/// PNG bytes of an RGB8 view.
-fn png(rgb: &[u8], width_px: u32, height_px: u32) -> Result<Vec<u8>, String> {
-    let mut bytes = Vec::with_capacity(rgb.len() / 2);
-    let mut encoder = png::Encoder::new(&mut bytes, width_px, height_px);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    // Fast: the views are re-read once per training run, written once.
-    encoder.set_compression(png::Compression::Fast);
-    let mut writer = encoder.write_header().map_err(|e| e.to_string())?;
-    writer.write_image_data(rgb).map_err(|e| e.to_string())?;
-    writer.finish().map_err(|e| e.to_string())?;
-    Ok(bytes)
-}
-
 /// The dataset frame of one recorded tick.
 fn frame(config: &Config, tick: &DemoFrame<'_>) -> Result<Frame, String> {
     let q: Vec<f32> = tick.q_rad.iter().map(|&q| q as f32).collect();
@@ -122,8 +109,10 @@ fn frame(config: &Config, tick: &DemoFrame<'_>) -> Result<Frame, String> {
         state,
         action: tick.q_target_rad.iter().map(|&q| q as f32).collect(),
         timestamp_s: tick.t_s as f32,
-        left_png: png(tick.left_rgb, tick.width_px, tick.height_px)?,
-        right_png: png(tick.right_rgb, tick.width_px, tick.height_px)?,
+        left_png: encode_png_rgb(tick.left_rgb, tick.width_px, tick.height_px)
+            .map_err(|e| e.to_string())?,
+        right_png: encode_png_rgb(tick.right_rgb, tick.width_px, tick.height_px)
+            .map_err(|e| e.to_string())?,
         subtask: tick.subtask.map(str::to_string),
     })
 }

@@ -216,18 +216,17 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
     }
     let dataset = Dataset::open(&args.dataset).map_err(bad)?;
     let summary = dataset.summary();
-    if (summary.fps - config.executor.rate_hz).abs() > 1e-9
-        || (config.policy.rate_hz - config.executor.rate_hz).abs() > 1e-9
-    {
+    // The robot's layout; it also refuses a policy rate other than the executor's.
+    let robot_spec = crate::demo::dataset_spec(config).map_err(bad)?;
+    if (summary.fps - robot_spec.fps).abs() > 1e-9 {
         return Err(bad(format!(
-            "the dataset runs at {} fps, executor.rate_hz is {} and policy.rate_hz {}: a \
-             sample's actions are the next ticks' commands, the policy's chunk only when all \
-             three are equal",
-            summary.fps, config.executor.rate_hz, config.policy.rate_hz
+            "the dataset runs at {} fps, executor.rate_hz and policy.rate_hz are {}: a \
+             sample's actions are the next ticks' commands, the policy's chunk only when the \
+             rates are equal",
+            summary.fps, robot_spec.fps
         )));
     }
     // Widths first, then the names: the columns must be this robot's joints, in its order.
-    let robot_spec = crate::demo::dataset_spec(config).map_err(bad)?;
     let spec = dataset.spec();
     let columns = [
         ("state", &robot_spec.state_names, &spec.state_names),

@@ -4,7 +4,7 @@
 //! dataset's own statistics, and every task's text is tokenised. A training step then never
 //! decodes an image or runs the backbone.
 
-use eatr_dataset::Dataset;
+use eatr_dataset::{decode_rgb8, Dataset};
 use eatr_policy::net::backbone::side_by_side;
 use eatr_policy::net::{Backbone, Image, NetConfig, Normalisation};
 
@@ -45,27 +45,6 @@ fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize) -> (Vec<f32
         .map(|(sq, m)| ((sq / n.max(1.0) - m * m).max(0.0).sqrt() as f32).max(STD_FLOOR))
         .collect();
     (mean.iter().map(|&m| m as f32).collect(), std)
-}
-
-fn decode_png(bytes: &[u8], what: &str) -> Result<(Vec<u8>, usize, usize), String> {
-    let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
-    decoder.set_transformations(png::Transformations::EXPAND);
-    let mut reader = decoder
-        .read_info()
-        .map_err(|e| format!("{what}: not a PNG: {e}"))?;
-    let (width, height) = (reader.info().width as usize, reader.info().height as usize);
-    let mut rgb = vec![0u8; reader.output_buffer_size().ok_or("PNG too large")?];
-    let info = reader
-        .next_frame(&mut rgb)
-        .map_err(|e| format!("{what}: {e}"))?;
-    if info.color_type != png::ColorType::Rgb || info.bit_depth != png::BitDepth::Eight {
-        return Err(format!(
-            "{what}: a {:?} {:?}-bit PNG; the views must be RGB, 8 bits",
-            info.color_type, info.bit_depth
-        ));
-    }
-    rgb.truncate(width * height * 3);
-    Ok((rgb, width, height))
 }
 
 fn tokens(backbone: &dyn Backbone, image: &Image<'_>) -> Result<(Vec<f32>, usize), String> {
@@ -125,51 +104,25 @@ pub fn featurise(
     if summary.frames == 0 {
         return Err("the dataset has no frames".into());
     }
-    // Pass 1, no images: the statistics.
-    let mut raw = Vec::new();
-    for meta in dataset.episodes() {
-        let episode = dataset
-            .read_episode(meta.episode_index, false)
-            .map_err(|e| e.to_string())?;
-        raw.push(episode);
-    }
-    let (state_mean, state_std) = mean_std(
-        raw.iter()
-            .flat_map(|e| e.frames.iter().map(|f| f.state.as_slice())),
-        net.state_dim,
-    );
-    let (action_mean, action_std) = mean_std(
-        raw.iter()
-            .flat_map(|e| e.frames.iter().map(|f| f.action.as_slice())),
-        net.action_dim,
-    );
-    let normalisation = Normalisation {
-        state_mean,
-        state_std,
-        action_mean,
-        action_std,
-    };
-    let normalise = |x: &[f32], mean: &[f32], std: &[f32]| -> Vec<f32> {
-        x.iter()
-            .zip(mean.iter().zip(std))
-            .map(|(v, (m, s))| (v - m) / s)
-            .collect()
-    };
+    let (width_px, height_px) = (spec.image_width_px, spec.image_height_px);
+    let (width, height) = (width_px as usize, height_px as usize);
+    // One pass: the tokens do not depend on the statistics, so the states and actions are
+    // kept raw and normalised once every episode has been read.
     let mut tasks: Vec<String> = Vec::new();
     let mut episodes = Vec::new();
     let mut done = 0u64;
     let mut token_count = None;
-    for (meta, raw_episode) in dataset.episodes().iter().zip(&raw) {
-        let task = match tasks.iter().position(|t| *t == raw_episode.task) {
+    for meta in dataset.episodes() {
+        let episode = dataset
+            .read_episode(meta.episode_index, true)
+            .map_err(|e| e.to_string())?;
+        let task = match tasks.iter().position(|t| *t == episode.task) {
             Some(k) => k,
             None => {
-                tasks.push(raw_episode.task.clone());
+                tasks.push(episode.task.clone());
                 tasks.len() - 1
             }
         };
-        let with_images = dataset
-            .read_episode(meta.episode_index, true)
-            .map_err(|e| e.to_string())?;
         let mut features = EpisodeFeatures {
             task,
             primary: Vec::new(),
@@ -177,51 +130,66 @@ pub fn featurise(
             states: Vec::new(),
             actions: Vec::new(),
         };
-        for (t, frame) in with_images.frames.iter().enumerate() {
+        for (t, frame) in episode.frames.into_iter().enumerate() {
             let what = |view: &str| format!("episode {} frame {t} {view} view", meta.episode_index);
-            let (left, w, h) = decode_png(&frame.left_png, &what("left"))?;
-            let (right, w2, h2) = decode_png(&frame.right_png, &what("right"))?;
-            if (w, h) != (w2, h2) {
-                return Err(format!(
-                    "{}: {w}x{h}, the right view {w2}x{h2}",
-                    what("left")
-                ));
-            }
-            let primary = Image::new(w, h, &left).ok_or_else(|| what("left"))?;
-            let auxiliary = Image::new(w, h, &right).ok_or_else(|| what("right"))?;
+            let decode = |png: &[u8], view: &str| {
+                decode_rgb8(png, width_px, height_px).map_err(|e| format!("{}: {e}", what(view)))
+            };
+            let (left, right) = (
+                decode(&frame.left_png, "left")?,
+                decode(&frame.right_png, "right")?,
+            );
+            let primary = Image::new(width, height, &left).ok_or_else(|| what("left"))?;
+            let auxiliary = Image::new(width, height, &right).ok_or_else(|| what("right"))?;
             let (m, n) = if net.variant.wide_image() {
                 let wide = side_by_side(&primary, &auxiliary);
-                let image = Image::new(w, h, &wide).ok_or_else(|| what("wide"))?;
+                let image = Image::new(width, height, &wide).ok_or_else(|| what("wide"))?;
                 tokens(backbone, &image)?
             } else {
                 tokens(backbone, &primary)?
             };
-            if *token_count.get_or_insert(n) != n {
-                return Err(format!(
-                    "{}: {n} tokens, earlier frames {}: every view must have one size",
-                    what("left"),
-                    token_count.unwrap_or(0)
-                ));
-            }
+            // Every view has the spec's size; TrainingSet::new checks every frame's width.
+            token_count.get_or_insert(n);
             features.primary.push(m);
             if net.variant.uses_auxiliary() && !net.variant.wide_image() {
                 features.auxiliary.push(tokens(backbone, &auxiliary)?.0);
             }
-            features.states.push(normalise(
-                &frame.state,
-                &normalisation.state_mean,
-                &normalisation.state_std,
-            ));
-            features.actions.push(normalise(
-                &frame.action,
-                &normalisation.action_mean,
-                &normalisation.action_std,
-            ));
+            features.states.push(frame.state);
+            features.actions.push(frame.action);
         }
         done += features.states.len() as u64;
         progress(done, summary.frames);
         episodes.push(features);
     }
+    let (state_mean, state_std) = mean_std(
+        episodes
+            .iter()
+            .flat_map(|e| e.states.iter().map(Vec::as_slice)),
+        net.state_dim,
+    );
+    let (action_mean, action_std) = mean_std(
+        episodes
+            .iter()
+            .flat_map(|e| e.actions.iter().map(Vec::as_slice)),
+        net.action_dim,
+    );
+    let normalise = |rows: &mut [Vec<f32>], mean: &[f32], std: &[f32]| {
+        for row in rows {
+            for (v, (m, s)) in row.iter_mut().zip(mean.iter().zip(std)) {
+                *v = (*v - m) / s;
+            }
+        }
+    };
+    for episode in &mut episodes {
+        normalise(&mut episode.states, &state_mean, &state_std);
+        normalise(&mut episode.actions, &action_mean, &action_std);
+    }
+    let normalisation = Normalisation {
+        state_mean,
+        state_std,
+        action_mean,
+        action_std,
+    };
     let texts = tasks
         .iter()
         .map(|task| backbone.encode_text(task).map_err(|e| e.to_string()))
