@@ -52,5 +52,8 @@ cargo build "${cross[@]}" --workspace --bins
 # run). Doctests are left out (`--lib`, and only the named integration tests): each would be
 # one more cross-linked binary.
 log "unit tests of every crate and the policy's numpy parity under qemu-aarch64"
+# Left out under emulation: the trainer's 60 optimisation steps (130 s under qemu-aarch64 for
+# candle's portable ops, which the x86-64 run checks; the policy's own kernels are in the
+# parity test).
 cargo test "${cross[@]}" --workspace --lib --test numpy_parity --test policy_runner \
-    -- --nocapture 2>&1 | grep -v '^test .* \.\.\. ok$'
+    -- --nocapture --skip trainer::tests::training_lowers_the_loss 2>&1 | grep -v '^test .* \.\.\. ok$'

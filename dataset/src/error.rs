@@ -77,6 +77,11 @@ pub enum DatasetError {
         reason: String,
     },
 
+    /// A view's video could not be encoded or decoded (ffmpeg missing or failing, a file
+    /// with other frames than its episode).
+    #[error("{path}: {reason}")]
+    Video { path: PathBuf, reason: String },
+
     /// `read_episode` was asked for an episode the dataset does not have.
     #[error("{dir} has episodes 0..{episodes}, not episode {episode_index}")]
     NoSuchEpisode {

@@ -19,6 +19,18 @@ pub(crate) const MODALITY: &str = "meta/modality.json";
 pub(crate) const DATA_PATH: &str =
     "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet";
 
+/// `info.json`'s `video_path` of a video dataset (the only one this crate writes and reads).
+pub(crate) const VIDEO_PATH: &str =
+    "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4";
+
+/// `videos/chunk-CCC/<view key>/episode_EEEEEE.mp4`, relative to the dataset directory.
+pub(crate) fn video_file(chunks_size: u64, episode_index: u64, video_key: &str) -> PathBuf {
+    let chunk = episode_index / chunks_size.max(1);
+    PathBuf::from(format!(
+        "videos/chunk-{chunk:03}/{video_key}/episode_{episode_index:06}.mp4"
+    ))
+}
+
 /// `data/chunk-CCC/episode_EEEEEE.parquet`, relative to the dataset directory.
 pub(crate) fn episode_file(chunks_size: u64, episode_index: u64) -> PathBuf {
     let chunk = episode_index / chunks_size.max(1);

@@ -44,6 +44,25 @@ pub fn decode_rgb8(bytes: &[u8], width_px: u32, height_px: u32) -> Result<Vec<u8
     Ok(rgb)
 }
 
+/// `width_px x height_px` RGB8 as PNG, compressed fast (a decoded video frame handed over
+/// as an image dataset's view).
+pub(crate) fn encode_png_rgb8(
+    rgb: &[u8],
+    width_px: u32,
+    height_px: u32,
+) -> Result<Vec<u8>, String> {
+    let mut out = Vec::with_capacity(rgb.len() / 2);
+    let mut encoder = png::Encoder::new(&mut out, width_px, height_px);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Fast);
+    encoder
+        .write_header()
+        .and_then(|mut w| w.write_image_data(rgb))
+        .map_err(|e| format!("a decoded frame does not encode as PNG ({e})"))?;
+    Ok(out)
+}
+
 /// The decoder may allocate about the image and its rows, no more.
 fn limits(width_px: u32, height_px: u32) -> png::Limits {
     png::Limits {

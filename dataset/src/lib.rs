@@ -21,7 +21,7 @@
 //! Write a dataset, then read it back:
 //!
 //! ```
-//! use eatr_dataset::{Dataset, DatasetSpec, DatasetWriter, Frame};
+//! use eatr_dataset::{Dataset, DatasetSpec, DatasetWriter, Frame, ImageStorage};
 //!
 //! // A 2x1 RGB view.
 //! let mut png = Vec::new();
@@ -39,6 +39,7 @@
 //!     image_width_px: 2,
 //!     state_groups: vec![("leg".into(), 0, 2)],
 //!     action_groups: vec![("leg".into(), 0, 2)],
+//!     images: ImageStorage::Png,
 //! };
 //! let mut writer = DatasetWriter::create(&dir, spec).unwrap();
 //! let frames: Vec<Frame> = (0..3)
@@ -76,14 +77,15 @@ mod parquet_io;
 mod reader;
 mod spec;
 mod stats;
+pub mod video;
 mod writer;
 
 pub use error::DatasetError;
 pub use image::decode_rgb8;
 pub use reader::Dataset;
 pub use spec::{
-    limits, DatasetSpec, DatasetSummary, EpisodeData, EpisodeMeta, Frame, CHUNKS_SIZE,
-    CODEBASE_VERSION,
+    limits, DatasetSpec, DatasetSummary, EpisodeData, EpisodeMeta, Frame, ImageStorage,
+    CHUNKS_SIZE, CODEBASE_VERSION,
 };
 pub use stats::IMAGE_PIXEL_STRIDE;
 pub use writer::DatasetWriter;

@@ -9,7 +9,7 @@ use serde_json::{json, Value};
 
 use crate::json::{Node, Ordered};
 use crate::spec::{check_fps, check_text, key, limits, CHUNKS_SIZE, CODEBASE_VERSION};
-use crate::{files, DatasetError, DatasetSpec, EpisodeMeta};
+use crate::{files, video, DatasetError, DatasetSpec, EpisodeMeta, ImageStorage};
 
 /// What `info.json` says, checked.
 #[derive(Debug, Clone)]
@@ -24,6 +24,7 @@ pub(crate) struct Info {
     pub total_frames: u64,
     pub total_tasks: u64,
     pub chunks_size: u64,
+    pub images: ImageStorage,
 }
 
 /// `ceil(episodes / chunks_size)`: LeRobot counts the chunk directories in use.
@@ -36,6 +37,9 @@ struct FeatureOut {
     dtype: &'static str,
     shape: Vec<u64>,
     names: Value,
+    /// A video feature's codec, size and rate (LeRobot's `video.*` keys).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    info: Option<Value>,
 }
 
 #[derive(Serialize)]
@@ -66,20 +70,35 @@ pub(crate) fn info_json(
         dtype: "float32",
         shape: vec![names.len() as u64],
         names: json!(names),
+        info: None,
     };
+    let videos = spec.images == ImageStorage::Video;
     let view = || FeatureOut {
-        dtype: "image",
+        dtype: if videos { "video" } else { "image" },
         shape: vec![
             u64::from(spec.image_height_px),
             u64::from(spec.image_width_px),
             3,
         ],
         names: json!(["height", "width", "channel"]),
+        info: videos.then(|| {
+            json!({
+                "video.height": spec.image_height_px,
+                "video.width": spec.image_width_px,
+                "video.codec": video::CODEC,
+                "video.pix_fmt": video::PIX_FMT,
+                "video.is_depth_map": false,
+                "video.fps": spec.fps,
+                "video.channels": 3,
+                "has_audio": false,
+            })
+        }),
     };
     let one = |dtype| FeatureOut {
         dtype,
         shape: vec![1],
         names: Value::Null,
+        info: None,
     };
     let mut features = vec![
         (key::STATE.to_string(), vector(&spec.state_names)),
@@ -103,13 +122,13 @@ pub(crate) fn info_json(
         total_episodes: episodes,
         total_frames: frames,
         total_tasks: tasks,
-        total_videos: 0,
+        total_videos: if videos { 2 * episodes } else { 0 },
         total_chunks: chunks(episodes, CHUNKS_SIZE),
         chunks_size: CHUNKS_SIZE,
         fps,
         splits: json!({"train": format!("0:{episodes}")}),
         data_path: files::DATA_PATH,
-        video_path: None,
+        video_path: videos.then(|| files::VIDEO_PATH.to_string()),
         features: Ordered(features),
     }
 }
@@ -135,6 +154,8 @@ struct InfoIn {
     chunks_size: u64,
     fps: f64,
     data_path: String,
+    #[serde(default)]
+    video_path: Option<String>,
     features: Ordered<FeatureIn>,
 }
 
@@ -190,13 +211,6 @@ pub(crate) fn parse_info(path: &Path, text: &str) -> Result<Info, DatasetError> 
             "total_tasks is {}, at most {} are supported",
             info.total_tasks,
             limits::MAX_TASKS
-        )));
-    }
-    if info.total_videos != 0 {
-        return Err(bad(format!(
-            "total_videos is {}: this reader reads datasets whose views are images in the \
-             Parquet files, not videos",
-            info.total_videos
         )));
     }
     if info.chunks_size == 0 || info.chunks_size > limits::MAX_CHUNKS_SIZE {
@@ -271,9 +285,31 @@ pub(crate) fn parse_info(path: &Path, text: &str) -> Result<Info, DatasetError> 
     };
     let state_names = vector_names(key::STATE)?;
     let action_names = vector_names(key::ACTION)?;
+    // Both views images, or both videos.
+    let images = match info.features.get(key::LEFT).map(|f| f.dtype.as_str()) {
+        Some("video") => ImageStorage::Video,
+        _ => ImageStorage::Png,
+    };
+    let (view_dtype, want_videos) = match images {
+        ImageStorage::Png => ("image", 0),
+        ImageStorage::Video => ("video", info.total_episodes.saturating_mul(2)),
+    };
+    if info.total_videos != want_videos {
+        return Err(bad(format!(
+            "total_videos is {}, but {} episodes with {view_dtype} views have {want_videos}",
+            info.total_videos, info.total_episodes
+        )));
+    }
+    if images == ImageStorage::Video && info.video_path.as_deref() != Some(files::VIDEO_PATH) {
+        return Err(bad(format!(
+            "video_path is {:?}, this reader reads the LeRobot v2.1 layout {:?} only",
+            info.video_path,
+            files::VIDEO_PATH
+        )));
+    }
     let mut sizes = Vec::new();
     for name in [key::LEFT, key::RIGHT] {
-        let f = feature(name, "image")?;
+        let f = feature(name, view_dtype)?;
         let [h, w, 3] = f.shape[..] else {
             return Err(bad(format!(
                 "feature `{name}` has shape {:?}, expected [height, width, 3]",
@@ -294,6 +330,9 @@ pub(crate) fn parse_info(path: &Path, text: &str) -> Result<Info, DatasetError> 
             "the views differ in size ({:?} and {:?} as height, width); both must be the same",
             sizes[0], sizes[1]
         )));
+    }
+    if images == ImageStorage::Video {
+        video::check_size(sizes[0].1, sizes[0].0).map_err(bad)?;
     }
     for (name, dtype) in std::iter::once((key::TIMESTAMP, "float32"))
         .chain(key::INTS.iter().map(|&name| (name, "int64")))
@@ -317,6 +356,7 @@ pub(crate) fn parse_info(path: &Path, text: &str) -> Result<Info, DatasetError> 
         total_frames: info.total_frames,
         total_tasks: info.total_tasks,
         chunks_size: info.chunks_size,
+        images,
     })
 }
 
@@ -533,6 +573,7 @@ mod tests {
             image_width_px: 8,
             state_groups: vec![("z_last".into(), 1, 2), ("a_first".into(), 0, 1)],
             action_groups: vec![("c".into(), 0, 1)],
+            images: ImageStorage::Png,
         }
     }
 

@@ -29,7 +29,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use parquet::basic::{Compression, LogicalType, Repetition, Type as PhysicalType};
+use parquet::basic::{Compression, Encoding, LogicalType, Repetition, Type as PhysicalType};
 use parquet::column::page::{Page, PageMetadata, PageReader};
 use parquet::column::reader::ColumnReaderImpl;
 use parquet::data_type::{ByteArray, ByteArrayType, DataType, FloatType, Int64Type};
@@ -95,15 +95,14 @@ fn scalar(name: &str, physical: PhysicalType) -> Result<Type, ParquetError> {
         .build()
 }
 
-/// The schema above.
-fn schema() -> Result<TypePtr, ParquetError> {
-    let mut fields = vec![
-        list_of_float(key::STATE)?,
-        list_of_float(key::ACTION)?,
-        image(key::LEFT)?,
-        image(key::RIGHT)?,
-        scalar(key::TIMESTAMP, PhysicalType::FLOAT)?,
-    ];
+/// The schema above; without the two image columns for a dataset whose views are videos.
+fn schema(with_images: bool) -> Result<TypePtr, ParquetError> {
+    let mut fields = vec![list_of_float(key::STATE)?, list_of_float(key::ACTION)?];
+    if with_images {
+        fields.push(image(key::LEFT)?);
+        fields.push(image(key::RIGHT)?);
+    }
+    fields.push(scalar(key::TIMESTAMP, PhysicalType::FLOAT)?);
     for name in key::INTS {
         fields.push(scalar(name, PhysicalType::INT64)?);
     }
@@ -115,7 +114,7 @@ fn schema() -> Result<TypePtr, ParquetError> {
 }
 
 /// HF `datasets` features of the columns (the `huggingface` metadata entry).
-pub(crate) fn hf_features(state_width: usize, action_width: usize) -> Node {
+pub(crate) fn hf_features(state_width: usize, action_width: usize, with_images: bool) -> Node {
     let value = |dtype: &str| {
         Node::object([
             ("dtype", Node::from(json!(dtype))),
@@ -132,10 +131,12 @@ pub(crate) fn hf_features(state_width: usize, action_width: usize) -> Node {
     let mut features = vec![
         (key::STATE, sequence(state_width)),
         (key::ACTION, sequence(action_width)),
-        (key::LEFT, Node::from(json!({"_type": "Image"}))),
-        (key::RIGHT, Node::from(json!({"_type": "Image"}))),
-        (key::TIMESTAMP, value("float32")),
     ];
+    if with_images {
+        features.push((key::LEFT, Node::from(json!({"_type": "Image"}))));
+        features.push((key::RIGHT, Node::from(json!({"_type": "Image"}))));
+    }
+    features.push((key::TIMESTAMP, value("float32")));
     for name in key::INTS {
         features.push((name, value("int64")));
     }
@@ -156,20 +157,33 @@ fn properties(hf: String) -> WriterProperties {
     builder.build()
 }
 
-/// Writes one episode's frames (already validated) to `file`.
+/// Writes one episode's frames (already validated) to `file`; the views too if
+/// `with_images` (else they are in the episode's videos).
 pub(crate) fn write_episode(
     file: &mut File,
     frames: &[Frame],
     ints: &IntColumns,
     state_width: usize,
     action_width: usize,
+    with_images: bool,
 ) -> Result<(), ParquetError> {
-    let hf = serde_json::to_string(&hf_features(state_width, action_width))
+    let hf = serde_json::to_string(&hf_features(state_width, action_width, with_images))
         .map_err(|e| ParquetError::General(e.to_string()))?;
-    let mut writer = SerializedFileWriter::new(file, schema()?, Arc::new(properties(hf)))?;
+    let mut writer =
+        SerializedFileWriter::new(file, schema(with_images)?, Arc::new(properties(hf)))?;
     let mut row_group = writer.next_row_group()?;
-    let mut column_index = 0;
+    // The leaf columns in file order, numbered as in the schema with images (state, action,
+    // left bytes and path, right bytes and path, timestamp, the ints).
+    let leaves: Vec<usize> = if with_images {
+        (0..12).collect()
+    } else {
+        [0, 1].into_iter().chain(6..12).collect()
+    };
+    let mut leaf = 0;
     while let Some(mut column) = row_group.next_column()? {
+        let column_index = *leaves
+            .get(leaf)
+            .ok_or_else(|| ParquetError::General("schema has extra columns".into()))?;
         for (start, batch) in (0..frames.len())
             .step_by(WRITE_BATCH_ROWS)
             .map(|s| (s, &frames[s..frames.len().min(s + WRITE_BATCH_ROWS)]))
@@ -255,7 +269,7 @@ pub(crate) fn write_episode(
             }
         }
         column.close()?;
-        column_index += 1;
+        leaf += 1;
     }
     row_group.close()?;
     writer.close()?;
@@ -517,6 +531,7 @@ impl Leaves<'_> {
                 inner: pages,
                 levels_left: budget.clone(),
                 max_levels,
+                seen_dictionary: false,
             };
             let mut column = ColumnReaderImpl::<T>::new(descr.clone(), Box::new(pages));
             loop {
@@ -672,18 +687,21 @@ impl Leaves<'_> {
 }
 
 /// Passes pages through, refusing (as an error) a page that would take the column past the
-/// number of values the episode can have: the decoder sizes its buffers by page headers.
+/// number of values the episode can have (the decoder sizes its buffers by page headers) and a
+/// dictionary-encoded data page with no dictionary before it (the decoder panics on one).
 struct BoundedPages {
     inner: Box<dyn PageReader>,
     levels_left: Arc<AtomicUsize>,
     max_levels: usize,
+    seen_dictionary: bool,
 }
 
 impl BoundedPages {
-    fn admit(&self, page: &Page) -> parquet::errors::Result<()> {
+    fn admit(&mut self, page: &Page) -> parquet::errors::Result<()> {
         let n = page.num_values() as usize;
         if let Page::DictionaryPage { .. } = page {
             // A dictionary never needs more entries than the column has values.
+            self.seen_dictionary = true;
             return if n <= self.max_levels {
                 Ok(())
             } else {
@@ -692,6 +710,15 @@ impl BoundedPages {
                     self.max_levels
                 )))
             };
+        }
+        if matches!(
+            page.encoding(),
+            Encoding::RLE_DICTIONARY | Encoding::PLAIN_DICTIONARY
+        ) && !self.seen_dictionary
+        {
+            return Err(ParquetError::General(
+                "a dictionary-encoded data page with no dictionary page before it".to_string(),
+            ));
         }
         let left = self.levels_left.load(Ordering::Relaxed);
         if n > left {
@@ -760,7 +787,7 @@ mod tests {
             subtask: vec![None; rows],
         };
         let mut file = File::create(path).unwrap();
-        write_episode(&mut file, &frames, &ints, state_width, 2).unwrap();
+        write_episode(&mut file, &frames, &ints, state_width, 2, true).unwrap();
     }
 
     #[test]

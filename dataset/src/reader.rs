@@ -9,7 +9,8 @@ use crate::meta;
 use crate::parquet_io;
 use crate::spec::{key, limits};
 use crate::{
-    files, image, DatasetError, DatasetSpec, DatasetSummary, EpisodeData, EpisodeMeta, Frame,
+    files, image, video, DatasetError, DatasetSpec, DatasetSummary, EpisodeData, EpisodeMeta,
+    Frame, ImageStorage,
 };
 
 /// `info.json` and `modality.json` are small; the JSON Lines files grow with the dataset.
@@ -60,6 +61,7 @@ impl Dataset {
             image_width_px: info.image_width_px,
             state_groups,
             action_groups,
+            images: info.images,
         };
         spec.check().map_err(|reason| {
             DatasetError::meta(
@@ -128,16 +130,31 @@ impl Dataset {
                     ),
                 ));
             }
-            let file = dir.join(files::episode_file(info.chunks_size, e.episode_index));
-            if !file.is_file() {
-                return Err(DatasetError::meta(
-                    &file,
-                    format!(
-                        "episode {}'s data file is missing: the dataset is incomplete (copy it \
-                         whole, or write it again)",
-                        e.episode_index
-                    ),
-                ));
+            // Its data file, and its two videos when the views are videos.
+            let mut needed = vec![(
+                files::episode_file(info.chunks_size, e.episode_index),
+                "data file".to_string(),
+            )];
+            if spec.images == ImageStorage::Video {
+                for view in [key::LEFT, key::RIGHT] {
+                    needed.push((
+                        files::video_file(info.chunks_size, e.episode_index, view),
+                        format!("video of `{view}`"),
+                    ));
+                }
+            }
+            for (file, what) in needed {
+                let file = dir.join(file);
+                if !file.is_file() {
+                    return Err(DatasetError::meta(
+                        &file,
+                        format!(
+                            "episode {}'s {what} is missing: the dataset is incomplete (copy it \
+                             whole, or write it again)",
+                            e.episode_index
+                        ),
+                    ));
+                }
             }
         }
         Ok(Dataset {
@@ -190,13 +207,34 @@ impl Dataset {
             .join(files::episode_file(self.chunks_size, episode_index));
         let rows = meta.length as usize;
         let spec = &self.spec;
-        let columns = parquet_io::read_episode(
+        let videos = spec.images == ImageStorage::Video;
+        let mut columns = parquet_io::read_episode(
             &path,
             rows,
             spec.state_names.len(),
             spec.action_names.len(),
-            with_images,
+            with_images && !videos,
         )?;
+        if with_images && videos {
+            // Decoded, then handed over as PNG like an image dataset's views.
+            let (w, h) = (spec.image_width_px, spec.image_height_px);
+            for (view, out) in [
+                (key::LEFT, &mut columns.left),
+                (key::RIGHT, &mut columns.right),
+            ] {
+                let file = self
+                    .dir
+                    .join(files::video_file(self.chunks_size, episode_index, view));
+                *out = video::decode(&file, w, h, rows)?
+                    .iter()
+                    .map(|rgb| image::encode_png_rgb8(rgb, w, h))
+                    .collect::<Result<_, _>>()
+                    .map_err(|reason| DatasetError::Video {
+                        path: file.clone(),
+                        reason,
+                    })?;
+            }
+        }
         let bad = |row: usize, column: &str, reason: String| DatasetError::Column {
             path: path.clone(),
             row,
@@ -331,6 +369,7 @@ mod tests {
             image_width_px: 3,
             state_groups: vec![("s".into(), 0, 2)],
             action_groups: vec![("c".into(), 0, 1)],
+            images: ImageStorage::Png,
         }
     }
 
@@ -368,7 +407,7 @@ mod tests {
         writer.finish().unwrap();
         let path = dir.join(files::episode_file(1000, 0));
         let mut file = fs::File::create(&path).unwrap();
-        parquet_io::write_episode(&mut file, frames, ints, 2, 1).unwrap();
+        parquet_io::write_episode(&mut file, frames, ints, 2, 1, true).unwrap();
         drop(file);
         let err = Dataset::open(&dir)
             .unwrap()

@@ -19,6 +19,20 @@ pub struct DatasetSpec {
     /// GR00T modality groups: (name, start, end) into the state and the action vectors.
     pub state_groups: Vec<(String, usize, usize)>,
     pub action_groups: Vec<(String, usize, usize)>,
+    /// How the two views are stored.
+    pub images: ImageStorage,
+}
+
+/// Where a dataset keeps its two views.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ImageStorage {
+    /// PNG in each frame's Parquet row (LeRobot `image` features).
+    #[default]
+    Png,
+    /// One H.264 mp4 per view and episode under `videos/` (LeRobot `video` features, what
+    /// GR00T's loader reads; [`crate::video`]). Read back, each frame is handed over as PNG
+    /// like an image dataset's, so every reader takes both kinds.
+    Video,
 }
 
 /// One time step of an episode.
@@ -27,7 +41,8 @@ pub struct Frame {
     pub state: Vec<f32>,
     pub action: Vec<f32>,
     pub timestamp_s: f32,
-    /// PNG bytes of the two views (RGB8, image_width_px x image_height_px).
+    /// PNG bytes of the two views (RGB8, image_width_px x image_height_px); of a video
+    /// dataset, its decoded frame as PNG.
     pub left_png: Vec<u8>,
     pub right_png: Vec<u8>,
     /// The subtask this frame belongs to, by name (e.g. "search"), or None.
@@ -156,6 +171,9 @@ impl DatasetSpec {
                 ));
             }
         }
+        if self.images == ImageStorage::Video {
+            crate::video::check_size(self.image_width_px, self.image_height_px)?;
+        }
         check_groups("state_groups", &self.state_groups, self.state_names.len())?;
         check_groups(
             "action_groups",
@@ -222,6 +240,7 @@ mod tests {
             image_width_px: 8,
             state_groups: vec![("s".into(), 0, 2)],
             action_groups: vec![("a".into(), 0, 1)],
+            images: ImageStorage::Png,
         }
     }
 

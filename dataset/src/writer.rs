@@ -11,7 +11,10 @@ use crate::meta;
 use crate::parquet_io::{self, IntColumns};
 use crate::spec::{check_text, key, limits, CHUNKS_SIZE};
 use crate::stats::{FeatureStats, FrameInts};
-use crate::{files, image, DatasetError, DatasetSpec, DatasetSummary, EpisodeMeta, Frame};
+use crate::video::Encoder;
+use crate::{
+    files, image, DatasetError, DatasetSpec, DatasetSummary, EpisodeMeta, Frame, ImageStorage,
+};
 
 /// Writes a LeRobot v2.1 dataset into a new directory. Episodes are written as they are
 /// handed over; [`finish`](DatasetWriter::finish) writes the meta files that make the
@@ -120,6 +123,27 @@ impl DatasetWriter {
             subtask: Vec::with_capacity(frames.len()),
         };
         let mut stats = FeatureStats::new(&self.spec);
+        // A video dataset's views go to one encoder per view as the frames are checked
+        // (dropped on a refusal: the child is killed, its temporary file removed).
+        let mut encoders = match self.spec.images {
+            ImageStorage::Png => None,
+            ImageStorage::Video => {
+                let (w, h, fps) = (
+                    self.spec.image_width_px,
+                    self.spec.image_height_px,
+                    self.spec.fps,
+                );
+                let start = |view: &str| {
+                    Encoder::start(
+                        &self.dir.join(files::video_file(CHUNKS_SIZE, episode, view)),
+                        w,
+                        h,
+                        fps,
+                    )
+                };
+                Some([start(key::LEFT)?, start(key::RIGHT)?])
+            }
+        };
         for (i, frame) in frames.iter().enumerate() {
             let bad = |column: &str, reason: String| DatasetError::InvalidFrame {
                 episode,
@@ -179,6 +203,10 @@ impl DatasetWriter {
                 subtask,
             };
             stats.push(frame, &left, &right, &frame_ints);
+            if let Some([left_video, right_video]) = encoders.as_mut() {
+                left_video.push(&left)?;
+                right_video.push(&right)?;
+            }
             ints.frame_index.push(frame_ints.frame_index);
             ints.index.push(frame_ints.index);
             ints.subtask.push(subtask);
@@ -194,9 +222,14 @@ impl DatasetWriter {
         if let Some(parent) = path.parent() {
             fs::create_dir_all(parent).map_err(|e| DatasetError::io(parent, e))?;
         }
+        if let Some([left_video, right_video]) = encoders {
+            left_video.finish()?;
+            right_video.finish()?;
+        }
         let (sw, aw) = (self.spec.state_names.len(), self.spec.action_names.len());
+        let with_images = self.spec.images == ImageStorage::Png;
         files::write_atomic_with(&path, |file| {
-            parquet_io::write_episode(file, frames, &ints, sw, aw).map_err(|e| {
+            parquet_io::write_episode(file, frames, &ints, sw, aw, with_images).map_err(|e| {
                 DatasetError::ParquetWrite {
                     path: path.clone(),
                     reason: e.to_string(),

@@ -227,3 +227,22 @@ fn a_changed_or_cut_episode_file_never_panics() {
         Ok(())
     });
 }
+
+/// A case the mutation test once found: one byte of a page header turns a data page's
+/// encoding into RLE_DICTIONARY in a column with no dictionary page, where the decoder panics
+/// ("Decoder for dict should have been set"). The reader refuses the page before decoding.
+#[test]
+fn a_dictionary_encoded_page_without_a_dictionary_is_refused_before_decoding() {
+    let base = Base::new("fuzz-parquet-no-dictionary");
+    let dataset = Dataset::open(base.scratch.path()).unwrap();
+    let bytes = mutate(
+        base.original(EPISODE),
+        &[(3111760359956501657, 16, Region::Pages)],
+        None,
+    );
+    base.with(EPISODE, &bytes);
+    let result = dataset.read_episode(1, false).map(|_| ());
+    assert!(!caught_decoder_panic(&result), "{result:?}");
+    let error = result.expect_err("a damaged page header must be an error");
+    assert!(error.to_string().contains("no dictionary page"), "{error}");
+}

@@ -2,7 +2,7 @@
 //! built-in config's bus layout into JSON objects.
 #![no_main]
 
-use eatr_tools::can_decode::{decode_log, Decoder};
+use eatr_drivers::can::candump::{decode_log, Decoder};
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
 

@@ -177,6 +177,48 @@ pub fn state_vector(
     }
 }
 
+/// The network's state history: the last K states at the policy rate, oldest first (what
+/// the policy role assembles and the training samples hold: POLICY-SPEC's
+/// s_{t-K+1} ... s_t). Before K states have come, the first stands in for the missing ones.
+#[derive(Debug, Clone)]
+pub struct StateHistory {
+    states: std::collections::VecDeque<Vec<f32>>,
+    len: usize,
+}
+
+impl StateHistory {
+    /// An empty history of `len` states (`len >= 1`).
+    pub fn new(len: usize) -> Self {
+        let len = len.max(1);
+        Self {
+            states: std::collections::VecDeque::with_capacity(len + 1),
+            len,
+        }
+    }
+
+    /// Appends the state of this policy tick.
+    pub fn push(&mut self, state: Vec<f32>) {
+        if self.states.is_empty() {
+            self.states
+                .extend(std::iter::repeat_n(state.clone(), self.len - 1));
+        }
+        self.states.push_back(state);
+        while self.states.len() > self.len {
+            self.states.pop_front();
+        }
+    }
+
+    /// The states, oldest first: empty before the first push, `len` long after it.
+    pub fn states(&mut self) -> &[Vec<f32>] {
+        self.states.make_contiguous()
+    }
+
+    /// Forgets every state (a new episode).
+    pub fn clear(&mut self) {
+        self.states.clear();
+    }
+}
+
 /// Where the encoders live: `configured`, else `$EATR_ENCODERS_DIR`, else
 /// `<cache>/encoders`.
 pub fn encoders_dir(configured: Option<&Path>) -> PathBuf {
@@ -192,6 +234,21 @@ pub fn encoders_dir(configured: Option<&Path>) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn history_fills_with_the_first_state_then_slides() {
+        let mut history = StateHistory::new(3);
+        assert!(history.states().is_empty());
+        history.push(vec![1.0]);
+        assert_eq!(history.states(), [vec![1.0], vec![1.0], vec![1.0]]);
+        history.push(vec![2.0]);
+        history.push(vec![3.0]);
+        history.push(vec![4.0]);
+        assert_eq!(history.states(), [vec![2.0], vec![3.0], vec![4.0]]);
+        history.clear();
+        history.push(vec![5.0]);
+        assert_eq!(history.states(), [vec![5.0], vec![5.0], vec![5.0]]);
+    }
 
     fn key_of(config: &eatr_rt_config::Config) -> String {
         let net = robot_net_config(

@@ -49,7 +49,7 @@ mod writer;
 
 pub use folder::{read_png_folder, TIMESTAMPS_FILE};
 pub use image::{decode_png_rgb, encode_png_rgb, ImageError};
-pub use reader::{ReadError, Reader, RecordedFrame, Truncation};
+pub use reader::{Message, ReadError, Reader, Recorded, RecordedFrame, Truncation};
 pub use recover::{recover, RecoverError, Recovery};
 pub use writer::{partial_path, WriteError, Writer, SYNC_PERIOD_NS};
 

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use eatr_shm_schema::{ProprioState, SampleHeader, ZeroValid};
 use serde::de::DeserializeOwned;
 
-use crate::messages::{CompressedImage, Proprio, StereoFrameInfo};
+use crate::messages::{
+    Chunk, Command, CompressedImage, Executor, Instruction, Proprio, StereoFrameInfo, Task,
+};
 use crate::{channel, METADATA_NAME};
 
 /// Why a recording could not be read.
@@ -33,6 +35,20 @@ pub enum ReadError {
         index: usize,
         message: String,
     },
+}
+
+/// A message of a recording decoded by its channel ([`Reader::visit`]).
+#[derive(Debug, Clone)]
+pub enum Message {
+    CameraLeft(CompressedImage),
+    CameraRight(CompressedImage),
+    CameraInfo(StereoFrameInfo),
+    Proprio(Proprio),
+    Chunk(Chunk),
+    Command(Command),
+    Executor(Executor),
+    Instruction(Instruction),
+    Task(Task),
 }
 
 /// One recorded message.
@@ -266,6 +282,43 @@ impl Reader {
                 Some(Err(e)) => return Ok(Some(e.to_string())),
             }
         }
+    }
+
+    /// Calls `visit` with every message of the channels in `topics` (of
+    /// [`crate::channel::ALL`]), decoded, in file order: one pass, nothing kept (a dataset
+    /// build streams a long recording through it). An error from `visit` ends the pass with it.
+    pub fn visit(
+        &self,
+        topics: &[&str],
+        mut visit: impl FnMut(Recorded<Message>) -> Result<(), ReadError>,
+    ) -> Result<(), ReadError> {
+        // Messages seen per requested topic: the index a decoding error names.
+        let mut counts = vec![0usize; topics.len()];
+        self.for_each_message(|message| {
+            let topic = message.channel.topic.as_str();
+            let Some(slot) = topics.iter().position(|t| *t == topic) else {
+                return Ok(());
+            };
+            let at = counts[slot];
+            counts[slot] += 1;
+            let log_time_ns = message.log_time;
+            let decoded = match topic {
+                channel::CAMERA_LEFT => Message::CameraLeft(self.decode(message, at)?.message),
+                channel::CAMERA_RIGHT => Message::CameraRight(self.decode(message, at)?.message),
+                channel::CAMERA_INFO => Message::CameraInfo(self.decode(message, at)?.message),
+                channel::PROPRIO => Message::Proprio(self.decode(message, at)?.message),
+                channel::CHUNK => Message::Chunk(self.decode(message, at)?.message),
+                channel::COMMAND => Message::Command(self.decode(message, at)?.message),
+                channel::EXECUTOR => Message::Executor(self.decode(message, at)?.message),
+                channel::INSTRUCTION => Message::Instruction(self.decode(message, at)?.message),
+                channel::TASK => Message::Task(self.decode(message, at)?.message),
+                _ => return Ok(()),
+            };
+            visit(Recorded {
+                log_time_ns,
+                message: decoded,
+            })
+        })
     }
 
     /// `message`, the `index`-th of its channel, decoded as `T`.

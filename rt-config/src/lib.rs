@@ -191,6 +191,20 @@ impl Config {
         }
     }
 
+    /// The instruction the policy acts on until one arrives on `<prefix>/task/instruction`:
+    /// with a task, its first subtask's (what the sequencer publishes first: the policy may
+    /// run its first observations before that arrives), else `policy.instruction`.
+    pub fn initial_instruction(&self) -> String {
+        match self.task() {
+            Ok(Some((task, _))) => task
+                .subtask
+                .first()
+                .map(|s| s.instruction.clone())
+                .unwrap_or_else(|| self.policy.instruction.clone()),
+            _ => self.policy.instruction.clone(),
+        }
+    }
+
     /// Whether a task sequencer runs (see [`Config::task`]).
     pub fn runs_task(&self) -> bool {
         self.task.file.is_some() || self.is_mujoco_world()

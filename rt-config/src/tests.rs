@@ -51,6 +51,19 @@ fn use_simulation_switches_every_source() {
 }
 
 #[test]
+fn the_policy_starts_on_the_tasks_first_instruction_when_a_task_runs() {
+    let mut config = builtin();
+    assert!(!config.runs_task());
+    assert_eq!(config.initial_instruction(), config.policy.instruction);
+    // The MuJoCo world runs the bottle-to-basket task: its search comes first, and the
+    // config's instruction (another basket) never reaches the policy.
+    config.use_simulation();
+    assert!(config.runs_task());
+    assert_eq!(config.initial_instruction(), "look around for the bottle");
+    assert_ne!(config.initial_instruction(), config.policy.instruction);
+}
+
+#[test]
 fn negative_velocity_limit_names_the_field() {
     let mut config = builtin();
     config.robot.joints[4].limits.vel_rad_s = -1.0;

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use eatr_rt_config::Config;
 
 use crate::episode::{Condition, PositionSet};
+use crate::policy::LockstepPolicy;
 use crate::SimError;
 
 /// `--set JOINT=RAD,...`: joint indices (config order) and positions, inside the joint limits.
@@ -65,6 +66,10 @@ pub struct RenderArgs {
     pub settle_s: f64,
 }
 
+/// The policies a lockstep episode runs: the scripted expert and the EATR-Stereo network
+/// (the caller loads it: [`EpisodeRunner::run`]).
+pub const POLICIES: [&str; 2] = ["expert", "model"];
+
 /// Arguments of `sim episode`.
 #[derive(Debug, Clone)]
 pub struct EpisodeArgs {
@@ -115,10 +120,14 @@ pub fn check_render(config: &Config, args: &RenderArgs) -> Result<Vec<(usize, f6
 
 /// Checks every argument of `sim episode` before anything starts.
 pub fn check_episode(config: &Config, args: &EpisodeArgs) -> Result<(), SimError> {
-    if args.policy != "expert" {
+    if !POLICIES.contains(&args.policy.as_str()) {
         return Err(SimError::bad(
             "--policy",
-            format!("{:?}: only \"expert\" runs in lockstep so far", args.policy),
+            format!(
+                "{:?}: the policies that run in lockstep are {}",
+                args.policy,
+                POLICIES.join(", ")
+            ),
         ));
     }
     if !(args.timeout_s > 0.0 && args.timeout_s.is_finite()) {
@@ -192,15 +201,78 @@ pub fn render(config: &Config, args: &RenderArgs) -> Result<serde_json::Value, S
     }))
 }
 
-/// Runs one lockstep episode and returns the contract's JSON object.
+/// Runs one lockstep episode of the scripted expert and returns the contract's JSON object.
 #[cfg(feature = "mujoco")]
 pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value, SimError> {
-    use crate::{EpisodeSpec, Lockstep};
     check_episode(config, args)?;
-    let result = Lockstep::new(config, lockstep_settings(config, args))?.run_episode(
-        EpisodeSpec::sample(args.seed, args.condition, args.positions),
-    )?;
-    serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
+    if args.policy != "expert" {
+        return Err(SimError::bad(
+            "--policy",
+            format!(
+                "{:?} is loaded by its caller: use EpisodeRunner",
+                args.policy
+            ),
+        ));
+    }
+    let mut expert = crate::Expert::new(config)?;
+    EpisodeRunner::new(config, false)?.run(config, args, &mut expert)
+}
+
+/// Runs lockstep episodes of any [`LockstepPolicy`], with one EGL context for all of them
+/// when the policy looks at the head views.
+pub struct EpisodeRunner {
+    #[cfg(feature = "mujoco")]
+    renderer: Option<crate::Renderer>,
+}
+
+impl EpisodeRunner {
+    /// A runner; `views`: open the renderer (EGL) for a policy that looks.
+    #[cfg(feature = "mujoco")]
+    pub fn new(config: &Config, views: bool) -> Result<Self, SimError> {
+        let renderer = if views {
+            Some(crate::Renderer::new(config)?)
+        } else {
+            None
+        };
+        Ok(Self { renderer })
+    }
+
+    #[cfg(not(feature = "mujoco"))]
+    pub fn new(_config: &Config, _views: bool) -> Result<Self, SimError> {
+        Err(SimError::NoMujoco)
+    }
+
+    /// Runs episode `args` driven by `policy` (fresh for the episode) and returns the
+    /// contract's JSON object (`sim episode --json`).
+    #[cfg(feature = "mujoco")]
+    pub fn run(
+        &mut self,
+        config: &Config,
+        args: &EpisodeArgs,
+        policy: &mut dyn LockstepPolicy,
+    ) -> Result<serde_json::Value, SimError> {
+        use crate::{EpisodeSpec, Lockstep};
+        check_episode(config, args)?;
+        let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
+        let result = Lockstep::new(config, lockstep_settings(config, args))?.run_episode_with(
+            spec,
+            policy,
+            self.renderer.as_mut(),
+            |_| Ok(()),
+        )?;
+        serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
+    }
+
+    #[cfg(not(feature = "mujoco"))]
+    pub fn run(
+        &mut self,
+        config: &Config,
+        args: &EpisodeArgs,
+        _policy: &mut dyn LockstepPolicy,
+    ) -> Result<serde_json::Value, SimError> {
+        check_episode(config, args)?;
+        Err(SimError::NoMujoco)
+    }
 }
 
 /// One frame of a demonstration: an executor tick as the lockstep saw it, and the two views

@@ -35,6 +35,9 @@ pub enum SimError {
     /// An episode could not be set up as specified (e.g. no occluder placement exists).
     #[error("episode {seed}: {message}")]
     Episode { seed: u64, message: String },
+    /// The policy driving a lockstep episode failed (its message says why).
+    #[error("policy {name}: {message}")]
+    Policy { name: String, message: String },
     #[error("{path}: {source}")]
     Io {
         path: String,

@@ -6,10 +6,12 @@
 //! Phases: search (turn the head until the bottle is in the primary view), approach (reach and
 //! lean to a pre-grasp behind the bottle, gripper open), grasp (move in, close, lift), place
 //! (carry over the instructed basket, lower, open, back off), return (home). Phases advance on
-//! the task truth; a bottle that slips out of the gripper sends the expert back to approach.
+//! the task truth; a bottle that slips out of the gripper, or that the release leaves outside
+//! the basket, sends the expert back to approach (at most `max_attempts` attempts).
 //!
 //! The grasping hand is the one on the target basket's side (both reach the bottle; a
-//! cross-body carry is out of the arms' reach), unless the instruction names a hand.
+//! cross-body carry is at the edge of the arms' reach), unless the instruction names a hand.
+//! Until the gripper moves in, an instruction that names another basket changes the hand.
 //!
 //! The joint targets it sends are the IK solution plus a gravity offset `tau_g(q) / kp` per
 //! joint (computed with MuJoCo's inverse dynamics at the target pose, the held bottle included):
@@ -24,8 +26,8 @@ use crate::episode::{BasketColour, Side};
 use crate::instruction::hand_named;
 use crate::judge::SubtaskJudge;
 use crate::mjcf::{
-    MjcfOptions, BASKET_WALL_THICKNESS_M, BOTTLE_HEIGHT_M, BOTTLE_MASS_KG, CAMERA_TILT_RAD,
-    PINION_RADIUS_M, TABLE_TOP_Z_M,
+    MjcfOptions, BASKET_INNER_HALF_M, BASKET_WALL_THICKNESS_M, BOTTLE_HEIGHT_M, BOTTLE_MASS_KG,
+    BOTTLE_RADIUS_M, CAMERA_TILT_RAD, PINION_RADIUS_M, TABLE_TOP_Z_M,
 };
 use crate::model::{self, ModelMap};
 use crate::state::{JointState, Pose};
@@ -50,6 +52,53 @@ pub enum Phase {
     Retreat,
     Return,
     Done,
+}
+
+impl Phase {
+    /// Its name in results (as serialised: kebab-case).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::Search => "search",
+            Phase::Approach => "approach",
+            Phase::MoveIn => "move-in",
+            Phase::Close => "close",
+            Phase::Lift => "lift",
+            Phase::Transport => "transport",
+            Phase::Lower => "lower",
+            Phase::Release => "release",
+            Phase::Retreat => "retreat",
+            Phase::Return => "return",
+            Phase::Done => "done",
+        }
+    }
+}
+
+/// The expert in a lockstep episode: privileged, it plans from the task truth.
+impl crate::policy::LockstepPolicy for Expert {
+    fn name(&self) -> String {
+        "expert".into()
+    }
+
+    fn chunk(
+        &mut self,
+        input: &crate::policy::PolicyInput<'_>,
+    ) -> Result<Box<ActionChunk>, SimError> {
+        Ok(Expert::chunk(
+            self,
+            input.tick,
+            input.truth,
+            input.joints,
+            input.instruction,
+        ))
+    }
+
+    fn hand(&self) -> Option<Side> {
+        self.hand
+    }
+
+    fn phase(&self) -> Option<&'static str> {
+        Some(self.phase.as_str())
+    }
 }
 
 /// Tuning of the expert.
@@ -146,6 +195,8 @@ pub struct Expert {
     phase: Phase,
     phase_since_s: f64,
     hand: Option<Side>,
+    /// The hand came from an instruction that named it (it then stays).
+    hand_named: bool,
     target: Option<BasketColour>,
     /// Approach direction (horizontal unit vector) fixed at the start of an attempt.
     approach_dir: Vector3<f64>,
@@ -240,6 +291,7 @@ impl Expert {
             phase: Phase::Search,
             phase_since_s: 0.0,
             hand: None,
+            hand_named: false,
             target: None,
             approach_dir: Vector3::x(),
             retreat_from: Vector3::zeros(),
@@ -455,16 +507,28 @@ impl Expert {
         })
     }
 
-    /// The grasping hand's index, chosen once: the one the instruction names, else the one on
-    /// the basket's side, else on the bottle's.
+    /// The grasping hand's index: the one an instruction names (it then stays), else the one
+    /// on the basket's side, else on the bottle's. Until the gripper moves in, a later
+    /// instruction may still change it: the first chunks may come before the task's first
+    /// instruction, or an instruction may name the basket only after the search.
     fn choose_hand(&mut self, instruction: &str, truth: &TaskTruth, basket: Option<Pose>) -> usize {
-        if self.hand.is_none() {
-            self.hand = Some(hand_named(instruction).unwrap_or_else(|| match basket {
+        let named = hand_named(instruction);
+        let open = matches!(self.phase, Phase::Search | Phase::Approach);
+        if self.hand.is_none() || (open && !(self.hand_named && named.is_none())) {
+            let side = named.unwrap_or_else(|| match basket {
                 Some(b) if b.pos_m[1] > 0.0 => Side::Left,
                 Some(_) => Side::Right,
                 None if truth.bottle.pos_m[1] > 0.0 => Side::Left,
                 None => Side::Right,
-            }));
+            });
+            let changed = self.hand.is_some_and(|h| h != side);
+            self.hand = Some(side);
+            self.hand_named |= named.is_some();
+            if changed && self.phase == Phase::Approach {
+                // The same attempt, begun again with the other arm.
+                self.aim_approach(&truth.bottle.position(), side_index(side));
+                self.phase_since_s = truth.t_s;
+            }
         }
         let side = self.hand.unwrap_or(Side::Right);
         side_index(side)
@@ -538,7 +602,12 @@ impl Expert {
                     let lowering = self.phase == Phase::Lower;
                     let goal = self.place_goal(&b.position(), lowering, truth);
                     let reached = if lowering { 0.015 } else { 0.025 };
-                    if (hand_now - goal).norm() < reached || since > 6.0 {
+                    // A goal the arm cannot quite reach (a carry across the body) still ends
+                    // the phase once the bottle hangs over the basket's floor: opening then
+                    // drops it inside. Released anywhere else it would miss, so only a long
+                    // wait lets go there (and the retreat then tries again).
+                    let over = Self::over_basket(&truth.bottle.position(), &b);
+                    if (hand_now - goal).norm() < reached || (since > 6.0 && over) || since > 15.0 {
                         let next = if self.phase == Phase::Transport {
                             Phase::Lower
                         } else {
@@ -556,7 +625,13 @@ impl Expert {
             }
             Phase::Retreat => {
                 if since > 3.4 {
-                    self.set_phase(Phase::Return, t_s);
+                    let placed = self.target.is_some() && truth.placed_in == self.target;
+                    if placed || truth.fallen {
+                        self.set_phase(Phase::Return, t_s);
+                    } else {
+                        // It missed (on the rim, beside the basket): pick it up again.
+                        self.retry(&bottle, h, t_s);
+                    }
                 }
             }
             Phase::Return => {
@@ -815,13 +890,17 @@ impl Expert {
     }
 
     fn start_attempt(&mut self, bottle: &Vector3<f64>, h: usize, t_s: f64) {
+        self.aim_approach(bottle, h);
+        self.attempts += 1;
+        self.set_phase(Phase::Approach, t_s);
+    }
+
+    fn aim_approach(&mut self, bottle: &Vector3<f64>, h: usize) {
         // Approach along the line from the shoulder's side of the torso to the bottle, so the
         // wrist stays comfortable on either side.
         let shoulder_y = if h == 0 { 0.19 } else { -0.19 };
         let d = Vector3::new(bottle.x, bottle.y - 0.6 * shoulder_y, 0.0);
         self.approach_dir = d.try_normalize(1e-9).unwrap_or_else(Vector3::x);
-        self.attempts += 1;
-        self.set_phase(Phase::Approach, t_s);
     }
 
     fn retry(&mut self, bottle: &Vector3<f64>, h: usize, t_s: f64) {
@@ -830,6 +909,13 @@ impl Expert {
         } else {
             self.set_phase(Phase::Return, t_s);
         }
+    }
+
+    /// Whether the bottle's axis passes over the basket's floor, a radius inside its walls.
+    fn over_basket(bottle: &Vector3<f64>, basket: &Pose) -> bool {
+        let rel = basket.rotation().inverse() * (bottle - basket.position());
+        let inside = BASKET_INNER_HALF_M - BOTTLE_RADIUS_M;
+        rel.x.abs() <= inside && rel.y.abs() <= inside
     }
 
     /// The grasp point over the basket: above it while carrying, low enough to drop the bottle

@@ -11,6 +11,8 @@
 //! - [`truth`]: [`task_truth`], pure over a `SimState`: bottle pose, grasped, placed_in,
 //!   returned.
 //! - [`occlusion`]: the occluder placement from the two camera frusta.
+//! - [`policy`]: [`policy::LockstepPolicy`], what drives a lockstep episode (the expert, a
+//!   network), and what it is handed at a tick.
 //! - [`topics`]: `sim/state` and `sim/task`, the world's services in the running system.
 //! - [`live`]: the world, the renderer and the expert for the roles, behind traits, so that a
 //!   build without MuJoCo compiles the roles and refuses the MuJoCo engine with a clear error.
@@ -32,6 +34,7 @@ pub mod judge;
 pub mod live;
 pub mod mjcf;
 pub mod occlusion;
+pub mod policy;
 mod rng;
 pub mod state;
 pub mod topics;
@@ -61,6 +64,7 @@ pub use truth::{task_truth, TaskParams, TaskTruth};
 pub use expert::{Expert, Phase};
 #[cfg(feature = "mujoco")]
 pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings, TickRecord};
+pub use policy::{LockstepPolicy, PolicyInput, Views};
 #[cfg(feature = "mujoco")]
 pub use render::Renderer;
 #[cfg(feature = "mujoco")]

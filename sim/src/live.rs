@@ -101,7 +101,7 @@ pub trait ChunkExpert: Send {
 mod imp {
     use super::*;
     use crate::actuator::MitCommand;
-    use crate::expert::{Expert, Phase};
+    use crate::expert::Expert;
     use crate::render::Renderer;
     use crate::world::World;
     use eatr_drivers::sim::ActuatorCommand;
@@ -202,19 +202,7 @@ mod imp {
             Expert::chunk(self, obs_tick, truth, joints, instruction)
         }
         fn phase_name(&self) -> &'static str {
-            match self.phase() {
-                Phase::Search => "search",
-                Phase::Approach => "approach",
-                Phase::MoveIn => "move-in",
-                Phase::Close => "close",
-                Phase::Lift => "lift",
-                Phase::Transport => "transport",
-                Phase::Lower => "lower",
-                Phase::Release => "release",
-                Phase::Retreat => "retreat",
-                Phase::Return => "return",
-                Phase::Done => "done",
-            }
+            self.phase().as_str()
         }
     }
 }

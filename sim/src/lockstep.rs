@@ -13,9 +13,11 @@ use eatr_shm_schema::{ActionChunk, Mode};
 
 use crate::episode::{BasketColour, EpisodeSpec, Side};
 use crate::executor::{ClampKind, ExecutorCore, ExecutorParams, ProprioInput, TickOutput};
-use crate::expert::{Expert, Phase};
+use crate::expert::Expert;
 use crate::instruction::basket_target;
 use crate::judge::{Subtask, SubtaskJudge};
+use crate::policy::{LockstepPolicy, PolicyInput, Views};
+use crate::render::Renderer;
 use crate::state::{JointState, SimState};
 use crate::truth::{task_truth, TaskParams, TaskTruth};
 use crate::world::World;
@@ -66,6 +68,8 @@ pub struct SubtaskResult {
 /// One episode's outcome (`eatrctl sim episode --json` prints it).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct EpisodeResult {
+    /// The policy that drove it (`expert`, or the network's model id).
+    pub policy: String,
     pub seed: u64,
     pub condition: String,
     pub positions: String,
@@ -78,6 +82,10 @@ pub struct EpisodeResult {
     pub placed_in: Option<BasketColour>,
     pub returned: bool,
     pub t_grasp_s: Option<f64>,
+    /// The closest either gripper came to the bottle's axis over the episode, m, and the
+    /// highest the bottle was lifted, m: how near a policy that did not succeed came.
+    pub min_hand_to_bottle_m: f64,
+    pub max_bottle_lift_m: f64,
     /// Episode time to success, s.
     pub t_total_s: Option<f64>,
     pub subtasks: Vec<SubtaskResult>,
@@ -87,9 +95,14 @@ pub struct EpisodeResult {
     pub chunks_accepted: u64,
     pub chunks_rejected: u64,
     pub executor_clamps: u64,
-    pub final_phase: Phase,
-    /// The expert's phases and when each began (episode time, s).
-    pub phases: Vec<(Phase, f64)>,
+    /// The clamps by kind (`pos`, `vel`, `acc`) and the joints clamped most (at most three,
+    /// by name, with their counts of every kind): where a policy pushed against the limits.
+    pub executor_clamps_by_kind: std::collections::BTreeMap<&'static str, u64>,
+    pub most_clamped_joints: Vec<(String, u64)>,
+    /// The policy's phase at the end (the expert's; `null` for a policy without phases).
+    pub final_phase: Option<&'static str>,
+    /// The policy's phases and when each began (episode time, s); empty without phases.
+    pub phases: Vec<(&'static str, f64)>,
 }
 
 /// One executor tick of a lockstep episode: what a demonstration frame records. The
@@ -154,15 +167,43 @@ impl Lockstep {
     pub fn run_episode_observed(
         &self,
         spec: EpisodeSpec,
+        on_tick: impl FnMut(&TickRecord<'_>) -> Result<(), SimError>,
+    ) -> Result<EpisodeResult, SimError> {
+        let mut expert = Expert::new(&self.config)?;
+        self.run_episode_with(spec, &mut expert, None, on_tick)
+    }
+
+    /// Runs episode `spec` driven by `policy`, which starts it afresh (a policy keeps no
+    /// state from an earlier episode: the caller makes a new one or resets it). A policy
+    /// that [wants views](LockstepPolicy::wants_views) needs `renderer`; a policy error
+    /// ends the episode with it.
+    pub fn run_episode_with(
+        &self,
+        spec: EpisodeSpec,
+        policy: &mut dyn LockstepPolicy,
+        renderer: Option<&mut Renderer>,
         mut on_tick: impl FnMut(&TickRecord<'_>) -> Result<(), SimError>,
     ) -> Result<EpisodeResult, SimError> {
         let config = &self.config;
         let s = &self.settings;
+        if policy.wants_views() && renderer.is_none() {
+            return Err(SimError::Policy {
+                name: policy.name(),
+                message: "it looks at the head views, and this episode has no renderer".into(),
+            });
+        }
         let wall = Instant::now();
         let mut world = World::new(config, spec)?;
         world.settle_at_home(config, s.settle_s);
         let t0 = world.time_s();
-        let expert = Expert::new(config)?;
+        let views = renderer.filter(|_| policy.wants_views()).map(|renderer| {
+            let n = renderer.view_bytes();
+            ViewBuffers {
+                renderer,
+                left: vec![0u8; n],
+                right: vec![0u8; n],
+            }
+        });
         let core = ExecutorCore::new(&ExecutorParams::from_config(config));
         let params = TaskParams::from_config(config);
         let target = basket_target(&s.instruction).map(|t| t.colour(&spec));
@@ -170,8 +211,9 @@ impl Lockstep {
         let dof = config.robot.joints.len();
         let mut ep = Episode {
             world,
-            phases: vec![(expert.phase(), 0.0)],
-            expert,
+            phases: policy.phase().map(|p| (p, 0.0)).into_iter().collect(),
+            policy,
+            views,
             core,
             clock,
             q32: vec![0f32; dof],
@@ -185,6 +227,7 @@ impl Lockstep {
         let mut grasp_t: Option<f64> = None;
         let mut success_t: Option<f64> = None;
         let mut truth: TaskTruth;
+        let (mut min_hand_m, mut max_lift_m) = (f64::INFINITY, 0f64);
         let max_ticks = (s.timeout_s / clock.tick_s).ceil() as u64;
         let mut tick = 0u64;
         loop {
@@ -193,9 +236,11 @@ impl Lockstep {
             let t_ep = ((ep.world.time_s() - t0) * 1e3).round() / 1e3;
             let state = ep.world.state();
             truth = task_truth(&state, &params);
+            min_hand_m = min_hand_m.min(truth.hand_to_bottle_m[0].min(truth.hand_to_bottle_m[1]));
+            max_lift_m = max_lift_m.max(truth.bottle_lift_m);
             self.judge(
                 &truth,
-                &ep.expert,
+                ep.policy.hand(),
                 target,
                 t_ep,
                 &mut subtask_t,
@@ -208,7 +253,12 @@ impl Lockstep {
                 break;
             }
             let base_quat_wxyz = ep.world.base_quat_wxyz();
-            let (tripped, command) = ep.step(tick, now_ns, t_ep, &truth, &s.instruction);
+            let sensed = Sensed {
+                state: &state,
+                truth: &truth,
+                base_quat_wxyz,
+            };
+            let (tripped, command) = ep.step(tick, now_ns, t_ep, &sensed, &s.instruction)?;
             on_tick(&TickRecord {
                 tick,
                 t_s: t_ep,
@@ -229,6 +279,23 @@ impl Lockstep {
         }
         let clamps = ep.core.clamps();
         let clamp_total: u64 = ClampKind::ALL.iter().map(|&k| clamps.total(k)).sum();
+        let by_kind = ClampKind::ALL
+            .iter()
+            .map(|&k| (k.short(), clamps.total(k)))
+            .collect();
+        let mut per_joint: Vec<(String, u64)> = config
+            .robot
+            .joints
+            .iter()
+            .enumerate()
+            .map(|(j, joint)| {
+                let n = ClampKind::ALL.iter().map(|&k| clamps.count(j, k)).sum();
+                (joint.name.clone(), n)
+            })
+            .filter(|(_, n)| *n > 0)
+            .collect();
+        per_joint.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        per_joint.truncate(3);
         let subtasks = SUBTASKS
             .iter()
             .zip(subtask_t)
@@ -239,6 +306,7 @@ impl Lockstep {
             })
             .collect();
         Ok(EpisodeResult {
+            policy: ep.policy.name(),
             seed: spec.seed,
             condition: spec.condition.to_string(),
             positions: spec.positions.to_string(),
@@ -248,6 +316,9 @@ impl Lockstep {
             placed_in: truth.placed_in,
             returned: truth.returned,
             t_grasp_s: grasp_t,
+            // Rounded to the mm: no float dust in the JSON.
+            min_hand_to_bottle_m: (min_hand_m * 1e3).round() / 1e3,
+            max_bottle_lift_m: (max_lift_m * 1e3).round() / 1e3,
             t_total_s: success_t,
             subtasks,
             sim_s: ((ep.world.time_s() - t0) * 1e3).round() / 1e3,
@@ -255,7 +326,9 @@ impl Lockstep {
             chunks_accepted: ep.accepted,
             chunks_rejected: ep.rejected,
             executor_clamps: clamp_total,
-            final_phase: ep.expert.phase(),
+            executor_clamps_by_kind: by_kind,
+            most_clamped_joints: per_joint,
+            final_phase: ep.policy.phase(),
             phases: ep.phases,
         })
     }
@@ -265,7 +338,7 @@ impl Lockstep {
     fn judge(
         &self,
         truth: &TaskTruth,
-        expert: &Expert,
+        hand: Option<Side>,
         target: Option<BasketColour>,
         t_s: f64,
         done: &mut [Option<f64>; 5],
@@ -277,8 +350,7 @@ impl Lockstep {
         let judge = SubtaskJudge {
             approach_done_m: self.settings.approach_done_m,
         };
-        // The hand the expert grasps with (the right one until it has chosen).
-        let hand = Some(expert.hand().unwrap_or(Side::Right));
+        // The hand the policy grasps with; the nearer one for a policy that does not say.
         for (k, subtask) in Subtask::ALL.into_iter().enumerate() {
             if done[k].is_none()
                 && (k == 0 || done[k - 1].is_some())
@@ -326,10 +398,25 @@ impl Clock {
     }
 }
 
+/// What the world shows at a tick, before the tick's command moves anything.
+struct Sensed<'a> {
+    state: &'a SimState,
+    truth: &'a TaskTruth,
+    base_quat_wxyz: [f64; 4],
+}
+
+/// The renderer and its two views, for a policy that looks.
+struct ViewBuffers<'r> {
+    renderer: &'r mut Renderer,
+    left: Vec<u8>,
+    right: Vec<u8>,
+}
+
 /// One episode's world, policy and executor core, stepped tick by tick.
-struct Episode {
+struct Episode<'p, 'r> {
     world: World,
-    expert: Expert,
+    policy: &'p mut dyn LockstepPolicy,
+    views: Option<ViewBuffers<'r>>,
     core: ExecutorCore,
     clock: Clock,
     /// The measured joints as the executor takes them.
@@ -340,11 +427,11 @@ struct Episode {
     next_obs_tick: u64,
     accepted: u64,
     rejected: u64,
-    /// The expert's phases and when each began (episode time, s).
-    phases: Vec<(Phase, f64)>,
+    /// The policy's phases and when each began (episode time, s).
+    phases: Vec<(&'static str, f64)>,
 }
 
-impl Episode {
+impl Episode<'_, '_> {
     /// One executor tick at `now_ns` (episode time `t_ep`): the ready chunk in, the executor's
     /// step, the policy's observation when due, the physics through the actuator law.
     /// Whether a safety trip stopped the executor, and the tick's command.
@@ -353,9 +440,9 @@ impl Episode {
         tick: u64,
         now_ns: u64,
         t_ep: f64,
-        truth: &TaskTruth,
+        sensed: &Sensed<'_>,
         instruction: &str,
-    ) -> (bool, TickOutput) {
+    ) -> Result<(bool, TickOutput), SimError> {
         let joints = self.world.joint_state();
         self.read_joints(&joints);
         self.deliver(tick, now_ns);
@@ -367,15 +454,29 @@ impl Episode {
             hold_since_ns: 0,
         };
         let out = self.core.step(tick, now_ns, Some(proprio)).clone();
-        if self.phases.last().map(|p| p.0) != Some(self.expert.phase()) {
-            self.phases.push((self.expert.phase(), t_ep));
+        if let Some(phase) = self.policy.phase() {
+            if self.phases.last().map(|p| p.0) != Some(phase) {
+                self.phases.push((phase, t_ep));
+            }
+        }
+        let input = PolicyInput {
+            tick,
+            t_s: t_ep,
+            joints: &joints,
+            base_quat_wxyz: sensed.base_quat_wxyz,
+            truth: sensed.truth,
+            instruction,
+            views: None,
+        };
+        if tick.is_multiple_of(self.clock.policy_period_ticks) {
+            self.policy.sense(&input)?;
         }
         // The policy observes at its period, once the previous step is done.
         if self.pending.is_none() && tick >= self.next_obs_tick {
-            self.observe(tick, now_ns, truth, &joints, instruction);
+            self.observe(now_ns, input, sensed.state)?;
         }
         self.actuate(now_ns, out.clone());
-        (matches!(self.core.mode(), Mode::Safe | Mode::Estop), out)
+        Ok((matches!(self.core.mode(), Mode::Safe | Mode::Estop), out))
     }
 
     fn read_joints(&mut self, joints: &JointState) {
@@ -399,17 +500,32 @@ impl Episode {
         }
     }
 
-    /// The expert's chunk for this tick's observation, ready after the charged latency.
+    /// The policy's chunk for this tick's observation, ready after the charged latency.
     fn observe(
         &mut self,
-        tick: u64,
         now_ns: u64,
-        truth: &TaskTruth,
-        joints: &JointState,
-        instruction: &str,
-    ) {
+        input: PolicyInput<'_>,
+        state: &SimState,
+    ) -> Result<(), SimError> {
+        let tick = input.tick;
         let latency_ns = self.clock.latency_ns;
-        let mut chunk = self.expert.chunk(tick, truth, joints, instruction);
+        let views = match &mut self.views {
+            Some(v) => {
+                v.renderer.render(state, &mut v.left, &mut v.right)?;
+                let k = v.renderer.intrinsics();
+                Some(Views {
+                    left_rgb: &v.left,
+                    right_rgb: &v.right,
+                    width_px: k.width_px,
+                    height_px: k.height_px,
+                })
+            }
+            None => None,
+        };
+        let input = PolicyInput { views, ..input };
+        let mut chunk = self.policy.chunk(&input)?;
+        // Row k targets tick `tick + k`, whatever the policy wrote.
+        chunk.obs_tick = tick;
         chunk.epoch = self.core.epoch();
         chunk.t_obs_ns = now_ns;
         chunk.t_ready_ns = now_ns + latency_ns;
@@ -417,6 +533,7 @@ impl Episode {
         let ready = now_ns + latency_ns;
         self.pending = Some((chunk, ready));
         self.next_obs_tick = self.clock.next_obs_tick(tick);
+        Ok(())
     }
 
     /// The commands of this tick (and of its upsampled steps) through the actuator law.

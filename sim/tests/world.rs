@@ -365,6 +365,11 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
             "subtasks in order: {times:?}"
         );
         assert!(r.t_grasp_s.unwrap() < r.t_total_s.unwrap());
+        // The near-miss measures of a policy that fails read the success too: a gripper at
+        // the bottle, the bottle lifted over the basket's rim.
+        assert!(r.min_hand_to_bottle_m < 0.02, "{r:?}");
+        assert!(r.max_bottle_lift_m > 0.1, "{r:?}");
+        assert_eq!(r.policy, "expert");
         eprintln!(
             "seed {seed}: success in {:.1} s simulated, {:.2} s wall ({:.1} sim-s per wall-s), {} chunks",
             r.sim_s,
@@ -373,6 +378,68 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
             r.chunks_accepted
         );
     }
+}
+
+/// The expert, fed the instruction naming the other basket for the first second (the live
+/// policy's first chunks may come before the task's first instruction), then the one the
+/// episode is judged on.
+struct LateInstruction {
+    expert: eatr_sim::Expert,
+    first: String,
+    until_s: f64,
+}
+
+impl eatr_sim::LockstepPolicy for LateInstruction {
+    fn name(&self) -> String {
+        "expert".into()
+    }
+    fn chunk(
+        &mut self,
+        input: &eatr_sim::PolicyInput<'_>,
+    ) -> Result<Box<eatr_shm_schema::ActionChunk>, SimError> {
+        let mut input = *input;
+        if input.t_s < self.until_s {
+            input.instruction = &self.first;
+        }
+        eatr_sim::LockstepPolicy::chunk(&mut self.expert, &input)
+    }
+    fn hand(&self) -> Option<eatr_sim::Side> {
+        eatr_sim::LockstepPolicy::hand(&self.expert)
+    }
+    fn phase(&self) -> Option<&'static str> {
+        eatr_sim::LockstepPolicy::phase(&self.expert)
+    }
+}
+
+#[test]
+fn an_instruction_that_comes_late_still_picks_the_hand_on_its_basket_side() {
+    use eatr_sim::Side;
+    let config = config();
+    let spec = EpisodeSpec::sample(7, Condition::Clean, PositionSet::Id);
+    let name = |c: BasketColour| match c {
+        BasketColour::Red => "red",
+        BasketColour::Blue => "blue",
+    };
+    let (near, far) = (spec.colour_on(Side::Right), spec.colour_on(Side::Left));
+    let mut settings = LockstepSettings::from_config(&config);
+    settings.instruction = format!("put the bottle in the {} basket", name(near));
+    settings.timeout_s = 60.0;
+    let mut policy = LateInstruction {
+        expert: eatr_sim::Expert::new(&config).unwrap(),
+        first: format!("put the bottle in the {} basket", name(far)),
+        until_s: 1.0,
+    };
+    let r = Lockstep::new(&config, settings)
+        .unwrap()
+        .run_episode_with(spec, &mut policy, None, |_| Ok(()))
+        .unwrap();
+    assert_eq!(
+        eatr_sim::LockstepPolicy::hand(&policy),
+        Some(Side::Right),
+        "{r:?}"
+    );
+    assert_eq!(r.placed_in, Some(near), "{r:?}");
+    assert!(r.success, "{r:?}");
 }
 
 #[test]

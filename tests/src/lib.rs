@@ -4,6 +4,9 @@
 
 pub mod bus_tap;
 pub mod can_scenario;
+mod machine;
+
+use machine::Slot;
 
 use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, shm_entries, IpcOptions};
 use std::path::{Path, PathBuf};
@@ -56,11 +59,24 @@ pub struct TestSystem {
     pub config_path: PathBuf,
     pub options: IpcOptions,
     children: Vec<Child>,
+    /// Last: released after the children are stopped (fields drop after `Drop::drop`).
+    _slot: Slot,
 }
 
 impl TestSystem {
     /// A system on the built-in config with unique prefixes; `edit` may change the TOML text.
+    /// It shares the machine with the other systems of this test binary.
     pub fn new(tag: &str, edit: impl FnOnce(String) -> String) -> Self {
+        Self::with_slot(tag, edit, Slot::shared())
+    }
+
+    /// [`TestSystem::new`] with the machine to itself: it waits until no other system of this
+    /// test binary runs, and none starts until it is dropped (`machine.rs` says which need it).
+    pub fn alone(tag: &str, edit: impl FnOnce(String) -> String) -> Self {
+        Self::with_slot(tag, edit, Slot::alone())
+    }
+
+    fn with_slot(tag: &str, edit: impl FnOnce(String) -> String, slot: Slot) -> Self {
         let id = NEXT_ID.fetch_add(1, Ordering::Relaxed);
         let pid = std::process::id();
         let service_prefix = format!("eatrtest-{tag}-{pid}-{id}");
@@ -95,6 +111,7 @@ impl TestSystem {
             config_path,
             options: IpcOptions::new(&service_prefix, &iceoryx2_prefix),
             children: Vec::new(),
+            _slot: slot,
         }
     }
 

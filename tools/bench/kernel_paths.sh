@@ -4,8 +4,20 @@
 # count (1, 2), BEFORE with its default kernels, AFTER with the widest path this CPU runs
 # (auto) and AFTER with EATR_POLICY_KERNELS=candle, alternating. One JSON line per bench
 # (p50/p99, kernels, CPU, steal time). Benchmark only: never a CI threshold.
+#
+# With TORCH_PYTHON set (a Python with PyTorch: `python3 -m venv /tmp/torchenv &&
+# /tmp/torchenv/bin/pip install torch numpy`), PyTorch runs the same network in each round too
+# (tools/bench/policy_torch.py on one weights file; both binaries then time that file).
 set -euo pipefail
 before="$1"; after="$2"; rounds="${3:-3}"
+weights=()
+if [[ -n ${TORCH_PYTHON:-} ]]; then
+    dir=$(mktemp -d)
+    trap 'rm -rf "$dir"' EXIT
+    w=$dir/cpu.safetensors
+    "$after" model init --variant eatr --preset cpu --out "$w" >/dev/null
+    weights=(--weights "$w")
+fi
 for round in $(seq 1 "$rounds"); do
     for threads in 1 2; do
         for cand in before auto candle; do
@@ -15,8 +27,13 @@ for round in $(seq 1 "$rounds"); do
                 candle) bin="$after"; kernels=candle ;;
             esac
             out=$(EATR_POLICY_KERNELS=$kernels RAYON_NUM_THREADS=$threads "$bin" model bench \
-                --preset cpu --steps 100 --warmup 10 --json 2>/dev/null | tail -1)
+                --preset cpu "${weights[@]}" --steps 100 --warmup 10 --json 2>/dev/null | tail -1)
             echo "round=$round threads=$threads candidate=$cand $out"
         done
+        if [[ -n ${TORCH_PYTHON:-} ]]; then
+            out=$("$TORCH_PYTHON" "$(dirname "$0")/policy_torch.py" --weights "$w" \
+                --threads "$threads" --steps 100 --warmup 10 2>/dev/null | tail -1)
+            echo "round=$round threads=$threads candidate=torch $out"
+        fi
     done
 done

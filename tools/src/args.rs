@@ -66,6 +66,12 @@ pub fn rate_hz(text: &str) -> Result<f64, String> {
     within(text, 0.0, false, 100_000.0, "Hz")
 }
 
+/// How old an input may be and still count as fresh, ms: more than 0, at most 10 s
+/// (`dataset build --max-view-age-ms`).
+pub fn age_ms(text: &str) -> Result<f64, String> {
+    within(text, 0.0, true, 10_000.0, "ms")
+}
+
 /// A probability: 0 to 1 (`--drop`, `--corrupt`).
 pub fn probability(text: &str) -> Result<f64, String> {
     within(text, 0.0, false, 1.0, "")
@@ -168,6 +174,8 @@ mod tests {
         );
         assert!(rate_hz("1e300").is_err());
         assert!(probability("1.5").unwrap_err().contains("0..=1"));
+        assert!(age_ms("0").unwrap_err().contains("more than 0"));
+        assert_eq!(age_ms("300"), Ok(300.0));
         assert!(angle_rad("1e39").is_err());
         assert_eq!(timeout_ms("1000"), Ok(1000));
         assert!(timeout_ms("0").is_err());

@@ -12,7 +12,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::Args;
-use eatr_dataset::{DatasetSpec, DatasetWriter, Frame};
+use eatr_dataset::{DatasetSpec, DatasetWriter, Frame, ImageStorage};
 use eatr_recording::encode_png_rgb;
 use eatr_rt_config::Config;
 use eatr_sim::cli::{DemoFrame, DemoRecorder};
@@ -38,6 +38,10 @@ pub struct DemoArgs {
     /// The dataset directory (must not exist, or be empty).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+    /// Store the views as mp4 videos (LeRobot `video` features, what GR00T's loader reads;
+    /// encoded with ffmpeg) instead of PNG images in the Parquet files.
+    #[arg(long)]
+    video: bool,
 }
 
 /// The LeRobot layout of this robot: state and action names, GR00T's modality groups.
@@ -96,6 +100,7 @@ pub fn dataset_spec(config: &Config) -> Result<DatasetSpec, String> {
         image_width_px: config.camera.width_px,
         state_groups,
         action_groups,
+        images: ImageStorage::Png,
     })
 }
 
@@ -133,7 +138,10 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         .world
         .episode("expert", args.seed)
         .map_err(|e| bad(e.to_string()))?;
-    let spec = dataset_spec(config).map_err(bad)?;
+    let mut spec = dataset_spec(config).map_err(bad)?;
+    if args.video {
+        spec.images = ImageStorage::Video;
+    }
     let instruction = episode
         .instruction
         .clone()

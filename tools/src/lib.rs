@@ -3,7 +3,6 @@
 //! report macros [`say!`], [`say_raw!`] and [`esay!`] every tool of this crate prints with.
 
 pub mod args;
-pub mod can_decode;
 
 /// `println!` for the tools' reports. A reader that went away (`eatrctl status | head -1`, a
 /// closed terminal, a stopped `ssh`) gets no more lines, and the tool goes on with what it was

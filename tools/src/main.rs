@@ -1,15 +1,18 @@
 //! `eatrctl`: status and control of a running eatr system.
 
-use eatr_tools::can_decode;
+use eatr_drivers::can::candump;
 mod control;
 mod dataset;
+mod dataset_build;
 mod demo;
 mod model;
+mod open_loop;
 mod plot;
 mod printable;
 mod record;
 mod scene;
 mod sim;
+mod sim_model;
 mod status;
 mod stitch;
 mod task;
@@ -209,7 +212,7 @@ fn main() -> ExitCode {
         Cmd::Model { cmd } => model::run(&config, cmd),
         Cmd::Sim { cmd } => sim::run(&config, cmd),
         Cmd::Demo(args) => demo::run(&config, &args),
-        Cmd::Dataset { cmd } => dataset::run(cmd),
+        Cmd::Dataset { cmd } => dataset::run(&config, cmd),
         Cmd::Train(args) => train::run(&config, &args),
         Cmd::Task { cmd } => ExitCode::from(task::run(&config, cmd)),
         Cmd::Record(args) => ExitCode::from(record::run(&config, &args)),
@@ -376,8 +379,8 @@ fn run_plot(recording: &std::path::Path, joint: &str, out: &std::path::Path) -> 
 
 fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) -> ExitCode {
     use std::io::{BufRead, Write};
-    let decoder = match can_decode::parse_overrides(iface.unwrap_or(""))
-        .and_then(|overrides| can_decode::Decoder::new(config, &overrides))
+    let decoder = match candump::parse_overrides(iface.unwrap_or(""))
+        .and_then(|overrides| candump::Decoder::new(config, &overrides))
     {
         Ok(d) => d,
         Err(e) => {
@@ -404,12 +407,12 @@ fn run_can_decode(config: &Config, file: &std::path::Path, iface: Option<&str>) 
         }
     };
     let mut out = std::io::BufWriter::new(std::io::stdout().lock());
-    let result = can_decode::decode_log(&decoder, &mut reader, &mut out);
+    let result = candump::decode_log(&decoder, &mut reader, &mut out);
     let _ = out.flush();
     match result {
         Ok(_) => {}
         // A closed pipe (`| head`) is the reader's choice, not a failure.
-        Err(can_decode::LogError::Write(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
+        Err(candump::LogError::Write(e)) if e.kind() == std::io::ErrorKind::BrokenPipe => {}
         Err(e) => {
             eatr_tools::esay!("eatrctl can-decode: {}: {e}", file.display());
             return ExitCode::from(2);

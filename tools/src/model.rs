@@ -132,6 +132,35 @@ pub enum ModelCmd {
         #[arg(long, value_name = "F.safetensors")]
         out: PathBuf,
     },
+    /// A weights file against recorded demonstrations, open loop: at each frame of a
+    /// LeRobot dataset the network sees what the policy role would (both views, the last K
+    /// states, the episode's task) and its chunk is compared with the actions the
+    /// demonstration sent next, per joint group, beside a baseline that holds the previous
+    /// command. Nothing acts on the chunks: this is the fit alone, to set beside a
+    /// closed-loop `eatrctl sim episode --policy model`.
+    ///
+    /// Exit code 0: compared; 1: inference failed or no frame to compare; 2: bad arguments,
+    /// weights or dataset.
+    OpenLoop {
+        #[arg(long, value_name = "W.safetensors")]
+        weights: PathBuf,
+        /// A LeRobot v2.1 dataset of this robot (e.g. `eatrctl demo` on seeds the weights
+        /// were not trained on).
+        #[arg(long, value_name = "DIR")]
+        dataset: PathBuf,
+        /// Evaluate every this many frames of each episode.
+        #[arg(long, default_value_t = 1, value_parser = eatr_tools::args::steps)]
+        every: usize,
+        /// At most this many episodes (the first ones).
+        #[arg(long, value_parser = eatr_tools::args::steps)]
+        episodes: Option<usize>,
+        /// Directory of the pretrained encoders (default: $EATR_ENCODERS_DIR, else the cache).
+        #[arg(long, value_name = "DIR")]
+        encoders: Option<PathBuf>,
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print a weights file's metadata and tensor count.
     Info {
         #[arg(value_name = "W.safetensors")]
@@ -214,11 +243,7 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
             warmup,
             json,
         } => backbone.config(0).and_then(|b| {
-            let encoders = encoders_dir(
-                encoders
-                    .as_deref()
-                    .or(config.policy.model.encoders_dir.as_deref()),
-            );
+            let encoders = encoders_of(config, encoders.as_deref());
             bench(
                 config,
                 &shape,
@@ -238,11 +263,7 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
             max_tokens,
             out,
         } => {
-            let encoders = encoders_dir(
-                encoders
-                    .as_deref()
-                    .or(config.policy.model.encoders_dir.as_deref()),
-            );
+            let encoders = encoders_of(config, encoders.as_deref());
             features(
                 &encoders,
                 image.as_deref(),
@@ -250,6 +271,24 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
                 text.as_deref(),
                 max_tokens,
                 &out,
+            )
+        }
+        ModelCmd::OpenLoop {
+            weights,
+            dataset,
+            every,
+            episodes,
+            encoders,
+            json,
+        } => {
+            let encoders = encoders_of(config, encoders.as_deref());
+            open_loop(
+                config,
+                &weights,
+                &dataset,
+                &encoders,
+                crate::open_loop::Selection { every, episodes },
+                json,
             )
         }
         ModelCmd::Info { weights } => info(&weights),
@@ -264,6 +303,50 @@ pub fn run(config: &Config, cmd: ModelCmd) -> ExitCode {
 }
 
 type CmdResult = Result<(), (u8, String)>;
+
+fn open_loop(
+    config: &Config,
+    weights: &Path,
+    dataset: &Path,
+    encoders: &Path,
+    selection: crate::open_loop::Selection,
+    json: bool,
+) -> CmdResult {
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} open-loop [{elapsed_precise}] {bar:30} {pos}/{len} frames (ETA {eta})",
+        )
+        .expect("a valid template"),
+    );
+    let report = crate::open_loop::open_loop(
+        config,
+        weights,
+        dataset,
+        encoders,
+        selection,
+        |done, total| {
+            bar.set_length(total);
+            bar.set_position(done);
+        },
+    )?;
+    bar.finish_and_clear();
+    if json {
+        eatr_tools::say!(
+            "{}",
+            serde_json::to_string(&report).expect("the report serialises")
+        );
+    } else {
+        eatr_tools::say!("{}", crate::open_loop::table(&report));
+    }
+    Ok(())
+}
+
+/// The pretrained encoders' directory: `--encoders`, else `policy.model.encoders_dir`, else
+/// [`encoders_dir`]'s default.
+pub(crate) fn encoders_of(config: &Config, flag: Option<&Path>) -> PathBuf {
+    encoders_dir(flag.or(config.policy.model.encoders_dir.as_deref()))
+}
 
 fn bad(e: impl std::fmt::Display) -> (u8, String) {
     (2, e.to_string())

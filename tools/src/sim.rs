@@ -18,11 +18,15 @@ pub enum SimCmd {
     ///
     /// Exit code 0: written; 1: MuJoCo or EGL unavailable, or the MJCF broken; 2: bad arguments.
     Render(RenderOpts),
-    /// Run one lockstep episode (world, policy and executor in simulated time) and print its
-    /// outcome: success, grasp, placed_in, returned, times and the five subtasks.
+    /// Run lockstep episodes (world, policy and executor in simulated time) and print each
+    /// one's outcome: success, grasp, placed_in, returned, times and the five subtasks. The
+    /// policy is the scripted expert (privileged: it reads the task truth) or the network
+    /// (`--policy model`: the config's weights or `--weights`; it sees the rendered head views
+    /// and the joints, nothing else). With `--episodes N`, seeds `seed .. seed+N-1`, one line
+    /// (or JSON object) each, then a summary line on standard error.
     ///
-    /// Exit code 0: the episode ran (whether it succeeded or not); 1: MuJoCo unavailable or the
-    /// MJCF broken; 2: bad arguments.
+    /// Exit code 0: the episodes ran (whether they succeeded or not); 1: MuJoCo unavailable,
+    /// the MJCF broken or the network failed; 2: bad arguments or weights that do not load.
     Episode(EpisodeOpts),
     /// Print the task world's MJCF for the config (the humanoid, its stereo rig and the scene).
     Mjcf {
@@ -58,11 +62,23 @@ pub struct RenderOpts {
 
 #[derive(Args)]
 pub struct EpisodeOpts {
-    /// The policy: `expert` (the scripted, privileged one).
-    #[arg(long, default_value = "expert")]
+    /// The policy: `expert` (the scripted, privileged one) or `model` (the network).
+    #[arg(long, default_value = "expert", value_parser = clap::builder::PossibleValuesParser::new(eatr_sim::cli::POLICIES))]
     policy: String,
+    /// The network's weights for `--policy model` (default: the config's
+    /// `policy.model.weights`, else its seeded network).
+    #[arg(long, value_name = "W.safetensors")]
+    weights: Option<PathBuf>,
+    /// Where the pretrained encoders live, for weights with a pretrained backbone (default:
+    /// `policy.model.encoders_dir`, `$EATR_ENCODERS_DIR`, the cache).
+    #[arg(long, value_name = "DIR")]
+    encoders: Option<PathBuf>,
+    /// The first episode's seed.
     #[arg(long)]
     seed: u64,
+    /// How many episodes, seeds `seed`, `seed+1`, ...
+    #[arg(long, default_value_t = 1, value_parser = eatr_tools::args::episodes)]
+    episodes: usize,
     #[command(flatten)]
     world: WorldOpts,
     /// Print the JSON object (otherwise a one-line summary).
@@ -107,6 +123,117 @@ impl WorldOpts {
     }
 }
 
+/// `sim episode`: every argument checked (and the weights loaded) before the first episode.
+fn episodes(config: &Config, o: &EpisodeOpts) -> ExitCode {
+    let mut seeds = Vec::with_capacity(o.episodes);
+    for k in 0..o.episodes as u64 {
+        let Some(seed) = o.seed.checked_add(k) else {
+            return fail(
+                "episode",
+                &SimError::BadInput {
+                    what: "--seed".into(),
+                    message: format!("{} + {} episodes overflows", o.seed, o.episodes),
+                },
+            );
+        };
+        let args = match o.world.episode(&o.policy, seed) {
+            Ok(args) => args,
+            Err(e) => return fail("episode", &e),
+        };
+        if let Err(e) = eatr_sim::cli::check_episode(config, &args) {
+            return fail("episode", &e);
+        }
+        seeds.push(args);
+    }
+    if o.policy != "model" && (o.weights.is_some() || o.encoders.is_some()) {
+        eatr_tools::esay!("eatrctl sim episode: --weights and --encoders are for --policy model");
+        return ExitCode::from(2);
+    }
+    let mut driver = if o.policy == "model" {
+        let path = match &o.weights {
+            Some(path) => path.clone(),
+            None => match eatr_policy::robot::weights_for_config(config) {
+                Ok((path, _)) => path,
+                Err(e) => {
+                    eatr_tools::esay!("eatrctl sim episode: policy.model: {e}");
+                    return ExitCode::from(2);
+                }
+            },
+        };
+        let encoders = crate::model::encoders_of(config, o.encoders.as_deref());
+        match crate::sim_model::ModelDriver::load(config, &path, &encoders) {
+            Ok(driver) => Some(driver),
+            Err(e) => {
+                eatr_tools::esay!("eatrctl sim episode: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    } else {
+        None
+    };
+    // One EGL context for every episode of the network.
+    let mut runner = match &driver {
+        Some(_) => match eatr_sim::cli::EpisodeRunner::new(config, true) {
+            Ok(runner) => Some(runner),
+            Err(e) => return fail("episode", &e),
+        },
+        None => None,
+    };
+    let (mut succeeded, mut grasped) = (0usize, 0usize);
+    let mut subtasks_done = [0usize; 5];
+    for args in &seeds {
+        let result = match (&mut driver, &mut runner) {
+            (Some(driver), Some(runner)) => {
+                // The sampler's noise of an episode follows from its seed alone.
+                driver.reset(config.policy.model.noise_seed ^ args.seed);
+                runner.run(config, args, driver)
+            }
+            _ => eatr_sim::cli::episode(config, args),
+        };
+        let json = match result {
+            Ok(json) => json,
+            Err(e) => return fail("episode", &e),
+        };
+        succeeded += usize::from(json["success"] == true);
+        grasped += usize::from(json["grasp"] == true);
+        if let Some(list) = json["subtasks"].as_array() {
+            for (count, subtask) in subtasks_done.iter_mut().zip(list) {
+                *count += usize::from(subtask["done"] == true);
+            }
+        }
+        if o.json {
+            eatr_tools::say!("{json}");
+        } else {
+            eatr_tools::say!(
+                "seed {} {} {}: success={} grasp={} placed_in={} returned={} t_total_s={} \
+                 clamps={}",
+                args.seed,
+                args.condition,
+                json["policy"].as_str().unwrap_or("?"),
+                json["success"],
+                json["grasp"],
+                json["placed_in"],
+                json["returned"],
+                json["t_total_s"],
+                json["executor_clamps"],
+            );
+        }
+    }
+    if seeds.len() > 1 {
+        let per_subtask: Vec<String> = eatr_sim::judge::Subtask::ALL
+            .iter()
+            .zip(subtasks_done)
+            .map(|(subtask, n)| format!("{} {n}", subtask.name()))
+            .collect();
+        eatr_tools::esay!(
+            "eatrctl sim episode: {succeeded}/{} succeeded, {grasped} grasped; subtasks done: {}",
+            seeds.len(),
+            per_subtask.join(", ")
+        );
+    }
+    ExitCode::SUCCESS
+}
+
 fn fail(what: &str, e: &SimError) -> ExitCode {
     eatr_tools::esay!("eatrctl sim {what}: {e}");
     match e {
@@ -143,32 +270,7 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
                 Err(e) => fail("render", &e),
             }
         }
-        SimCmd::Episode(o) => {
-            let args = match o.world.episode(&o.policy, o.seed) {
-                Ok(args) => args,
-                Err(e) => return fail("episode", &e),
-            };
-            match eatr_sim::cli::episode(config, &args) {
-                Ok(json) if o.json => {
-                    eatr_tools::say!("{json}");
-                    ExitCode::SUCCESS
-                }
-                Ok(json) => {
-                    eatr_tools::say!(
-                        "seed {} {}: success={} grasp={} placed_in={} returned={} t_total_s={}",
-                        args.seed,
-                        args.condition,
-                        json["success"],
-                        json["grasp"],
-                        json["placed_in"],
-                        json["returned"],
-                        json["t_total_s"]
-                    );
-                    ExitCode::SUCCESS
-                }
-                Err(e) => fail("episode", &e),
-            }
-        }
+        SimCmd::Episode(o) => episodes(config, &o),
         SimCmd::Mjcf { free_base } => {
             let options = eatr_sim::mjcf::MjcfOptions {
                 base: if free_base {

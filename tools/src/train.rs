@@ -21,7 +21,7 @@ use eatr_policy::net::{
 use eatr_policy::robot::robot_net_config;
 use eatr_rt_config::Config;
 use eatr_train::checkpoint::{self, RunRecord};
-use eatr_train::features::featurise;
+use eatr_train::features::{feature_bytes, featurise, featurise_with};
 use eatr_train::{AdamWConfig, TrainConfig, Trainer};
 
 #[derive(Args)]
@@ -66,6 +66,17 @@ pub struct TrainArgs {
     /// the optimizer's state restored exactly.
     #[arg(long, value_name = "CKPT.safetensors")]
     resume: Option<PathBuf>,
+    /// A held-out dataset (same robot; e.g. `eatrctl demo` on other seeds): its loss, on
+    /// fixed batches, times and noise, goes into the log as `val_loss` every --val-every
+    /// steps, normalised with the training set's statistics.
+    #[arg(long, value_name = "DIR")]
+    val_dataset: Option<PathBuf>,
+    /// Steps between held-out losses (default: every 10% of the run).
+    #[arg(long, value_parser = eatr_tools::args::every_steps, requires = "val_dataset")]
+    val_every: Option<usize>,
+    /// Batches of --batch samples the held-out loss is the mean of.
+    #[arg(long, default_value_t = 4, value_parser = eatr_tools::args::every_steps)]
+    val_batches: usize,
     /// Most memory the frames' backbone tokens may take (they are computed once and kept),
     /// GiB.
     #[arg(long, default_value_t = 8.0, value_parser = eatr_tools::args::memory_gib)]
@@ -202,6 +213,57 @@ fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
     })
 }
 
+/// `dataset` (at `dir`) is of this robot: its rate, and its state and action columns, widths
+/// first, then the names in order.
+pub(crate) fn check_layout(
+    dir: &Path,
+    dataset: &Dataset,
+    robot_spec: &eatr_dataset::DatasetSpec,
+) -> Result<(), Failure> {
+    let summary = dataset.summary();
+    if (summary.fps - robot_spec.fps).abs() > 1e-9 {
+        return Err(bad(format!(
+            "{}: the dataset runs at {} fps, executor.rate_hz and policy.rate_hz are {}: a \
+             sample's actions are the next ticks' commands, the policy's chunk only when the \
+             rates are equal",
+            dir.display(),
+            summary.fps,
+            robot_spec.fps
+        )));
+    }
+    // Widths first, then the names: the columns must be this robot's joints, in its order.
+    let spec = dataset.spec();
+    let columns = [
+        ("state", &robot_spec.state_names, &spec.state_names),
+        ("action", &robot_spec.action_names, &spec.action_names),
+    ];
+    for (what, ours, theirs) in columns {
+        if ours.len() != theirs.len() {
+            return Err(bad(format!(
+                "{}: {what} width {}, this robot's {}",
+                dir.display(),
+                theirs.len(),
+                ours.len()
+            )));
+        }
+    }
+    for (what, ours, theirs) in columns {
+        if let Some((i, (a, b))) = ours
+            .iter()
+            .zip(theirs)
+            .enumerate()
+            .find(|(_, (a, b))| a != b)
+        {
+            return Err(bad(format!(
+                "{}: {what} entry {i} is {b:?}, this robot's is {a:?}: a dataset of another \
+                 robot or joint order",
+                dir.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
 fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
     let wall = Instant::now();
     eatr_train::memory::keep_freed_memory();
@@ -218,44 +280,8 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
     let summary = dataset.summary();
     // The robot's layout; it also refuses a policy rate other than the executor's.
     let robot_spec = crate::demo::dataset_spec(config).map_err(bad)?;
-    if (summary.fps - robot_spec.fps).abs() > 1e-9 {
-        return Err(bad(format!(
-            "the dataset runs at {} fps, executor.rate_hz and policy.rate_hz are {}: a \
-             sample's actions are the next ticks' commands, the policy's chunk only when the \
-             rates are equal",
-            summary.fps, robot_spec.fps
-        )));
-    }
-    // Widths first, then the names: the columns must be this robot's joints, in its order.
+    check_layout(&args.dataset, &dataset, &robot_spec)?;
     let spec = dataset.spec();
-    let columns = [
-        ("state", &robot_spec.state_names, &spec.state_names),
-        ("action", &robot_spec.action_names, &spec.action_names),
-    ];
-    for (what, ours, theirs) in columns {
-        if ours.len() != theirs.len() {
-            return Err(bad(format!(
-                "{}: {what} width {}, this robot's {}",
-                args.dataset.display(),
-                theirs.len(),
-                ours.len()
-            )));
-        }
-    }
-    for (what, ours, theirs) in columns {
-        if let Some((i, (a, b))) = ours
-            .iter()
-            .zip(theirs)
-            .enumerate()
-            .find(|(_, (a, b))| a != b)
-        {
-            return Err(bad(format!(
-                "{}: {what} entry {i} is {b:?}, this robot's is {a:?}: a dataset of another \
-                 robot or joint order",
-                args.dataset.display()
-            )));
-        }
-    }
     let start = start(config, args)?;
     let BackboneConfig::Seeded {
         seed,
@@ -297,6 +323,42 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
     )
     .map_err(|e| bad(format!("{}: {e}", args.dataset.display())))?;
     bar.finish_and_clear();
+    // The held-out set, scaled as the training set: checked and featurised before any step.
+    let held_out = match &args.val_dataset {
+        Some(dir) => {
+            let val_failure = |(code, message): Failure| (code, format!("--val-dataset {message}"));
+            let val = Dataset::open(dir).map_err(|e| bad(format!("--val-dataset {e}")))?;
+            check_layout(dir, &val, &robot_spec).map_err(val_failure)?;
+            let val_spec = val.spec();
+            if (val_spec.image_width_px, val_spec.image_height_px)
+                != (spec.image_width_px, spec.image_height_px)
+            {
+                return Err(bad(format!(
+                    "--val-dataset {}: views of {}x{} px, the training dataset's ({}) are {}x{}",
+                    dir.display(),
+                    val_spec.image_width_px,
+                    val_spec.image_height_px,
+                    args.dataset.display(),
+                    spec.image_width_px,
+                    spec.image_height_px
+                )));
+            }
+            // One budget for both sets' tokens.
+            let used = feature_bytes(summary.frames, tokens_per_view, &start.net);
+            let val = featurise_with(
+                &val,
+                &backbone,
+                &start.net,
+                tokens_per_view,
+                max_bytes.saturating_sub(used),
+                Some(&featurised.normalisation),
+                |_, _| {},
+            )
+            .map_err(|e| bad(format!("--val-dataset {}: {e}", dir.display())))?;
+            Some(val.set)
+        }
+        None => None,
+    };
     let features_s = wall.elapsed().as_secs_f64();
 
     let train_config = TrainConfig {
@@ -400,6 +462,20 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         trainer.steps_done(),
         features_s
     );
+    let val_every = args
+        .val_every
+        .map(|k| k as u64)
+        .unwrap_or((args.steps as u64 / 10).max(1));
+    let held_out_loss = |trainer: &Trainer| -> Result<Option<f64>, Failure> {
+        match &held_out {
+            Some(set) => trainer
+                .held_out_loss(set, args.val_batches as u64)
+                .map(Some)
+                .map_err(failed),
+            None => Ok(None),
+        }
+    };
+    let mut last_val = None;
     let loop_start = Instant::now();
     let steps_at_start = trainer.steps_done();
     let (mut first_loss, mut last_loss) = (None, None);
@@ -431,9 +507,17 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
             "loss {:.4} lr {:.2e} |g| {:.3} {:.2} steps/s",
             step.loss, step.lr, step.grad_norm, steps_per_s
         ));
+        let val_loss = if held_out.is_some() && (step.step % val_every == 0 || step.step == total) {
+            held_out_loss(&trainer)?
+        } else {
+            None
+        };
+        if val_loss.is_some() {
+            last_val = val_loss;
+        }
         if let Some(out) = log.as_mut() {
-            if step.step % args.log_every as u64 == 0 || step.step == total {
-                let line = serde_json::json!({
+            if step.step % args.log_every as u64 == 0 || step.step == total || val_loss.is_some() {
+                let mut line = serde_json::json!({
                     "step": step.step,
                     "loss": step.loss,
                     "lr": step.lr,
@@ -443,6 +527,9 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
                     "epoch": step.epoch,
                     "wall_s": wall_before + wall.elapsed().as_secs_f64(),
                 });
+                if let Some(v) = val_loss {
+                    line["val_loss"] = serde_json::json!(v);
+                }
                 writeln!(out, "{line}")
                     .and_then(|()| out.flush())
                     .map_err(|e| failed(format!("--log: {e}")))?;
@@ -471,11 +558,12 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
     .map_err(bad)?;
     let steps_run = trainer.steps_done() - steps_at_start;
     eatr_tools::say!(
-        "{}: {} steps, loss {} -> {}, {:.2} steps/s, {:.1} s in all",
+        "{}: {} steps, loss {} -> {}{}, {:.2} steps/s, {:.1} s in all",
         args.out.display(),
         trainer.steps_done(),
         first_loss.map_or("-".into(), |l| format!("{l:.4}")),
         last_loss.map_or("-".into(), |l| format!("{l:.4}")),
+        last_val.map_or(String::new(), |v| format!(" (held out {v:.4})")),
         steps_run as f64 / loop_start.elapsed().as_secs_f64().max(1e-9),
         wall_s
     );

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{eatrctl, run, temp_dir};
+use common::{eatrctl, init_tiny, run, temp_dir};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
@@ -93,6 +93,7 @@ fn write_dataset(dir: &Path, state_dim: usize, action_dim: usize) {
         image_width_px: 8,
         state_groups: vec![("all".into(), 0, state_dim)],
         action_groups: vec![("all".into(), 0, action_dim)],
+        images: eatr_dataset::ImageStorage::Png,
     };
     let mut writer = eatr_dataset::DatasetWriter::create(dir, spec).unwrap();
     let frames: Vec<eatr_dataset::Frame> = (0..4)
@@ -196,11 +197,23 @@ print(len(fi))
         .args(["-c", &script]));
     assert!(rows.trim().parse::<u64>().unwrap() > 50, "{rows}");
 
-    // 100 steps lower the loss clearly; the weights load and run.
+    // 100 steps lower the loss clearly, on a held-out episode too; the weights load and run.
+    // One expert episode of seed 4 (a scene the training episodes do not show).
+    let demo_of_seed_4 = |out: &Path, extra: &[&str]| {
+        run(eatrctl()
+            .args(["demo", "--episodes", "1", "--seed", "4", "--out", path(out)])
+            .args(extra));
+    };
+    let held_out = d.join("held-out");
+    demo_of_seed_4(&held_out, &[]);
     let weights = d.join("w.safetensors");
     let log = d.join("log.jsonl");
     let said = run(eatrctl().args([
         "train",
+        "--val-dataset",
+        path(&held_out),
+        "--val-every",
+        "25",
         "--dataset",
         path(&data),
         "--variant",
@@ -230,6 +243,23 @@ print(len(fi))
     // noise part of the target); an untrained or broken step stays near the first value.
     assert!(last < 0.9 * first, "loss {first:.4} -> {last:.4}");
     println!("loss over the first 10 steps {first:.4}, the last 10 {last:.4}");
+    let val: Vec<(u64, f64)> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .filter_map(|line| {
+            let json: serde_json::Value = serde_json::from_str(line).unwrap();
+            Some((json["step"].as_u64()?, json["val_loss"].as_f64()?))
+        })
+        .collect();
+    let steps: Vec<u64> = val.iter().map(|v| v.0).collect();
+    assert_eq!(steps, [25, 50, 75, 100], "{val:?}");
+    assert!(val.iter().all(|v| v.1.is_finite()), "{val:?}");
+    // Measured: 1.51, 1.41, 1.33, 1.30. (Seed 4's expert grasps with the hand the two
+    // training episodes use: an episode with the other hand moves joints the training set
+    // never moved, scaled by a floored std, and its held-out loss is in the hundreds.)
+    assert!(val[3].1 < val[0].1, "held-out loss does not fall: {val:?}");
+    assert!(said.contains("(held out "), "{said}");
+    println!("held-out loss {val:?}");
     let bench = run(eatrctl().args([
         "model",
         "bench",
@@ -249,6 +279,104 @@ print(len(fi))
         info.contains("eatr.train"),
         "the weights say how they were made: {info}"
     );
+    // ... and drive the robot in the world: a short lockstep episode of the trained network.
+    let episode = run(eatrctl().args([
+        "sim",
+        "episode",
+        "--policy",
+        "model",
+        "--weights",
+        path(&weights),
+        "--seed",
+        "0",
+        "--timeout-s",
+        "1",
+        "--json",
+    ]));
+    let json: serde_json::Value =
+        serde_json::from_str(episode.lines().next().unwrap()).expect("the episode's JSON");
+    assert_eq!(json["policy"], "eatr-tiny", "{json}");
+    assert!(json["chunks_accepted"].as_u64().unwrap() > 0, "{json}");
+
+    // Open loop on the held-out episode: the trained chunks are closer to what the expert
+    // sent than the untrained network's, every 10th frame evaluated.
+    let untrained = d.join("untrained.safetensors");
+    init_tiny("eatr", Some(0), &untrained);
+    let open_loop = |w: &Path| -> serde_json::Value {
+        let said = run(eatrctl().args([
+            "model",
+            "open-loop",
+            "--weights",
+            path(w),
+            "--dataset",
+            path(&held_out),
+            "--every",
+            "10",
+            "--json",
+        ]));
+        serde_json::from_str(said.trim()).expect("open-loop JSON")
+    };
+    let (trained, untrained) = (open_loop(&weights), open_loop(&untrained));
+    let length = held_out_frames(&held_out);
+    assert_eq!(
+        trained["frames"].as_u64(),
+        Some(length.div_ceil(10)),
+        "{trained}"
+    );
+    let all = |r: &serde_json::Value| {
+        let groups = r["groups"].as_array().unwrap();
+        let names: Vec<&str> = groups.iter().filter_map(|g| g["group"].as_str()).collect();
+        assert!(
+            names.contains(&"grippers") && names.contains(&"arms"),
+            "{r}"
+        );
+        let all = groups.iter().find(|g| g["group"] == "all").unwrap();
+        (
+            all["all_rows_rad"].as_f64().unwrap(),
+            all["hold_all_rows_rad"].as_f64().unwrap(),
+        )
+    };
+    let ((trained_rad, hold_rad), (untrained_rad, hold_again)) = (all(&trained), all(&untrained));
+    println!("open loop, mean |chunk - demonstration|: trained {trained_rad:.4} rad, untrained {untrained_rad:.4}, hold {hold_rad:.4}");
+    assert_eq!(
+        hold_rad, hold_again,
+        "the baseline depends only on the data"
+    );
+    assert!(trained_rad < untrained_rad, "{trained} {untrained}");
+
+    // The same held-out scene with its views as videos (`--video`, ffmpeg): the network sees
+    // nearly the same images, so its open-loop error is nearly the same.
+    let videos = d.join("held-out-video");
+    demo_of_seed_4(&videos, &["--video"]);
+    assert!(videos
+        .join("videos/chunk-000/observation.images.left/episode_000000.mp4")
+        .is_file());
+    let said = run(eatrctl().args([
+        "model",
+        "open-loop",
+        "--weights",
+        path(&weights),
+        "--dataset",
+        path(&videos),
+        "--every",
+        "10",
+        "--json",
+    ]));
+    let from_videos: serde_json::Value = serde_json::from_str(said.trim()).unwrap();
+    assert_eq!(from_videos["frames"], trained["frames"]);
+    let (video_rad, _) = all(&from_videos);
+    println!("open loop on the videos of the same scene: {video_rad:.4} rad");
+    assert!(
+        (video_rad - trained_rad).abs() < 0.1 * trained_rad,
+        "{video_rad} against {trained_rad} from the PNG views"
+    );
+}
+
+/// Frames of a dataset, from `eatrctl dataset info --json`.
+fn held_out_frames(dir: &Path) -> u64 {
+    let info = run(eatrctl().args(["dataset", "info", path(dir), "--json"]));
+    let info: serde_json::Value = serde_json::from_str(info.trim()).unwrap();
+    info["frames"].as_u64().unwrap()
 }
 
 #[test]
@@ -420,16 +548,7 @@ fn bad_datasets_and_weights_are_refused_with_what_is_wrong() {
     );
     // --init of another variant.
     let mono = d.join("mono.safetensors");
-    run(eatrctl().args([
-        "model",
-        "init",
-        "--variant",
-        "mono",
-        "--preset",
-        "tiny",
-        "--out",
-        path(&mono),
-    ]));
+    init_tiny("mono", None, &mono);
     if eatr_sim::mujoco_available() {
         let data = d.join("demo");
         run(eatrctl().args([
@@ -456,6 +575,21 @@ fn bad_datasets_and_weights_are_refused_with_what_is_wrong() {
                 path(&out),
             ],
             "holds a mono tiny network; this run trains eatr tiny",
+        );
+        // A held-out set of other states.
+        refuse(
+            &[
+                "train",
+                "--dataset",
+                path(&data),
+                "--steps",
+                "2",
+                "--val-dataset",
+                path(&renamed),
+                "--out",
+                path(&out),
+            ],
+            "--val-dataset",
         );
         // A NaN written into an episode file by another tool.
         let script = format!(

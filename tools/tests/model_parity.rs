@@ -5,9 +5,10 @@
 //! candle; NEON is covered under qemu-aarch64 by `policy/tests/numpy_parity.rs`). Every
 //! output must agree within 1e-4.
 
+#[macro_use]
 mod common;
 
-use common::{compare, eatrctl, reference, run, temp_dir};
+use common::{compare, eatrctl, init_tiny, reference, run, temp_dir};
 use eatr_policy::net::KernelPath;
 use eatr_rt_config::MODEL_VARIANTS as VARIANTS;
 use std::path::Path;
@@ -25,9 +26,14 @@ fn model_eval(weights: &Path, inputs: &Path, out: &Path, kernels: &str) -> Strin
         .arg(out))
 }
 
-#[test]
-fn candle_matches_the_numpy_reference_for_every_variant() {
-    let dir = temp_dir("parity");
+/// One variant's outputs on three input sets, by the widest kernel path and by every path this
+/// CPU runs, against the reference (one test per variant, so CI checks two at a time).
+fn parity_of(variant: &str) {
+    let v = VARIANTS
+        .iter()
+        .position(|&known| known == variant)
+        .unwrap_or_else(|| panic!("{variant} is not a variant"));
+    let dir = temp_dir(&format!("parity-{variant}"));
     let d = &dir.0;
     // (tokens per view, text tokens, seed)
     let input_sets = [(12, 5, 1), (300, 9, 2), (7, 1, 3)];
@@ -47,67 +53,67 @@ fn candle_matches_the_numpy_reference_for_every_variant() {
             &seed.to_string(),
         ]));
     }
-    for (v, variant) in VARIANTS.iter().enumerate() {
-        let weights = d.join(format!("{variant}.safetensors"));
-        run(eatrctl().args([
-            "model",
-            "init",
-            "--variant",
-            variant,
-            "--preset",
-            "tiny",
-            "--seed",
-            &(11 + v).to_string(),
-            "--out",
+    let weights = d.join(format!("{variant}.safetensors"));
+    init_tiny(variant, Some(11 + v as u64), &weights);
+    for (tokens, _, _) in input_sets {
+        let inputs = d.join(format!("in-{tokens}.safetensors"));
+        let ours = d.join(format!("{variant}-{tokens}-candle.safetensors"));
+        let theirs = d.join(format!("{variant}-{tokens}-numpy.safetensors"));
+        run(Command::new("python3").arg(reference()).args([
+            "eval",
+            "--weights",
             weights.to_str().unwrap(),
+            "--inputs",
+            inputs.to_str().unwrap(),
+            "--out",
+            theirs.to_str().unwrap(),
         ]));
-        for (tokens, _, _) in input_sets {
-            let inputs = d.join(format!("in-{tokens}.safetensors"));
-            let ours = d.join(format!("{variant}-{tokens}-candle.safetensors"));
-            let theirs = d.join(format!("{variant}-{tokens}-numpy.safetensors"));
-            run(Command::new("python3").arg(reference()).args([
-                "eval",
-                "--weights",
-                weights.to_str().unwrap(),
-                "--inputs",
-                inputs.to_str().unwrap(),
-                "--out",
-                theirs.to_str().unwrap(),
-            ]));
-            // `auto` names the widest path; every path this CPU runs, forced by name.
-            let said = model_eval(&weights, &inputs, &ours, "auto");
-            let best = KernelPath::best_here();
-            assert!(said.contains(&format!("(kernels: {best})")), "{said}");
-            let report = compare(&theirs, &ours, "1e-4");
-            let expected: &[&str] = match *variant {
-                "cvat-flat" | "stereo-route" | "eatr" => {
-                    &["C:", "r:", "h:", "C_routed:", "v:", "chunk:"]
-                }
-                "main-xattn" | "cvat" => &["C:", "v:", "chunk:"],
-                _ => &["v:", "chunk:"],
-            };
-            for name in expected {
-                assert!(
-                    report.lines().any(|l| l.starts_with(name)),
-                    "{variant} N={tokens}: no `{name}` compared:\n{report}"
-                );
+        // `auto` names the widest path; every path this CPU runs, forced by name.
+        let said = model_eval(&weights, &inputs, &ours, "auto");
+        let best = KernelPath::best_here();
+        assert!(said.contains(&format!("(kernels: {best})")), "{said}");
+        let report = compare(&theirs, &ours, "1e-4");
+        let expected: &[&str] = match variant {
+            "cvat-flat" | "stereo-route" | "eatr" => {
+                &["C:", "r:", "h:", "C_routed:", "v:", "chunk:"]
             }
+            "main-xattn" | "cvat" => &["C:", "v:", "chunk:"],
+            _ => &["v:", "chunk:"],
+        };
+        for name in expected {
+            assert!(
+                report.lines().any(|l| l.starts_with(name)),
+                "{variant} N={tokens}: no `{name}` compared:\n{report}"
+            );
+        }
+        println!(
+            "{variant} N={tokens}, auto ({best}): {}",
+            report.lines().last().unwrap_or("")
+        );
+        for path in KernelPath::runnable_here() {
+            let forced = d.join(format!("{variant}-{tokens}-{path}.safetensors"));
+            let said = model_eval(&weights, &inputs, &forced, path.name());
+            assert!(said.contains(&format!("(kernels: {path})")), "{said}");
+            let report = compare(&theirs, &forced, "1e-4");
             println!(
-                "{variant} N={tokens}, auto ({best}): {}",
+                "{variant} N={tokens}, EATR_POLICY_KERNELS={path}: {}",
                 report.lines().last().unwrap_or("")
             );
-            for path in KernelPath::runnable_here() {
-                let forced = d.join(format!("{variant}-{tokens}-{path}.safetensors"));
-                let said = model_eval(&weights, &inputs, &forced, path.name());
-                assert!(said.contains(&format!("(kernels: {path})")), "{said}");
-                let report = compare(&theirs, &forced, "1e-4");
-                println!(
-                    "{variant} N={tokens}, EATR_POLICY_KERNELS={path}: {}",
-                    report.lines().last().unwrap_or("")
-                );
-            }
         }
     }
+}
+
+per_variant_tests! {
+    parity_of, every_variant_has_its_parity_test;
+    candle_matches_the_numpy_reference_for_mono: "mono";
+    candle_matches_the_numpy_reference_for_wide: "wide";
+    candle_matches_the_numpy_reference_for_gr00t: "gr00t";
+    candle_matches_the_numpy_reference_for_stereopolicy: "stereopolicy";
+    candle_matches_the_numpy_reference_for_main_xattn: "main-xattn";
+    candle_matches_the_numpy_reference_for_cvat: "cvat";
+    candle_matches_the_numpy_reference_for_cvat_flat: "cvat-flat";
+    candle_matches_the_numpy_reference_for_stereo_route: "stereo-route";
+    candle_matches_the_numpy_reference_for_eatr: "eatr";
 }
 
 #[test]
@@ -115,17 +121,7 @@ fn a_bad_or_unrunnable_kernels_value_is_an_error_before_anything_runs() {
     let dir = temp_dir("kernels-env");
     let d = &dir.0;
     let weights = d.join("w.safetensors");
-    run(eatrctl()
-        .args([
-            "model",
-            "init",
-            "--variant",
-            "eatr",
-            "--preset",
-            "tiny",
-            "--out",
-        ])
-        .arg(&weights));
+    init_tiny("eatr", None, &weights);
     let inputs = d.join("in.safetensors");
     run(Command::new("python3")
         .arg(reference())
@@ -191,17 +187,7 @@ fn a_weights_file_written_by_another_implementation_evaluates_by_names_and_shape
     let ours = d.join("eatrctl.safetensors");
     let foreign = d.join("numpy-written.safetensors");
     let inputs = d.join("in.safetensors");
-    run(eatrctl()
-        .args([
-            "model",
-            "init",
-            "--variant",
-            "eatr",
-            "--preset",
-            "tiny",
-            "--out",
-        ])
-        .arg(&ours));
+    init_tiny("eatr", None, &ours);
     run(Command::new("python3")
         .arg(reference())
         .args(["rewrite", "--seed", "9", "--weights"])
@@ -256,16 +242,7 @@ fn a_weights_file_written_by_another_implementation_evaluates_by_names_and_shape
 fn a_wrong_or_missing_tensor_is_named_with_both_shapes() {
     let dir = temp_dir("wrongshape");
     let weights = dir.0.join("tiny.safetensors");
-    run(eatrctl().args([
-        "model",
-        "init",
-        "--variant",
-        "mono",
-        "--preset",
-        "tiny",
-        "--out",
-        weights.to_str().unwrap(),
-    ]));
+    init_tiny("mono", None, &weights);
     let inputs = dir.0.join("in.safetensors");
     run(Command::new("python3").arg(reference()).args([
         "inputs",
@@ -323,27 +300,15 @@ fn split_safetensors(bytes: &[u8]) -> (serde_json::Value, &[u8]) {
 #[test]
 fn init_is_reproducible_from_its_seed() {
     let dir = temp_dir("seeded");
-    let write = |name: &str, seed: &str| {
+    let write = |name: &str, seed: u64| {
         let path = dir.0.join(name);
-        run(eatrctl()
-            .args([
-                "model",
-                "init",
-                "--variant",
-                "eatr",
-                "--preset",
-                "tiny",
-                "--seed",
-                seed,
-                "--out",
-            ])
-            .arg(&path));
+        init_tiny("eatr", Some(seed), &path);
         std::fs::read(path).unwrap()
     };
     let (a, b, c) = (
-        write("a.safetensors", "5"),
-        write("b.safetensors", "5"),
-        write("c.safetensors", "6"),
+        write("a.safetensors", 5),
+        write("b.safetensors", 5),
+        write("c.safetensors", 6),
     );
     let (header_a, data_a) = split_safetensors(&a);
     let (header_b, data_b) = split_safetensors(&b);

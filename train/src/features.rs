@@ -78,6 +78,28 @@ pub fn featurise(
     net: &NetConfig,
     tokens_per_view: usize,
     max_feature_bytes: u64,
+    progress: impl FnMut(u64, u64),
+) -> Result<Featurised, String> {
+    featurise_with(
+        dataset,
+        backbone,
+        net,
+        tokens_per_view,
+        max_feature_bytes,
+        None,
+        progress,
+    )
+}
+
+/// [`featurise`], normalised with `normalisation` when given (a held-out set is scaled as
+/// the training set it is compared with) instead of the dataset's own statistics.
+pub fn featurise_with(
+    dataset: &Dataset,
+    backbone: &dyn Backbone,
+    net: &NetConfig,
+    tokens_per_view: usize,
+    max_feature_bytes: u64,
+    normalisation: Option<&Normalisation>,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<Featurised, String> {
     let needed = feature_bytes(dataset.summary().frames, tokens_per_view, net);
@@ -161,18 +183,41 @@ pub fn featurise(
         progress(done, summary.frames);
         episodes.push(features);
     }
-    let (state_mean, state_std) = mean_std(
-        episodes
-            .iter()
-            .flat_map(|e| e.states.iter().map(Vec::as_slice)),
-        net.state_dim,
-    );
-    let (action_mean, action_std) = mean_std(
-        episodes
-            .iter()
-            .flat_map(|e| e.actions.iter().map(Vec::as_slice)),
-        net.action_dim,
-    );
+    let (state_mean, state_std, action_mean, action_std) = match normalisation {
+        Some(n) => {
+            if n.state_mean.len() != net.state_dim || n.action_mean.len() != net.action_dim {
+                return Err(format!(
+                    "the given normalisation is for {}-D states and {}-D actions, the network \
+                     takes {} and {}",
+                    n.state_mean.len(),
+                    n.action_mean.len(),
+                    net.state_dim,
+                    net.action_dim
+                ));
+            }
+            (
+                n.state_mean.clone(),
+                n.state_std.clone(),
+                n.action_mean.clone(),
+                n.action_std.clone(),
+            )
+        }
+        None => {
+            let (state_mean, state_std) = mean_std(
+                episodes
+                    .iter()
+                    .flat_map(|e| e.states.iter().map(Vec::as_slice)),
+                net.state_dim,
+            );
+            let (action_mean, action_std) = mean_std(
+                episodes
+                    .iter()
+                    .flat_map(|e| e.actions.iter().map(Vec::as_slice)),
+                net.action_dim,
+            );
+            (state_mean, state_std, action_mean, action_std)
+        }
+    };
     let normalise = |rows: &mut [Vec<f32>], mean: &[f32], std: &[f32]| {
         for row in rows {
             for (v, (m, s)) in row.iter_mut().zip(mean.iter().zip(std)) {

@@ -120,50 +120,47 @@ impl Trainer {
     /// The objective on step `step`'s batch without updating anything (the loss a step
     /// would see), batch-mean over its task groups.
     fn batch_loss(&mut self, step: u64) -> candle_core::Result<Tensor> {
-        let shape = self.set.shape();
-        let indices = self.order.batch(step);
-        let per_sample = shape.horizon * shape.action_dim;
-        let draws = self.order.draws(step, per_sample);
-        // Group by task, keeping each sample's position for its draws.
-        let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
-        for (position, &sample) in indices.iter().enumerate() {
-            groups
-                .entry(self.set.task_of(sample))
-                .or_default()
-                .push(position);
+        objective_on(&self.net, &self.set, &mut self.order, step, &self.device)
+    }
+
+    /// The mean objective over the first `batches` batches of `set` (a held-out set,
+    /// normalised as the training set), drawn from a fixed order, times and noise: the same
+    /// samples and draws at every call, so calls through a run make a curve. Nothing is
+    /// updated.
+    pub fn held_out_loss(&self, set: &TrainingSet, batches: u64) -> Result<f64, TrainError> {
+        let (mine, theirs) = (self.set.shape(), set.shape());
+        if (
+            mine.token_width,
+            mine.history,
+            mine.horizon,
+            mine.state_dim,
+            mine.action_dim,
+        ) != (
+            theirs.token_width,
+            theirs.history,
+            theirs.horizon,
+            theirs.state_dim,
+            theirs.action_dim,
+        ) {
+            return Err(TrainError::Data(format!(
+                "the held-out samples are shaped {theirs:?}, the training samples {mine:?}"
+            )));
         }
-        let batch = indices.len() as f64;
-        let mut total: Option<Tensor> = None;
-        for positions in groups.values() {
-            let samples: Vec<usize> = positions.iter().map(|&p| indices[p]).collect();
-            let data = self.set.batch(&samples, &self.device)?;
-            let t: Vec<f32> = positions.iter().map(|&p| draws.t[p]).collect();
-            let noise: Vec<f32> = positions
-                .iter()
-                .flat_map(|&p| {
-                    draws.noise[p * per_sample..(p + 1) * per_sample]
-                        .iter()
-                        .copied()
-                })
-                .collect();
-            let n = positions.len();
-            let t = Tensor::from_vec(t, n, &self.device)?;
-            let noise =
-                Tensor::from_vec(noise, (n, shape.horizon, shape.action_dim), &self.device)?;
-            let obs = Observation {
-                m: &data.m,
-                a: &data.a,
-                l: &data.l,
-                s: &data.s,
-            };
-            let part = flow_matching_loss(&self.net, &obs, &data.actions, &t, &noise)?.loss;
-            let weighted = (part * (n as f64 / batch))?;
-            total = Some(match total {
-                Some(sum) => (sum + weighted)?,
-                None => weighted,
-            });
+        if set.is_empty() {
+            return Err(TrainError::Data("the held-out set has no samples".into()));
         }
-        total.ok_or_else(|| candle_core::Error::Msg("an empty batch".into()))
+        // Its own seed: the held-out draws do not follow the training run's.
+        let mut order = DataOrder::new(
+            self.config.seed ^ 0x005E_ED0F_4E1D_0047,
+            set.len(),
+            self.config.batch,
+        );
+        let mut total = 0.0;
+        for step in 0..batches.max(1) {
+            let loss = objective_on(&self.net, set, &mut order, step, &self.device)?;
+            total += f64::from(loss.detach().to_vec1::<f32>()?[0]);
+        }
+        Ok(total / batches.max(1) as f64)
     }
 
     /// One step: the batch's loss, its gradients, one AdamW update at the schedule's rate.
@@ -222,6 +219,59 @@ impl Trainer {
             .restore(state, steps_done)
             .map_err(TrainError::Data)
     }
+}
+
+/// The objective on `order`'s batch `step` of `set`, batch-mean over its task groups.
+fn objective_on(
+    net: &EatrStereo,
+    set: &TrainingSet,
+    order: &mut DataOrder,
+    step: u64,
+    device: &Device,
+) -> candle_core::Result<Tensor> {
+    let shape = set.shape();
+    let indices = order.batch(step);
+    let per_sample = shape.horizon * shape.action_dim;
+    let draws = order.draws(step, per_sample);
+    // Group by task, keeping each sample's position for its draws.
+    let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for (position, &sample) in indices.iter().enumerate() {
+        groups
+            .entry(set.task_of(sample))
+            .or_default()
+            .push(position);
+    }
+    let batch = indices.len() as f64;
+    let mut total: Option<Tensor> = None;
+    for positions in groups.values() {
+        let samples: Vec<usize> = positions.iter().map(|&p| indices[p]).collect();
+        let data = set.batch(&samples, device)?;
+        let t: Vec<f32> = positions.iter().map(|&p| draws.t[p]).collect();
+        let noise: Vec<f32> = positions
+            .iter()
+            .flat_map(|&p| {
+                draws.noise[p * per_sample..(p + 1) * per_sample]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        let n = positions.len();
+        let t = Tensor::from_vec(t, n, device)?;
+        let noise = Tensor::from_vec(noise, (n, shape.horizon, shape.action_dim), device)?;
+        let obs = Observation {
+            m: &data.m,
+            a: &data.a,
+            l: &data.l,
+            s: &data.s,
+        };
+        let part = flow_matching_loss(net, &obs, &data.actions, &t, &noise)?.loss;
+        let weighted = (part * (n as f64 / batch))?;
+        total = Some(match total {
+            Some(sum) => (sum + weighted)?,
+            None => weighted,
+        });
+    }
+    total.ok_or_else(|| candle_core::Error::Msg("an empty batch".into()))
 }
 
 #[cfg(test)]
@@ -311,6 +361,22 @@ mod tests {
             "loss {first:.4} -> {last:.4}: {losses:?}"
         );
         assert_eq!(trainer.steps_done(), 60);
+    }
+
+    #[test]
+    fn the_held_out_loss_is_the_same_at_every_call_and_falls_with_training() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        let data = set(&config, 2, 6);
+        let mut trainer =
+            Trainer::new(&config, initial(&config), data.clone(), train_config(20)).unwrap();
+        let before = trainer.held_out_loss(&data, 2).unwrap();
+        assert_eq!(before, trainer.held_out_loss(&data, 2).unwrap());
+        for _ in 0..20 {
+            trainer.step().unwrap();
+        }
+        let after = trainer.held_out_loss(&data, 2).unwrap();
+        assert!(after < before, "held-out loss {before:.4} -> {after:.4}");
+        assert_eq!(trainer.steps_done(), 20, "evaluating trains nothing");
     }
 
     #[test]

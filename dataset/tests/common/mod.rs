@@ -33,6 +33,7 @@ pub fn spec() -> DatasetSpec {
             ("right_arm".into(), 7, 14),
             ("body".into(), 14, ACTION_WIDTH),
         ],
+        images: eatr_dataset::ImageStorage::Png,
     }
 }
 

@@ -3,11 +3,13 @@
 //! SocketCAN ([`socketcan`]) and the shared-memory simulation bus ([`sim_bus`]) — the bridge's
 //! logic (the layout and decoding in [`bridge`], the state [`assembler`], each bus's
 //! [`monitor`], the [`guard`] on every command, one bus cycle in [`cycle`]) and the simulated
-//! actuators ([`sim_actuators`]). Codec, bridge and actuator logic are pure; only the two
-//! transports do I/O.
+//! actuators ([`sim_actuators`]), and the decoding of `candump -L` logs with the codec and a
+//! config's bus layout ([`candump`], `eatrctl can-decode`). Codec, bridge and actuator logic are
+//! pure; only the two transports do I/O.
 
 pub mod assembler;
 pub mod bridge;
+pub mod candump;
 pub mod cycle;
 pub mod frame;
 pub mod guard;

@@ -127,6 +127,15 @@ pub struct LayerNorm {
 
 impl LayerNorm {
     pub fn load(scope: &Scope, width: usize) -> std::result::Result<Self, WeightError> {
+        Self::load_with_eps(scope, width, 1e-5)
+    }
+
+    /// [`LayerNorm::load`] with another eps (BERT's is 1e-12).
+    pub fn load_with_eps(
+        scope: &Scope,
+        width: usize,
+        eps: f64,
+    ) -> std::result::Result<Self, WeightError> {
         let weight = scope.get(&[width], "weight", Init::NearOne)?;
         let bias = scope.get(&[width], "bias", Init::Uniform(0.1))?;
         let host = |t: &Tensor, name: &str| {
@@ -146,7 +155,7 @@ impl LayerNorm {
             affine,
             weight: Some(weight),
             bias: Some(bias),
-            eps: 1e-5,
+            eps,
         })
     }
 

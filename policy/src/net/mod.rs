@@ -33,6 +33,7 @@
 //! ```
 
 pub mod backbone;
+pub mod bert;
 pub mod config;
 pub mod cvat;
 pub mod expert;

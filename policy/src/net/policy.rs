@@ -178,6 +178,12 @@ impl EatrPolicy {
         })
     }
 
+    /// Restarts the sampler's noise from `noise_seed`: an episode run again from the same
+    /// seed then draws the same chunks.
+    pub fn reseed_noise(&mut self, noise_seed: u64) {
+        self.noise = SplitMix64::new(noise_seed);
+    }
+
     /// `<variant>-<preset>`, for health and chunk stamps.
     pub fn model_id(&self) -> &str {
         &self.model_id

@@ -20,11 +20,11 @@
 //! stride 32 the head (1280 channels, 8 x 10 tokens). `tools/reference/encoders_ref.py` is the
 //! numpy reference of both encoders.
 
-use candle_core::{DType, Device, Module, Result, Tensor};
-use candle_transformers::models::bert::{BertModel, Config as BertConfig};
+use candle_core::{Device, Module, Result, Tensor};
 use std::path::{Path, PathBuf};
 
 use super::backbone::{Backbone, Image};
+use super::bert::{BertConfig, BertEncoder};
 use super::file::WeightsFile;
 use super::layers::Linear;
 use super::tensors::{Init, Scope, WeightError};
@@ -73,6 +73,12 @@ pub fn feature_channels(stride: usize) -> Option<usize> {
 struct ConvBn {
     weight: Tensor,
     bias: Tensor,
+    /// The depthwise kernel's taps and every bias, read once here (the CPU kernels take them
+    /// as slices).
+    weight_values: Vec<f32>,
+    bias_values: Vec<f32>,
+    /// A 1x1 convolution's weight as the `(out, in)` matrix of its product.
+    pointwise: Option<Tensor>,
     kernel: usize,
     stride: usize,
     groups: usize,
@@ -108,48 +114,58 @@ impl ConvBn {
             let bias = (beta - (mean * &scale)?)?;
             Ok((weight.contiguous()?, bias))
         };
-        let (weight, bias) = fold().map_err(|source| WeightError::Candle {
+        let build = || -> Result<Self> {
+            let (weight, bias) = fold()?;
+            let weight_values = if groups > 1 {
+                weight.flatten_all()?.to_vec1::<f32>()?
+            } else {
+                Vec::new()
+            };
+            let pointwise = (kernel == 1 && stride == 1 && groups == 1)
+                .then(|| weight.reshape((out_ch, in_ch)))
+                .transpose()?;
+            Ok(Self {
+                bias_values: bias.to_vec1::<f32>()?,
+                weight,
+                bias,
+                weight_values,
+                pointwise,
+                kernel,
+                stride,
+                groups,
+                relu6,
+            })
+        };
+        build().map_err(|source| WeightError::Candle {
             name: scope.pp(conv).path("weight"),
             source,
-        })?;
-        Ok(Self {
-            weight,
-            bias,
-            kernel,
-            stride,
-            groups,
-            relu6,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let x = same_pad(x, self.kernel, self.stride)?;
-        let y = if self.groups > 1 {
-            super::kernels::elementwise::depthwise_conv2d(&x, &self.weight, self.stride)?
-        } else {
-            x.conv2d(&self.weight, 0, self.stride, 1, 1)?
+        use super::kernels::elementwise::{bias_relu6, depthwise_conv2d_same, pad_same};
+        if self.groups > 1 {
+            return depthwise_conv2d_same(
+                x,
+                &self.weight,
+                &self.weight_values,
+                &self.bias,
+                &self.bias_values,
+                self.stride,
+                self.relu6,
+            );
+        }
+        let y = match (&self.pointwise, x.dims4()?) {
+            // A 1x1 convolution is one product over the pixels: no im2col copy.
+            (Some(w), (1, channels, height, width)) => w
+                .matmul(&x.reshape((channels, height * width))?)?
+                .reshape((1, (), height, width))?,
+            _ => {
+                pad_same(x, self.kernel, self.stride)?.conv2d(&self.weight, 0, self.stride, 1, 1)?
+            }
         };
-        let y = y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?;
-        if self.relu6 {
-            y.clamp(0f32, 6f32)
-        } else {
-            Ok(y)
-        }
+        bias_relu6(&y, &self.bias, &self.bias_values, self.relu6)
     }
-}
-
-/// TensorFlow "SAME" padding of an NCHW tensor for a `kernel` x `kernel` convolution.
-fn same_pad(x: &Tensor, kernel: usize, stride: usize) -> Result<Tensor> {
-    let mut x = x.clone();
-    for axis in [2, 3] {
-        let n = x.dim(axis)?;
-        let out = n.div_ceil(stride);
-        let total = ((out - 1) * stride + kernel).saturating_sub(n);
-        if total > 0 {
-            x = x.pad_with_zeros(axis, total / 2, total - total / 2)?;
-        }
-    }
-    Ok(x)
 }
 
 struct MbConv {
@@ -277,7 +293,7 @@ impl EfficientNetLite0 {
 /// all-MiniLM-L6-v2: tokenizer and BERT encoder.
 pub struct MiniLm {
     tokenizer: tokenizers::Tokenizer,
-    bert: BertModel,
+    bert: BertEncoder,
     max_tokens: usize,
     device: Device,
 }
@@ -320,10 +336,22 @@ impl MiniLm {
             .map_err(|e| invalid(&config_path, e.to_string()))?;
         let config: BertConfig =
             serde_json::from_str(&config_text).map_err(|e| invalid(&config_path, e.to_string()))?;
+        config.check().map_err(|e| invalid(&config_path, e))?;
+        let vocab_size = tokenizer.get_vocab_size(true);
+        if vocab_size > config.vocab_size {
+            return Err(invalid(
+                &tokenizer_path,
+                format!(
+                    "{vocab_size} tokens, more than the model's vocab_size {} ({})",
+                    config.vocab_size,
+                    config_path.display()
+                ),
+            ));
+        }
         let file = WeightsFile::read(&model_path, device)
             .map_err(|e| invalid(&model_path, e.to_string()))?;
-        let vb = candle_nn::VarBuilder::from_tensors(file.tensors, DType::F32, device);
-        let bert = BertModel::load(vb, &config).map_err(|e| invalid(&model_path, e.to_string()))?;
+        let bert = BertEncoder::load(file.tensors, &config, device)
+            .map_err(|e| invalid(&model_path, e.to_string()))?;
         Ok(Self {
             tokenizer,
             bert,
@@ -352,8 +380,7 @@ impl MiniLm {
         let ids = self.token_ids(text)?;
         let count = ids.len();
         let ids = Tensor::from_vec(ids, (1, count), &self.device)?;
-        let types = ids.zeros_like()?;
-        self.bert.forward(&ids, &types, None)
+        self.bert.forward(&ids)
     }
 }
 

@@ -63,7 +63,8 @@ pub struct PolicyConfig {
     /// Largest allowed capture-time difference between the frame and the state used, in ms.
     #[serde(default = "default_max_skew")]
     pub max_skew_ms: f64,
-    /// Instruction used until one arrives on `<prefix>/task/instruction`.
+    /// Instruction used until one arrives on `<prefix>/task/instruction` when no task runs
+    /// (with a task, its first subtask's instruction: [`crate::Config::initial_instruction`]).
     #[serde(default = "default_instruction")]
     pub instruction: String,
     /// `[policy.scripted]` (read under its old name `[policy.replay]` too).

@@ -236,6 +236,26 @@ fn monitor(config: &Config, cli: &Cli) -> Result<u8, String> {
                 cli.timeout_s,
                 task.map_or(0, |t| t.subtask)
             );
+            if let Some((t, _)) = &truth {
+                // What the world showed last: why the subtask was not judged done.
+                let p = t.bottle.position();
+                eatr_tools::esay!(
+                    "eatr-task-monitor: the world at {:.1} s: bottle at ({:.3}, {:.3}, {:.3}) m, \
+                     {:.3} m above the table, grasped {}, touching left/right gripper {}/{}, \
+                     placed in {:?}, fallen {}, arms home {}",
+                    t.t_s,
+                    p.x,
+                    p.y,
+                    p.z,
+                    t.bottle_lift_m,
+                    t.grasped,
+                    t.touching_gripper[0],
+                    t.touching_gripper[1],
+                    t.placed_in,
+                    t.fallen,
+                    t.returned
+                );
+            }
             return Ok(1);
         }
         std::thread::sleep(Duration::from_millis(cli.period_ms));

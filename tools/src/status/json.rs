@@ -1,5 +1,5 @@
 //! `eatrctl status --json`: the status as scripts read it, by field name
-//! (`tests/tests/status_fields.rs` pins the fields).
+//! (`tests/tests/multiprocess/status_fields.rs` pins the fields).
 //!
 //! The rounding of each number lives here, and the table and `eatrctl watch` show the numbers
 //! through these functions too, so every view of a value agrees with the JSON.

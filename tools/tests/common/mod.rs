@@ -2,6 +2,31 @@
 
 #![allow(dead_code)] // each test file uses its own subset
 
+/// One `#[test]` per network variant, `$test` calling `$check(variant, args...)`, and the test
+/// `$every` that the list is exactly `MODEL_VARIANTS` (a new or renamed variant fails it). One
+/// test per variant, so that libtest runs the slow per-variant checks two at a time.
+#[allow(unused_macros)] // only the per-variant files use it
+macro_rules! per_variant_tests {
+    ($check:ident, $every:ident; $($test:ident: $variant:literal $(, $arg:expr)*;)*) => {
+        $(
+            #[test]
+            fn $test() {
+                $check($variant $(, $arg)*);
+            }
+        )*
+
+        #[test]
+        fn $every() {
+            let tested = [$($variant),*];
+            assert_eq!(
+                tested,
+                eatr_rt_config::MODEL_VARIANTS,
+                "a variant without its test in this file, or one renamed"
+            );
+        }
+    };
+}
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -54,6 +79,16 @@ pub fn run(cmd: &mut Command) -> String {
     );
     assert!(out.status.success(), "{cmd:?} failed:\n{text}");
     text
+}
+
+/// `eatrctl model init --variant VARIANT --preset tiny [--seed SEED] --out OUT`.
+pub fn init_tiny(variant: &str, seed: Option<u64>, out: &Path) {
+    let seed = seed.map(|s| s.to_string());
+    run(eatrctl()
+        .args(["model", "init", "--variant", variant, "--preset", "tiny"])
+        .args(seed.iter().flat_map(|s| ["--seed", s.as_str()]))
+        .arg("--out")
+        .arg(out));
 }
 
 /// A temporary directory removed when dropped.

@@ -2,12 +2,11 @@
 //! the inputs it keeps between steps (the state history at the policy rate, the pixels).
 
 use eatr_policy::net::{EatrPolicy, Image};
-use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config};
+use eatr_policy::robot::{encoders_dir, state_vector, weights_for_config, StateHistory};
 use eatr_policy::scripted::ScriptedPolicy;
 use eatr_rt_config::PolicyKind;
 use eatr_shm_schema::ipc::{monotonic_ns, Subscriber};
 use eatr_shm_schema::{ProprioState, StereoFrame};
-use std::collections::VecDeque;
 
 use eatr_policy::gate::ObservationStamp;
 
@@ -27,7 +26,7 @@ pub(super) struct ModelEngine {
     pub(super) policy: EatrPolicy,
     robot: eatr_rt_config::RobotConfig,
     /// The last K states at the policy rate, oldest first.
-    history: VecDeque<Vec<f32>>,
+    history: StateHistory,
     /// The proprio sample last taken into `history`.
     last_state_seq: Option<u64>,
     left: Vec<u8>,
@@ -59,10 +58,11 @@ impl ModelEngine {
             "policy: model loaded"
         );
         let chunk_len = policy.config().horizon * policy.config().action_dim;
+        let history = StateHistory::new(policy.config().history);
         Ok(Self {
             policy,
             robot: config.robot.clone(),
-            history: VecDeque::new(),
+            history,
             last_state_seq: None,
             left: Vec::new(),
             right: Vec::new(),
@@ -73,18 +73,9 @@ impl ModelEngine {
         })
     }
 
-    /// Appends the state of this policy tick; before K ticks have passed, the oldest state
-    /// stands in for the missing ones.
+    /// Appends the state of this policy tick.
     pub(super) fn push_state(&mut self, state: Vec<f32>) {
-        let k = self.policy.config().history;
-        if self.history.is_empty() {
-            self.history
-                .extend(std::iter::repeat_n(state.clone(), k - 1));
-        }
-        self.history.push_back(state);
-        while self.history.len() > k {
-            self.history.pop_front();
-        }
+        self.history.push(state);
     }
 
     /// One chunk of raw targets into `targets` (horizon x dof).
@@ -103,7 +94,7 @@ impl ModelEngine {
             .infer(
                 &primary,
                 &auxiliary,
-                self.history.make_contiguous(),
+                self.history.states(),
                 &mut self.raw_chunk,
             )
             .map_err(|e| e.to_string())?;

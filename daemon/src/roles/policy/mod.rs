@@ -113,7 +113,7 @@ impl PolicyRole {
             have_proprio: false,
             executor: None,
             instruction_id: 0,
-            instruction: config.policy.instruction.clone(),
+            instruction: config.initial_instruction(),
             measured: vec![0f64; dof],
             targets: vec![0f64; horizon * dof],
             refusals: [0; Refusal::ALL.len()],

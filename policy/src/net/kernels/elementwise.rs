@@ -191,16 +191,30 @@ fn softmax_body(input: &[f32], output: &mut [f32], width: usize) {
 
 multiversion!(fn softmax_rows(input: &[f32], output: &mut [f32], width: usize) => softmax_body);
 
-/// A depthwise (one filter per channel) convolution of an already padded `(1, C, H, W)`
-/// input: candle runs `groups = C` as C separate convolutions, about 100x slower here.
-struct Depthwise {
+/// A depthwise (one filter per channel) convolution of a `(1, C, H, W)` input with
+/// TensorFlow's "SAME" zero padding taken implicitly (no padded copy), then the per-channel
+/// bias and optionally ReLU6, all in one pass over the output: candle runs `groups = C` as C
+/// separate convolutions, about 100x slower here, and the padding, the bias and the clamp
+/// were four more passes over every feature map of the backbone.
+struct Depthwise<'a> {
     /// `(C, k, k)`, row-major.
-    weight: Vec<f32>,
+    weight: &'a [f32],
+    /// `(C)`.
+    bias: &'a [f32],
     kernel: usize,
     stride: usize,
+    relu6: bool,
 }
 
-impl CustomOp1 for Depthwise {
+/// Rows or columns of output and the zeros before the first input one and after the last,
+/// for TensorFlow's "SAME" padding.
+fn same_padding(input: usize, kernel: usize, stride: usize) -> (usize, usize, usize) {
+    let out = input.div_ceil(stride);
+    let total = (out.saturating_sub(1) * stride + kernel).saturating_sub(input);
+    (out, total / 2, total - total / 2)
+}
+
+impl CustomOp1 for Depthwise<'_> {
     fn name(&self) -> &'static str {
         "eatr-depthwise-conv2d"
     }
@@ -210,16 +224,25 @@ impl CustomOp1 for Depthwise {
         let &[batch, channels, height, width] = layout.shape().dims() else {
             candle_core::bail!("{}: input must be (1, C, H, W)", self.name());
         };
-        let (k, s) = (self.kernel, self.stride);
-        if batch != 1 || channels * k * k != self.weight.len() || height < k || width < k {
+        let k = self.kernel;
+        if batch != 1
+            || channels * k * k != self.weight.len()
+            || channels != self.bias.len()
+            || height == 0
+            || width == 0
+            || self.stride == 0
+        {
             candle_core::bail!(
-                "{}: input {:?} does not fit {} channels of {k}x{k}",
+                "{}: input {:?} does not fit {} channels of {k}x{k} (bias {}, stride {})",
                 self.name(),
                 layout.shape().dims(),
-                self.weight.len() / (k * k)
+                self.weight.len() / (k * k).max(1),
+                self.bias.len(),
+                self.stride
             );
         }
-        let (out_h, out_w) = ((height - k) / s + 1, (width - k) / s + 1);
+        let (out_h, ..) = same_padding(height, k, self.stride);
+        let (out_w, ..) = same_padding(width, k, self.stride);
         let mut output = vec![0f32; channels * out_h * out_w];
         depthwise_planes(self, input, &mut output, channels, height, width);
         Ok((
@@ -231,7 +254,7 @@ impl CustomOp1 for Depthwise {
 
 #[inline(always)]
 fn depthwise_body(
-    op: &Depthwise,
+    op: &Depthwise<'_>,
     input: &[f32],
     output: &mut [f32],
     channels: usize,
@@ -239,47 +262,201 @@ fn depthwise_body(
     width: usize,
 ) {
     let (k, s) = (op.kernel, op.stride);
-    let (out_h, out_w) = ((height - k) / s + 1, (width - k) / s + 1);
+    let (out_h, pad_top, _) = same_padding(height, k, s);
+    let (out_w, pad_left, _) = same_padding(width, k, s);
+    // Per tap column, the output columns whose input column lies inside the row: those
+    // before `lo` or from `hi` on read the padding's zeros and are skipped.
+    let columns: Vec<(usize, usize)> = (0..k)
+        .map(|kx| {
+            let lo = pad_left.saturating_sub(kx).div_ceil(s);
+            let hi = (width + pad_left).saturating_sub(kx).div_ceil(s).min(out_w);
+            (lo, hi.max(lo))
+        })
+        .collect();
+    // With stride 2 each input row is split into its even columns, then its odd ones: the
+    // taps then read contiguous runs, as with stride 1, instead of every other value.
+    let evens = width.div_ceil(2);
+    let mut split = if s == 2 {
+        vec![0f32; height * width]
+    } else {
+        Vec::new()
+    };
     for c in 0..channels {
-        let plane = &input[c * height * width..(c + 1) * height * width];
+        let mut plane = &input[c * height * width..(c + 1) * height * width];
+        if s == 2 {
+            for (dst, src) in split.chunks_exact_mut(width).zip(plane.chunks_exact(width)) {
+                let (even, odd) = dst.split_at_mut(evens);
+                for (e, &v) in even.iter_mut().zip(src.iter().step_by(2)) {
+                    *e = v;
+                }
+                for (o, &v) in odd.iter_mut().zip(src.iter().skip(1).step_by(2)) {
+                    *o = v;
+                }
+            }
+            plane = &split;
+        }
         let taps = &op.weight[c * k * k..(c + 1) * k * k];
+        let bias = op.bias[c];
         let out = &mut output[c * out_h * out_w..(c + 1) * out_h * out_w];
         for (oy, out_row) in out.chunks_exact_mut(out_w).enumerate() {
             for ky in 0..k {
-                let row = &plane[(oy * s + ky) * width..(oy * s + ky + 1) * width];
-                for kx in 0..k {
+                let Some(iy) = (oy * s + ky).checked_sub(pad_top).filter(|&y| y < height) else {
+                    continue;
+                };
+                let row = &plane[iy * width..(iy + 1) * width];
+                for (kx, &(lo, hi)) in columns.iter().enumerate() {
+                    if lo == hi {
+                        continue;
+                    }
                     let w = taps[ky * k + kx];
-                    if s == 1 {
-                        for (o, &v) in out_row.iter_mut().zip(&row[kx..kx + out_w]) {
-                            *o += w * v;
+                    // The input column of output column `lo`: `lo * s + kx - pad_left`.
+                    let first = lo * s + kx - pad_left;
+                    let run = match s {
+                        1 => &row[first..],
+                        2 => {
+                            let half = first / 2;
+                            if first % 2 == 0 {
+                                &row[half..evens]
+                            } else {
+                                &row[evens + half..]
+                            }
                         }
-                    } else {
-                        for (ox, o) in out_row.iter_mut().enumerate() {
-                            *o += w * row[ox * s + kx];
+                        _ => {
+                            for (ox, o) in out_row.iter_mut().enumerate().take(hi).skip(lo) {
+                                *o += w * row[ox * s + kx - pad_left];
+                            }
+                            continue;
                         }
+                    };
+                    for (o, &v) in out_row[lo..hi].iter_mut().zip(run) {
+                        *o += w * v;
                     }
                 }
             }
+            epilogue(out_row, bias, op.relu6);
         }
     }
 }
 
 multiversion!(fn depthwise_planes(
-    op: &Depthwise, input: &[f32], output: &mut [f32], channels: usize, height: usize, width: usize
+    op: &Depthwise<'_>, input: &[f32], output: &mut [f32], channels: usize, height: usize, width: usize
 ) => depthwise_body);
 
-/// Depthwise convolution of a padded `x (1, C, H, W)` with `weight (C, 1, k, k)`, no bias.
-pub fn depthwise_conv2d(x: &Tensor, weight: &Tensor, stride: usize) -> Result<Tensor> {
+/// A convolution's epilogue on one row of a channel: its bias, then ReLU6 when asked.
+#[inline(always)]
+fn epilogue(row: &mut [f32], bias: f32, relu6: bool) {
+    if relu6 {
+        for o in row.iter_mut() {
+            *o = (*o + bias).clamp(0.0, 6.0);
+        }
+    } else {
+        for o in row.iter_mut() {
+            *o += bias;
+        }
+    }
+}
+
+/// Depthwise convolution of `x (1, C, H, W)` with `weight (C, 1, k, k)` and TensorFlow's
+/// "SAME" zero padding, plus `bias (C)` and, when `relu6`, a clamp to `[0, 6]`. `weight` and
+/// `bias` are also given as their values (`weight_values`, `bias_values`), read once at load.
+#[allow(clippy::too_many_arguments)]
+pub fn depthwise_conv2d_same(
+    x: &Tensor,
+    weight: &Tensor,
+    weight_values: &[f32],
+    bias: &Tensor,
+    bias_values: &[f32],
+    stride: usize,
+    relu6: bool,
+) -> Result<Tensor> {
     let (channels, _, kernel, _) = weight.dims4()?;
     if on_cpu_f32(x) && x.dim(0)? == 1 {
         let op = Depthwise {
-            weight: weight.flatten_all()?.to_vec1::<f32>()?,
+            weight: weight_values,
+            bias: bias_values,
             kernel,
             stride,
+            relu6,
         };
-        x.contiguous()?.apply_op1_no_bwd(&op)
+        return x.contiguous()?.apply_op1_no_bwd(&op);
+    }
+    let padded = pad_same(x, kernel, stride)?;
+    let y = padded
+        .conv2d(weight, 0, stride, 1, channels)?
+        .broadcast_add(&bias.reshape((1, (), 1, 1))?)?;
+    if relu6 {
+        y.clamp(0f32, 6f32)
     } else {
-        x.conv2d(weight, 0, stride, 1, channels)
+        Ok(y)
+    }
+}
+
+/// TensorFlow "SAME" zero padding of an NCHW tensor for a `kernel` x `kernel` convolution.
+pub fn pad_same(x: &Tensor, kernel: usize, stride: usize) -> Result<Tensor> {
+    let mut x = x.clone();
+    for axis in [2, 3] {
+        let (_, before, after) = same_padding(x.dim(axis)?, kernel, stride);
+        if before + after > 0 {
+            x = x.pad_with_zeros(axis, before, after)?;
+        }
+    }
+    Ok(x)
+}
+
+/// Adds a per-channel bias to `(1, C, H, W)` in one pass, clamping to `[0, 6]` when `relu6`.
+struct BiasRelu6<'a> {
+    bias: &'a [f32],
+    relu6: bool,
+}
+
+impl CustomOp1 for BiasRelu6<'_> {
+    fn name(&self) -> &'static str {
+        "eatr-bias-relu6"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let input = contiguous_f32(storage, layout, self.name())?;
+        let &[1, channels, height, width] = layout.shape().dims() else {
+            candle_core::bail!("{}: input must be (1, C, H, W)", self.name());
+        };
+        if channels != self.bias.len() {
+            candle_core::bail!(
+                "{}: {channels} channels, {} biases",
+                self.name(),
+                self.bias.len()
+            );
+        }
+        let mut output = input.to_vec();
+        bias_planes(self, &mut output, height * width);
+        Ok((CpuStorage::F32(output), layout.shape().clone()))
+    }
+}
+
+#[inline(always)]
+fn bias_body(op: &BiasRelu6<'_>, planes: &mut [f32], plane: usize) {
+    if plane == 0 {
+        return;
+    }
+    for (row, &b) in planes.chunks_exact_mut(plane).zip(op.bias) {
+        epilogue(row, b, op.relu6);
+    }
+}
+
+multiversion!(fn bias_planes(op: &BiasRelu6<'_>, planes: &mut [f32], plane: usize) => bias_body);
+
+/// `x (B, C, H, W) + bias (C)`, clamped to `[0, 6]` when `relu6`: one pass on the CPU.
+pub fn bias_relu6(x: &Tensor, bias: &Tensor, bias_values: &[f32], relu6: bool) -> Result<Tensor> {
+    if on_cpu_f32(x) && !x.track_op() && x.dim(0)? == 1 {
+        return x.contiguous()?.apply_op1_no_bwd(&BiasRelu6 {
+            bias: bias_values,
+            relu6,
+        });
+    }
+    let y = x.broadcast_add(&bias.reshape((1, (), 1, 1))?)?;
+    if relu6 {
+        y.clamp(0f32, 6f32)
+    } else {
+        Ok(y)
     }
 }
 
@@ -945,18 +1122,30 @@ mod tests {
         layer_norm_body(&op, &input, &mut plain, 37);
         layer_norm_rows(&op, &input, &mut wide, 37);
         assert_eq!(plain, wide, "layer norm");
-        let conv = Depthwise {
-            weight: input[..7 * 9].to_vec(),
-            kernel: 3,
-            stride: 1,
-        };
         let image: Vec<f32> = (0..7 * 6 * 11)
             .map(|i| (i % 13) as f32 * 0.3 - 1.0)
             .collect();
-        let (mut plain, mut wide) = (vec![0f32; 7 * 4 * 9], vec![0f32; 7 * 4 * 9]);
-        depthwise_body(&conv, &image, &mut plain, 7, 6, 11);
-        depthwise_planes(&conv, &image, &mut wide, 7, 6, 11);
-        assert_eq!(plain, wide, "depthwise");
+        for (stride, out) in [(1, 7 * 6 * 11), (2, 7 * 3 * 6)] {
+            let conv = Depthwise {
+                weight: &input[..7 * 9],
+                bias: &gains[..7],
+                kernel: 3,
+                stride,
+                relu6: stride == 2,
+            };
+            let (mut plain, mut wide) = (vec![0f32; out], vec![0f32; out]);
+            depthwise_body(&conv, &image, &mut plain, 7, 6, 11);
+            depthwise_planes(&conv, &image, &mut wide, 7, 6, 11);
+            assert_eq!(plain, wide, "depthwise, stride {stride}");
+        }
+        let op = BiasRelu6 {
+            bias: &gains[..7],
+            relu6: true,
+        };
+        let (mut plain, mut wide) = (image.clone(), image.clone());
+        bias_body(&op, &mut plain, 6 * 11);
+        bias_planes(&op, &mut wide, 6 * 11);
+        assert_eq!(plain, wide, "bias and relu6");
     }
 
     #[test]
@@ -994,17 +1183,66 @@ mod tests {
     }
 
     #[test]
-    fn depthwise_matches_candles_grouped_convolution() {
+    fn depthwise_matches_candles_grouped_convolution_of_the_padded_input() {
         let device = candle_core::Device::Cpu;
-        for (kernel, stride, h, w) in [(3, 1, 9, 11), (5, 2, 12, 10), (3, 2, 7, 8)] {
+        // Odd and even sizes, both strides, both kernels: every way "SAME" pads.
+        for (kernel, stride, h, w) in [
+            (3, 1, 9, 11),
+            (5, 2, 12, 10),
+            (3, 2, 7, 8),
+            (5, 1, 6, 5),
+            (5, 2, 7, 9),
+            (3, 2, 1, 2),
+        ] {
             let x = Tensor::randn(0f32, 1.0, (1, 6, h, w), &device).unwrap();
             let weight = Tensor::randn(0f32, 1.0, (6, 1, kernel, kernel), &device).unwrap();
-            let ours = depthwise_conv2d(&x, &weight, stride).unwrap();
-            let theirs = x.conv2d(&weight, 0, stride, 1, 6).unwrap();
-            assert_eq!(ours.dims(), theirs.dims());
-            let diff = max_abs_diff(&ours, &theirs);
-            assert!(diff < 1e-5, "k{kernel} s{stride}: max diff {diff}");
+            let bias = Tensor::randn(0f32, 1.0, 6, &device).unwrap();
+            let wv = weight.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let bv = bias.to_vec1::<f32>().unwrap();
+            for relu6 in [false, true] {
+                let ours =
+                    depthwise_conv2d_same(&x, &weight, &wv, &bias, &bv, stride, relu6).unwrap();
+                let theirs = pad_same(&x, kernel, stride)
+                    .unwrap()
+                    .conv2d(&weight, 0, stride, 1, 6)
+                    .unwrap()
+                    .broadcast_add(&bias.reshape((1, 6, 1, 1)).unwrap())
+                    .unwrap();
+                let theirs = if relu6 {
+                    theirs.clamp(0f32, 6f32).unwrap()
+                } else {
+                    theirs
+                };
+                assert_eq!(ours.dims(), theirs.dims(), "k{kernel} s{stride} {h}x{w}");
+                let diff = max_abs_diff(&ours, &theirs);
+                assert!(
+                    diff < 1e-5,
+                    "k{kernel} s{stride} {h}x{w} relu6 {relu6}: max diff {diff}"
+                );
+            }
         }
+    }
+
+    #[test]
+    fn the_bias_and_relu6_epilogue_matches_candles_ops() {
+        let device = candle_core::Device::Cpu;
+        let x = Tensor::randn(0f32, 4.0, (1, 5, 3, 7), &device).unwrap();
+        let bias = Tensor::randn(0f32, 2.0, 5, &device).unwrap();
+        let bv = bias.to_vec1::<f32>().unwrap();
+        for relu6 in [false, true] {
+            let ours = bias_relu6(&x, &bias, &bv, relu6).unwrap();
+            let added = x
+                .broadcast_add(&bias.reshape((1, 5, 1, 1)).unwrap())
+                .unwrap();
+            let theirs = if relu6 {
+                added.clamp(0f32, 6f32).unwrap()
+            } else {
+                added
+            };
+            assert_eq!(max_abs_diff(&ours, &theirs), 0.0, "relu6 {relu6}");
+        }
+        // A bias of the wrong length is an error, not a read past its end.
+        assert!(bias_relu6(&x, &bias, &bv[..4], true).is_err());
     }
 
     #[test]

@@ -17,7 +17,7 @@ fn counter(json: &serde_json::Value, role: &str, name: &str) -> Option<u64> {
 
 #[test]
 fn the_network_drives_the_simulated_robot_and_refuses_a_frozen_camera() {
-    let mut sys = TestSystem::new("model", |t| {
+    let mut sys = TestSystem::alone("model", |t| {
         t.replacen(
             "kind = \"scripted\"          # the EATR-Stereo network",
             "kind = \"model\"           # the EATR-Stereo network",

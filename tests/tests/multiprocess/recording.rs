@@ -1,6 +1,7 @@
 //! Recording and replay: `eatrctl record` of a 30 s simulated run read back by the MCAP
-//! project's Python reader; `eatrctl plot` of it; and the recording fed back through
-//! `eatrd up --replay` into the network.
+//! project's Python reader; `eatrctl plot` of it; `eatrctl dataset build` of it (the subtasks
+//! it holds whole become episodes); and the recording fed back through `eatrd up --replay`
+//! into the network.
 
 use eatr_tests::{wait_for, TestSystem};
 use serde_json::Value;
@@ -55,7 +56,13 @@ fn task_file() -> PathBuf {
 
 #[test]
 fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays() {
-    let mut sys = TestSystem::new("record", |t| t);
+    // The dataset built from the recording leaves out a subtask during which the executor
+    // left RUNNING. A policy stalled past the 350 ms chunk deadline by the machine (a shared
+    // CI host) drains the executor, and that is timing, not what this test is about: the
+    // deadline here is 2 s, well inside a 3 s chunk.
+    let mut sys = TestSystem::alone("record", |t| {
+        t.replacen("chunk_deadline_ms = 350.0", "chunk_deadline_ms = 2000.0", 1)
+    });
     let task = task_file();
     sys.spawn_eatrd_logged(&["up", "--sim", "--task", task.to_str().unwrap()]);
     wait_for(Duration::from_secs(40), || {
@@ -65,13 +72,41 @@ fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays(
     })
     .unwrap_or_else(|| panic!("not running:\n{}", sys.log_tail(40)));
     let recording = sys.dir.join("run.mcap");
-    let out = sys.eatrctl(&[
-        "record",
-        "--out",
-        recording.to_str().unwrap(),
-        "--duration",
-        "30",
-    ]);
+    let recorder = Command::new(eatr_tests::bin_path("eatrctl"))
+        .args([
+            "record",
+            "--out",
+            recording.to_str().unwrap(),
+            "--duration",
+            "30",
+        ])
+        .arg("--config")
+        .arg(&sys.config_path)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn eatrctl record");
+    // While it records, the operator finishes two subtasks: `search` (under way before the
+    // recording began) and `approach` (whole in the recording: the dataset's episode).
+    let tick = || sys.status().1["roles"]["executor"]["tick"].as_u64();
+    let partial = eatr_recording::partial_path(&recording);
+    let started = wait_for(Duration::from_secs(10), || {
+        partial.exists().then(tick).flatten()
+    })
+    .expect("the recorder never started writing");
+    let after = |ticks: u64| {
+        wait_for(Duration::from_secs(20), || {
+            tick().filter(|t| *t >= started + ticks).map(|_| ())
+        })
+        .expect("the executor stopped ticking")
+    };
+    after(30);
+    let out = sys.eatrctl(&["task", "done", "--subtask", "0"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    after(80);
+    let out = sys.eatrctl(&["task", "done", "--subtask", "1"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    let out = recorder.wait_with_output().expect("eatrctl record");
     let report = text(&out);
     // 1 = some samples were missed (the table says which); the counts below still hold.
     assert!(matches!(out.status.code(), Some(0 | 1)), "{report}");
@@ -119,6 +154,7 @@ fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays(
         first["/task/instruction"]["text"],
         "look around for the bottle"
     );
+    dataset_of_the_recording(&sys, &recording);
     assert_eq!(first["/task/state"]["task"], "bottle-to-basket");
     assert_eq!(first["/camera/stereo"]["width_px"], 320);
     // Wall-clock log times (2020s), not monotonic ones.
@@ -203,6 +239,67 @@ fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays(
         (s["roles"]["executor"]["mode"] != "running").then_some(())
     })
     .expect("the executor keeps RUNNING on a finished replay");
+}
+
+/// `eatrctl dataset build` of the recording: the one subtask it holds whole (`approach`)
+/// is the dataset's one episode, a frame per executor tick of it; the two others are left out
+/// and counted (`search` began before the recording, `grasp` was under way at its end).
+fn dataset_of_the_recording(sys: &TestSystem, recording: &Path) {
+    let dataset = sys.dir.join("dataset");
+    let out = sys.eatrctl(&[
+        "dataset",
+        "build",
+        "--from",
+        recording.to_str().unwrap(),
+        "--out",
+        dataset.to_str().unwrap(),
+        // A camera that skipped frames on a loaded machine is not what this checks.
+        "--max-view-age-ms",
+        "2000",
+        "--max-state-age-ms",
+        "2000",
+    ]);
+    let report = text(&out);
+    assert_eq!(out.status.code(), Some(0), "{report}");
+    assert!(
+        report.contains("1 episodes (approach 1)")
+            && report.contains("1 began before the recording")
+            && report.contains("1 unfinished at the end of the recording"),
+        "{report}"
+    );
+    let out = sys.eatrctl(&["dataset", "info", dataset.to_str().unwrap(), "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    let info: Value = serde_json::from_slice(&out.stdout).expect("dataset info JSON");
+    assert_eq!(info["episodes"], 1, "{info}");
+    assert_eq!(info["fps"], 10.0, "{info}");
+    // `approach` ran from the first `done` (30 ticks in) to the second (80 ticks in); each
+    // `done` lands when its `eatrctl` runs, which a loaded machine delays by up to a
+    // couple of seconds.
+    let frames = info["frames"].as_u64().unwrap();
+    assert!((30..=70).contains(&frames), "{info}");
+    let tasks: Vec<&str> = info["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    assert!(
+        tasks.contains(&"reach toward the bottle, leaning in") && tasks.contains(&"approach"),
+        "{info}"
+    );
+    // A recording that is not one is refused with its name.
+    let bogus = sys.dir.join("bogus.mcap");
+    std::fs::write(&bogus, b"not mcap").unwrap();
+    let out = sys.eatrctl(&[
+        "dataset",
+        "build",
+        "--from",
+        bogus.to_str().unwrap(),
+        "--out",
+        sys.dir.join("bogus-dataset").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("bogus.mcap"), "{}", text(&out));
 }
 
 #[test]

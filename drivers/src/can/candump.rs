@@ -12,7 +12,7 @@
 //! byte 0); an 8-byte frame on a joint's `motor_id` is a command (or a special frame); an
 //! 8-byte frame on `proprio.imu_id` of the IMU's bus is the IMU.
 
-use eatr_drivers::can::{ActuatorRanges, ImuFrame, MitCommand, MitReply, SpecialFrame};
+use super::{ActuatorRanges, ImuFrame, MitCommand, MitReply, SpecialFrame};
 use eatr_rt_config::Config;
 use serde_json::{json, Value};
 use std::collections::HashMap;

@@ -313,13 +313,14 @@ fn kill_and_stop_roles_during_motion_without_breaking_a_limit() {
         after_thaw.is_some(),
         "not RUNNING after the executor resumed"
     );
-    // A leak grows with the kills: no kind may have more entries at the end than after the
-    // first round. One fewer is not a leak: the census after the first round can still count
-    // a connection of the role restarted last, which iceoryx2 removes lazily (a run failed on
-    // 38 connections before, 37 after).
+    // A leak grows with the kills: an entry left per kill would be one more per round after
+    // the first (19 with the default 20 rounds). Either census may count a connection of
+    // the role restarted last, which iceoryx2 removes lazily (runs have seen 38 -> 37 and
+    // 37 -> 38 connections), so one entry either way is not a leak. Nothing may be left once
+    // `up` stops (below).
     let grown: Vec<String> = shm_after
         .iter()
-        .filter(|(kind, &n)| n > shm_before.get(*kind).copied().unwrap_or(0))
+        .filter(|(kind, &n)| n > shm_before.get(*kind).copied().unwrap_or(0) + 1)
         .map(|(kind, n)| {
             format!(
                 "{kind}: {} -> {n}",

@@ -24,7 +24,7 @@ fn mujoco_world(text: String) -> String {
 
 #[test]
 fn the_expert_does_the_five_subtasks_in_the_running_mujoco_world() {
-    let mut sys = TestSystem::new("mjworld", mujoco_world);
+    let mut sys = TestSystem::alone("mjworld", mujoco_world);
     if !eatr_sim::mujoco_available() {
         // The default --sim is the MuJoCo world: a build without it refuses before starting.
         let out = sys
@@ -64,13 +64,16 @@ fn the_expert_does_the_five_subtasks_in_the_running_mujoco_world() {
         .expect("start eatr-task-monitor");
     let out = monitor.wait_with_output().unwrap();
     let said = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "the monitor did not see the task finished:\n{said}{}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        sys.log_tail(60)
-    );
+    if out.status.code() != Some(0) {
+        // The expert's phase and every role's counters say why; the log's tail says when.
+        let table = String::from_utf8_lossy(&sys.eatrctl(&["status"]).stdout).into_owned();
+        panic!(
+            "the monitor did not see the task finished ({:?}):\n{said}{}\n{table}\n{}",
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr),
+            sys.log_tail(60)
+        );
+    }
     for subtask in ["search", "approach", "grasp", "place", "return"] {
         assert!(
             said.contains(&format!("{subtask:?}: done")),
