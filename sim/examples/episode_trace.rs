@@ -1,7 +1,7 @@
 //! One lockstep episode with the expert's phases, for a look at what happened:
 //! `cargo run --release -p eatr-sim --features mujoco --example episode_trace -- SEED [CONDITION] [id|ood] [INSTRUCTION]`
 use eatr_rt_config::Config;
-use eatr_sim::{EpisodeSpec, Lockstep, LockstepSettings};
+use eatr_sim::{EpisodeSpec, Instructions, Lockstep, LockstepSettings};
 
 fn main() {
     let a: Vec<String> = std::env::args().collect();
@@ -17,10 +17,10 @@ fn main() {
         .parse()
         .expect("id|ood");
     let config = Config::load(None).unwrap();
-    let mut settings = LockstepSettings::from_config(&config);
-    if let Some(i) = a.get(4) {
-        settings.instruction = i.clone();
-    }
+    let settings = match a.get(4) {
+        Some(i) => LockstepSettings::with_instructions(&config, Instructions::One(i.clone())),
+        None => LockstepSettings::from_config(&config).unwrap(),
+    };
     let spec = EpisodeSpec::sample(seed, condition, positions);
     println!("{}", serde_json::to_string(&spec).unwrap());
     let r = Lockstep::new(&config, settings)

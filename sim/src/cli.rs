@@ -254,7 +254,7 @@ impl EpisodeRunner {
         use crate::{EpisodeSpec, Lockstep};
         check_episode(config, args)?;
         let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
-        let result = Lockstep::new(config, lockstep_settings(config, args))?.run_episode_with(
+        let result = Lockstep::new(config, lockstep_settings(config, args)?)?.run_episode_with(
             spec,
             policy,
             self.renderer.as_mut(),
@@ -289,6 +289,8 @@ pub struct DemoFrame<'a> {
     pub q_target_rad: &'a [f64],
     /// The subtask in progress.
     pub subtask: Option<&'static str>,
+    /// The instruction in force.
+    pub instruction: &'a str,
     /// Primary (left) and auxiliary (right) views, RGB8, row-major, top row first.
     pub left_rgb: &'a [u8],
     pub right_rgb: &'a [u8],
@@ -333,7 +335,7 @@ impl DemoRecorder {
     ) -> Result<serde_json::Value, SimError> {
         use crate::{EpisodeSpec, Lockstep};
         check_episode(config, args)?;
-        let settings = lockstep_settings(config, args);
+        let settings = lockstep_settings(config, args)?;
         let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
         let k = self.renderer.intrinsics();
         let Self { renderer, views } = self;
@@ -346,6 +348,7 @@ impl DemoRecorder {
                 base_quat_wxyz: tick.base_quat_wxyz,
                 q_target_rad: tick.q_target_rad,
                 subtask: tick.subtask,
+                instruction: tick.instruction,
                 left_rgb: left,
                 right_rgb: right,
                 width_px: k.width_px,
@@ -367,17 +370,22 @@ impl DemoRecorder {
     }
 }
 
-/// The lockstep's settings for `args`: the config's, with the episode's instruction,
-/// timeout and charged latency.
+/// The lockstep's settings for `args`: the config's (the task's instructions, subtask by
+/// subtask), with the episode's one instruction if it gives one, its timeout and charged
+/// latency.
 #[cfg(feature = "mujoco")]
-fn lockstep_settings(config: &Config, args: &EpisodeArgs) -> crate::LockstepSettings {
-    let mut settings = crate::LockstepSettings::from_config(config);
-    if let Some(text) = &args.instruction {
-        settings.instruction = text.clone();
-    }
+fn lockstep_settings(
+    config: &Config,
+    args: &EpisodeArgs,
+) -> Result<crate::LockstepSettings, SimError> {
+    let instructions = match &args.instruction {
+        Some(text) => crate::Instructions::One(text.clone()),
+        None => crate::Instructions::of_task(config)?,
+    };
+    let mut settings = crate::LockstepSettings::with_instructions(config, instructions);
     settings.timeout_s = args.timeout_s;
     settings.policy_latency_s = args.latency_s;
-    settings
+    Ok(settings)
 }
 
 #[cfg(feature = "mujoco")]

@@ -63,7 +63,7 @@ pub use truth::{task_truth, TaskParams, TaskTruth};
 #[cfg(feature = "mujoco")]
 pub use expert::{Expert, Phase};
 #[cfg(feature = "mujoco")]
-pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings, TickRecord};
+pub use lockstep::{EpisodeResult, Instructions, Lockstep, LockstepSettings, TickRecord};
 pub use policy::{LockstepPolicy, PolicyInput, Views};
 #[cfg(feature = "mujoco")]
 pub use render::Renderer;

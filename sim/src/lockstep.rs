@@ -26,11 +26,66 @@ use crate::SimError;
 /// The names of the task's five subtasks, in order.
 pub const SUBTASKS: [&str; 5] = ["search", "approach", "grasp", "place", "return"];
 
+/// What an episode's policy is told, and when.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Instructions {
+    /// One instruction for the whole episode (it names the basket).
+    One(String),
+    /// One instruction per subtask, in [`SUBTASKS`] order: the one of the subtask in progress
+    /// is in force, switched the tick its predecessor is judged done — as the task sequencer
+    /// gives them in the running system (`config/tasks/bottle-to-basket.toml`).
+    PerSubtask(Vec<String>),
+}
+
+impl Instructions {
+    /// The task of the config, subtask by subtask: `task.file`, else the built-in
+    /// bottle-to-basket task (what `eatrd up --sim` runs). Its subtasks must be the five this
+    /// world judges, in order.
+    pub fn of_task(config: &Config) -> Result<Self, SimError> {
+        use eatr_rt_config::task::{TaskFile, BOTTLE_TO_BASKET_ORIGIN};
+        let bad = |message: String| SimError::bad("task", message);
+        let (task, origin) = match &config.task.file {
+            Some(path) => (
+                TaskFile::load(path).map_err(|e| bad(e.to_string()))?,
+                path.display().to_string(),
+            ),
+            None => (
+                TaskFile::bottle_to_basket(),
+                BOTTLE_TO_BASKET_ORIGIN.to_string(),
+            ),
+        };
+        let names: Vec<&str> = task.subtask.iter().map(|s| s.name.as_str()).collect();
+        if names != SUBTASKS {
+            return Err(bad(format!(
+                "{origin}: its subtasks are {names:?}; the lockstep world judges {SUBTASKS:?}, \
+                 in that order (give one instruction for the episode with --instruction)"
+            )));
+        }
+        Ok(Instructions::PerSubtask(
+            task.subtask.into_iter().map(|s| s.instruction).collect(),
+        ))
+    }
+
+    /// The instruction in force while subtask `subtask` (index into [`SUBTASKS`]) is in
+    /// progress; `None` (all done): the last one.
+    pub fn in_force(&self, subtask: Option<usize>) -> &str {
+        match self {
+            Instructions::One(text) => text,
+            Instructions::PerSubtask(texts) => {
+                let last = texts.len().saturating_sub(1);
+                texts
+                    .get(subtask.unwrap_or(last).min(last))
+                    .map_or("", String::as_str)
+            }
+        }
+    }
+}
+
 /// How an episode is run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LockstepSettings {
-    /// The instruction in force (names the basket).
-    pub instruction: String,
+    /// What the policy is told.
+    pub instructions: Instructions,
     /// Simulated time after which the episode fails, s.
     pub timeout_s: f64,
     /// Charged compute time of one policy step, s.
@@ -44,9 +99,18 @@ pub struct LockstepSettings {
 }
 
 impl LockstepSettings {
-    pub fn from_config(config: &Config) -> Self {
+    /// The config's settings: the instructions of the task it runs, subtask by subtask.
+    pub fn from_config(config: &Config) -> Result<Self, SimError> {
+        Ok(Self::with_instructions(
+            config,
+            Instructions::of_task(config)?,
+        ))
+    }
+
+    /// The config's settings with `instructions`.
+    pub fn with_instructions(config: &Config, instructions: Instructions) -> Self {
         LockstepSettings {
-            instruction: config.policy.instruction.clone(),
+            instructions,
             timeout_s: 120.0,
             policy_latency_s: 0.05,
             policy_rate_hz: config.policy.rate_hz,
@@ -73,7 +137,10 @@ pub struct EpisodeResult {
     pub seed: u64,
     pub condition: String,
     pub positions: String,
+    /// The instruction that named the basket the episode is judged against (the last to
+    /// name one), and every instruction given, in order.
     pub instruction: String,
+    pub instructions: Vec<String>,
     /// The bottle rests in the instructed basket and the arms are back home.
     pub success: bool,
     /// The bottle was grasped at some point.
@@ -123,6 +190,8 @@ pub struct TickRecord<'a> {
     pub q_target_rad: &'a [f64],
     /// The subtask in progress (the first not yet done), `None` once all are.
     pub subtask: Option<&'static str>,
+    /// The instruction in force at the tick.
+    pub instruction: &'a str,
 }
 
 /// The episode runner.
@@ -206,7 +275,8 @@ impl Lockstep {
         });
         let core = ExecutorCore::new(&ExecutorParams::from_config(config));
         let params = TaskParams::from_config(config);
-        let target = basket_target(&s.instruction).map(|t| t.colour(&spec));
+        let mut told = Told::default();
+        told.follow(s.instructions.in_force(Some(0)), &spec);
         let clock = Clock::new(config, s, core.substeps());
         let dof = config.robot.joints.len();
         let mut ep = Episode {
@@ -241,10 +311,16 @@ impl Lockstep {
             self.judge(
                 &truth,
                 ep.policy.hand(),
-                target,
+                told.target,
                 t_ep,
                 &mut subtask_t,
                 &mut grasp_t,
+            );
+            // A subtask judged done brings the next one's instruction into force.
+            told.follow(
+                s.instructions
+                    .in_force(subtask_t.iter().position(Option::is_none)),
+                &spec,
             );
             if success_t.is_none() && subtask_t[4].is_some() {
                 success_t = subtask_t[4];
@@ -258,7 +334,8 @@ impl Lockstep {
                 truth: &truth,
                 base_quat_wxyz,
             };
-            let (tripped, command) = ep.step(tick, now_ns, t_ep, &sensed, &s.instruction)?;
+            let instruction = told.in_force();
+            let (tripped, command) = ep.step(tick, now_ns, t_ep, &sensed, instruction)?;
             on_tick(&TickRecord {
                 tick,
                 t_s: t_ep,
@@ -270,6 +347,7 @@ impl Lockstep {
                     .iter()
                     .position(Option::is_none)
                     .map(|k| SUBTASKS[k]),
+                instruction,
             })?;
             if tripped {
                 // A safety trip ends the episode as a failure: nothing moves any more.
@@ -310,7 +388,8 @@ impl Lockstep {
             seed: spec.seed,
             condition: spec.condition.to_string(),
             positions: spec.positions.to_string(),
-            instruction: s.instruction.clone(),
+            instruction: told.target_instruction,
+            instructions: told.given,
             success: success_t.is_some(),
             grasp: grasp_t.is_some(),
             placed_in: truth.placed_in,
@@ -359,6 +438,33 @@ impl Lockstep {
                 done[k] = Some(t_s);
             }
         }
+    }
+}
+
+/// The instructions given so far and the basket they named last (as the task monitor keeps
+/// it: the return subtask's instruction names none).
+#[derive(Default)]
+struct Told {
+    given: Vec<String>,
+    target: Option<BasketColour>,
+    target_instruction: String,
+}
+
+impl Told {
+    /// `text` is in force from now on.
+    fn follow(&mut self, text: &str, spec: &EpisodeSpec) {
+        if self.given.last().map(String::as_str) == Some(text) {
+            return;
+        }
+        self.given.push(text.to_string());
+        if let Some(named) = basket_target(text) {
+            self.target = Some(named.colour(spec));
+            self.target_instruction = text.to_string();
+        }
+    }
+
+    fn in_force(&self) -> &str {
+        self.given.last().map_or("", String::as_str)
     }
 }
 

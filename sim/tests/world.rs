@@ -7,7 +7,8 @@ use eatr_sim::mjcf::{self, BaseMount, MjcfOptions};
 use eatr_sim::model::{compile, ModelMap};
 use eatr_sim::state::contact;
 use eatr_sim::{
-    task_truth, BasketColour, Condition, EpisodeSpec, Lockstep, LockstepSettings, MitCommand,
+    task_truth, BasketColour, Condition, EpisodeSpec, Instructions, Lockstep, LockstepSettings,
+    MitCommand,
     PositionSet, Renderer, SimError, TaskParams, World,
 };
 use mujoco_rs::prelude::*;
@@ -342,8 +343,8 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
         (12, "put the bottle in the blue basket"),
         (13, "put the bottle in the left basket"),
     ] {
-        let mut settings = LockstepSettings::from_config(&config);
-        settings.instruction = instruction.into();
+        let mut settings =
+            LockstepSettings::with_instructions(&config, Instructions::One(instruction.into()));
         settings.timeout_s = 60.0;
         let spec = EpisodeSpec::sample(seed, Condition::Clean, PositionSet::Id);
         let r = Lockstep::new(&config, settings)
@@ -378,6 +379,64 @@ fn lockstep_episodes_grasp_and_place_in_the_instructed_basket() {
             r.chunks_accepted
         );
     }
+}
+
+#[test]
+fn by_default_each_subtask_runs_under_its_own_instruction_as_the_sequencer_gives_them() {
+    let config = config();
+    let task = eatr_rt_config::task::TaskFile::bottle_to_basket();
+    let want: Vec<String> = task.subtask.iter().map(|s| s.instruction.clone()).collect();
+    let mut settings = LockstepSettings::from_config(&config).unwrap();
+    assert_eq!(settings.instructions, Instructions::PerSubtask(want.clone()));
+    settings.timeout_s = 60.0;
+    let spec = EpisodeSpec::sample(12, Condition::Clean, PositionSet::Id);
+    // Every tick's instruction is the one of the subtask in progress.
+    let mut seen: Vec<(Option<&'static str>, String)> = Vec::new();
+    let r = Lockstep::new(&config, settings)
+        .unwrap()
+        .run_episode_observed(spec, |tick| {
+            if seen.last().map(|(s, i)| (*s, i.as_str())) != Some((tick.subtask, tick.instruction))
+            {
+                seen.push((tick.subtask, tick.instruction.to_string()));
+            }
+            Ok(())
+        })
+        .unwrap();
+    assert!(r.success, "{r:?}");
+    assert_eq!(r.instructions, want, "{r:?}");
+    // Judged against the basket the place instruction names (the task's blue one).
+    assert!(r.instruction.contains("blue"), "{r:?}");
+    assert_eq!(r.placed_in, Some(BasketColour::Blue), "{r:?}");
+    // The ticks' subtasks in order; a clean scene shows the bottle at once, so the search
+    // can be done before the first tick.
+    let names: Vec<&str> = seen.iter().filter_map(|(s, _)| *s).collect();
+    let all = eatr_sim::lockstep::SUBTASKS;
+    assert!(
+        names.len() >= 4 && all.ends_with(&names),
+        "{seen:?}"
+    );
+    for (subtask, instruction) in &seen {
+        let k = task
+            .subtask
+            .iter()
+            .position(|s| Some(s.name.as_str()) == *subtask)
+            .unwrap();
+        assert_eq!(instruction, &want[k], "{seen:?}");
+    }
+    // A task file whose subtasks this world does not judge is refused by name.
+    let dir = std::env::temp_dir().join(format!("eatr-sim-task-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("other.toml");
+    std::fs::write(
+        &file,
+        "name = \"wave\"\ndescription = \"wave\"\n[[subtask]]\nname = \"wave\"\ninstruction = \"wave hello\"\n",
+    )
+    .unwrap();
+    let mut other = config.clone();
+    other.task.file = Some(file);
+    let e = LockstepSettings::from_config(&other).unwrap_err().to_string();
+    assert!(e.contains("wave") && e.contains("--instruction"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The expert, fed the instruction naming the other basket for the first second (the live
@@ -421,8 +480,10 @@ fn an_instruction_that_comes_late_still_picks_the_hand_on_its_basket_side() {
         BasketColour::Blue => "blue",
     };
     let (near, far) = (spec.colour_on(Side::Right), spec.colour_on(Side::Left));
-    let mut settings = LockstepSettings::from_config(&config);
-    settings.instruction = format!("put the bottle in the {} basket", name(near));
+    let mut settings = LockstepSettings::with_instructions(
+        &config,
+        Instructions::One(format!("put the bottle in the {} basket", name(near))),
+    );
     settings.timeout_s = 60.0;
     let mut policy = LateInstruction {
         expert: eatr_sim::Expert::new(&config).unwrap(),

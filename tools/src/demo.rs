@@ -3,6 +3,12 @@
 //! state vector at the tick, the executor's command of the tick (what was sent) as the
 //! action, both views rendered from the world at the tick, and the subtask in progress.
 //!
+//! By default a run follows the task as the sequencer gives it in the running system, one
+//! instruction per subtask, and each subtask's stretch is written as its own episode under
+//! its instruction: the paper's segmented demonstrations, what `eatrctl dataset build`
+//! writes from recordings of the system. With `--instruction TEXT` a run is one episode
+//! under that one instruction.
+//!
 //! A dataset's `fps` is `executor.rate_hz`, and a sample's action row k is the command at tick
 //! t + k: that is the policy's chunk only when the policy runs at the executor's rate, so a
 //! config where `policy.rate_hz` differs is refused.
@@ -20,7 +26,8 @@ use eatr_sim::SimError;
 
 #[derive(Args)]
 pub struct DemoArgs {
-    /// Successful episodes to record.
+    /// Successful expert runs to record (each is one dataset episode per subtask, or one
+    /// episode with --instruction).
     #[arg(long, value_parser = eatr_tools::args::episodes)]
     episodes: usize,
     /// Seed of the first episode; each attempt takes the next seed.
@@ -104,7 +111,8 @@ pub fn dataset_spec(config: &Config) -> Result<DatasetSpec, String> {
     })
 }
 
-/// The dataset frame of one recorded tick.
+/// The dataset frame of one recorded tick; its timestamp is set when the run is cut into
+/// episodes.
 fn frame(config: &Config, tick: &DemoFrame<'_>) -> Result<Frame, String> {
     let q: Vec<f32> = tick.q_rad.iter().map(|&q| q as f32).collect();
     let quat = tick.base_quat_wxyz.map(|v| v as f32);
@@ -113,13 +121,35 @@ fn frame(config: &Config, tick: &DemoFrame<'_>) -> Result<Frame, String> {
     Ok(Frame {
         state,
         action: tick.q_target_rad.iter().map(|&q| q as f32).collect(),
-        timestamp_s: tick.t_s as f32,
+        timestamp_s: 0.0,
         left_png: encode_png_rgb(tick.left_rgb, tick.width_px, tick.height_px)
             .map_err(|e| e.to_string())?,
         right_png: encode_png_rgb(tick.right_rgb, tick.width_px, tick.height_px)
             .map_err(|e| e.to_string())?,
         subtask: tick.subtask.map(str::to_string),
     })
+}
+
+/// A run's frames cut into episodes, one per stretch under one instruction, each with its
+/// timestamps from its first frame (rounded to the µs: the ticks lie on a ms grid).
+fn episodes_of(frames: Vec<(String, f64, Frame)>) -> Vec<(String, Vec<Frame>)> {
+    let mut episodes: Vec<(String, f64, Vec<Frame>)> = Vec::new();
+    for (instruction, t_s, mut frame) in frames {
+        match episodes.last_mut() {
+            Some((current, t0_s, stretch)) if *current == instruction => {
+                frame.timestamp_s = (((t_s - *t0_s) * 1e6).round() * 1e-6) as f32;
+                stretch.push(frame);
+            }
+            _ => {
+                frame.timestamp_s = 0.0;
+                episodes.push((instruction, t_s, vec![frame]));
+            }
+        }
+    }
+    episodes
+        .into_iter()
+        .map(|(instruction, _, stretch)| (instruction, stretch))
+        .collect()
 }
 
 pub fn run(config: &Config, args: &DemoArgs) -> ExitCode {
@@ -142,12 +172,10 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
     if args.video {
         spec.images = ImageStorage::Video;
     }
-    let instruction = episode
-        .instruction
-        .clone()
-        .unwrap_or_else(|| config.policy.instruction.clone());
-    episode.instruction = Some(instruction.clone());
     eatr_sim::cli::check_episode(config, &episode).map_err(|e| bad(e.to_string()))?;
+    if episode.instruction.is_none() {
+        eatr_sim::Instructions::of_task(config).map_err(|e| bad(e.to_string()))?;
+    }
     let mut writer = DatasetWriter::create(&args.out, spec).map_err(|e| bad(e.to_string()))?;
     let sim_failed = |e: SimError| match e {
         SimError::BadInput { .. } | SimError::Config { .. } => (2u8, e.to_string()),
@@ -158,7 +186,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
     let progress = indicatif::ProgressBar::new(args.episodes as u64);
     progress.set_style(
         indicatif::ProgressStyle::with_template(
-            "{spinner} demo [{elapsed_precise}] {bar:30} {pos}/{len} episodes, {msg} (ETA {eta})",
+            "{spinner} demo [{elapsed_precise}] {bar:30} {pos}/{len} runs, {msg} (ETA {eta})",
         )
         .expect("a valid template"),
     );
@@ -184,7 +212,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         let mut frame_error = None;
         let result = recorder.record(config, &episode, |tick| match frame(config, tick) {
             Ok(f) => {
-                frames.push(f);
+                frames.push((tick.instruction.to_string(), tick.t_s, f));
                 Ok(())
             }
             Err(e) => {
@@ -200,9 +228,11 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         let success = result["success"].as_bool().unwrap_or(false);
         if success || args.keep_failures {
             frames_total += frames.len() as u64;
-            writer
-                .write_episode(&instruction, &frames)
-                .map_err(|e| (1, e.to_string()))?;
+            for (instruction, stretch) in episodes_of(frames) {
+                writer
+                    .write_episode(&instruction, &stretch)
+                    .map_err(|e| (1, e.to_string()))?;
+            }
             kept += 1;
             progress.inc(1);
         } else {
@@ -216,7 +246,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
     progress.finish_and_clear();
     let summary = writer.finish().map_err(|e| (1, e.to_string()))?;
     eatr_tools::say!(
-        "{}: {} episodes, {} frames at {} fps ({} expert failures skipped, seeds {}..{}), {:.1} s",
+        "{}: {} episodes of {kept} runs, {} frames at {} fps ({} expert failures skipped, seeds {}..{}), {:.1} s",
         args.out.display(),
         summary.episodes,
         summary.frames,

@@ -97,7 +97,9 @@ pub struct WorldOpts {
     pub condition: String,
     #[arg(long, default_value = "id", value_name = "id|ood")]
     pub positions: String,
-    /// Default: `policy.instruction` of the config.
+    /// One instruction for the whole episode (it must name a basket). Default: the task's
+    /// instruction of the subtask in progress, as the sequencer gives them in the running
+    /// system (`task.file`, else config/tasks/bottle-to-basket.toml).
     #[arg(long, value_name = "TEXT")]
     pub instruction: Option<String>,
     /// Simulated time after which an episode fails, s.

@@ -148,7 +148,10 @@ fn demonstrations_train_a_policy_that_loads_and_runs() {
     // The contract: info --json, LeRobot v2.1 meta, parquet columns of widths 37 and 33.
     let info = run(eatrctl().args(["dataset", "info", path(&data), "--json"]));
     let info: serde_json::Value = serde_json::from_str(info.trim()).unwrap();
-    assert_eq!(info["episodes"], 2, "{info}");
+    // One episode per subtask of each run, under its instruction (the search of a clean
+    // scene can be done before the first tick).
+    let episodes = info["episodes"].as_u64().unwrap();
+    assert!((8..=10).contains(&episodes), "{info}");
     assert_eq!(info["fps"], 10.0, "{info}");
     let frames = info["frames"].as_u64().unwrap();
     assert!(
@@ -159,7 +162,7 @@ fn demonstrations_train_a_policy_that_loads_and_runs() {
         .as_array()
         .unwrap()
         .iter()
-        .any(|t| t.as_str().unwrap().contains("red basket")));
+        .any(|t| t.as_str().unwrap() == "put the bottle in the blue basket"));
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(data.join("meta/info.json")).unwrap())
             .unwrap();
@@ -195,7 +198,7 @@ print(len(fi))
     let rows = run(Command::new("python3")
         .env("PYTHONPATH", python_dir())
         .args(["-c", &script]));
-    assert!(rows.trim().parse::<u64>().unwrap() > 50, "{rows}");
+    assert!(rows.trim().parse::<u64>().unwrap() > 10, "{rows}");
 
     // 100 steps lower the loss clearly, on a held-out episode too; the weights load and run.
     // One expert episode of seed 4 (a scene the training episodes do not show).
@@ -317,10 +320,9 @@ print(len(fi))
         serde_json::from_str(said.trim()).expect("open-loop JSON")
     };
     let (trained, untrained) = (open_loop(&weights), open_loop(&untrained));
-    let length = held_out_frames(&held_out);
     assert_eq!(
         trained["frames"].as_u64(),
-        Some(length.div_ceil(10)),
+        Some(evaluated_frames(&held_out, 10)),
         "{trained}"
     );
     let all = |r: &serde_json::Value| {
@@ -372,11 +374,17 @@ print(len(fi))
     );
 }
 
-/// Frames of a dataset, from `eatrctl dataset info --json`.
-fn held_out_frames(dir: &Path) -> u64 {
-    let info = run(eatrctl().args(["dataset", "info", path(dir), "--json"]));
-    let info: serde_json::Value = serde_json::from_str(info.trim()).unwrap();
-    info["frames"].as_u64().unwrap()
+/// Frames open loop evaluates with `--every every`: each episode's frames 0, every, 2 every,
+/// ... (from `meta/episodes.jsonl`).
+fn evaluated_frames(dir: &Path, every: u64) -> u64 {
+    std::fs::read_to_string(dir.join("meta/episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|line| {
+            let episode: serde_json::Value = serde_json::from_str(line).unwrap();
+            episode["length"].as_u64().unwrap().div_ceil(every)
+        })
+        .sum()
 }
 
 #[test]
