@@ -37,6 +37,10 @@ struct RoleArgs {
     /// `scripted`, or `expert` (the MuJoCo world's scripted expert; with --sim only).
     #[arg(long, value_name = "KIND", value_parser = clap::value_parser!(eatr_rt_config::PolicyKind))]
     policy: Option<eatr_rt_config::PolicyKind>,
+    /// The network's weights file (overrides `policy.model.weights`; its variant and preset
+    /// are the file's own), e.g. `--weights models/eatr-tiny-bottle-to-basket.safetensors`.
+    #[arg(long, value_name = "W.safetensors")]
+    weights: Option<PathBuf>,
     /// Replay a recording (`eatrctl record`): capture plays its stereo pairs, proprio its
     /// states (no CAN, no simulated robot), at the recorded pace; the policy and executor run
     /// on them live. Offline debugging: nothing moves.
@@ -58,6 +62,9 @@ enum Cmd {
         /// Check it with this policy (as `eatrd up --policy KIND`).
         #[arg(long, value_name = "KIND", value_parser = clap::value_parser!(eatr_rt_config::PolicyKind))]
         policy: Option<eatr_rt_config::PolicyKind>,
+        /// Check it with these weights (as `eatrd up --weights W`).
+        #[arg(long, value_name = "W.safetensors")]
+        weights: Option<PathBuf>,
     },
     /// Start every role, supervise them, stop all on SIGINT/SIGTERM or after --duration.
     Up {
@@ -88,7 +95,12 @@ enum Cmd {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Cmd::CheckConfig { file, sim, policy } => check_config(file, sim, policy),
+        Cmd::CheckConfig {
+            file,
+            sim,
+            policy,
+            weights,
+        } => check_config(file, sim, policy, weights),
         Cmd::Up {
             args,
             duration,
@@ -120,6 +132,7 @@ fn check_config(
     file: Option<PathBuf>,
     sim: bool,
     policy: Option<eatr_rt_config::PolicyKind>,
+    weights: Option<PathBuf>,
 ) -> ExitCode {
     let origin = file
         .as_ref()
@@ -128,6 +141,9 @@ fn check_config(
         Ok(mut config) => {
             if let Some(kind) = policy {
                 config.policy.kind = kind;
+            }
+            if let Some(path) = weights {
+                config.policy.model.weights = Some(path);
             }
             if !preflight_ok(&origin, &config, &supervisor::start_order(&config, false)) {
                 return ExitCode::from(1);
@@ -177,6 +193,9 @@ fn load(args: &RoleArgs) -> Result<Config, ExitCode> {
     if let Some(kind) = args.policy {
         config.policy.kind = kind;
     }
+    if let Some(path) = &args.weights {
+        config.policy.model.weights = Some(path.clone());
+    }
     if let Some(task) = &args.task {
         if let Err(e) = eatr_rt_config::task::TaskFile::load(task) {
             eprintln!("eatrd: {e}");
@@ -218,6 +237,7 @@ fn run_up(args: RoleArgs, duration: Option<f64>, sim_robot: bool) -> ExitCode {
         config_path: args.config,
         task_path: args.task,
         policy_kind: args.policy,
+        weights_path: args.weights,
         // Time for every role to start before the first recorded sample plays.
         replay_anchor_ns: args
             .replay

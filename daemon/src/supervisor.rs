@@ -35,6 +35,8 @@ pub struct UpOptions {
     pub task_path: Option<PathBuf>,
     /// `--policy` given to `up`, passed on to every role.
     pub policy_kind: Option<eatr_rt_config::PolicyKind>,
+    /// `--weights` given to `up`, passed on to every role.
+    pub weights_path: Option<PathBuf>,
     /// `--replay` given to `up`, passed on to every role with one common anchor.
     pub replay_path: Option<PathBuf>,
     /// When the recording's first stamp plays (`CLOCK_MONOTONIC` ns), the same for every role
@@ -300,6 +302,9 @@ fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child
     }
     if let Some(kind) = options.policy_kind {
         command.arg("--policy").arg(kind.as_str());
+    }
+    if let Some(path) = &options.weights_path {
+        command.arg("--weights").arg(path);
     }
     if let Some(path) = &options.replay_path {
         command.arg("--replay").arg(path);

@@ -137,3 +137,27 @@ fn eatr_rt_config_text() -> String {
     ))
     .unwrap()
 }
+
+/// `--weights` stands in for `policy.model.weights`: the shipped trained network passes, a
+/// file that is no weights file is named as the field it overrides.
+#[test]
+fn weights_given_on_the_command_line_are_checked_as_the_policy_would_load_them() {
+    let shipped = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/eatr-tiny-bottle-to-basket.safetensors"
+    );
+    let (code, stdout, stderr) =
+        check_with(None, &["--sim", "--policy", "model", "--weights", shipped]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("ok (33 joints"), "{stdout}");
+    let not_weights = concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml");
+    let (code, _, stderr) = check_with(
+        None,
+        &["--sim", "--policy", "model", "--weights", not_weights],
+    );
+    assert_eq!(code, 1, "{stderr}");
+    assert!(
+        stderr.contains("policy.model.weights") && stderr.contains("Cargo.toml"),
+        "{stderr}"
+    );
+}

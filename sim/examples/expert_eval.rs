@@ -28,7 +28,8 @@ fn main() {
     let config = Config::load(None).expect("built-in config");
     for &condition in &conditions {
         for &positions in &sets {
-            let lockstep = Lockstep::new(&config, LockstepSettings::from_config(&config).unwrap()).unwrap();
+            let lockstep =
+                Lockstep::new(&config, LockstepSettings::from_config(&config).unwrap()).unwrap();
             let (mut ok, mut sim_s, mut wall_s, mut t_total) = (0u64, 0.0, 0.0, Vec::new());
             let mut failed = Vec::new();
             for seed in 0..seeds {

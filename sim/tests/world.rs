@@ -8,8 +8,7 @@ use eatr_sim::model::{compile, ModelMap};
 use eatr_sim::state::contact;
 use eatr_sim::{
     task_truth, BasketColour, Condition, EpisodeSpec, Instructions, Lockstep, LockstepSettings,
-    MitCommand,
-    PositionSet, Renderer, SimError, TaskParams, World,
+    MitCommand, PositionSet, Renderer, SimError, TaskParams, World,
 };
 use mujoco_rs::prelude::*;
 
@@ -387,7 +386,10 @@ fn by_default_each_subtask_runs_under_its_own_instruction_as_the_sequencer_gives
     let task = eatr_rt_config::task::TaskFile::bottle_to_basket();
     let want: Vec<String> = task.subtask.iter().map(|s| s.instruction.clone()).collect();
     let mut settings = LockstepSettings::from_config(&config).unwrap();
-    assert_eq!(settings.instructions, Instructions::PerSubtask(want.clone()));
+    assert_eq!(
+        settings.instructions,
+        Instructions::PerSubtask(want.clone())
+    );
     settings.timeout_s = 60.0;
     let spec = EpisodeSpec::sample(12, Condition::Clean, PositionSet::Id);
     // Every tick's instruction is the one of the subtask in progress.
@@ -411,10 +413,7 @@ fn by_default_each_subtask_runs_under_its_own_instruction_as_the_sequencer_gives
     // can be done before the first tick.
     let names: Vec<&str> = seen.iter().filter_map(|(s, _)| *s).collect();
     let all = eatr_sim::lockstep::SUBTASKS;
-    assert!(
-        names.len() >= 4 && all.ends_with(&names),
-        "{seen:?}"
-    );
+    assert!(names.len() >= 4 && all.ends_with(&names), "{seen:?}");
     for (subtask, instruction) in &seen {
         let k = task
             .subtask
@@ -434,7 +433,9 @@ fn by_default_each_subtask_runs_under_its_own_instruction_as_the_sequencer_gives
     .unwrap();
     let mut other = config.clone();
     other.task.file = Some(file);
-    let e = LockstepSettings::from_config(&other).unwrap_err().to_string();
+    let e = LockstepSettings::from_config(&other)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("wave") && e.contains("--instruction"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
