@@ -5,6 +5,10 @@
 # (auto) and AFTER with EATR_POLICY_KERNELS=candle, alternating. One JSON line per bench
 # (p50/p99, kernels, CPU, steal time). Benchmark only: never a CI threshold.
 #
+# PATHS="avx512 avx2 candle" (default "auto candle") picks AFTER's kernel paths: on an AVX-512
+# machine, "avx512 avx2 candle" times every x86 path of one binary (BEFORE "-": no baseline
+# binary).
+#
 # With TORCH_PYTHON set (a Python with PyTorch: `python3 -m venv /tmp/torchenv &&
 # /tmp/torchenv/bin/pip install torch numpy`), PyTorch runs the same network in each round too
 # (tools/bench/policy_torch.py on one weights file; both binaries then time that file).
@@ -20,11 +24,12 @@ if [[ -n ${TORCH_PYTHON:-} ]]; then
 fi
 for round in $(seq 1 "$rounds"); do
     for threads in 1 2; do
-        for cand in before auto candle; do
+        read -ra candidates <<<"${PATHS:-auto candle}"
+        [[ $before == - ]] || candidates=(before "${candidates[@]}")
+        for cand in "${candidates[@]}"; do
             case $cand in
                 before) bin="$before"; kernels=auto ;;
-                auto) bin="$after"; kernels=auto ;;
-                candle) bin="$after"; kernels=candle ;;
+                *) bin="$after"; kernels=$cand ;;
             esac
             out=$(EATR_POLICY_KERNELS=$kernels RAYON_NUM_THREADS=$threads "$bin" model bench \
                 --preset cpu "${weights[@]}" --steps 100 --warmup 10 --json 2>/dev/null | tail -1)
