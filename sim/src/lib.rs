@@ -30,6 +30,7 @@ pub mod cli;
 pub mod episode;
 pub mod error;
 pub mod instruction;
+pub mod instructions;
 pub mod judge;
 pub mod live;
 pub mod mjcf;
@@ -57,13 +58,14 @@ pub use actuator::{mit_torque_nm, MitCommand};
 pub use camera::BottleView;
 pub use episode::{BasketColour, Condition, EpisodeSpec, PositionSet, Side};
 pub use error::SimError;
+pub use instructions::{Instructions, SUBTASKS};
 pub use state::{JointState, Pose, SimState};
 pub use truth::{task_truth, TaskParams, TaskTruth};
 
 #[cfg(feature = "mujoco")]
 pub use expert::{Expert, Phase};
 #[cfg(feature = "mujoco")]
-pub use lockstep::{EpisodeResult, Instructions, Lockstep, LockstepSettings, TickRecord};
+pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings, TickRecord};
 pub use policy::{LockstepPolicy, PolicyInput, Views};
 #[cfg(feature = "mujoco")]
 pub use render::Renderer;

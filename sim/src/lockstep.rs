@@ -15,6 +15,7 @@ use crate::episode::{BasketColour, EpisodeSpec, Side};
 use crate::executor::{ClampKind, ExecutorCore, ExecutorParams, ProprioInput, TickOutput};
 use crate::expert::Expert;
 use crate::instruction::basket_target;
+pub use crate::instructions::{Instructions, SUBTASKS};
 use crate::judge::{Subtask, SubtaskJudge};
 use crate::policy::{LockstepPolicy, PolicyInput, Views};
 use crate::render::Renderer;
@@ -22,64 +23,6 @@ use crate::state::{JointState, SimState};
 use crate::truth::{task_truth, TaskParams, TaskTruth};
 use crate::world::World;
 use crate::SimError;
-
-/// The names of the task's five subtasks, in order.
-pub const SUBTASKS: [&str; 5] = ["search", "approach", "grasp", "place", "return"];
-
-/// What an episode's policy is told, and when.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Instructions {
-    /// One instruction for the whole episode (it names the basket).
-    One(String),
-    /// One instruction per subtask, in [`SUBTASKS`] order: the one of the subtask in progress
-    /// is in force, switched the tick its predecessor is judged done — as the task sequencer
-    /// gives them in the running system (`config/tasks/bottle-to-basket.toml`).
-    PerSubtask(Vec<String>),
-}
-
-impl Instructions {
-    /// The task of the config, subtask by subtask: `task.file`, else the built-in
-    /// bottle-to-basket task (what `eatrd up --sim` runs). Its subtasks must be the five this
-    /// world judges, in order.
-    pub fn of_task(config: &Config) -> Result<Self, SimError> {
-        use eatr_rt_config::task::{TaskFile, BOTTLE_TO_BASKET_ORIGIN};
-        let bad = |message: String| SimError::bad("task", message);
-        let (task, origin) = match &config.task.file {
-            Some(path) => (
-                TaskFile::load(path).map_err(|e| bad(e.to_string()))?,
-                path.display().to_string(),
-            ),
-            None => (
-                TaskFile::bottle_to_basket(),
-                BOTTLE_TO_BASKET_ORIGIN.to_string(),
-            ),
-        };
-        let names: Vec<&str> = task.subtask.iter().map(|s| s.name.as_str()).collect();
-        if names != SUBTASKS {
-            return Err(bad(format!(
-                "{origin}: its subtasks are {names:?}; the lockstep world judges {SUBTASKS:?}, \
-                 in that order (give one instruction for the episode with --instruction)"
-            )));
-        }
-        Ok(Instructions::PerSubtask(
-            task.subtask.into_iter().map(|s| s.instruction).collect(),
-        ))
-    }
-
-    /// The instruction in force while subtask `subtask` (index into [`SUBTASKS`]) is in
-    /// progress; `None` (all done): the last one.
-    pub fn in_force(&self, subtask: Option<usize>) -> &str {
-        match self {
-            Instructions::One(text) => text,
-            Instructions::PerSubtask(texts) => {
-                let last = texts.len().saturating_sub(1);
-                texts
-                    .get(subtask.unwrap_or(last).min(last))
-                    .map_or("", String::as_str)
-            }
-        }
-    }
-}
 
 /// How an episode is run.
 #[derive(Debug, Clone, PartialEq)]
