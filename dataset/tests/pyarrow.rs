@@ -4,27 +4,12 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use common::*;
 use eatr_dataset::Dataset;
 use serde_json::{json, Value};
-
-/// Where `tools/fetch-python-tools.sh` puts its packages (the same lookup as the script).
-fn python_tools_dir() -> PathBuf {
-    let var = |name: &str| {
-        std::env::var_os(name)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-    };
-    var("EATR_PYTHON_DIR").unwrap_or_else(|| {
-        var("EATR_CACHE_DIR")
-            .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("eatr")))
-            .unwrap_or_else(|| var("HOME").expect("HOME").join(".cache/eatr"))
-            .join("python")
-    })
-}
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -41,7 +26,7 @@ fn copy_dir(from: &Path, to: &Path) {
 
 #[test]
 fn pyarrow_reads_the_columns_lerobot_has_and_its_rewrite_reads_back() {
-    let python = python_tools_dir();
+    let python = eatr_rt_config::cache::python_tools_dir();
     assert!(
         python.join("pyarrow").is_dir(),
         "the Python `pyarrow` package is missing in {}: run tools/fetch-python-tools.sh",

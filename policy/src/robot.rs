@@ -9,6 +9,7 @@ use crate::net::backbone::BackboneConfig;
 use crate::net::config::NetConfig;
 use crate::net::file::{FileError, Normalisation, WeightsFile};
 use crate::net::policy::{init_weights, PolicyError};
+use eatr_rt_config::cache::cache_dir;
 
 /// The preset's widths with the robot's body groups, state width and action width.
 pub fn robot_net_config(
@@ -140,25 +141,6 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(PathBuf, b
     let weights = init_weights(&net, &backbone, &norm, model.seed)?;
     WeightsFile::write(&path, &weights.tensors, &weights.metadata)?;
     Ok((path, true))
-}
-
-/// `configured`, else `$EATR_CACHE_DIR`, else `$XDG_CACHE_HOME/eatr`, else `~/.cache/eatr`,
-/// else `/tmp/eatr-cache`.
-pub fn cache_dir(configured: Option<&Path>) -> PathBuf {
-    if let Some(dir) = configured {
-        return dir.to_path_buf();
-    }
-    let env = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
-    if let Some(dir) = env("EATR_CACHE_DIR") {
-        return dir.into();
-    }
-    if let Some(dir) = env("XDG_CACHE_HOME") {
-        return PathBuf::from(dir).join("eatr");
-    }
-    if let Some(home) = env("HOME") {
-        return PathBuf::from(home).join(".cache").join("eatr");
-    }
-    std::env::temp_dir().join("eatr-cache")
 }
 
 /// The policy's state vector from joint positions (config joint order) and the base

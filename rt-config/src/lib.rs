@@ -22,6 +22,7 @@
 //! ```
 
 pub mod busload;
+pub mod cache;
 pub mod files;
 pub mod model;
 pub mod robot;

@@ -15,18 +15,6 @@ fn path(p: &Path) -> &str {
     p.to_str().expect("temporary paths are UTF-8")
 }
 
-/// Where `tools/fetch-python-tools.sh` put pyarrow (its lookup).
-fn python_dir() -> PathBuf {
-    if let Some(dir) = std::env::var_os("EATR_PYTHON_DIR") {
-        return dir.into();
-    }
-    let cache = std::env::var_os("EATR_CACHE_DIR")
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("eatr")))
-        .unwrap_or_else(|| PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/eatr"));
-    cache.join("python")
-}
-
 fn losses(log: &Path) -> Vec<(u64, f64)> {
     std::fs::read_to_string(log)
         .unwrap()
@@ -196,7 +184,7 @@ print(len(fi))
         file = path(&data.join("data/chunk-000/episode_000000.parquet"))
     );
     let rows = run(Command::new("python3")
-        .env("PYTHONPATH", python_dir())
+        .env("PYTHONPATH", eatr_rt_config::cache::python_tools_dir())
         .args(["-c", &script]));
     assert!(rows.trim().parse::<u64>().unwrap() > 10, "{rows}");
 
@@ -614,7 +602,7 @@ pq.write_table(t, f)
             file = path(&data.join("data/chunk-000/episode_000000.parquet"))
         );
         run(Command::new("python3")
-            .env("PYTHONPATH", python_dir())
+            .env("PYTHONPATH", eatr_rt_config::cache::python_tools_dir())
             .args(["-c", &script]));
         refuse(
             &[

@@ -17,23 +17,8 @@ fn text(out: &Output) -> String {
     )
 }
 
-/// Where `tools/fetch-python-tools.sh` put the `mcap` package (same lookup as the script).
-fn python_tools_dir() -> PathBuf {
-    let var = |name: &str| {
-        std::env::var_os(name)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-    };
-    var("EATR_PYTHON_DIR").unwrap_or_else(|| {
-        var("EATR_CACHE_DIR")
-            .or_else(|| var("XDG_CACHE_HOME").map(|d| d.join("eatr")))
-            .unwrap_or_else(|| var("HOME").expect("HOME").join(".cache/eatr"))
-            .join("python")
-    })
-}
-
 fn read_with_python_mcap(recording: &Path) -> Value {
-    let dir = python_tools_dir();
+    let dir = eatr_rt_config::cache::python_tools_dir();
     assert!(
         dir.join("mcap").is_dir(),
         "the Python `mcap` package is missing in {}: run tools/fetch-python-tools.sh",
