@@ -214,8 +214,7 @@ pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value,
             ),
         ));
     }
-    let mut expert = crate::Expert::new(config)?;
-    EpisodeRunner::new(config, false)?.run(config, args, &mut expert)
+    EpisodeRunner::new(config, false)?.run_expert(config, args)
 }
 
 /// Runs lockstep episodes of any [`LockstepPolicy`], with one EGL context for all of them
@@ -223,6 +222,16 @@ pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value,
 pub struct EpisodeRunner {
     #[cfg(feature = "mujoco")]
     renderer: Option<crate::Renderer>,
+    /// `--trace`: one JSON line per executor tick of every episode run.
+    #[cfg(feature = "mujoco")]
+    trace: Option<Trace>,
+}
+
+/// Where a traced episode's ticks go, and the file's name for its errors.
+#[cfg(feature = "mujoco")]
+struct Trace {
+    path: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
 }
 
 impl EpisodeRunner {
@@ -234,7 +243,34 @@ impl EpisodeRunner {
         } else {
             None
         };
-        Ok(Self { renderer })
+        Ok(Self {
+            renderer,
+            trace: None,
+        })
+    }
+
+    /// Writes every executor tick of the episodes it runs to `path` (created or truncated),
+    /// one JSON object a line: seed, tick, episode time, the subtask in progress, the
+    /// instruction in force, the measured joints and the command sent (config order, rad),
+    /// both grippers' grasp points and the bottle's position (world frame, m). A run of the
+    /// network and the running system's recording of the same scene compare tick by tick.
+    #[cfg(feature = "mujoco")]
+    pub fn trace_to(mut self, path: &Path) -> Result<Self, SimError> {
+        check_output(path)?;
+        let file = std::fs::File::create(path).map_err(|source| SimError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        self.trace = Some(Trace {
+            path: path.to_path_buf(),
+            out: std::io::BufWriter::new(file),
+        });
+        Ok(self)
+    }
+
+    #[cfg(not(feature = "mujoco"))]
+    pub fn trace_to(self, _path: &Path) -> Result<Self, SimError> {
+        Err(SimError::NoMujoco)
     }
 
     #[cfg(not(feature = "mujoco"))]
@@ -254,13 +290,42 @@ impl EpisodeRunner {
         use crate::{EpisodeSpec, Lockstep};
         check_episode(config, args)?;
         let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
+        let mut trace = self.trace.as_mut();
+        let seed = args.seed;
         let result = Lockstep::new(config, lockstep_settings(config, args)?)?.run_episode_with(
             spec,
             policy,
             self.renderer.as_mut(),
-            |_| Ok(()),
+            |tick| match trace.as_deref_mut() {
+                Some(trace) => trace.write(seed, tick),
+                None => Ok(()),
+            },
         )?;
+        if let Some(trace) = self.trace.as_mut() {
+            trace.flush()?;
+        }
         serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
+    }
+
+    /// [`EpisodeRunner::run`] with a fresh scripted expert as the policy.
+    #[cfg(feature = "mujoco")]
+    pub fn run_expert(
+        &mut self,
+        config: &Config,
+        args: &EpisodeArgs,
+    ) -> Result<serde_json::Value, SimError> {
+        let mut expert = crate::Expert::new(config)?;
+        self.run(config, args, &mut expert)
+    }
+
+    #[cfg(not(feature = "mujoco"))]
+    pub fn run_expert(
+        &mut self,
+        config: &Config,
+        args: &EpisodeArgs,
+    ) -> Result<serde_json::Value, SimError> {
+        check_episode(config, args)?;
+        Err(SimError::NoMujoco)
     }
 
     #[cfg(not(feature = "mujoco"))]
@@ -272,6 +337,37 @@ impl EpisodeRunner {
     ) -> Result<serde_json::Value, SimError> {
         check_episode(config, args)?;
         Err(SimError::NoMujoco)
+    }
+}
+
+#[cfg(feature = "mujoco")]
+impl Trace {
+    fn write(&mut self, seed: u64, tick: &crate::TickRecord<'_>) -> Result<(), SimError> {
+        use std::io::Write;
+        let line = serde_json::json!({
+            "seed": seed,
+            "tick": tick.tick,
+            "t_s": tick.t_s,
+            "subtask": tick.subtask,
+            "instruction": tick.instruction,
+            "q_rad": tick.q_rad,
+            "q_target_rad": tick.q_target_rad,
+            "grasp_site_m": tick.world.grasp_site_m,
+            "bottle_m": tick.world.bottle.pos_m,
+        });
+        writeln!(self.out, "{line}").map_err(|source| self.error(source))
+    }
+
+    fn flush(&mut self) -> Result<(), SimError> {
+        use std::io::Write;
+        self.out.flush().map_err(|source| self.error(source))
+    }
+
+    fn error(&self, source: std::io::Error) -> SimError {
+        SimError::Io {
+            path: self.path.display().to_string(),
+            source,
+        }
     }
 }
 

@@ -106,9 +106,15 @@ mod imp {
     use crate::world::World;
     use eatr_drivers::sim::ActuatorCommand;
 
-    /// The world, with holding brakes on the joints no motor has driven yet: a real humanoid
-    /// on its stand keeps its pose until the bridge enters motor mode; after that a silent
-    /// motor (exit, a dead joint) is passive and the limb sags.
+    /// The world, with holding brakes on the joints no motor has held a position on yet: a
+    /// real humanoid on its stand keeps its pose until a motor takes its joint over with
+    /// stiffness. A damping-only command (what the CAN bridge sends while the executor has
+    /// not spoken yet) does not release a brake: were it to, the arms would sag before the
+    /// executor's first command, the executor would hold the sagged pose, and a policy
+    /// trained on episodes that start at home would start from a pose it never saw (the
+    /// trained network failed every running-system episode that way). Once a joint is taken
+    /// over, a silent or damping motor (exit, a dead joint, SAFE) is passive and the limb
+    /// sags.
     pub(super) struct LiveWorld {
         pub(super) world: World,
         brake_q_rad: Vec<f64>,
@@ -143,18 +149,18 @@ mod imp {
                 &self.brake_kd,
             );
             self.world.step(dt_s, |j| match command(j) {
-                Some(c) => {
+                Some(c) if driven[j] || c.kp_nm_per_rad > 0.0 => {
                     driven[j] = true;
                     Some(MitCommand::from(c))
                 }
-                None if !driven[j] => Some(MitCommand {
+                _ if !driven[j] => Some(MitCommand {
                     q_rad: q[j],
                     dq_rad_s: 0.0,
                     kp_nm_per_rad: kp[j],
                     kd_nm_s_per_rad: kd[j],
                     tau_ff_nm: 0.0,
                 }),
-                None => None,
+                other => other.map(MitCommand::from),
             });
         }
         fn joint(&self, index: usize) -> (f64, f64, f64) {

@@ -577,3 +577,58 @@ fn the_live_world_holds_its_brakes_until_driven_and_publishes_a_checked_state() 
     assert_eq!(state.seed, config.simrobot.seed);
     assert!(world.time_s() > eatr_sim::live::SETTLE_S);
 }
+
+/// The live world's brakes hold home through the CAN bridge's damping-only commands (sent
+/// while the executor is silent) and release at the first stiff command; a joint taken
+/// over and then damped sags.
+#[test]
+fn the_live_world_keeps_home_until_a_motor_holds_a_position() {
+    use eatr_drivers::sim::ActuatorCommand;
+    let config = config();
+    let elbow = config
+        .robot
+        .joints
+        .iter()
+        .position(|j| j.name == "left_elbow")
+        .unwrap();
+    let mut world = eatr_sim::live::open_world(&config).unwrap();
+    let settled_rad = world.joint(elbow).0;
+    let damping = |j: usize| {
+        Some(ActuatorCommand {
+            q_rad: 0.0,
+            dq_rad_s: 0.0,
+            kp_nm_per_rad: 0.0,
+            kd_nm_s_per_rad: config.executor.safe_damping_nm_s_per_rad,
+            tau_ff_nm: 0.0,
+        })
+        .filter(|_| j < config.robot.dof())
+    };
+    for _ in 0..250 {
+        world.step(0.002, &mut |j| damping(j));
+    }
+    let braked_rad = world.joint(elbow).0;
+    assert!(
+        (braked_rad - settled_rad).abs() < 0.005,
+        "damping alone released the brake: elbow {settled_rad} -> {braked_rad} rad"
+    );
+    // One stiff command at the settled pose takes every joint over; damping then lets go.
+    let q: Vec<f64> = (0..config.robot.dof()).map(|j| world.joint(j).0).collect();
+    let stiff = |j: usize| {
+        Some(ActuatorCommand {
+            q_rad: q[j],
+            dq_rad_s: 0.0,
+            kp_nm_per_rad: config.robot.joints[j].kp_nm_per_rad,
+            kd_nm_s_per_rad: config.robot.joints[j].kd_nm_s_per_rad,
+            tau_ff_nm: 0.0,
+        })
+    };
+    world.step(0.002, &mut |j| stiff(j));
+    for _ in 0..250 {
+        world.step(0.002, &mut |j| damping(j));
+    }
+    let sagged_rad = world.joint(elbow).0;
+    assert!(
+        (sagged_rad - braked_rad).abs() > 0.05,
+        "a damped joint after a stiff command held its pose: elbow {braked_rad} -> {sagged_rad} rad"
+    );
+}

@@ -84,6 +84,11 @@ pub struct EpisodeOpts {
     /// Print the JSON object (otherwise a one-line summary).
     #[arg(long)]
     json: bool,
+    /// Also write every executor tick to this file, one JSON object a line: seed, tick,
+    /// t_s, subtask, instruction, q_rad (measured), q_target_rad (sent), grasp_site_m (left,
+    /// right) and bottle_m. To compare with a recording of the running system.
+    #[arg(long, value_name = "T.jsonl")]
+    trace: Option<PathBuf>,
 }
 
 /// How a lockstep episode is set up: shared by `sim episode` and `eatrctl demo`.
@@ -174,23 +179,25 @@ fn episodes(config: &Config, o: &EpisodeOpts) -> ExitCode {
         None
     };
     // One EGL context for every episode of the network.
-    let mut runner = match &driver {
-        Some(_) => match eatr_sim::cli::EpisodeRunner::new(config, true) {
-            Ok(runner) => Some(runner),
-            Err(e) => return fail("episode", &e),
-        },
-        None => None,
+    let runner = eatr_sim::cli::EpisodeRunner::new(config, driver.is_some());
+    let runner = match &o.trace {
+        Some(path) => runner.and_then(|runner| runner.trace_to(path)),
+        None => runner,
+    };
+    let mut runner = match runner {
+        Ok(runner) => runner,
+        Err(e) => return fail("episode", &e),
     };
     let (mut succeeded, mut grasped) = (0usize, 0usize);
     let mut subtasks_done = [0usize; 5];
     for args in &seeds {
-        let result = match (&mut driver, &mut runner) {
-            (Some(driver), Some(runner)) => {
+        let result = match &mut driver {
+            Some(driver) => {
                 // The sampler's noise of an episode follows from its seed alone.
                 driver.reset(config.policy.model.noise_seed ^ args.seed);
                 runner.run(config, args, driver)
             }
-            _ => eatr_sim::cli::episode(config, args),
+            None => runner.run_expert(config, args),
         };
         let json = match result {
             Ok(json) => json,

@@ -89,7 +89,9 @@ fn the_network_drives_lockstep_episodes_the_same_way_from_the_same_seed() {
 }
 
 #[test]
-fn the_expert_still_runs_and_reports_its_phases() {
+fn the_expert_still_runs_and_reports_its_phases_and_its_trace() {
+    let dir = temp_dir("sim-episode-trace");
+    let trace = dir.0.join("trace.jsonl");
     let output = run(eatrctl().args([
         "sim",
         "episode",
@@ -98,11 +100,36 @@ fn the_expert_still_runs_and_reports_its_phases() {
         "--timeout-s",
         "1",
         "--json",
+        "--trace",
+        path(&trace),
     ]));
     let json = &episodes(&output)[0];
     assert_eq!(json["policy"], "expert", "{json}");
     assert!(json["final_phase"].is_string(), "{json}");
     assert!(json["phases"][0][0] == "search", "{json}");
+    // One line per executor tick of the second, counted from 0, the joints as read and the
+    // command as sent.
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let ticks: Vec<serde_json::Value> = text
+        .lines()
+        .map(|line| serde_json::from_str(line).expect("a JSON line"))
+        .collect();
+    assert_eq!(ticks.len(), 10, "{text}");
+    for (k, tick) in ticks.iter().enumerate() {
+        assert_eq!(tick["seed"], 2, "{tick}");
+        assert_eq!(tick["tick"], k as u64, "{tick}");
+        assert_eq!(tick["q_rad"].as_array().unwrap().len(), 33, "{tick}");
+        assert_eq!(tick["q_target_rad"].as_array().unwrap().len(), 33, "{tick}");
+        assert_eq!(tick["grasp_site_m"].as_array().unwrap().len(), 2, "{tick}");
+        assert_eq!(tick["bottle_m"].as_array().unwrap().len(), 3, "{tick}");
+        assert!(
+            tick["instruction"].as_str().is_some_and(|t| !t.is_empty()),
+            "{tick}"
+        );
+    }
+    // The expert's arm moves within the second: the trace is the episode, not a copy of one
+    // tick.
+    assert_ne!(ticks[0]["q_target_rad"], ticks[9]["q_target_rad"], "{text}");
 }
 
 #[test]
@@ -122,6 +149,8 @@ fn bad_policies_and_weights_are_refused_with_what_is_wrong() {
         );
     };
     refuse(&["--policy", "oracle"], "oracle");
+    let nowhere = dir.0.join("no-such-folder").join("trace.jsonl");
+    refuse(&["--trace", path(&nowhere)], "no-such-folder");
     let missing = dir.0.join("missing.safetensors");
     refuse(
         &["--policy", "model", "--weights", path(&missing)],
