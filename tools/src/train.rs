@@ -15,13 +15,14 @@ use candle_core::{Device, Tensor};
 use clap::Args;
 use eatr_dataset::Dataset;
 use eatr_policy::net::file::{WeightsFile, BACKBONE_KEY, NETWORK_KEY};
+use eatr_policy::net::pretrained::{feature_channels, PretrainedEncoders};
 use eatr_policy::net::{
     init_weights, BackboneConfig, NetConfig, Normalisation, Preset, SeededBackbone, Variant,
 };
 use eatr_policy::robot::robot_net_config;
 use eatr_rt_config::Config;
 use eatr_train::checkpoint::{self, RunRecord};
-use eatr_train::features::{feature_bytes, featurise, featurise_with};
+use eatr_train::features::{feature_bytes, featurise, featurise_with, FrozenEncoder};
 use eatr_train::{AdamWConfig, TrainConfig, Trainer};
 
 #[derive(Args)]
@@ -47,9 +48,19 @@ pub struct TrainArgs {
     /// Start from these weights (same variant and preset) instead of seeded ones.
     #[arg(long, value_name = "W0.safetensors", conflicts_with = "resume")]
     init: Option<PathBuf>,
-    /// The frozen backbone, without --init (`seeded`; `pretrained` is not trainable yet).
+    /// The frozen backbone, without --init: `seeded` (a random projection, no download) or
+    /// `pretrained` (EfficientNet-Lite0 and all-MiniLM-L6-v2 from `tools/fetch-encoders.sh`;
+    /// their adapters `backbone.adapter.{vision,text}` train with the network).
     #[arg(long, default_value = "seeded", value_parser = ["seeded", "pretrained"])]
     backbone: String,
+    /// Feature-map stride of the pretrained image encoder, without --init: 16 (112 channels,
+    /// 15 x 20 tokens a view) or 32 (1280 channels, 8 x 10).
+    #[arg(long, default_value_t = 16)]
+    stride: usize,
+    /// Where the pretrained encoders live (default: `policy.model.encoders_dir`,
+    /// `$EATR_ENCODERS_DIR`, the cache).
+    #[arg(long, value_name = "DIR")]
+    encoders: Option<PathBuf>,
     /// A JSON object per logged step: step, loss, lr, grad_norm, steps_per_s, epoch, wall_s.
     #[arg(long, value_name = "L.jsonl")]
     log: Option<PathBuf>,
@@ -104,6 +115,13 @@ pub fn run(config: &Config, args: &TrainArgs) -> ExitCode {
             ExitCode::from(code)
         }
     }
+}
+
+/// The frozen part of a run's backbone.
+enum Frozen {
+    Seeded(SeededBackbone),
+    /// The pretrained encoders; their adapters train with the network.
+    Pretrained(Box<PretrainedEncoders>),
 }
 
 /// The network and backbone a run trains, from --init, --resume or the arguments.
@@ -182,13 +200,17 @@ fn start(config: &Config, args: &TrainArgs) -> Result<Start, Failure> {
             resume: None,
         });
     }
-    if args.backbone == "pretrained" {
-        return Err(bad(
-            "--backbone pretrained: training the pretrained backbone's adapters is not built \
-             yet; train on the seeded backbone (the default)",
-        ));
-    }
-    let backbone = BackboneConfig::seeded(args.seed);
+    let backbone = if args.backbone == "pretrained" {
+        if feature_channels(args.stride).is_none() {
+            return Err(bad(format!("--stride {} is not 16 or 32", args.stride)));
+        }
+        BackboneConfig::Pretrained {
+            stride: args.stride,
+            max_text_tokens: 32,
+        }
+    } else {
+        BackboneConfig::seeded(args.seed)
+    };
     let weights = init_weights(
         &robot_net,
         &backbone,
@@ -283,25 +305,47 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
     check_layout(&args.dataset, &dataset, &robot_spec)?;
     let spec = dataset.spec();
     let start = start(config, args)?;
-    let BackboneConfig::Seeded {
-        seed,
-        patch_px,
-        max_text_tokens,
-    } = start.backbone
-    else {
-        return Err(bad(
-            "the weights use the pretrained backbone, whose adapters are not trainable yet",
-        ));
-    };
     let device = Device::Cpu;
-    let backbone = SeededBackbone::new(
-        seed,
-        patch_px,
-        max_text_tokens,
-        start.net.token_width,
-        &device,
-    )
-    .map_err(failed)?;
+    // What the frames go through once: the whole seeded backbone, or the pretrained encoders
+    // without the adapters, which train with the network.
+    let (width_px, height_px) = (spec.image_width_px as usize, spec.image_height_px as usize);
+    let owned = match start.backbone {
+        BackboneConfig::Seeded {
+            seed,
+            patch_px,
+            max_text_tokens,
+        } => Frozen::Seeded(
+            SeededBackbone::new(
+                seed,
+                patch_px,
+                max_text_tokens,
+                start.net.token_width,
+                &device,
+            )
+            .map_err(failed)?,
+        ),
+        BackboneConfig::Pretrained {
+            stride,
+            max_text_tokens,
+        } => {
+            let dir = crate::model::encoders_of(config, args.encoders.as_deref());
+            Frozen::Pretrained(Box::new(
+                PretrainedEncoders::load(&dir, stride, max_text_tokens, &device).map_err(bad)?,
+            ))
+        }
+    };
+    let (frozen, tokens_per_view, adapter_stride) = match &owned {
+        Frozen::Seeded(backbone) => (
+            FrozenEncoder::Backbone(backbone),
+            backbone.tokens_per_view(width_px, height_px),
+            None,
+        ),
+        Frozen::Pretrained(encoders) => (
+            FrozenEncoder::PreAdapter(encoders),
+            encoders.tokens_per_view(width_px, height_px),
+            Some(encoders.stride()),
+        ),
+    };
 
     let bar = indicatif::ProgressBar::new(summary.frames);
     bar.set_style(
@@ -310,12 +354,10 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         )
         .expect("a valid template"),
     );
-    let tokens_per_view =
-        backbone.tokens_per_view(spec.image_width_px as usize, spec.image_height_px as usize);
     let max_bytes = (args.max_feature_gib * f64::from(1u32 << 30)) as u64;
     let featurised = featurise(
         &dataset,
-        &backbone,
+        frozen,
         &start.net,
         tokens_per_view,
         max_bytes,
@@ -344,10 +386,15 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
                 )));
             }
             // One budget for both sets' tokens.
-            let used = feature_bytes(summary.frames, tokens_per_view, &start.net);
+            let used = feature_bytes(
+                summary.frames,
+                tokens_per_view,
+                frozen.image_width(),
+                &start.net,
+            );
             let val = featurise_with(
                 &val,
-                &backbone,
+                frozen,
                 &start.net,
                 tokens_per_view,
                 max_bytes.saturating_sub(used),
@@ -368,8 +415,17 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         seed: args.seed,
         optimizer: AdamWConfig::default(),
     };
-    let mut trainer =
-        Trainer::new(&start.net, start.tensors, featurised.set, train_config).map_err(bad)?;
+    let mut trainer = match adapter_stride {
+        None => Trainer::new(&start.net, start.tensors, featurised.set, train_config),
+        Some(stride) => Trainer::with_adapters(
+            &start.net,
+            stride,
+            start.tensors,
+            featurised.set,
+            train_config,
+        ),
+    }
+    .map_err(bad)?;
     let mut wall_before = 0.0;
     if let Some(ckpt) = &start.resume {
         let r = &ckpt.record;

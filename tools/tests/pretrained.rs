@@ -1,8 +1,8 @@
 //! The pretrained backbone on the real fetched weights (`tools/fetch-encoders.sh`, which
 //! `tests/run-all.sh` runs first): EfficientNet-Lite0 features of one image at both strides
 //! and the all-MiniLM-L6-v2 hidden state of an instruction equal the independent numpy
-//! reference (`tools/reference/encoders_ref.py`), and a network on this backbone runs a full
-//! policy step.
+//! reference (`tools/reference/encoders_ref.py`), a network on this backbone runs a full
+//! policy step, and its adapters train from demonstrations.
 
 mod common;
 
@@ -142,4 +142,135 @@ fn missing_encoders_are_named_with_the_command_that_fetches_them() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(stderr.contains("tools/fetch-encoders.sh"), "{stderr}");
+}
+
+/// `eatrctl train --backbone pretrained`: the encoders run once per frame, the adapters
+/// `backbone.adapter.{vision,text}` train with the network, the loss falls, and the weights
+/// load and drive a lockstep episode.
+#[test]
+fn the_pretrained_backbones_adapters_train_from_demonstrations() {
+    let encoders = encoders();
+    let dir = temp_dir("pretrained-train");
+    let d = &dir.0;
+    let (data, init, weights, log) = (
+        d.join("demo"),
+        d.join("init.safetensors"),
+        d.join("trained.safetensors"),
+        d.join("train.jsonl"),
+    );
+    let arg = |p: &PathBuf| p.to_str().expect("UTF-8 temporary paths").to_string();
+    if !eatr_sim::mujoco_available() {
+        eprintln!("built without MuJoCo: no demonstrations to train on");
+        return;
+    }
+    run(eatrctl().args([
+        "demo",
+        "--episodes",
+        "1",
+        "--seed",
+        "1",
+        "--out",
+        &arg(&data),
+    ]));
+    run(eatrctl().args([
+        "model",
+        "init",
+        "--preset",
+        "tiny",
+        "--backbone",
+        "pretrained",
+        "--stride",
+        "32",
+        "--seed",
+        "3",
+        "--out",
+        &arg(&init),
+    ]));
+    let said = run(eatrctl()
+        .args([
+            "train",
+            "--dataset",
+            &arg(&data),
+            "--preset",
+            "tiny",
+            "--init",
+            &arg(&init),
+            "--steps",
+            "100",
+            "--batch",
+            "8",
+            "--lr",
+            "1e-3",
+            "--seed",
+            "0",
+            "--log",
+            &arg(&log),
+            "--out",
+            &arg(&weights),
+            "--encoders",
+        ])
+        .arg(&encoders));
+    println!("{said}");
+    let losses: Vec<f64> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|line| {
+            let json: serde_json::Value = serde_json::from_str(line).unwrap();
+            json["loss"].as_f64().unwrap()
+        })
+        .collect();
+    assert_eq!(losses.len(), 100, "one log line per step");
+    // As the seeded backbone's smoke run: 100 steps lower the loss clearly.
+    let first = losses[..10].iter().sum::<f64>() / 10.0;
+    let last = losses[90..].iter().sum::<f64>() / 10.0;
+    assert!(last < 0.9 * first, "loss {first:.4} -> {last:.4}");
+    // The adapters are in the file and moved; the backbone is the one they belong to.
+    let device = candle_core::Device::Cpu;
+    let before = eatr_policy::net::WeightsFile::read(&init, &device).unwrap();
+    let after = eatr_policy::net::WeightsFile::read(&weights, &device).unwrap();
+    for name in [
+        "backbone.adapter.vision.weight",
+        "backbone.adapter.vision.bias",
+        "backbone.adapter.text.weight",
+        "backbone.adapter.text.bias",
+    ] {
+        let values = |file: &eatr_policy::net::WeightsFile| {
+            file.tensors[name]
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        assert_ne!(values(&before), values(&after), "{name} trained");
+    }
+    let backbone = &after.metadata[eatr_policy::net::file::BACKBONE_KEY];
+    assert!(
+        backbone.contains("pretrained") && backbone.contains("32"),
+        "{backbone}"
+    );
+    let out = run(eatrctl()
+        .args([
+            "sim",
+            "episode",
+            "--policy",
+            "model",
+            "--weights",
+            &arg(&weights),
+            "--seed",
+            "1",
+            "--timeout-s",
+            "1",
+            "--json",
+            "--encoders",
+        ])
+        .arg(&encoders));
+    let json: serde_json::Value = out
+        .lines()
+        .find(|line| line.starts_with('{'))
+        .map(|line| serde_json::from_str(line).unwrap())
+        .unwrap_or_else(|| panic!("no episode: {out}"));
+    assert!(
+        json["chunks_accepted"].as_u64().unwrap() > 0,
+        "the trained network drives the executor: {json}"
+    );
 }

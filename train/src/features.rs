@@ -2,10 +2,14 @@
 //! tokens the network sees (for `wide`, the side-by-side image's; for variants without the
 //! auxiliary view, the primary's alone), every state and action is normalised with the
 //! dataset's own statistics, and every task's text is tokenised. A training step then never
-//! decodes an image or runs the backbone.
+//! decodes an image or runs the backbone. With the pretrained backbone what is kept is the
+//! encoders' output before the adapters ([`FrozenEncoder::PreAdapter`]): the adapters train
+//! with the network.
 
+use candle_core::Tensor;
 use eatr_dataset::{decode_rgb8, Dataset};
 use eatr_policy::net::backbone::side_by_side;
+use eatr_policy::net::pretrained::PretrainedEncoders;
 use eatr_policy::net::{Backbone, Image, NetConfig, Normalisation};
 
 use crate::checkpoint::{fingerprint, DatasetFingerprint};
@@ -47,8 +51,49 @@ fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize) -> (Vec<f32
     (mean.iter().map(|&m| m as f32).collect(), std)
 }
 
-fn tokens(backbone: &dyn Backbone, image: &Image<'_>) -> Result<(Vec<f32>, usize), String> {
-    let t = backbone.encode_image(image).map_err(|e| e.to_string())?;
+/// What a frame's views and a task's text go through once, before any step.
+#[derive(Clone, Copy)]
+pub enum FrozenEncoder<'a> {
+    /// A whole frozen backbone: its tokens are what the network takes.
+    Backbone(&'a dyn Backbone),
+    /// The pretrained encoders without their adapters, which train with the network.
+    PreAdapter(&'a PretrainedEncoders),
+}
+
+impl FrozenEncoder<'_> {
+    /// Width of an image feature.
+    pub fn image_width(&self) -> usize {
+        match self {
+            FrozenEncoder::Backbone(b) => b.width(),
+            FrozenEncoder::PreAdapter(e) => e.image_width(),
+        }
+    }
+
+    /// Width of a text feature.
+    pub fn text_width(&self) -> usize {
+        match self {
+            FrozenEncoder::Backbone(b) => b.width(),
+            FrozenEncoder::PreAdapter(e) => e.text_width(),
+        }
+    }
+
+    fn image(&self, image: &Image<'_>) -> candle_core::Result<Tensor> {
+        match self {
+            FrozenEncoder::Backbone(b) => b.encode_image(image),
+            FrozenEncoder::PreAdapter(e) => e.image_features(image),
+        }
+    }
+
+    fn text(&self, text: &str) -> candle_core::Result<Tensor> {
+        match self {
+            FrozenEncoder::Backbone(b) => b.encode_text(text),
+            FrozenEncoder::PreAdapter(e) => e.text_features(text),
+        }
+    }
+}
+
+fn tokens(backbone: FrozenEncoder<'_>, image: &Image<'_>) -> Result<(Vec<f32>, usize), String> {
+    let t = backbone.image(image).map_err(|e| e.to_string())?;
     let n = t.dims().get(1).copied().unwrap_or(0);
     let flat = t
         .flatten_all()
@@ -58,15 +103,20 @@ fn tokens(backbone: &dyn Backbone, image: &Image<'_>) -> Result<(Vec<f32>, usize
 }
 
 /// Bytes the tokens of `frames` frames take in memory: `tokens_per_view` tokens of
-/// `net.token_width` f32 values for each view the variant encodes (one for `wide` and the
-/// variants without the auxiliary view, else two).
-pub fn feature_bytes(frames: u64, tokens_per_view: usize, net: &NetConfig) -> u64 {
+/// `token_width` f32 values ([`FrozenEncoder::image_width`]) for each view the variant
+/// encodes (one for `wide` and the variants without the auxiliary view, else two).
+pub fn feature_bytes(
+    frames: u64,
+    tokens_per_view: usize,
+    token_width: usize,
+    net: &NetConfig,
+) -> u64 {
     let views = if net.variant.uses_auxiliary() && !net.variant.wide_image() {
         2
     } else {
         1
     };
-    frames * views * tokens_per_view as u64 * net.token_width as u64 * 4
+    frames * views * tokens_per_view as u64 * token_width as u64 * 4
 }
 
 /// Featurises every episode of `dataset` for the network `net`; `progress(frames_done,
@@ -74,7 +124,7 @@ pub fn feature_bytes(frames: u64, tokens_per_view: usize, net: &NetConfig) -> u6
 /// [`feature_bytes`] exceed `max_feature_bytes` is refused before anything is read.
 pub fn featurise(
     dataset: &Dataset,
-    backbone: &dyn Backbone,
+    backbone: FrozenEncoder<'_>,
     net: &NetConfig,
     tokens_per_view: usize,
     max_feature_bytes: u64,
@@ -95,14 +145,19 @@ pub fn featurise(
 /// the training set it is compared with) instead of the dataset's own statistics.
 pub fn featurise_with(
     dataset: &Dataset,
-    backbone: &dyn Backbone,
+    backbone: FrozenEncoder<'_>,
     net: &NetConfig,
     tokens_per_view: usize,
     max_feature_bytes: u64,
     normalisation: Option<&Normalisation>,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<Featurised, String> {
-    let needed = feature_bytes(dataset.summary().frames, tokens_per_view, net);
+    let needed = feature_bytes(
+        dataset.summary().frames,
+        tokens_per_view,
+        backbone.image_width(),
+        net,
+    );
     if needed > max_feature_bytes {
         return Err(format!(
             "its {} frames' tokens would take {:.1} GiB of memory, over the limit of {:.1} GiB: \
@@ -237,11 +292,12 @@ pub fn featurise_with(
     };
     let texts = tasks
         .iter()
-        .map(|task| backbone.encode_text(task).map_err(|e| e.to_string()))
+        .map(|task| backbone.text(task).map_err(|e| e.to_string()))
         .collect::<Result<Vec<_>, _>>()?;
     let shape = SampleShape {
         tokens: token_count.unwrap_or(0),
-        token_width: net.token_width,
+        token_width: backbone.image_width(),
+        text_width: backbone.text_width(),
         history: net.history,
         horizon: net.horizon,
         state_dim: net.state_dim,

@@ -40,8 +40,10 @@ impl EpisodeFeatures {
 pub struct SampleShape {
     /// Visual tokens per view, N.
     pub tokens: usize,
-    /// Token width, d.
+    /// Width of a visual token: d, or the encoder's channels when adapters map them to d.
     pub token_width: usize,
+    /// Width of a text token: d, or the text encoder's when an adapter maps it to d.
+    pub text_width: usize,
     /// K.
     pub history: usize,
     /// H.
@@ -117,10 +119,10 @@ impl TrainingSet {
         }
         for (k, text) in texts.iter().enumerate() {
             let dims = text.dims();
-            if dims.len() != 3 || dims[0] != 1 || dims[2] != shape.token_width {
+            if dims.len() != 3 || dims[0] != 1 || dims[2] != shape.text_width {
                 return Err(format!(
                     "task {k}: text tokens have shape {dims:?}, expected (1, N_L, {})",
-                    shape.token_width
+                    shape.text_width
                 ));
             }
         }
@@ -167,6 +169,7 @@ impl TrainingSet {
             horizon,
             state_dim,
             action_dim,
+            ..
         } = self.shape;
         let b = samples.len();
         let task = samples.first().map(|&i| self.task_of(i)).unwrap_or(0);
@@ -225,6 +228,7 @@ mod tests {
         SampleShape {
             tokens: 2,
             token_width: 3,
+            text_width: 3,
             history: 3,
             horizon: 4,
             state_dim: 2,

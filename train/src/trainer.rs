@@ -6,6 +6,7 @@ use candle_core::{Device, Tensor};
 use std::collections::{BTreeMap, HashMap};
 
 use eatr_policy::net::objective::flow_matching_loss;
+use eatr_policy::net::pretrained::{feature_channels, Adapters, MiniLm};
 use eatr_policy::net::{BuildError, EatrStereo, NetConfig, Observation, Scope};
 
 use crate::optimizer::{AdamW, AdamWConfig};
@@ -32,6 +33,8 @@ pub struct TrainConfig {
 pub enum TrainError {
     #[error("the network: {0}")]
     Build(#[from] BuildError),
+    #[error("the pretrained backbone's adapters: {0}")]
+    Adapters(String),
     #[error("training data: {0}")]
     Data(String),
     #[error("a training step: {0}")]
@@ -54,6 +57,9 @@ pub struct StepLog {
 
 pub struct Trainer {
     net: EatrStereo,
+    /// The pretrained backbone's adapters, trained with the network: the samples then hold
+    /// the encoders' features, which the adapters map to tokens at every step.
+    adapters: Option<Adapters>,
     scope: Scope,
     optimizer: AdamW,
     schedule: WarmupCosine,
@@ -64,9 +70,33 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A run from `initial` (every tensor the variant reads; more are ignored).
+    /// A run from `initial` (every tensor the variant reads; more are ignored) on samples of
+    /// tokens.
     pub fn new(
         net_config: &NetConfig,
+        initial: HashMap<String, Tensor>,
+        set: TrainingSet,
+        config: TrainConfig,
+    ) -> Result<Self, TrainError> {
+        Self::build(net_config, None, initial, set, config)
+    }
+
+    /// A run that also trains the adapters of the pretrained backbone at `stride`
+    /// (`backbone.adapter.{vision,text}`, read from `initial` like every other tensor), on
+    /// samples of the encoders' features ([`crate::features::FrozenEncoder::PreAdapter`]).
+    pub fn with_adapters(
+        net_config: &NetConfig,
+        stride: usize,
+        initial: HashMap<String, Tensor>,
+        set: TrainingSet,
+        config: TrainConfig,
+    ) -> Result<Self, TrainError> {
+        Self::build(net_config, Some(stride), initial, set, config)
+    }
+
+    fn build(
+        net_config: &NetConfig,
+        adapter_stride: Option<usize>,
         initial: HashMap<String, Tensor>,
         set: TrainingSet,
         config: TrainConfig,
@@ -75,8 +105,20 @@ impl Trainer {
             return Err(TrainError::Data("the training set has no samples".into()));
         }
         let shape = set.shape();
+        // What the samples' features must be: the network's tokens, or the encoders' output
+        // the adapters take.
+        let (image_width, text_width) = match adapter_stride {
+            None => (net_config.token_width, net_config.token_width),
+            Some(stride) => (
+                feature_channels(stride).ok_or_else(|| {
+                    TrainError::Adapters(format!("stride {stride} is not 16 or 32"))
+                })?,
+                MiniLm::WIDTH,
+            ),
+        };
         let want = [
-            (shape.token_width, net_config.token_width, "token width"),
+            (shape.token_width, image_width, "token width"),
+            (shape.text_width, text_width, "text token width"),
             (shape.history, net_config.history, "history"),
             (shape.horizon, net_config.horizon, "horizon"),
             (shape.state_dim, net_config.state_dim, "state width"),
@@ -92,9 +134,14 @@ impl Trainer {
         let device = Device::Cpu;
         let scope = Scope::trainable(initial, &device);
         let net = EatrStereo::load(net_config, &scope)?;
+        let adapters = adapter_stride
+            .map(|stride| Adapters::load(&scope, stride, net_config.token_width))
+            .transpose()
+            .map_err(|e| TrainError::Adapters(e.to_string()))?;
         let optimizer = AdamW::new(scope.vars(), config.optimizer)?;
         Ok(Self {
             net,
+            adapters,
             optimizer,
             schedule: WarmupCosine::new(config.lr, config.steps),
             order: DataOrder::new(config.seed, set.len(), config.batch),
@@ -120,7 +167,14 @@ impl Trainer {
     /// The objective on step `step`'s batch without updating anything (the loss a step
     /// would see), batch-mean over its task groups.
     fn batch_loss(&mut self, step: u64) -> candle_core::Result<Tensor> {
-        objective_on(&self.net, &self.set, &mut self.order, step, &self.device)
+        objective_on(
+            &self.net,
+            self.adapters.as_ref(),
+            &self.set,
+            &mut self.order,
+            step,
+            &self.device,
+        )
     }
 
     /// The mean objective over the first `batches` batches of `set` (a held-out set,
@@ -131,12 +185,14 @@ impl Trainer {
         let (mine, theirs) = (self.set.shape(), set.shape());
         if (
             mine.token_width,
+            mine.text_width,
             mine.history,
             mine.horizon,
             mine.state_dim,
             mine.action_dim,
         ) != (
             theirs.token_width,
+            theirs.text_width,
             theirs.history,
             theirs.horizon,
             theirs.state_dim,
@@ -157,7 +213,14 @@ impl Trainer {
         );
         let mut total = 0.0;
         for step in 0..batches.max(1) {
-            let loss = objective_on(&self.net, set, &mut order, step, &self.device)?;
+            let loss = objective_on(
+                &self.net,
+                self.adapters.as_ref(),
+                set,
+                &mut order,
+                step,
+                &self.device,
+            )?;
             total += f64::from(loss.detach().to_vec1::<f32>()?[0]);
         }
         Ok(total / batches.max(1) as f64)
@@ -221,9 +284,11 @@ impl Trainer {
     }
 }
 
-/// The objective on `order`'s batch `step` of `set`, batch-mean over its task groups.
+/// The objective on `order`'s batch `step` of `set`, batch-mean over its task groups; the
+/// samples' features through `adapters` first when there are adapters.
 fn objective_on(
     net: &EatrStereo,
+    adapters: Option<&Adapters>,
     set: &TrainingSet,
     order: &mut DataOrder,
     step: u64,
@@ -258,10 +323,18 @@ fn objective_on(
         let n = positions.len();
         let t = Tensor::from_vec(t, n, device)?;
         let noise = Tensor::from_vec(noise, (n, shape.horizon, shape.action_dim), device)?;
+        let (m, a, l) = match adapters {
+            Some(adapters) => (
+                adapters.vision(&data.m)?,
+                adapters.vision(&data.a)?,
+                adapters.text(&data.l)?,
+            ),
+            None => (data.m.clone(), data.a.clone(), data.l.clone()),
+        };
         let obs = Observation {
-            m: &data.m,
-            a: &data.a,
-            l: &data.l,
+            m: &m,
+            a: &a,
+            l: &l,
             s: &data.s,
         };
         let part = flow_matching_loss(net, &obs, &data.actions, &t, &noise)?.loss;
@@ -284,9 +357,25 @@ mod tests {
     /// A small learnable problem: tokens and states random, each episode's actions a fixed
     /// function of its tokens (the network can fit it).
     fn set(config: &NetConfig, episodes: usize, frames: usize) -> TrainingSet {
+        set_of_widths(
+            config,
+            episodes,
+            frames,
+            config.token_width,
+            config.token_width,
+        )
+    }
+
+    /// [`set`] with visual features `d` wide and text features `text_width` wide.
+    fn set_of_widths(
+        config: &NetConfig,
+        episodes: usize,
+        frames: usize,
+        d: usize,
+        text_width: usize,
+    ) -> TrainingSet {
         let mut rng = SplitMix64::new(11);
         let tokens = 6;
-        let d = config.token_width;
         let eps = (0..episodes)
             .map(|_| {
                 let level = rng.uniform_f32(-1.0, 1.0);
@@ -311,11 +400,12 @@ mod tests {
                 }
             })
             .collect();
-        let text = Tensor::ones((1, 3, d), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let text = Tensor::ones((1, 3, text_width), candle_core::DType::F32, &Device::Cpu).unwrap();
         TrainingSet::new(
             SampleShape {
                 tokens,
                 token_width: d,
+                text_width,
                 history: config.history,
                 horizon: config.horizon,
                 state_dim: config.state_dim,
@@ -414,6 +504,112 @@ mod tests {
             let x = tensor.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let y = b[name].flatten_all().unwrap().to_vec1::<f32>().unwrap();
             assert!(x == y, "{name} differs after resuming");
+        }
+    }
+
+    /// The network's tensors and the adapters of the pretrained backbone at `stride`.
+    fn initial_with_adapters(config: &NetConfig, stride: usize) -> HashMap<String, Tensor> {
+        let seeded = Scope::seeded(1, &Device::Cpu);
+        EatrStereo::load(config, &seeded).unwrap();
+        Adapters::load(&seeded, stride, config.token_width).unwrap();
+        seeded.created().into_iter().collect()
+    }
+
+    fn flat(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_pretrained_backbones_adapters_train_with_the_network() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        // Stride 16: 112-channel image features; MiniLM's 384-wide text features.
+        let data = set_of_widths(&config, 3, 8, 112, MiniLm::WIDTH);
+        let init = initial_with_adapters(&config, 16);
+        let before = flat(&init["backbone.adapter.vision.weight"]);
+        let mut trainer =
+            Trainer::with_adapters(&config, 16, init, data, train_config(60)).unwrap();
+        let losses: Vec<f64> = (0..60).map(|_| trainer.step().unwrap().loss).collect();
+        let first = losses[..10].iter().sum::<f64>() / 10.0;
+        let last = losses[50..].iter().sum::<f64>() / 10.0;
+        assert!(
+            last < 0.6 * first,
+            "loss {first:.4} -> {last:.4}: {losses:?}"
+        );
+        let weights = trainer.weights().unwrap();
+        for name in [
+            "backbone.adapter.vision.weight",
+            "backbone.adapter.vision.bias",
+            "backbone.adapter.text.weight",
+            "backbone.adapter.text.bias",
+        ] {
+            assert!(weights.contains_key(name), "{name} is trained and saved");
+        }
+        assert_ne!(
+            flat(&weights["backbone.adapter.vision.weight"]),
+            before,
+            "the vision adapter moved"
+        );
+        // Tokens where the adapters want features: refused, the widths named.
+        let err = Trainer::with_adapters(
+            &config,
+            16,
+            initial_with_adapters(&config, 16),
+            set(&config, 1, 3),
+            train_config(2),
+        )
+        .err()
+        .expect("refused");
+        assert!(
+            err.to_string().contains(&format!(
+                "token width is {}, the network's 112",
+                config.token_width
+            )),
+            "{err}"
+        );
+    }
+
+    /// The adapters' gradients against central differences of the objective, at each
+    /// adapter's entry of largest gradient.
+    #[test]
+    fn the_adapters_gradients_are_the_objectives_derivatives() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        let data = set_of_widths(&config, 2, 5, 1280, MiniLm::WIDTH);
+        let mut trainer = Trainer::with_adapters(
+            &config,
+            32,
+            initial_with_adapters(&config, 32),
+            data,
+            train_config(1),
+        )
+        .unwrap();
+        let grads = trainer.batch_loss(0).unwrap().backward().unwrap();
+        for name in [
+            "backbone.adapter.vision.weight",
+            "backbone.adapter.text.weight",
+        ] {
+            let var = trainer.scope.vars()[name].clone();
+            let g = flat(grads.get(var.as_tensor()).expect("a gradient"));
+            let (k, &gk) = g
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+                .unwrap();
+            let w0 = flat(var.as_tensor());
+            let mut loss_at = |delta: f32| {
+                let mut w = w0.clone();
+                w[k] += delta;
+                var.set(&Tensor::from_vec(w, var.dims(), &Device::Cpu).unwrap())
+                    .unwrap();
+                f64::from(flat(&trainer.batch_loss(0).unwrap())[0])
+            };
+            let eps = 1e-2;
+            let fd = (loss_at(eps) - loss_at(-eps)) / (2.0 * f64::from(eps));
+            loss_at(0.0);
+            let gk = f64::from(gk);
+            assert!(
+                gk.abs() > 1e-4 && (fd - gk).abs() <= 0.02 * gk.abs() + 1e-5,
+                "{name}[{k}]: backward {gk:.6e}, central difference {fd:.6e}"
+            );
         }
     }
 

@@ -429,7 +429,9 @@ pub fn load_efficientnet(
     })
 }
 
-/// The adapters of a network on this backbone (`backbone.adapter.{vision,text}`).
+/// The adapters of a network on this backbone (`backbone.adapter.{vision,text}`): linear maps
+/// from the encoders' widths to the token width d, trained with the network (loaded from a
+/// [`Scope::trainable`](super::Scope::trainable) scope they keep their gradients).
 pub struct Adapters {
     vision: Linear,
     text: Linear,
@@ -448,12 +450,81 @@ impl Adapters {
             text: Linear::load(&scope.pp("text"), MiniLm::WIDTH, width)?,
         })
     }
+
+    /// `(B, N, C)` image features ([`PretrainedEncoders::image_features`]) to `(B, N, d)`
+    /// tokens.
+    pub fn vision(&self, features: &Tensor) -> Result<Tensor> {
+        self.vision.forward(features)
+    }
+
+    /// `(B, N_L, 384)` text features ([`PretrainedEncoders::text_features`]) to
+    /// `(B, N_L, d)` tokens.
+    pub fn text(&self, features: &Tensor) -> Result<Tensor> {
+        self.text.forward(features)
+    }
+}
+
+/// EfficientNet-Lite0 and all-MiniLM-L6-v2 without the adapters: the frozen part of the
+/// backbone, whose outputs training computes once per frame and task.
+pub struct PretrainedEncoders {
+    vision: EfficientNetLite0,
+    text: MiniLm,
+}
+
+impl PretrainedEncoders {
+    /// The encoders of `dir` (`tools/fetch-encoders.sh`).
+    pub fn load(
+        dir: &Path,
+        stride: usize,
+        max_text_tokens: usize,
+        device: &Device,
+    ) -> std::result::Result<Self, PretrainedError> {
+        Ok(Self {
+            vision: load_efficientnet(dir, stride, device)?,
+            text: MiniLm::load(&dir.join("all-minilm-l6-v2"), max_text_tokens, device)?,
+        })
+    }
+
+    pub fn stride(&self) -> usize {
+        self.vision.stride()
+    }
+
+    /// Channels of an image feature (the vision adapter's input width).
+    pub fn image_width(&self) -> usize {
+        feature_channels(self.vision.stride()).expect("checked when loaded")
+    }
+
+    /// Width of a text feature (the text adapter's input width).
+    pub fn text_width(&self) -> usize {
+        MiniLm::WIDTH
+    }
+
+    /// Features per view of a `width_px` x `height_px` image: one per feature-map cell
+    /// (convolutions pad like "SAME", so a partial cell counts).
+    pub fn tokens_per_view(&self, width_px: usize, height_px: usize) -> usize {
+        let stride = self.vision.stride();
+        width_px.div_ceil(stride) * height_px.div_ceil(stride)
+    }
+
+    /// `(1, N, C)` features of one view: one per feature-map cell, row-major.
+    pub fn image_features(&self, image: &Image<'_>) -> Result<Tensor> {
+        let features = self.vision.features(image)?;
+        let (_, channels, rows, cols) = features.dims4()?;
+        features
+            .reshape((1, channels, rows * cols))?
+            .transpose(1, 2)?
+            .contiguous()
+    }
+
+    /// `(1, N_L, 384)` features of an instruction (MiniLM's last hidden state).
+    pub fn text_features(&self, text: &str) -> Result<Tensor> {
+        self.text.hidden(text)
+    }
 }
 
 /// EfficientNet-Lite0 + all-MiniLM-L6-v2 + adapters.
 pub struct PretrainedBackbone {
-    vision: EfficientNetLite0,
-    text: MiniLm,
+    encoders: PretrainedEncoders,
     adapters: Adapters,
     width: usize,
 }
@@ -468,8 +539,7 @@ impl PretrainedBackbone {
         device: &Device,
     ) -> std::result::Result<Self, PretrainedError> {
         Ok(Self {
-            vision: load_efficientnet(dir, stride, device)?,
-            text: MiniLm::load(&dir.join("all-minilm-l6-v2"), max_text_tokens, device)?,
+            encoders: PretrainedEncoders::load(dir, stride, max_text_tokens, device)?,
             adapters: Adapters::load(root, stride, width)?,
             width,
         })
@@ -480,7 +550,7 @@ impl Backbone for PretrainedBackbone {
     fn name(&self) -> String {
         format!(
             "pretrained(efficientnet-lite0/{}, minilm-l6)",
-            self.vision.stride()
+            self.encoders.stride()
         )
     }
 
@@ -489,17 +559,10 @@ impl Backbone for PretrainedBackbone {
     }
 
     fn encode_image(&self, image: &Image<'_>) -> Result<Tensor> {
-        // (1, C, h, w) -> (1, h*w, C): one token per feature-map cell, row-major.
-        let features = self.vision.features(image)?;
-        let (_, channels, rows, cols) = features.dims4()?;
-        let tokens = features
-            .reshape((1, channels, rows * cols))?
-            .transpose(1, 2)?
-            .contiguous()?;
-        self.adapters.vision.forward(&tokens)
+        self.adapters.vision(&self.encoders.image_features(image)?)
     }
 
     fn encode_text(&self, text: &str) -> Result<Tensor> {
-        self.adapters.text.forward(&self.text.hidden(text)?)
+        self.adapters.text(&self.encoders.text_features(text)?)
     }
 }
