@@ -37,13 +37,26 @@ run() { # $1 = label, $2 = number of CPU hogs beside the system
     local up=$!
     sleep 15 # start-up: the seeded network is built and cached, the world settles
     target/release/eatrctl status --json --config "$dir/$label.toml" > "$dir/$label.a.json"
+    # Each role's CPU time (utime + stime) now; the difference at the end is its share.
+    python3 - "$dir/$label.a.json" > "$dir/$label.a.cpu" <<'PY'
+import json, sys
+for name, r in json.load(open(sys.argv[1]))["roles"].items():
+    pid = r.get("pid")
+    if not pid:
+        continue
+    try:
+        f = open(f"/proc/{pid}/stat").read().split(")")[1].split()
+    except OSError:
+        continue
+    print(name, pid, int(f[11]) + int(f[12]))
+PY
     local t0
     t0=$(date +%s.%N)
     sleep "$((duration - 20))"
     local t1
     t1=$(date +%s.%N)
     target/release/eatrctl status --json --config "$dir/$label.toml" > "$dir/$label.b.json"
-    python3 - "$dir/$label.a.json" "$dir/$label.b.json" "$t0" "$t1" "$label" "$n" <<'PY'
+    python3 - "$dir/$label.a.json" "$dir/$label.b.json" "$t0" "$t1" "$label" "$n" "$dir/$label.a.cpu" <<'PY'
 import json, sys, os
 a, b = json.load(open(sys.argv[1])), json.load(open(sys.argv[2]))
 wall = float(sys.argv[4]) - float(sys.argv[3])
@@ -65,6 +78,13 @@ print(f"policy: {chunks / wall:.2f} chunks/s published (rate_hz {pb.get('rate_hz
 print(f"executor: chunk-deadline misses {eb.get('deadline_misses', 0) - ea.get('deadline_misses', 0)}, "
       f"mode {eb.get('mode')}, overruns {eb.get('overruns', 0) - ea.get('overruns', 0)}")
 print(f"executor counters (end): {json.dumps(eb.get('counters', {}), sort_keys=True)}")
+shares = []
+for line in open(sys.argv[7]):
+    name, pid, before = line.split()
+    now = cpu_ticks(pid)
+    if now is not None:
+        shares.append(f"{name} {(now - int(before)) / hz / wall * 100:.1f}%")
+print("CPU per role (% of one core): " + ", ".join(sorted(shares)))
 PY
     kill "${hog_pids[@]}" 2>/dev/null || true
     hog_pids=()
