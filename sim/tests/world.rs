@@ -16,6 +16,16 @@ fn config() -> Config {
     Config::load(None).unwrap()
 }
 
+/// The config index of joint `name`.
+fn joint_index(config: &Config, name: &str) -> usize {
+    config
+        .robot
+        .joints
+        .iter()
+        .position(|j| j.name == name)
+        .unwrap_or_else(|| panic!("no joint {name}"))
+}
+
 fn text(config: &Config) -> String {
     mjcf::scene_mjcf(config, MjcfOptions::default()).unwrap()
 }
@@ -189,12 +199,7 @@ fn the_actuator_law_inside_the_physics_matches_a_hand_computation() {
     let mut world = World::new(&config, spec).unwrap();
     world.settle_at_home(&config, 0.5);
     let before = world.joint_state();
-    let elbow = config
-        .robot
-        .joints
-        .iter()
-        .position(|j| j.name == "right_elbow")
-        .unwrap();
+    let elbow = joint_index(&config, "right_elbow");
     let effort = config.robot.joints[elbow].limits.effort_nm;
     let c = MitCommand {
         q_rad: before.q_rad[elbow] + 0.1,
@@ -536,12 +541,7 @@ fn the_live_world_holds_its_brakes_until_driven_and_publishes_a_checked_state() 
     use eatr_drivers::sim::{ActuatorCommand, JointPhysics};
     let config = config();
     let mut world = eatr_sim::live::open_world(&config).unwrap();
-    let elbow = config
-        .robot
-        .joints
-        .iter()
-        .position(|j| j.name == "left_elbow")
-        .unwrap();
+    let elbow = joint_index(&config, "left_elbow");
     let start = world.joint(elbow).0;
     // No motor has been driven: every joint is held where it settled.
     for _ in 0..500 {
@@ -585,12 +585,7 @@ fn the_live_world_holds_its_brakes_until_driven_and_publishes_a_checked_state() 
 fn the_live_world_keeps_home_until_a_motor_holds_a_position() {
     use eatr_drivers::sim::ActuatorCommand;
     let config = config();
-    let elbow = config
-        .robot
-        .joints
-        .iter()
-        .position(|j| j.name == "left_elbow")
-        .unwrap();
+    let elbow = joint_index(&config, "left_elbow");
     let mut world = eatr_sim::live::open_world(&config).unwrap();
     let settled_rad = world.joint(elbow).0;
     let damping = |j: usize| {

@@ -433,6 +433,17 @@ mod tests {
         }
     }
 
+    /// 60 steps: the last 10 losses' mean under 0.6 x the first 10's.
+    fn assert_60_steps_lower_the_loss(trainer: &mut Trainer) {
+        let losses: Vec<f64> = (0..60).map(|_| trainer.step().unwrap().loss).collect();
+        let first = losses[..10].iter().sum::<f64>() / 10.0;
+        let last = losses[50..].iter().sum::<f64>() / 10.0;
+        assert!(
+            last < 0.6 * first,
+            "loss {first:.4} -> {last:.4}: {losses:?}"
+        );
+    }
+
     #[test]
     fn training_lowers_the_loss() {
         let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
@@ -443,13 +454,7 @@ mod tests {
             train_config(60),
         )
         .unwrap();
-        let losses: Vec<f64> = (0..60).map(|_| trainer.step().unwrap().loss).collect();
-        let first = losses[..10].iter().sum::<f64>() / 10.0;
-        let last = losses[50..].iter().sum::<f64>() / 10.0;
-        assert!(
-            last < 0.6 * first,
-            "loss {first:.4} -> {last:.4}: {losses:?}"
-        );
+        assert_60_steps_lower_the_loss(&mut trainer);
         assert_eq!(trainer.steps_done(), 60);
     }
 
@@ -528,13 +533,7 @@ mod tests {
         let before = flat(&init["backbone.adapter.vision.weight"]);
         let mut trainer =
             Trainer::with_adapters(&config, 16, init, data, train_config(60)).unwrap();
-        let losses: Vec<f64> = (0..60).map(|_| trainer.step().unwrap().loss).collect();
-        let first = losses[..10].iter().sum::<f64>() / 10.0;
-        let last = losses[50..].iter().sum::<f64>() / 10.0;
-        assert!(
-            last < 0.6 * first,
-            "loss {first:.4} -> {last:.4}: {losses:?}"
-        );
+        assert_60_steps_lower_the_loss(&mut trainer);
         let weights = trainer.weights().unwrap();
         for name in [
             "backbone.adapter.vision.weight",
