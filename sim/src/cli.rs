@@ -163,12 +163,6 @@ pub fn render(config: &Config, args: &RenderArgs) -> Result<serde_json::Value, S
     Err(SimError::NoMujoco)
 }
 
-#[cfg(not(feature = "mujoco"))]
-pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value, SimError> {
-    check_episode(config, args)?;
-    Err(SimError::NoMujoco)
-}
-
 /// Renders the two head views of the episode's scene after the robot settles at home (or at
 /// the joints given) and returns the contract's JSON object.
 #[cfg(feature = "mujoco")]
@@ -199,22 +193,6 @@ pub fn render(config: &Config, args: &RenderArgs) -> Result<serde_json::Value, S
         "bottle_px": { "left": px(view.bottle_px[0]), "right": px(view.bottle_px[1]) },
         "bottle_visible_fraction": { "left": view.visible_fraction[0], "right": view.visible_fraction[1] },
     }))
-}
-
-/// Runs one lockstep episode of the scripted expert and returns the contract's JSON object.
-#[cfg(feature = "mujoco")]
-pub fn episode(config: &Config, args: &EpisodeArgs) -> Result<serde_json::Value, SimError> {
-    check_episode(config, args)?;
-    if args.policy != "expert" {
-        return Err(SimError::bad(
-            "--policy",
-            format!(
-                "{:?} is loaded by its caller: use EpisodeRunner",
-                args.policy
-            ),
-        ));
-    }
-    EpisodeRunner::new(config, false)?.run_expert(config, args)
 }
 
 /// Runs lockstep episodes of any [`LockstepPolicy`], with one EGL context for all of them

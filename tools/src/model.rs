@@ -179,7 +179,7 @@ pub struct BackboneArgs {
 }
 
 impl BackboneArgs {
-    fn config(&self, seed: u64) -> Result<BackboneConfig, (u8, String)> {
+    pub(crate) fn config(&self, seed: u64) -> Result<BackboneConfig, (u8, String)> {
         match self.backbone.as_str() {
             "pretrained" => {
                 if eatr_policy::net::pretrained::feature_channels(self.stride).is_none() {

@@ -15,7 +15,7 @@ use candle_core::{Device, Tensor};
 use clap::Args;
 use eatr_dataset::Dataset;
 use eatr_policy::net::file::{WeightsFile, BACKBONE_KEY, NETWORK_KEY};
-use eatr_policy::net::pretrained::{feature_channels, PretrainedEncoders};
+use eatr_policy::net::pretrained::PretrainedEncoders;
 use eatr_policy::net::{
     init_weights, BackboneConfig, NetConfig, Normalisation, Preset, SeededBackbone, Variant,
 };
@@ -48,15 +48,10 @@ pub struct TrainArgs {
     /// Start from these weights (same variant and preset) instead of seeded ones.
     #[arg(long, value_name = "W0.safetensors", conflicts_with = "resume")]
     init: Option<PathBuf>,
-    /// The frozen backbone, without --init: `seeded` (a random projection, no download) or
-    /// `pretrained` (EfficientNet-Lite0 and all-MiniLM-L6-v2 from `tools/fetch-encoders.sh`;
-    /// their adapters `backbone.adapter.{vision,text}` train with the network).
-    #[arg(long, default_value = "seeded", value_parser = ["seeded", "pretrained"])]
-    backbone: String,
-    /// Feature-map stride of the pretrained image encoder, without --init: 16 (112 channels,
-    /// 15 x 20 tokens a view) or 32 (1280 channels, 8 x 10).
-    #[arg(long, default_value_t = 16)]
-    stride: usize,
+    /// The frozen backbone, without --init (`model init`'s options): with `pretrained` the
+    /// adapters `backbone.adapter.{vision,text}` train with the network.
+    #[command(flatten)]
+    backbone: crate::model::BackboneArgs,
     /// Where the pretrained encoders live (default: `policy.model.encoders_dir`,
     /// `$EATR_ENCODERS_DIR`, the cache).
     #[arg(long, value_name = "DIR")]
@@ -200,17 +195,7 @@ fn start(config: &Config, args: &TrainArgs) -> Result<Start, Failure> {
             resume: None,
         });
     }
-    let backbone = if args.backbone == "pretrained" {
-        if feature_channels(args.stride).is_none() {
-            return Err(bad(format!("--stride {} is not 16 or 32", args.stride)));
-        }
-        BackboneConfig::Pretrained {
-            stride: args.stride,
-            max_text_tokens: 32,
-        }
-    } else {
-        BackboneConfig::seeded(args.seed)
-    };
+    let backbone = args.backbone.config(args.seed)?;
     let weights = init_weights(
         &robot_net,
         &backbone,
