@@ -133,7 +133,9 @@ impl AdamW {
             let Some(grad) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let grad = (grad * clip_scale)?;
+            // Detached: a gradient that still tracks its ops would chain every step's graph
+            // into the moments.
+            let grad = (grad.detach() * clip_scale)?;
             let moments = self
                 .moments
                 .get_mut(name)
@@ -246,6 +248,30 @@ mod tests {
             assert!((f64::from(*g) - w).abs() < 1e-6, "{got:?} vs {want:?}");
         }
         assert_eq!(opt.steps_done(), 5);
+    }
+
+    /// A gradient that tracks ops (here d/dw of sum(w * x) is x, itself a variable) must not
+    /// chain its graph into the moments: every step's graph would stay alive.
+    #[test]
+    fn moments_hold_values_not_graphs() {
+        let w = var(&[0.5, -2.0]);
+        let x = var(&[0.3, -0.7]);
+        let mut opt = AdamW::new(
+            BTreeMap::from([("w".to_string(), w.clone())]),
+            AdamWConfig::default(),
+        )
+        .unwrap();
+        let grads = (w.as_tensor() * x.as_tensor())
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        assert!(grads.get(w.as_tensor()).unwrap().track_op());
+        opt.step(&grads, 0.01).unwrap();
+        for (name, tensor) in opt.state() {
+            assert!(!tensor.track_op(), "{name} tracks ops");
+        }
     }
 
     #[test]

@@ -21,8 +21,13 @@ enum LinearWeights {
     /// Packed for the hand-written kernels ([`super::kernels::linear`]) of the selected
     /// path ([`super::kernels::selected`]).
     Packed(Arc<PackedWeights>),
-    /// Candle's matmul everywhere else.
-    Tensors { weight_t: Tensor, bias: Tensor },
+    /// Candle's matmul everywhere else (`weight` for training, where the layer is one
+    /// differentiable node: [`super::kernels::linear_train`]).
+    Tensors {
+        weight: Tensor,
+        weight_t: Tensor,
+        bias: Tensor,
+    },
 }
 
 impl Linear {
@@ -65,7 +70,11 @@ impl Linear {
         // materialised (in, out) copy, measured (`candle` path, other devices).
         let weight_t = weight.t().map_err(candle("weight"))?;
         Ok(Self {
-            weights: LinearWeights::Tensors { weight_t, bias },
+            weights: LinearWeights::Tensors {
+                weight,
+                weight_t,
+                bias,
+            },
         })
     }
 
@@ -86,18 +95,32 @@ impl Linear {
                 x.dtype(),
                 x.device()
             ),
-            LinearWeights::Tensors { weight_t, bias } => {
-                let y = match x.dims() {
-                    [b, t, k] => x
-                        .reshape((b * t, *k))?
-                        .matmul(weight_t)?
-                        .reshape((*b, *t, ()))?,
-                    _ => x.matmul(weight_t)?,
-                };
-                let y = if y.track_op() || bias.track_op() {
-                    super::kernels::elementwise::differentiable::bias_add(&y, bias)?
+            LinearWeights::Tensors {
+                weight,
+                weight_t,
+                bias,
+            } => {
+                let trains = x.track_op() || weight.track_op() || bias.track_op();
+                let y = if trains
+                    && [x, weight, bias]
+                        .iter()
+                        .all(|t| super::kernels::elementwise::on_cpu_f32(t))
+                {
+                    super::kernels::linear_train::linear(x, weight, bias)?
                 } else {
-                    y.broadcast_add(bias)?
+                    let y = match x.dims() {
+                        [b, t, k] => {
+                            x.reshape((b * t, *k))?
+                                .matmul(weight_t)?
+                                .reshape((*b, *t, ()))?
+                        }
+                        _ => x.matmul(weight_t)?,
+                    };
+                    if trains {
+                        super::kernels::elementwise::differentiable::bias_add(&y, bias)?
+                    } else {
+                        y.broadcast_add(bias)?
+                    }
                 };
                 match activation {
                     Activation::None => Ok(y),

@@ -13,10 +13,12 @@
 //!
 //! With [`KernelPath::Candle`], on another device, or for a head width the path's kernel
 //! does not take ([`fused_head_width`]), [`attention`] uses the candle path
-//! ([`crate::net::layers::attend`]).
+//! ([`crate::net::layers::attend`]). Inputs that track gradients (training) take the same
+//! kernel forward and `attention_backward.rs` backward.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
+use super::attention_backward::{self, cpu_values, BackwardDims};
 use super::elementwise::{contiguous_f32, exp_approx, lane_reduce};
 use super::KernelPath;
 use crate::net::layers::{attend, attend_transposed, merge_heads, split_heads};
@@ -70,10 +72,7 @@ pub fn attention_with(
         KeyValues::Merged { k, v } => (k, v, false),
         KeyValues::Split { k_t, v } => (k_t, v, true),
     };
-    // The fused kernel has no backward pass: anything that tracks gradients (training)
-    // takes the composed path.
     let fused = path.runs_here()
-        && !(q.track_op() || k.track_op() || v.track_op())
         && fused_head_width(path, head_width)
         && heads * head_width == width
         && [q, k, v]
@@ -86,9 +85,14 @@ pub fn attention_with(
             path,
             threads: candle_core::utils::get_num_threads(),
         };
-        return q
-            .contiguous()?
-            .apply_op3_no_bwd(&k.contiguous()?, &v.contiguous()?, &op);
+        let (q, k, v) = (q.contiguous()?, k.contiguous()?, v.contiguous()?);
+        // Training takes the backward pass of `attention_backward.rs`; inference records
+        // no graph.
+        return if q.track_op() || k.track_op() || v.track_op() {
+            q.apply_op3(&k, &v, op)
+        } else {
+            q.apply_op3_no_bwd(&k, &v, &op)
+        };
     }
     let q = split_heads(q, heads)?;
     let attended = if split {
@@ -193,6 +197,66 @@ impl CustomOp3 for FusedAttention {
         let mut out = vec![0f32; batch * queries * width];
         run(self.path, self.threads, dims, q, k, v, &mut out);
         Ok((CpuStorage::F32(out), q_layout.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        q: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        out: &Tensor,
+        d_out: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (batch, queries, width) = q.dims3()?;
+        let heads = self.heads;
+        let head_width = width / heads;
+        let keys = if self.split { k.dim(3)? } else { k.dim(1)? };
+        let dims = BackwardDims {
+            batch,
+            heads,
+            queries,
+            keys,
+            head_width,
+            split: self.split,
+        };
+        let d_out = d_out.contiguous()?;
+        let token_values = batch * queries * width;
+        let key_values = batch * keys * width;
+        for (tensor, expected, what) in [
+            (q, token_values, "Q"),
+            (out, token_values, "output"),
+            (&d_out, token_values, "output gradient"),
+            (k, key_values, "K"),
+            (v, key_values, "V"),
+        ] {
+            if tensor.elem_count() != expected || !tensor.is_contiguous() {
+                candle_core::bail!(
+                    "fused attention backward: {what} {:?} does not fit Q {:?} with {heads} heads",
+                    tensor.dims(),
+                    q.dims()
+                );
+            }
+        }
+        let (q_storage, q_layout) = q.storage_and_layout();
+        let (k_storage, k_layout) = k.storage_and_layout();
+        let (v_storage, v_layout) = v.storage_and_layout();
+        let (o_storage, o_layout) = out.storage_and_layout();
+        let (g_storage, g_layout) = d_out.storage_and_layout();
+        let grads = attention_backward::backward(
+            dims,
+            self.threads,
+            cpu_values(&q_storage, q_layout, "fused attention backward (Q)")?,
+            cpu_values(&k_storage, k_layout, "fused attention backward (K)")?,
+            cpu_values(&v_storage, v_layout, "fused attention backward (V)")?,
+            cpu_values(&o_storage, o_layout, "fused attention backward (output)")?,
+            cpu_values(&g_storage, g_layout, "fused attention backward (gradient)")?,
+        );
+        let device = q.device();
+        Ok((
+            Some(Tensor::from_vec(grads.dq, q.shape(), device)?),
+            Some(Tensor::from_vec(grads.dk, k.shape(), device)?),
+            Some(Tensor::from_vec(grads.dv, v.shape(), device)?),
+        ))
     }
 }
 
@@ -456,6 +520,121 @@ mod tests {
                     dm < 1e-5 && ds < 1e-5,
                     "{path} case {batch}x{tq}x{tk}x{heads}x{w}: {dm} {ds}"
                 );
+            }
+        }
+    }
+
+    /// The gradients of a weighted sum of the output: the fused backward pass against
+    /// candle's autograd through the composed split-heads path, for merged and split key
+    /// layouts, sizes off every block grid (more queries than one backward block, one key,
+    /// one head), one and several threads, on every SIMD path this CPU runs.
+    #[test]
+    fn fused_attention_gradients_equal_candle_autograd() {
+        use candle_core::Var;
+        let cases = [
+            (2, 7, 13, 2, 16),
+            (1, 70, 33, 4, 8),
+            (1, 31, 300, 4, 16),
+            (2, 130, 5, 1, 32),
+            (1, 3, 1, 2, 12),
+        ];
+        for (seed, &(batch, tq, tk, heads, w)) in cases.iter().enumerate() {
+            let seed = 100 + seed as u64 * 10;
+            let q = Var::from_tensor(&random(&[batch, tq, heads * w], seed)).unwrap();
+            let k = Var::from_tensor(&random(&[batch, tk, heads * w], seed + 1)).unwrap();
+            let v = Var::from_tensor(&random(&[batch, tk, heads * w], seed + 2)).unwrap();
+            let weights = random(&[batch, tq, heads * w], seed + 3);
+            let grads_of = |out: &Tensor| {
+                let grads = (out * &weights)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .backward()
+                    .unwrap();
+                [&q, &k, &v].map(|x| grads.get(x).expect("a gradient").clone())
+            };
+            let reference = grads_of(
+                &attention_with(
+                    KernelPath::Candle,
+                    &q,
+                    KeyValues::Merged { k: &k, v: &v },
+                    heads,
+                )
+                .unwrap(),
+            );
+            // The split layout's K^T and V come out of candle ops, so their gradients reach
+            // `k` and `v` through those ops' own backward passes.
+            let k_t = split_heads(&k, heads)
+                .unwrap()
+                .t()
+                .unwrap()
+                .contiguous()
+                .unwrap();
+            let v_split = split_heads(&v, heads).unwrap();
+            for path in simd_paths_here() {
+                let merged =
+                    attention_with(path, &q, KeyValues::Merged { k: &k, v: &v }, heads).unwrap();
+                let split = attention_with(
+                    path,
+                    &q,
+                    KeyValues::Split {
+                        k_t: &k_t,
+                        v: &v_split,
+                    },
+                    heads,
+                )
+                .unwrap();
+                for (layout, out) in [("merged", merged), ("split", split)] {
+                    let got = grads_of(&out);
+                    for (name, (g, r)) in ["dQ", "dK", "dV"].iter().zip(got.iter().zip(&reference))
+                    {
+                        let scale = r
+                            .abs()
+                            .unwrap()
+                            .max_all()
+                            .unwrap()
+                            .to_scalar::<f32>()
+                            .unwrap();
+                        let diff = max_abs_diff(g, r);
+                        assert!(
+                            diff <= 1e-5 * scale.max(1.0),
+                            "{path} {layout} {name} case {batch}x{tq}x{tk}x{heads}x{w}: \
+                             {diff} (largest {scale})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// The backward pass splits pairs over the barrier pool; one thread gives the same bits.
+    #[test]
+    fn backward_split_over_threads_equals_one_thread() {
+        use candle_core::Var;
+        let q = Var::from_tensor(&random(&[2, 300, 128], 11)).unwrap();
+        let k = Var::from_tensor(&random(&[2, 300, 128], 12)).unwrap();
+        let v = Var::from_tensor(&random(&[2, 300, 128], 13)).unwrap();
+        let weights = random(&[2, 300, 128], 14);
+        for path in simd_paths_here() {
+            let grads = |threads| {
+                let op = FusedAttention {
+                    heads: 4,
+                    split: false,
+                    path,
+                    threads,
+                };
+                let out = q.apply_op3(&k, &v, op).unwrap();
+                let grads = (out * &weights)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .backward()
+                    .unwrap();
+                [&q, &k, &v].map(|x| grads.get(x).unwrap().clone())
+            };
+            let (one, many) = (grads(1), grads(3));
+            for (a, b) in one.iter().zip(&many) {
+                assert_eq!(max_abs_diff(a, b), 0.0, "{path}");
             }
         }
     }

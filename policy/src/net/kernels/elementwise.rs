@@ -558,7 +558,7 @@ pub fn layer_norm(
     }
 }
 
-fn on_cpu_f32(x: &Tensor) -> bool {
+pub(crate) fn on_cpu_f32(x: &Tensor) -> bool {
     x.device().is_cpu() && x.dtype() == candle_core::DType::F32
 }
 
@@ -647,6 +647,12 @@ pub mod differentiable {
         } else {
             x.broadcast_mul(weight)?.broadcast_add(bias)
         }
+    }
+
+    /// Sums over every axis but the last, `(.., D) -> (D)`: a per-column parameter's
+    /// gradient, in one contiguous pass.
+    pub fn column_sums_of(values: &Tensor) -> Result<Tensor> {
+        values.contiguous()?.apply_op1_no_bwd(&ColumnSums)
     }
 
     /// Column sums of a row-major `(rows, D)` view of `values` (times `other` elementwise,

@@ -1,7 +1,9 @@
 //! The network's hand-written CPU kernels and the one place that decides which of them run.
 //!
 //! - [`linear`]: `act(x W^T + b)` on weights packed once, at load, into column panels.
-//! - [`attention`]: multi-head attention in one pass per head on merged Q/K/V layouts.
+//! - [`attention`]: multi-head attention in one pass per head on merged Q/K/V layouts, with
+//!   a backward pass (`attention_backward.rs`) that recomputes the weights per query block.
+//! - [`linear_train`]: the same product for trainable weights, as one differentiable node.
 //! - [`elementwise`]: GELU, softmax, LayerNorm and depthwise convolution that the compiler
 //!   vectorises (candle's CPU versions call libm per element).
 //!
@@ -18,11 +20,13 @@
 pub mod attention;
 pub mod elementwise;
 pub mod linear;
+pub mod linear_train;
 
 #[cfg(target_arch = "x86_64")]
 mod attention_avx2;
 #[cfg(target_arch = "x86_64")]
 mod attention_avx512;
+mod attention_backward;
 #[cfg(target_arch = "aarch64")]
 mod attention_neon;
 #[cfg(target_arch = "x86_64")]
