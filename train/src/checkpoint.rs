@@ -61,7 +61,7 @@ pub fn write(
     let mut tensors = trainer.weights()?;
     tensors.extend(extra.iter().map(|(k, v)| (k.clone(), v.clone())));
     if with_optimizer {
-        tensors.extend(trainer.optimizer_state());
+        tensors.extend(trainer.optimizer_state()?);
     }
     let mut metadata = metadata.clone();
     metadata.insert(

@@ -6,7 +6,7 @@
 //! moments) with the state exposed.
 
 use candle_core::backprop::GradStore;
-use candle_core::{Result, Tensor, Var};
+use candle_core::{DType, Result, Tensor, Var};
 use std::collections::BTreeMap;
 
 /// AdamW's hyper-parameters; the defaults are the (GR00T's fine-tuning values).
@@ -32,10 +32,126 @@ impl Default for AdamWConfig {
     }
 }
 
-/// One parameter's moments.
-struct Moments {
-    first: Tensor,
-    second: Tensor,
+/// One parameter's moments: host vectors for an f32 CPU variable, updated in place with the
+/// parameter in one pass ([`HostUpdate`]); tensors elsewhere.
+enum Moments {
+    Host { first: Vec<f32>, second: Vec<f32> },
+    Tensors { first: Tensor, second: Tensor },
+}
+
+impl Moments {
+    fn zeros_for(var: &Var) -> Result<Self> {
+        let t = var.as_tensor();
+        Ok(if host_f32(t) {
+            Self::Host {
+                first: vec![0f32; t.elem_count()],
+                second: vec![0f32; t.elem_count()],
+            }
+        } else {
+            Self::Tensors {
+                first: t.zeros_like()?,
+                second: t.zeros_like()?,
+            }
+        })
+    }
+
+    /// From checkpoint tensors (copied: the moments are updated in place, a checkpoint's
+    /// tensors must not change with them).
+    fn from_tensors(var: &Var, first: &Tensor, second: &Tensor) -> Result<Self> {
+        Ok(if host_f32(var.as_tensor()) {
+            let host = |t: &Tensor| t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>();
+            Self::Host {
+                first: host(first)?,
+                second: host(second)?,
+            }
+        } else {
+            Self::Tensors {
+                first: first.copy()?,
+                second: second.copy()?,
+            }
+        })
+    }
+
+    /// Copies as tensors of `var`'s shape.
+    fn to_tensors(&self, var: &Var) -> Result<(Tensor, Tensor)> {
+        let t = var.as_tensor();
+        Ok(match self {
+            Self::Host { first, second } => (
+                Tensor::from_slice(first, t.shape(), t.device())?,
+                Tensor::from_slice(second, t.shape(), t.device())?,
+            ),
+            Self::Tensors { first, second } => (first.copy()?, second.copy()?),
+        })
+    }
+}
+
+fn host_f32(t: &Tensor) -> bool {
+    t.device().is_cpu() && t.dtype() == DType::F32
+}
+
+/// AdamW's step for one f32 CPU parameter in one pass over its values, in place: the
+/// composed tensor ops allocated and swept ~20 parameter-sized tensors per variable, a fifth
+/// of a `cpu`-preset training step.
+struct HostUpdate<'a> {
+    moments: std::cell::RefCell<(&'a mut [f32], &'a mut [f32])>,
+    clip_scale: f32,
+    lr: f32,
+    config: AdamWConfig,
+    first_correction: f32,
+    second_correction: f32,
+}
+
+impl candle_core::InplaceOp2 for HostUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "eatr-adamw-step"
+    }
+
+    fn cpu_fwd(
+        &self,
+        dst: &mut candle_core::CpuStorage,
+        dst_layout: &candle_core::Layout,
+        grad: &candle_core::CpuStorage,
+        grad_layout: &candle_core::Layout,
+    ) -> Result<()> {
+        let (candle_core::CpuStorage::F32(theta), candle_core::CpuStorage::F32(grad)) = (dst, grad)
+        else {
+            candle_core::bail!("adamw: the host update takes f32 parameters");
+        };
+        let (Some((t0, t1)), Some((g0, g1))) = (
+            dst_layout.contiguous_offsets(),
+            grad_layout.contiguous_offsets(),
+        ) else {
+            candle_core::bail!("adamw: the host update takes contiguous parameters and gradients");
+        };
+        let (theta, grad) = (&mut theta[t0..t1], &grad[g0..g1]);
+        let mut moments = self.moments.borrow_mut();
+        let (first, second) = &mut *moments;
+        if grad.len() != theta.len() || first.len() != theta.len() || second.len() != theta.len() {
+            candle_core::bail!(
+                "adamw: {} values, a gradient of {} and moments of {}/{}",
+                theta.len(),
+                grad.len(),
+                first.len(),
+                second.len()
+            );
+        }
+        let c = &self.config;
+        let (beta1, beta2, eps) = (c.beta1 as f32, c.beta2 as f32, c.eps as f32);
+        let decay = 1.0 - (f64::from(self.lr) * c.weight_decay) as f32;
+        for (((theta, &g), m), v) in theta
+            .iter_mut()
+            .zip(grad)
+            .zip(first.iter_mut())
+            .zip(second.iter_mut())
+        {
+            let g = g * self.clip_scale;
+            *m = beta1 * *m + (1.0 - beta1) * g;
+            *v = beta2 * *v + (1.0 - beta2) * g * g;
+            let step = (*m / self.first_correction) / ((*v / self.second_correction).sqrt() + eps);
+            *theta = *theta * decay - self.lr * step;
+        }
+        Ok(())
+    }
 }
 
 /// AdamW over named variables.
@@ -66,15 +182,7 @@ impl AdamW {
     pub fn new(vars: BTreeMap<String, Var>, config: AdamWConfig) -> Result<Self> {
         let moments = vars
             .iter()
-            .map(|(name, var)| {
-                Ok((
-                    name.clone(),
-                    Moments {
-                        first: var.as_tensor().zeros_like()?,
-                        second: var.as_tensor().zeros_like()?,
-                    },
-                ))
-            })
+            .map(|(name, var)| Ok((name.clone(), Moments::zeros_for(var)?)))
             .collect::<Result<_>>()?;
         Ok(Self {
             config,
@@ -98,7 +206,7 @@ impl AdamW {
         let mut sum = 0f64;
         for var in self.vars.values() {
             if let Some(g) = grads.get(var.as_tensor()) {
-                sum += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
+                sum += g.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
             }
         }
         Ok(sum.sqrt())
@@ -133,34 +241,52 @@ impl AdamW {
             let Some(grad) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            // Detached: a gradient that still tracks its ops would chain every step's graph
-            // into the moments.
-            let grad = (grad.detach() * clip_scale)?;
             let moments = self
                 .moments
                 .get_mut(name)
                 .expect("moments exist for every variable");
-            let first = ((&moments.first * beta1)? + (&grad * (1.0 - beta1))?)?;
-            let second = ((&moments.second * beta2)? + (grad.sqr()? * (1.0 - beta2))?)?;
-            let step =
-                ((&first / first_correction)? / ((&second / second_correction)?.sqrt()? + eps)?)?;
-            let theta = var.as_tensor().detach();
-            let decayed = (&theta * (1.0 - lr * weight_decay))?;
-            var.set(&(decayed - (step * lr)?)?)?;
-            moments.first = first;
-            moments.second = second;
+            match moments {
+                Moments::Host { first, second } => {
+                    let update = HostUpdate {
+                        moments: std::cell::RefCell::new((first, second)),
+                        clip_scale: clip_scale as f32,
+                        lr: lr as f32,
+                        config: self.config,
+                        first_correction: first_correction as f32,
+                        second_correction: second_correction as f32,
+                    };
+                    var.as_tensor()
+                        .inplace_op2(&grad.detach().contiguous()?, &update)?;
+                }
+                Moments::Tensors { first, second } => {
+                    // Detached: a gradient that still tracks its ops would chain every
+                    // step's graph into the moments.
+                    let grad = (grad.detach() * clip_scale)?;
+                    let new_first = ((&*first * beta1)? + (&grad * (1.0 - beta1))?)?;
+                    let new_second = ((&*second * beta2)? + (grad.sqr()? * (1.0 - beta2))?)?;
+                    let step = ((&new_first / first_correction)?
+                        / ((&new_second / second_correction)?.sqrt()? + eps)?)?;
+                    let theta = var.as_tensor().detach();
+                    let decayed = (&theta * (1.0 - lr * weight_decay))?;
+                    var.set(&(decayed - (step * lr)?)?)?;
+                    *first = new_first;
+                    *second = new_second;
+                }
+            }
         }
         Ok(StepReport { grad_norm, clipped })
     }
 
-    /// The moments as named tensors (`adamw.m.<name>`, `adamw.v.<name>`), for a checkpoint.
-    pub fn state(&self) -> BTreeMap<String, Tensor> {
+    /// The moments as named tensors (`adamw.m.<name>`, `adamw.v.<name>`), for a checkpoint:
+    /// copies, which later steps leave unchanged.
+    pub fn state(&self) -> Result<BTreeMap<String, Tensor>> {
         let mut state = BTreeMap::new();
         for (name, m) in &self.moments {
-            state.insert(format!("{FIRST_MOMENT_PREFIX}{name}"), m.first.clone());
-            state.insert(format!("{SECOND_MOMENT_PREFIX}{name}"), m.second.clone());
+            let (first, second) = m.to_tensors(&self.vars[name])?;
+            state.insert(format!("{FIRST_MOMENT_PREFIX}{name}"), first);
+            state.insert(format!("{SECOND_MOMENT_PREFIX}{name}"), second);
         }
-        state
+        Ok(state)
     }
 
     /// Restores [`AdamW::state`] and the step count; every variable's moments must be there
@@ -184,15 +310,12 @@ impl AdamW {
                         var.as_tensor().dims()
                     ));
                 }
-                Ok(t.clone())
+                Ok(t)
             };
-            restored.insert(
-                name.clone(),
-                Moments {
-                    first: get(FIRST_MOMENT_PREFIX)?,
-                    second: get(SECOND_MOMENT_PREFIX)?,
-                },
-            );
+            let moments =
+                Moments::from_tensors(var, get(FIRST_MOMENT_PREFIX)?, get(SECOND_MOMENT_PREFIX)?)
+                    .map_err(|e| format!("optimizer state of `{name}`: {e}"))?;
+            restored.insert(name.clone(), moments);
         }
         self.moments = restored;
         self.steps_done = steps_done;
@@ -269,9 +392,65 @@ mod tests {
             .unwrap();
         assert!(grads.get(w.as_tensor()).unwrap().track_op());
         opt.step(&grads, 0.01).unwrap();
-        for (name, tensor) in opt.state() {
+        for (name, tensor) in opt.state().unwrap() {
             assert!(!tensor.track_op(), "{name} tracks ops");
         }
+    }
+
+    /// The in-place host update (f32 on the CPU) and the tensor-op update (every other
+    /// parameter; here f64) are one algorithm: the same values after clipped steps, and a
+    /// checkpoint taken between them does not move with later steps.
+    #[test]
+    fn the_host_update_equals_the_tensor_update() {
+        let config = AdamWConfig {
+            weight_decay: 0.1,
+            max_grad_norm: 0.5,
+            ..AdamWConfig::default()
+        };
+        let values = [0.5f32, -2.0, 0.25, 3.0];
+        let run = |dtype: DType| {
+            let w = Var::from_tensor(
+                &Tensor::new(&values, &Device::Cpu)
+                    .unwrap()
+                    .to_dtype(dtype)
+                    .unwrap(),
+            )
+            .unwrap();
+            let mut opt =
+                AdamW::new(BTreeMap::from([("w".to_string(), w.clone())]), config).unwrap();
+            let mut saved = None;
+            for step in 0..6 {
+                let loss = (w.as_tensor().sqr().unwrap() * 0.7)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap();
+                assert!(opt.step(&loss.backward().unwrap(), 0.05).unwrap().clipped);
+                if step == 2 {
+                    saved = Some(
+                        opt.state().unwrap()["adamw.m.w"]
+                            .to_dtype(DType::F32)
+                            .unwrap(),
+                    );
+                }
+            }
+            let saved = saved.unwrap().to_vec1::<f32>().unwrap();
+            let m = opt.state().unwrap()["adamw.m.w"]
+                .to_dtype(DType::F32)
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            assert_ne!(saved, m, "the checkpoint copy moved with the moments");
+            w.as_tensor()
+                .to_dtype(DType::F32)
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        let (host, tensors) = (run(DType::F32), run(DType::F64));
+        for (h, t) in host.iter().zip(&tensors) {
+            assert!((h - t).abs() < 1e-5, "{host:?} vs {tensors:?}");
+        }
+        assert_ne!(host, values.to_vec());
     }
 
     #[test]
@@ -289,7 +468,7 @@ mod tests {
         let report = opt.step(&grads, 0.1).unwrap();
         assert!((report.grad_norm - 5.0).abs() < 1e-6 && report.clipped);
         // The first moment holds the clipped gradient: (1 - beta1) * k / 5.
-        let m = opt.state()["adamw.m.w"].to_vec1::<f32>().unwrap();
+        let m = opt.state().unwrap()["adamw.m.w"].to_vec1::<f32>().unwrap();
         assert!(
             (m[0] - 0.05 * 0.6).abs() < 1e-6 && (m[1] - 0.05 * 0.8).abs() < 1e-6,
             "{m:?}"
@@ -305,7 +484,7 @@ mod tests {
                 AdamW::new(BTreeMap::from([("w".to_string(), w.clone())]), config).unwrap();
             for i in 0..6 {
                 if Some(i) == split {
-                    let (state, steps) = (opt.state(), opt.steps_done());
+                    let (state, steps) = (opt.state().unwrap(), opt.steps_done());
                     let theta = w.as_tensor().copy().unwrap();
                     let w2 = Var::from_tensor(&theta).unwrap();
                     opt = AdamW::new(BTreeMap::from([("w".to_string(), w2.clone())]), config)
@@ -339,7 +518,7 @@ mod tests {
             AdamWConfig::default(),
         )
         .unwrap();
-        let mut state = opt.state();
+        let mut state = opt.state().unwrap();
         state.insert(
             "adamw.v.w".into(),
             Tensor::zeros(3, candle_core::DType::F32, &Device::Cpu).unwrap(),

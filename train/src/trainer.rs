@@ -261,8 +261,8 @@ impl Trainer {
     }
 
     /// AdamW's moments, by `adamw.m.<name>` / `adamw.v.<name>`.
-    pub fn optimizer_state(&self) -> BTreeMap<String, Tensor> {
-        self.optimizer.state()
+    pub fn optimizer_state(&self) -> Result<BTreeMap<String, Tensor>, TrainError> {
+        Ok(self.optimizer.state()?)
     }
 
     /// Continues a run: the moments and the step count of a checkpoint (the weights came in
@@ -488,7 +488,7 @@ mod tests {
         for _ in 0..3 {
             first.step().unwrap();
         }
-        let (weights, state) = (first.weights().unwrap(), first.optimizer_state());
+        let (weights, state) = (first.weights().unwrap(), first.optimizer_state().unwrap());
         drop(first);
         let mut resumed = Trainer::new(
             &config,
