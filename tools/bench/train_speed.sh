@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Training-step speed of eatr (candle) against PyTorch on the same network, weights, batch and
-# threads, alternating runs (BENCHMARKS.md, "Training speed").
+# threads, alternating runs (BENCHMARKS.md, "Training speed"): PyTorch twice per round, composed
+# as POLICY-SPEC writes the step and with its fused kernels (SDPA attention, fused AdamW).
 #
 #   tools/bench/train_speed.sh PYTHON [ROUNDS] [THREADS]
 #
@@ -24,8 +25,10 @@ for preset in tiny cpu; do
     for _ in $(seq "$ROUNDS"); do
         RAYON_NUM_THREADS="$THREADS" "$E" model train-bench --weights "$work/$preset-w.st" \
             --inputs "$work/$preset-in.st" --steps 10 --warmup 2 | sed "s/^{/{\"preset\":\"$preset\",/"
-        "$PY" tools/bench/train_torch.py --weights "$work/$preset-w.st" --inputs "$work/$preset-in.st" \
-            --steps 10 --warmup 2 --threads "$THREADS" --check "$work/$preset-o.st" \
-            | sed "s/^{/{\"preset\": \"$preset\", /"
+        for fused in "" --fused; do
+            "$PY" tools/bench/train_torch.py --weights "$work/$preset-w.st" --inputs "$work/$preset-in.st" \
+                --steps 10 --warmup 2 --threads "$THREADS" --check "$work/$preset-o.st" $fused \
+                | sed "s/^{/{\"preset\": \"$preset\", /"
+        done
     done
 done

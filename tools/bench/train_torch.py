@@ -4,7 +4,10 @@
 inputs file of `eatrctl model loss`: M, A, L, S, actions, t, noise), the same threads, the
 same step — flow-matching loss, backward, global-norm clip 1.0, AdamW (0.95, 0.999, wd 1e-5).
 
-    train_torch.py --weights W --inputs I [--steps 20] [--warmup 3] [--threads 2] [--check O]
+    train_torch.py --weights W --inputs I [--steps 20] [--warmup 3] [--threads 2] [--check O] [--fused]
+
+`--fused` takes PyTorch's fused kernels (scaled_dot_product_attention, AdamW(fused=True));
+without it the step is composed as POLICY-SPEC writes it.
 
 `--check O` compares the first step's loss with `eatrctl model loss`'s output O, so the two
 timed programs are known to compute the same thing. Needs torch (a one-off benchmark
@@ -25,9 +28,10 @@ import torch.nn.functional as F  # noqa: E402
 
 
 class Eatr(torch.nn.Module):
-    def __init__(self, weights, config):
+    def __init__(self, weights, config, fused=False):
         super().__init__()
         self.c = config
+        self.fused = fused
         self.p = torch.nn.ParameterDict()
         self.names = {}
         for name, value in weights.items():
@@ -55,8 +59,13 @@ class Eatr(torch.nn.Module):
         q = q.view(b, tq, heads, w // heads).transpose(1, 2)
         k = k.view(b, tk, heads, w // heads).transpose(1, 2)
         v = v.view(b, tk, heads, w // heads).transpose(1, 2)
-        att = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(w // heads), dim=-1)
-        return (att @ v).transpose(1, 2).reshape(b, tq, w)
+        if self.fused:
+            # PyTorch's own fused attention (flash attention on the CPU, with its backward).
+            out = F.scaled_dot_product_attention(q, k, v)
+        else:
+            att = torch.softmax(q @ k.transpose(-1, -2) / math.sqrt(w // heads), dim=-1)
+            out = att @ v
+        return out.transpose(1, 2).reshape(b, tq, w)
 
     def cvat(self, m, a):
         mq, akv = self.ln("cvat.ln_q", m), self.ln("cvat.ln_kv", a)
@@ -130,6 +139,8 @@ def main():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--check")
+    p.add_argument("--fused", action="store_true",
+                   help="PyTorch's fused kernels: scaled_dot_product_attention and AdamW(fused=True)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     weights, meta = eatr_ref.read_safetensors(args.weights)
@@ -138,8 +149,9 @@ def main():
         sys.exit("only the eatr variant is ported")
     inputs, _ = eatr_ref.read_safetensors(args.inputs)
     batch = [torch.from_numpy(np.array(inputs[k], dtype=np.float32)) for k in ("M", "A", "L", "S", "actions", "t", "noise")]
-    net = Eatr(weights, config)
-    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-5)
+    net = Eatr(weights, config, fused=args.fused)
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, betas=(0.95, 0.999), eps=1e-8, weight_decay=1e-5,
+                            **({"fused": True} if args.fused else {}))
 
     def step():
         opt.zero_grad(set_to_none=True)
@@ -160,7 +172,7 @@ def main():
     for _ in range(args.steps):
         step()
     elapsed = time.perf_counter() - start
-    print(json.dumps({"impl": "pytorch", "torch": torch.__version__, "threads": args.threads,
+    print(json.dumps({"impl": "pytorch-fused" if args.fused else "pytorch", "torch": torch.__version__, "threads": args.threads,
                       "batch": int(batch[0].shape[0]), "steps": args.steps,
                       "steps_per_s": args.steps / elapsed, "ms_per_step": 1e3 * elapsed / args.steps,
                       "first_loss": first}))

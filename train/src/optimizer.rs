@@ -206,7 +206,11 @@ impl AdamW {
         let mut sum = 0f64;
         for var in self.vars.values() {
             if let Some(g) = grads.get(var.as_tensor()) {
-                sum += g.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+                sum += g
+                    .sqr()?
+                    .sum_all()?
+                    .to_dtype(DType::F64)?
+                    .to_scalar::<f64>()?;
             }
         }
         Ok(sum.sqrt())

@@ -23,8 +23,7 @@
 use candle_core::Result;
 use gemm::Parallelism;
 
-use super::attention::softmax_row;
-use super::elementwise::contiguous_f32;
+use super::elementwise::{attention_score_grads, contiguous_f32};
 
 /// Queries per block: their scores and score gradients (2 x 64 x T_k floats, 154 KB at
 /// T_k = 300) stay in a core's L2.
@@ -220,6 +219,7 @@ unsafe fn pair_backward(
     let (k_base, ks) = dims.key_view(pair);
     let (v_base, vs) = dims.value_view(pair);
     let tk_stride = tk as isize;
+    let mut deltas = [0f32; QUERY_BLOCK_ROWS];
     let mut i0 = 0;
     while i0 < tq {
         let rows = (tq - i0).min(QUERY_BLOCK_ROWS);
@@ -272,21 +272,20 @@ unsafe fn pair_backward(
                 Parallelism::None,
             );
         }
-        for r in 0..rows {
-            let p = &mut probs[r * tk..(r + 1) * tk];
-            let inv_sum = softmax_row(p);
+        for (r, delta) in deltas[..rows].iter_mut().enumerate() {
             let row = q_blk + r * dims.width();
-            let delta: f32 = o[row..row + w]
+            *delta = o[row..row + w]
                 .iter()
                 .zip(&d_o[row..row + w])
                 .map(|(a, b)| a * b)
                 .sum();
-            let ds = &mut d_scores[r * tk..(r + 1) * tk];
-            for (p_j, ds_j) in p.iter_mut().zip(ds.iter_mut()) {
-                *p_j *= inv_sum;
-                *ds_j = *p_j * (*ds_j - delta);
-            }
         }
+        attention_score_grads(
+            &mut probs[..rows * tk],
+            &mut d_scores[..rows * tk],
+            tk,
+            &deltas[..rows],
+        );
         unsafe {
             // dQ = scale dS K (this block's rows, written once).
             gemm::gemm(

@@ -25,9 +25,9 @@ fn avx2_copies() -> bool {
 /// AVX2+FMA where [`avx2_copies`] says so. `$body` must be `#[inline(always)]`, so the copy
 /// really holds its loops.
 macro_rules! multiversion {
-    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) => $body:ident) => {
         $(#[$meta])*
-        fn $name($($arg: $ty),*) {
+        $vis fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             if avx2_copies() {
                 #[target_feature(enable = "avx2,fma")]
@@ -190,6 +190,35 @@ fn softmax_body(input: &[f32], output: &mut [f32], width: usize) {
 }
 
 multiversion!(fn softmax_rows(input: &[f32], output: &mut [f32], width: usize) => softmax_body);
+
+/// One block of the attention's backward pass ([`super::attention_backward`]), per row of
+/// `keys` scores: `probs` holds `scale q K^T` and becomes `p = softmax`, `d_scores` holds
+/// `dO V^T` and becomes `dS = p ⊙ (dP - delta)`, with `deltas[r] = rowsum(dO ⊙ O)`.
+#[inline(always)]
+fn attention_score_grads_body(
+    probs: &mut [f32],
+    d_scores: &mut [f32],
+    keys: usize,
+    deltas: &[f32],
+) {
+    for ((p, ds), &delta) in probs
+        .chunks_exact_mut(keys)
+        .zip(d_scores.chunks_exact_mut(keys))
+        .zip(deltas)
+    {
+        let max = lane_reduce(p, f32::NEG_INFINITY, f32::max);
+        for value in p.iter_mut() {
+            *value = exp_approx(*value - max);
+        }
+        let inv_sum = 1.0 / lane_reduce(p, 0.0, |a, b| a + b);
+        for (p_j, ds_j) in p.iter_mut().zip(ds.iter_mut()) {
+            *p_j *= inv_sum;
+            *ds_j = *p_j * (*ds_j - delta);
+        }
+    }
+}
+
+multiversion!(pub(super) fn attention_score_grads(probs: &mut [f32], d_scores: &mut [f32], keys: usize, deltas: &[f32]) => attention_score_grads_body);
 
 /// A depthwise (one filter per channel) convolution of a `(1, C, H, W)` input with
 /// TensorFlow's "SAME" zero padding taken implicitly (no padded copy), then the per-channel
