@@ -587,6 +587,41 @@ fn bad_datasets_and_weights_are_refused_with_what_is_wrong() {
             ],
             "--val-dataset",
         );
+        // A pretrained backbone at a stride its encoder has no features for, or without
+        // its encoders.
+        refuse(
+            &[
+                "train",
+                "--dataset",
+                path(&data),
+                "--steps",
+                "2",
+                "--backbone",
+                "pretrained",
+                "--stride",
+                "8",
+                "--out",
+                path(&out),
+            ],
+            "--stride 8 is not 16 or 32",
+        );
+        let nowhere = d.join("no-encoders");
+        refuse(
+            &[
+                "train",
+                "--dataset",
+                path(&data),
+                "--steps",
+                "2",
+                "--backbone",
+                "pretrained",
+                "--encoders",
+                path(&nowhere),
+                "--out",
+                path(&out),
+            ],
+            "efficientnet-lite0.safetensors is missing: run `tools/fetch-encoders.sh",
+        );
         // A NaN written into an episode file by another tool.
         let script = format!(
             r#"
