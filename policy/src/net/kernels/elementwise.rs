@@ -639,11 +639,21 @@ pub mod differentiable {
         }
     }
 
-    /// LayerNorm over the last axis: the normalisation by the kernel (with its backward
-    /// pass), the affine part as candle ops (their gradients reach `weight` and `bias`).
+    /// LayerNorm over the last axis, one graph node with its backward pass: the gradients
+    /// of the input, `weight` and `bias` in one pass over the rows (two nodes, the
+    /// normalisation and the affine part, each paid candle's gradient accumulation).
     pub fn layer_norm(x: &Tensor, affine: Option<(&Tensor, &Tensor)>, eps: f64) -> Result<Tensor> {
         if !on_cpu_f32(x) {
             return composed::layer_norm(x, affine, eps);
+        }
+        if let Some((w, b)) = affine {
+            if on_cpu_f32(w) && on_cpu_f32(b) {
+                return x.contiguous()?.apply_op3(
+                    &w.contiguous()?,
+                    &b.contiguous()?,
+                    AffineLayerNorm { eps: eps as f32 },
+                );
+            }
         }
         let normed = x.contiguous()?.apply_op1(LayerNormOp {
             weight: None,
@@ -743,6 +753,131 @@ pub mod differentiable {
             Ok((
                 CpuStorage::F32(column_sums(a, Some(b), width)),
                 Shape::from(width),
+            ))
+        }
+    }
+
+    /// `LN(x) * w + b` over the last axis, `w, b (D)`.
+    struct AffineLayerNorm {
+        eps: f32,
+    }
+
+    /// The f32 values of a contiguous CPU tensor's storage (held by `storage`).
+    fn values<'a>(
+        storage: &'a candle_core::Storage,
+        layout: &Layout,
+        what: &str,
+    ) -> Result<&'a [f32]> {
+        match storage {
+            candle_core::Storage::Cpu(cpu) => contiguous_f32(cpu, layout, what),
+            _ => candle_core::bail!("{what}: a CPU tensor"),
+        }
+    }
+
+    impl candle_core::CustomOp3 for AffineLayerNorm {
+        fn name(&self) -> &'static str {
+            "eatr-affine-layer-norm"
+        }
+
+        fn cpu_fwd(
+            &self,
+            s1: &CpuStorage,
+            l1: &Layout,
+            s2: &CpuStorage,
+            l2: &Layout,
+            s3: &CpuStorage,
+            l3: &Layout,
+        ) -> Result<(CpuStorage, Shape)> {
+            let x = contiguous_f32(s1, l1, self.name())?;
+            let w = contiguous_f32(s2, l2, self.name())?;
+            let b = contiguous_f32(s3, l3, self.name())?;
+            let width = width_of(l1);
+            if w.len() != width || b.len() != width {
+                candle_core::bail!(
+                    "{}: weight {} and bias {} for rows of {width}",
+                    self.name(),
+                    w.len(),
+                    b.len()
+                );
+            }
+            let op = LayerNormOp {
+                weight: Some(w),
+                bias: Some(b),
+                eps: self.eps,
+            };
+            let mut out = vec![0f32; x.len()];
+            super::layer_norm_rows(&op, x, &mut out, width);
+            Ok((CpuStorage::F32(out), l1.shape().clone()))
+        }
+
+        /// Per row, with `y = (x - mean) inv` and `h = g w`:
+        /// `dx = inv (h - mean(h) - y mean(h y))`, `dw += g y`, `db += g`.
+        fn bwd(
+            &self,
+            x: &Tensor,
+            w: &Tensor,
+            _b: &Tensor,
+            _res: &Tensor,
+            grad: &Tensor,
+        ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+            let grad = grad.contiguous()?;
+            if grad.dims() != x.dims() {
+                candle_core::bail!(
+                    "{}: a gradient of {:?} for an input of {:?}",
+                    self.name(),
+                    grad.dims(),
+                    x.dims()
+                );
+            }
+            let (xs, xl) = x.storage_and_layout();
+            let (ws, wl) = w.storage_and_layout();
+            let (gs, gl) = grad.storage_and_layout();
+            let x_values = values(&xs, xl, self.name())?;
+            let w_values = values(&ws, wl, self.name())?;
+            let g_values = values(&gs, gl, self.name())?;
+            let width = w_values.len().max(1);
+            let n = width as f32;
+            let mut dx = vec![0f32; x_values.len()];
+            let mut dw = vec![0f32; width];
+            let mut db = vec![0f32; width];
+            let mut h = vec![0f32; width];
+            for ((xr, gr), out) in x_values
+                .chunks_exact(width)
+                .zip(g_values.chunks_exact(width))
+                .zip(dx.chunks_exact_mut(width))
+            {
+                let mean = lane_reduce(xr, 0.0, |a, b| a + b) / n;
+                // `out` holds the normalised row y first, then the input's gradient.
+                for (o, &v) in out.iter_mut().zip(xr) {
+                    *o = v - mean;
+                }
+                let inv = 1.0 / (sum_of_squares(out) / n + self.eps).sqrt();
+                let (mut mean_h, mut mean_hy) = (0f32, 0f32);
+                for (((o, &g), &wv), hv) in out.iter_mut().zip(gr).zip(w_values).zip(h.iter_mut()) {
+                    *o *= inv;
+                    *hv = g * wv;
+                    mean_h += *hv;
+                    mean_hy += *hv * *o;
+                }
+                mean_h /= n;
+                mean_hy /= n;
+                for ((((o, &g), &hv), dwv), dbv) in out
+                    .iter_mut()
+                    .zip(gr)
+                    .zip(h.iter())
+                    .zip(dw.iter_mut())
+                    .zip(db.iter_mut())
+                {
+                    *dwv += g * *o;
+                    *dbv += g;
+                    *o = inv * (hv - mean_h - *o * mean_hy);
+                }
+            }
+            let device = x.device();
+            Ok((
+                Some(Tensor::from_vec(dx, x.shape(), device)?),
+                Some(Tensor::from_vec(dw, w.shape(), device)?),
+                Some(Tensor::from_vec(db, w.shape(), device)?),
             ))
         }
     }
@@ -1083,6 +1218,49 @@ pub mod differentiable {
                 |x| composed::layer_norm(x, None, 1e-5),
             );
             assert!(worst < 1e-4, "LayerNorm: {worst}");
+        }
+
+        /// The affine LayerNorm as one node: output and the gradients of x, w and b against
+        /// candle's composed ops.
+        #[test]
+        fn the_affine_layer_norm_node_matches_candles_composed_ops() {
+            let device = Device::Cpu;
+            let x = Var::from_tensor(&Tensor::randn(0.5f32, 2.0, (3, 11, 37), &device).unwrap())
+                .unwrap();
+            let w = Var::from_tensor(&Tensor::randn(1f32, 0.3, 37, &device).unwrap()).unwrap();
+            let b = Var::from_tensor(&Tensor::randn(0f32, 0.3, 37, &device).unwrap()).unwrap();
+            let probe = Tensor::randn(0f32, 1.0, (3, 11, 37), &device).unwrap();
+            let (xt, wt, bt) = (x.as_tensor(), w.as_tensor(), b.as_tensor());
+            let ours = layer_norm(xt, Some((wt, bt)), 1e-5).unwrap();
+            let theirs = composed::layer_norm(xt, Some((wt, bt)), 1e-5).unwrap();
+            let diff = (&ours - &theirs)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(diff < 1e-5, "output: {diff}");
+            let grads = |y: &Tensor| {
+                let g = (y * &probe).unwrap().sum_all().unwrap().backward().unwrap();
+                [xt, wt, bt].map(|t| {
+                    let grad = g.get(t).expect("a gradient");
+                    assert!(!grad.track_op());
+                    grad.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+                })
+            };
+            for (name, (a, c)) in ["x", "w", "b"]
+                .iter()
+                .zip(grads(&ours).iter().zip(&grads(&theirs)))
+            {
+                let worst = a
+                    .iter()
+                    .zip(c)
+                    .map(|(p, q)| (p - q).abs())
+                    .fold(0f32, f32::max);
+                assert!(worst < 1e-4, "d{name}: {worst}");
+            }
         }
 
         #[test]
