@@ -287,28 +287,37 @@ fn run(
     let pairs = dims.batch * dims.heads;
     let macs = 2 * pairs * dims.queries * dims.keys * dims.head_width;
     let out = OutPtr(out.as_mut_ptr());
-    let pool = candle_core::utils::barrier_pool();
-    let parts = if macs >= SPLIT_MIN_MACS {
-        (pool.n_workers() + 1).min(threads).clamp(1, pairs)
-    } else {
-        1
-    };
-    let work = |part: usize| {
-        let (start, end) = (pairs * part / parts, pairs * (part + 1) / parts);
+    split_pairs(pairs, macs, threads, |range| {
         let mut scratch = Scratch::new(dims);
-        for pair in start..end {
+        for pair in range {
             // SAFETY: `path` runs here and takes this head width (checked by
             // `attention_with`), the slices were checked against `dims`, and `pair`
             // writes only its own head's columns.
             unsafe { head(path, dims, pair, q, k, v, out.get(), &mut scratch) };
         }
+    });
+}
+
+/// Runs `work` over `0..pairs` (batch, head) pairs: on this thread below [`SPLIT_MIN_MACS`]
+/// multiply-adds, else in contiguous ranges over candle's barrier pool, at most `threads`.
+pub(super) fn split_pairs(
+    pairs: usize,
+    macs: usize,
+    threads: usize,
+    work: impl Fn(std::ops::Range<usize>) + Sync,
+) {
+    let pool = candle_core::utils::barrier_pool();
+    let parts = if macs >= SPLIT_MIN_MACS {
+        (pool.n_workers() + 1).min(threads).clamp(1, pairs.max(1))
+    } else {
+        1
     };
     if parts == 1 {
-        work(0);
+        work(0..pairs);
     } else {
         pool.execute(|part| {
             if part < parts {
-                work(part);
+                work(pairs * part / parts..pairs * (part + 1) / parts);
             }
         });
     }

@@ -23,13 +23,12 @@
 use candle_core::Result;
 use gemm::Parallelism;
 
+use super::attention::split_pairs;
 use super::elementwise::{attention_score_grads, contiguous_f32};
 
 /// Queries per block: their scores and score gradients (2 x 64 x T_k floats, 154 KB at
 /// T_k = 300) stay in a core's L2.
 const QUERY_BLOCK_ROWS: usize = 64;
-/// Below this many multiply-adds a backward call stays on one thread.
-const SPLIT_MIN_MACS: usize = 1 << 18;
 
 /// Shapes of one backward call (as the forward pass checked them).
 #[derive(Clone, Copy, Debug)]
@@ -150,19 +149,12 @@ pub(super) fn backward(
         dv: grads.dv.as_mut_ptr(),
     };
     let macs = 5 * pairs * dims.queries * dims.keys * dims.head_width;
-    let pool = candle_core::utils::barrier_pool();
-    let parts = if macs >= SPLIT_MIN_MACS {
-        (pool.n_workers() + 1).min(threads).clamp(1, pairs.max(1))
-    } else {
-        1
-    };
-    let work = |part: usize| {
-        let (start, end) = (pairs * part / parts, pairs * (part + 1) / parts);
+    split_pairs(pairs, macs, threads, |range| {
         let rows = QUERY_BLOCK_ROWS.min(dims.queries);
         let mut probs = vec![0f32; rows * dims.keys];
         let mut d_scores = vec![0f32; rows * dims.keys];
         let (dq, dk, dv) = ptrs.get();
-        for pair in start..end {
+        for pair in range {
             // SAFETY: the slices hold the shapes `dims` describes (checked by the forward
             // pass and by `FusedAttention::bwd`); `pair` writes only its own head's elements
             // of the three gradients, whose lengths equal q's, k's and v's.
@@ -181,16 +173,7 @@ pub(super) fn backward(
                 )
             };
         }
-    };
-    if parts == 1 {
-        work(0);
-    } else {
-        pool.execute(|part| {
-            if part < parts {
-                work(part);
-            }
-        });
-    }
+    });
     grads
 }
 

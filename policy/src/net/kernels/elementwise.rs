@@ -788,18 +788,8 @@ pub mod differentiable {
             s3: &CpuStorage,
             l3: &Layout,
         ) -> Result<(CpuStorage, Shape)> {
-            let x = contiguous_f32(s1, l1, self.name())?;
-            let w = contiguous_f32(s2, l2, self.name())?;
-            let b = contiguous_f32(s3, l3, self.name())?;
-            let width = width_of(l1);
-            if w.len() != width || b.len() != width {
-                candle_core::bail!(
-                    "{}: weight {} and bias {} for rows of {width}",
-                    self.name(),
-                    w.len(),
-                    b.len()
-                );
-            }
+            let AffineInputs { x, w, b, width } =
+                affine_inputs(self.name(), (s1, l1), (s2, l2), (s3, l3))?;
             let op = LayerNormOp {
                 weight: Some(w),
                 bias: Some(b),
@@ -942,18 +932,8 @@ pub mod differentiable {
             s3: &CpuStorage,
             l3: &Layout,
         ) -> Result<(CpuStorage, Shape)> {
-            let x = contiguous_f32(s1, l1, self.name())?;
-            let w = contiguous_f32(s2, l2, self.name())?;
-            let b = contiguous_f32(s3, l3, self.name())?;
-            let width = width_of(l1);
-            if w.len() != width || b.len() != width {
-                candle_core::bail!(
-                    "{}: weight {} and bias {} for rows of {width}",
-                    self.name(),
-                    w.len(),
-                    b.len()
-                );
-            }
+            let AffineInputs { x, w, b, width } =
+                affine_inputs(self.name(), (s1, l1), (s2, l2), (s3, l3))?;
             let mut out = vec![0f32; x.len()];
             for (o, xr) in out.chunks_exact_mut(width).zip(x.chunks_exact(width)) {
                 for (((o, &xv), &wv), &bv) in o.iter_mut().zip(xr).zip(w).zip(b) {
@@ -977,6 +957,34 @@ pub mod differentiable {
             let b_grad = grad.apply_op1_no_bwd(&ColumnSums)?;
             Ok((Some(x_grad), Some(w_grad), Some(b_grad)))
         }
+    }
+
+    /// Rows `x (.., D)` and per-column `w, b (D)`, contiguous f32, and D.
+    struct AffineInputs<'a> {
+        x: &'a [f32],
+        w: &'a [f32],
+        b: &'a [f32],
+        width: usize,
+    }
+
+    fn affine_inputs<'a>(
+        name: &str,
+        (s1, l1): (&'a CpuStorage, &Layout),
+        (s2, l2): (&'a CpuStorage, &Layout),
+        (s3, l3): (&'a CpuStorage, &Layout),
+    ) -> Result<AffineInputs<'a>> {
+        let x = contiguous_f32(s1, l1, name)?;
+        let w = contiguous_f32(s2, l2, name)?;
+        let b = contiguous_f32(s3, l3, name)?;
+        let width = width_of(l1);
+        if w.len() != width || b.len() != width {
+            candle_core::bail!(
+                "{name}: weight {} and bias {} for rows of {width}",
+                w.len(),
+                b.len()
+            );
+        }
+        Ok(AffineInputs { x, w, b, width })
     }
 
     fn width_of(layout: &Layout) -> usize {

@@ -125,6 +125,7 @@ impl CustomOp3 for TrainLinear {
 
 #[cfg(test)]
 mod tests {
+    use super::super::max_abs_diff;
     use super::*;
     use candle_core::{Device, Var};
 
@@ -133,19 +134,6 @@ mod tests {
         let n = shape.iter().product();
         let values: Vec<f32> = (0..n).map(|_| rng.uniform_f32(-1.0, 1.0)).collect();
         Tensor::from_vec(values, shape, &Device::Cpu).unwrap()
-    }
-
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
     }
 
     /// The output and the three gradients of a weighted sum against candle's composed
