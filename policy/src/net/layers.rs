@@ -23,11 +23,7 @@ enum LinearWeights {
     Packed(Arc<PackedWeights>),
     /// Candle's matmul everywhere else (`weight` for training, where the layer is one
     /// differentiable node: [`super::kernels::linear_train`]).
-    Tensors {
-        weight: Tensor,
-        weight_t: Tensor,
-        bias: Tensor,
-    },
+    Tensors { weight: Tensor, bias: Tensor },
 }
 
 impl Linear {
@@ -66,15 +62,8 @@ impl Linear {
                 });
             }
         }
-        // A transposed view, not a copy: gemm's AVX2 kernel packed it faster than a
-        // materialised (in, out) copy, measured (`candle` path, other devices).
-        let weight_t = weight.t().map_err(candle("weight"))?;
         Ok(Self {
-            weights: LinearWeights::Tensors {
-                weight,
-                weight_t,
-                bias,
-            },
+            weights: LinearWeights::Tensors { weight, bias },
         })
     }
 
@@ -95,11 +84,7 @@ impl Linear {
                 x.dtype(),
                 x.device()
             ),
-            LinearWeights::Tensors {
-                weight,
-                weight_t,
-                bias,
-            } => {
+            LinearWeights::Tensors { weight, bias } => {
                 let trains = x.track_op() || weight.track_op() || bias.track_op();
                 let y = if trains
                     && [x, weight, bias]
@@ -108,13 +93,17 @@ impl Linear {
                 {
                     super::kernels::linear_train::linear(x, weight, bias)?
                 } else {
+                    // A transposed view, not a copy: gemm's AVX2 kernel packed it faster
+                    // than a materialised (in, out) copy, measured (`candle` path, other
+                    // devices).
+                    let weight_t = weight.t()?;
                     let y = match x.dims() {
                         [b, t, k] => {
                             x.reshape((b * t, *k))?
-                                .matmul(weight_t)?
+                                .matmul(&weight_t)?
                                 .reshape((*b, *t, ()))?
                         }
-                        _ => x.matmul(weight_t)?,
+                        _ => x.matmul(&weight_t)?,
                     };
                     if trains {
                         super::kernels::elementwise::differentiable::bias_add(&y, bias)?

@@ -18,8 +18,8 @@
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::attention_backward::{self, cpu_values, BackwardDims};
-use super::elementwise::{contiguous_f32, exp_approx, lane_reduce};
+use super::attention_backward::{self, BackwardDims};
+use super::elementwise::{contiguous_f32, cpu_values, exp_approx, lane_reduce};
 use super::KernelPath;
 use crate::net::layers::{attend, attend_transposed, merge_heads, split_heads};
 

@@ -20,11 +20,10 @@
 //! nothing is copied into head-major order; pairs are split over candle's barrier pool as
 //! in the forward pass, each writing only its own head's columns.
 
-use candle_core::Result;
 use gemm::Parallelism;
 
 use super::attention::split_pairs;
-use super::elementwise::{attention_score_grads, contiguous_f32};
+use super::elementwise::attention_score_grads;
 
 /// Queries per block: their scores and score gradients (2 x 64 x T_k floats, 154 KB at
 /// T_k = 300) stay in a core's L2.
@@ -338,18 +337,5 @@ unsafe fn pair_backward(
             );
         }
         i0 += rows;
-    }
-}
-
-/// The f32 values of a contiguous CPU tensor's storage (held by `storage`), or an error
-/// naming `what`.
-pub(super) fn cpu_values<'a>(
-    storage: &'a candle_core::Storage,
-    layout: &candle_core::Layout,
-    what: &str,
-) -> Result<&'a [f32]> {
-    match storage {
-        candle_core::Storage::Cpu(cpu) => contiguous_f32(cpu, layout, what),
-        _ => candle_core::bail!("{what}: the fused attention's backward pass runs on the CPU"),
     }
 }

@@ -90,6 +90,20 @@ pub(crate) fn contiguous_f32<'a>(
     Ok(&data[start..end])
 }
 
+/// The f32 values of a contiguous CPU tensor's storage (held by `storage`, from
+/// `Tensor::storage_and_layout`), or an error naming `what`: how a backward pass reads the
+/// tensors candle hands it.
+pub(crate) fn cpu_values<'a>(
+    storage: &'a candle_core::Storage,
+    layout: &Layout,
+    what: &str,
+) -> Result<&'a [f32]> {
+    match storage {
+        candle_core::Storage::Cpu(cpu) => contiguous_f32(cpu, layout, what),
+        _ => candle_core::bail!("{what}: a CPU tensor is needed here"),
+    }
+}
+
 /// GELU; its backward pass is taken by [`differentiable::gelu`] (inference applies it
 /// without one).
 struct Gelu;
@@ -206,11 +220,8 @@ fn attention_score_grads_body(
         .zip(d_scores.chunks_exact_mut(keys))
         .zip(deltas)
     {
-        let max = lane_reduce(p, f32::NEG_INFINITY, f32::max);
-        for value in p.iter_mut() {
-            *value = exp_approx(*value - max);
-        }
-        let inv_sum = 1.0 / lane_reduce(p, 0.0, |a, b| a + b);
+        // The forward kernel's own softmax (inlined: it runs in this copy's width).
+        let inv_sum = super::attention::softmax_row(p);
         for (p_j, ds_j) in p.iter_mut().zip(ds.iter_mut()) {
             *p_j *= inv_sum;
             *ds_j = *p_j * (*ds_j - delta);
@@ -618,7 +629,10 @@ pub fn softmax_last_dim(x: &Tensor) -> Result<Tensor> {
 /// training runs at the kernels' speed (`apply_op1_no_bwd` would silently cut the graph).
 /// On other devices, or for other dtypes, candle's composed ops (`composed`) do the same.
 pub mod differentiable {
-    use super::{contiguous_f32, exp_approx, lane_reduce, on_cpu_f32, sum_of_squares, LayerNormOp};
+    use super::{
+        contiguous_f32, cpu_values, exp_approx, lane_reduce, on_cpu_f32, sum_of_squares,
+        LayerNormOp,
+    };
     use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 
     /// GELU (tanh approximation), with its derivative as the backward pass.
@@ -762,18 +776,6 @@ pub mod differentiable {
         eps: f32,
     }
 
-    /// The f32 values of a contiguous CPU tensor's storage (held by `storage`).
-    fn values<'a>(
-        storage: &'a candle_core::Storage,
-        layout: &Layout,
-        what: &str,
-    ) -> Result<&'a [f32]> {
-        match storage {
-            candle_core::Storage::Cpu(cpu) => contiguous_f32(cpu, layout, what),
-            _ => candle_core::bail!("{what}: a CPU tensor"),
-        }
-    }
-
     impl candle_core::CustomOp3 for AffineLayerNorm {
         fn name(&self) -> &'static str {
             "eatr-affine-layer-norm"
@@ -822,9 +824,9 @@ pub mod differentiable {
             let (xs, xl) = x.storage_and_layout();
             let (ws, wl) = w.storage_and_layout();
             let (gs, gl) = grad.storage_and_layout();
-            let x_values = values(&xs, xl, self.name())?;
-            let w_values = values(&ws, wl, self.name())?;
-            let g_values = values(&gs, gl, self.name())?;
+            let x_values = cpu_values(&xs, xl, self.name())?;
+            let w_values = cpu_values(&ws, wl, self.name())?;
+            let g_values = cpu_values(&gs, gl, self.name())?;
             let width = w_values.len().max(1);
             let n = width as f32;
             let mut dx = vec![0f32; x_values.len()];
