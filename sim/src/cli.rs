@@ -78,11 +78,15 @@ pub struct EpisodeArgs {
     pub condition: Condition,
     pub positions: PositionSet,
     pub instruction: Option<String>,
+    /// The `place` subtask's instruction instead of the task's (it must name a basket); the
+    /// other subtasks keep theirs. Not with `instruction`.
+    pub place_instruction: Option<String>,
     pub timeout_s: f64,
     pub latency_s: f64,
 }
 
-fn check_output(path: &Path) -> Result<(), SimError> {
+/// An output file can be written: its folder exists (checked before anything runs).
+pub fn check_output(path: &Path) -> Result<(), SimError> {
     let parent = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -142,13 +146,24 @@ pub fn check_episode(config: &Config, args: &EpisodeArgs) -> Result<(), SimError
             format!("must be >= 0, got {} s", args.latency_s),
         ));
     }
-    if let Some(text) = &args.instruction {
+    if args.instruction.is_some() && args.place_instruction.is_some() {
+        return Err(SimError::bad(
+            "--instruction",
+            "one instruction for the whole episode replaces the task's, place's included: \
+             give it or a place instruction, not both",
+        ));
+    }
+    for (what, text) in [
+        ("--instruction", &args.instruction),
+        ("place instruction", &args.place_instruction),
+    ] {
+        let Some(text) = text else { continue };
         if text.len() > 256 {
-            return Err(SimError::bad("--instruction", "at most 256 bytes"));
+            return Err(SimError::bad(what, "at most 256 bytes"));
         }
         if crate::instruction::basket_target(text).is_none() {
             return Err(SimError::bad(
-                "--instruction",
+                what,
                 format!("{text:?} names no basket (red, blue, left or right)"),
             ));
         }
@@ -456,6 +471,10 @@ fn lockstep_settings(
         Some(text) => crate::Instructions::One(text.clone()),
         None => crate::Instructions::of_task(config)?,
     };
+    let instructions = match &args.place_instruction {
+        Some(text) => instructions.with_place(text),
+        None => instructions,
+    };
     let mut settings = crate::LockstepSettings::with_instructions(config, instructions);
     settings.timeout_s = args.timeout_s;
     settings.policy_latency_s = args.latency_s;
@@ -509,6 +528,7 @@ mod tests {
             condition: Condition::Clean,
             positions: PositionSet::Id,
             instruction: Some("put it in the red basket".into()),
+            place_instruction: None,
             timeout_s: 120.0,
             latency_s: 0.05,
         };

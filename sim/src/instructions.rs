@@ -49,6 +49,22 @@ impl Instructions {
         ))
     }
 
+    /// The same, with `text` as the `place` subtask's instruction (one instruction for the
+    /// whole episode stays as it is: it has no place of its own).
+    pub fn with_place(self, text: &str) -> Self {
+        match self {
+            Instructions::One(one) => Instructions::One(one),
+            Instructions::PerSubtask(mut texts) => {
+                if let Some(k) = SUBTASKS.iter().position(|&s| s == "place") {
+                    if let Some(slot) = texts.get_mut(k) {
+                        *slot = text.to_string();
+                    }
+                }
+                Instructions::PerSubtask(texts)
+            }
+        }
+    }
+
     /// The instruction in force while subtask `subtask` (index into [`SUBTASKS`]) is in
     /// progress; `None` (all done): the last one.
     pub fn in_force(&self, subtask: Option<usize>) -> &str {
@@ -79,6 +95,9 @@ mod tests {
         assert_eq!(task.in_force(Some(0)), "look around for the bottle");
         assert_eq!(task.in_force(Some(3)), "put the bottle in the blue basket");
         assert_eq!(task.in_force(None), "return to the start position");
+        let red = task.clone().with_place("put the bottle in the red basket");
+        assert_eq!(red.in_force(Some(3)), "put the bottle in the red basket");
+        assert_eq!(red.in_force(Some(2)), "grasp the bottle");
         let one = Instructions::One("put it in the red basket".into());
         assert_eq!(one.in_force(Some(2)), "put it in the red basket");
         assert_eq!(one.in_force(None), "put it in the red basket");

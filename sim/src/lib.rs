@@ -10,6 +10,8 @@
 //!   time) a renderer in another process needs.
 //! - [`truth`]: [`task_truth`], pure over a `SimState`: bottle pose, grasped, placed_in,
 //!   returned.
+//! - [`eval`]: the method's evaluation: which trials, what each records, the metrics with
+//!   Wilson intervals (`eatrctl sim eval`).
 //! - [`occlusion`]: the occluder placement from the two camera frusta.
 //! - [`policy`]: [`policy::LockstepPolicy`], what drives a lockstep episode (the expert, a
 //!   network), and what it is handed at a tick.
@@ -29,6 +31,7 @@ pub mod camera;
 pub mod cli;
 pub mod episode;
 pub mod error;
+pub mod eval;
 pub mod instruction;
 pub mod instructions;
 pub mod judge;

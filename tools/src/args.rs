@@ -128,6 +128,16 @@ pub fn episodes(text: &str) -> Result<usize, String> {
     count(text, 1, 100_000)
 }
 
+/// Trials of one `eatrctl sim eval`: 1 to ten thousand (`eatr_sim::eval::MAX_TRIALS`).
+pub fn trials(text: &str) -> Result<usize, String> {
+    count(text, 1, 10_000)
+}
+
+/// Parallel jobs (`--jobs`): 1 to 64.
+pub fn jobs(text: &str) -> Result<usize, String> {
+    count(text, 1, 64)
+}
+
 /// Training steps of one run: 1 to a hundred million.
 pub fn train_steps(text: &str) -> Result<usize, String> {
     count(text, 1, 100_000_000)

@@ -12,6 +12,7 @@ mod printable;
 mod record;
 mod scene;
 mod sim;
+mod sim_eval;
 mod sim_model;
 mod status;
 mod stitch;

@@ -28,6 +28,15 @@ pub enum SimCmd {
     /// Exit code 0: the episodes ran (whether they succeeded or not); 1: MuJoCo unavailable,
     /// the MJCF broken or the network failed; 2: bad arguments or weights that do not load.
     Episode(EpisodeOpts),
+    /// The method's evaluation of a policy: `--trials N` seeded lockstep trials (scenes
+    /// `seed ..`, the same for every policy), ID and/or OOD positions, side and/or colour
+    /// instructions, and the method's metrics — full-task, grasp and stage success, ID/OOD
+    /// stage success, semantic compliance, occlusion recovery — each with its Wilson 95%
+    /// interval, written to `--out F.json` with every trial (docs/evaluation.md).
+    ///
+    /// Exit code 0: the trials ran (whatever they scored); 1: MuJoCo unavailable or a trial
+    /// failed to run; 2: bad arguments or weights that do not load.
+    Eval(crate::sim_eval::EvalOpts),
     /// Print the task world's MJCF for the config (the humanoid, its stereo rig and the scene).
     Mjcf {
         /// Free the pelvis (a free joint) instead of the fixed mount.
@@ -107,6 +116,10 @@ pub struct WorldOpts {
     /// system (`task.file`, else config/tasks/bottle-to-basket.toml).
     #[arg(long, value_name = "TEXT")]
     pub instruction: Option<String>,
+    /// The `place` subtask's instruction instead of the task's (it must name a basket, e.g.
+    /// "put the bottle in the left basket"); the other subtasks keep the task's.
+    #[arg(long, value_name = "TEXT", conflicts_with = "instruction")]
+    pub place_instruction: Option<String>,
     /// Simulated time after which an episode fails, s.
     #[arg(long, default_value_t = 120.0, value_parser = eatr_tools::args::duration_s)]
     pub timeout_s: f64,
@@ -124,6 +137,7 @@ impl WorldOpts {
             condition: self.condition.parse::<Condition>()?,
             positions: self.positions.parse::<PositionSet>()?,
             instruction: self.instruction.clone(),
+            place_instruction: self.place_instruction.clone(),
             timeout_s: self.timeout_s,
             latency_s: self.latency_ms / 1000.0,
         })
@@ -132,6 +146,7 @@ impl WorldOpts {
 
 /// `sim episode`: every argument checked (and the weights loaded) before the first episode.
 fn episodes(config: &Config, o: &EpisodeOpts) -> ExitCode {
+    eatr_policy::net::set_thread_defaults();
     let mut seeds = Vec::with_capacity(o.episodes);
     for k in 0..o.episodes as u64 {
         let Some(seed) = o.seed.checked_add(k) else {
@@ -280,6 +295,7 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
             }
         }
         SimCmd::Episode(o) => episodes(config, &o),
+        SimCmd::Eval(o) => crate::sim_eval::run(config, &o),
         SimCmd::Mjcf { free_base } => {
             let options = eatr_sim::mjcf::MjcfOptions {
                 base: if free_base {

@@ -23,7 +23,7 @@ use eatr_policy::robot::robot_net_config;
 use eatr_rt_config::Config;
 use eatr_train::checkpoint::{self, RunRecord};
 use eatr_train::features::{feature_bytes, featurise, featurise_with, FrozenEncoder};
-use eatr_train::{AdamWConfig, TrainConfig, Trainer};
+use eatr_train::{AdamWConfig, Balance, TrainConfig, Trainer};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -45,6 +45,11 @@ pub struct TrainArgs {
     /// Seed of the initial weights (without --init), the data order, times and noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// How often each frame comes in an epoch: `frames` (every frame once) or `tasks` (a
+    /// task with fewer frames repeats, up to 8x, so each instruction comes about as often as
+    /// the one with the most frames: docs/training.md).
+    #[arg(long, default_value_t = Balance::Frames, value_name = "frames|tasks")]
+    balance: Balance,
     /// Start from these weights (same variant and preset) instead of seeded ones.
     #[arg(long, value_name = "W0.safetensors", conflicts_with = "resume")]
     init: Option<PathBuf>,
@@ -399,6 +404,7 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         lr: args.lr,
         seed: args.seed,
         optimizer: AdamWConfig::default(),
+        balance: args.balance,
     };
     let mut trainer = match adapter_stride {
         None => Trainer::new(&start.net, start.tensors, featurised.set, train_config),
@@ -416,9 +422,9 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         let r = &ckpt.record;
         if r.config != train_config {
             return Err(bad(format!(
-                "the checkpoint's run had --steps {} --batch {} --lr {} --seed {}; give the \
-                 same to resume it",
-                r.config.steps, r.config.batch, r.config.lr, r.config.seed
+                "the checkpoint's run had --steps {} --batch {} --lr {} --seed {} --balance {}; \
+                 give the same to resume it",
+                r.config.steps, r.config.batch, r.config.lr, r.config.seed, r.config.balance
             )));
         }
         if r.dataset != featurised.fingerprint {

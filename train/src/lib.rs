@@ -24,6 +24,7 @@ pub mod schedule;
 pub mod trainer;
 
 pub use optimizer::{AdamW, AdamWConfig, StepReport};
+pub use order::Balance;
 pub use samples::{EpisodeFeatures, SampleShape, TrainingSet};
 pub use schedule::WarmupCosine;
 pub use trainer::{StepLog, TrainConfig, TrainError, Trainer};

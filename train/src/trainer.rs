@@ -10,7 +10,7 @@ use eatr_policy::net::pretrained::{feature_channels, Adapters, MiniLm};
 use eatr_policy::net::{BuildError, EatrStereo, NetConfig, Observation, Scope};
 
 use crate::optimizer::{AdamW, AdamWConfig};
-use crate::order::DataOrder;
+use crate::order::{self, Balance, DataOrder};
 use crate::samples::TrainingSet;
 use crate::schedule::WarmupCosine;
 
@@ -26,6 +26,9 @@ pub struct TrainConfig {
     /// Seed of the data order, the times and the noise.
     pub seed: u64,
     pub optimizer: AdamWConfig,
+    /// How often each sample comes in an epoch (checkpoints from before it: every frame once).
+    #[serde(default)]
+    pub balance: Balance,
 }
 
 /// A run cannot start or go on.
@@ -139,12 +142,18 @@ impl Trainer {
             .transpose()
             .map_err(|e| TrainError::Adapters(e.to_string()))?;
         let optimizer = AdamW::new(scope.vars(), config.optimizer)?;
+        let tasks: Vec<usize> = (0..set.len()).map(|i| set.task_of(i)).collect();
+        let order = DataOrder::with_repeats(
+            config.seed,
+            &order::repeats(config.balance, &tasks),
+            config.batch,
+        );
         Ok(Self {
             net,
             adapters,
             optimizer,
             schedule: WarmupCosine::new(config.lr, config.steps),
-            order: DataOrder::new(config.seed, set.len(), config.batch),
+            order,
             set,
             config,
             device,
@@ -430,6 +439,7 @@ mod tests {
             lr: 1e-3,
             seed: 5,
             optimizer: AdamWConfig::default(),
+            balance: Balance::Frames,
         }
     }
 

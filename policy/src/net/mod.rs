@@ -58,4 +58,4 @@ pub use kernels::{KernelPath, KernelsError};
 pub use model::{BuildError, EatrStereo, Observation, StepContext};
 pub use policy::{init_weights, EatrPolicy, PolicyError};
 pub use tensors::{Scope, WeightError};
-pub use threads::set_thread_defaults;
+pub use threads::{set_thread_defaults, set_thread_defaults_shared};

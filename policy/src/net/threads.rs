@@ -26,9 +26,17 @@ pub fn thread_count_label() -> String {
 /// not. Call it at process start, after the CPU affinity is set and before other threads
 /// exist or candle runs anything (changing the environment races with threads reading it).
 pub fn set_thread_defaults() {
+    set_thread_defaults_shared(1);
+}
+
+/// [`set_thread_defaults`] for a process that runs `networks` copies of the network at once
+/// (`eatrctl sim eval --jobs`): each gets its share of the CPUs, at least one. More threads
+/// than CPUs would make the workers of one copy spin while another copy holds the CPU.
+pub fn set_thread_defaults_shared(networks: usize) {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-        std::env::set_var("RAYON_NUM_THREADS", cpus.to_string());
+        let share = (cpus / networks.max(1)).max(1);
+        std::env::set_var("RAYON_NUM_THREADS", share.to_string());
     }
     if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
         std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", SPIN_LIMIT.to_string());
