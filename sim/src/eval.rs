@@ -106,6 +106,29 @@ impl InstructionChoice {
     }
 }
 
+impl InstructionChoice {
+    /// The `place` instruction of the `k`-th trial (or demonstration run) of a set: the
+    /// two baskets in turn, side and colour in turn for [`InstructionChoice::Both`];
+    /// `None` for the task's own.
+    pub fn place_instruction(self, k: usize) -> Option<&'static str> {
+        match self {
+            InstructionChoice::Task => None,
+            InstructionChoice::Side => Some(place_instruction(InstructionKind::Side, k % 2 == 1)),
+            InstructionChoice::Colour => {
+                Some(place_instruction(InstructionKind::Colour, k % 2 == 1))
+            }
+            InstructionChoice::Both => {
+                let kind = if k % 2 == 0 {
+                    InstructionKind::Side
+                } else {
+                    InstructionKind::Colour
+                };
+                Some(place_instruction(kind, (k / 2) % 2 == 1))
+            }
+        }
+    }
+}
+
 impl FromStr for InstructionChoice {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, SimError> {
@@ -187,28 +210,11 @@ pub fn plan_trials(
                     index / 2,
                 ),
             };
-            let place = match instructions {
-                InstructionChoice::Task => None,
-                InstructionChoice::Side => {
-                    Some(place_instruction(InstructionKind::Side, k % 2 == 1))
-                }
-                InstructionChoice::Colour => {
-                    Some(place_instruction(InstructionKind::Colour, k % 2 == 1))
-                }
-                InstructionChoice::Both => {
-                    let kind = if k % 2 == 0 {
-                        InstructionKind::Side
-                    } else {
-                        InstructionKind::Colour
-                    };
-                    Some(place_instruction(kind, (k / 2) % 2 == 1))
-                }
-            };
             TrialPlan {
                 index,
                 seed: seed + index as u64,
                 positions,
-                place_instruction: place.map(str::to_string),
+                place_instruction: instructions.place_instruction(k).map(str::to_string),
             }
         })
         .collect())

@@ -42,6 +42,17 @@ pub struct DemoArgs {
     /// Give up after this many attempts in all (default: 2 x --episodes + 10).
     #[arg(long, value_parser = eatr_tools::args::episodes)]
     max_attempts: Option<usize>,
+    /// The `place` instruction of each run, in turn: the task file's (`task`, the default),
+    /// the basket on a side (`side`: left, right), of a colour (`colour`: red, blue), or side
+    /// and colour in turn (`both`) — what `sim eval --instructions` asks of a network. Not with
+    /// --instruction or --place-instruction.
+    #[arg(
+        long,
+        default_value = "task",
+        value_name = "task|side|colour|both",
+        conflicts_with_all = ["instruction", "place_instruction"]
+    )]
+    place_instructions: String,
     /// The dataset directory (must not exist, or be empty).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -168,6 +179,10 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         .world
         .episode("expert", args.seed)
         .map_err(|e| bad(e.to_string()))?;
+    let place_cycle: eatr_sim::eval::InstructionChoice = args
+        .place_instructions
+        .parse()
+        .map_err(|e: SimError| bad(e.to_string()))?;
     let mut spec = dataset_spec(config).map_err(bad)?;
     if args.video {
         spec.images = ImageStorage::Video;
@@ -207,6 +222,9 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
                     args.out.display()
                 ),
             ));
+        }
+        if let Some(text) = place_cycle.place_instruction(attempts) {
+            episode.place_instruction = Some(text.to_string());
         }
         let mut frames = Vec::new();
         let mut frame_error = None;

@@ -314,3 +314,51 @@ fn bad_evaluation_arguments_are_refused_with_what_is_wrong() {
     );
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn demonstrations_can_take_the_instructions_an_evaluation_gives() {
+    let dir = temp_dir("sim-eval-demo");
+    let data = dir.0.join("demo");
+    run(eatrctl().args([
+        "demo",
+        "--episodes",
+        "2",
+        "--seed",
+        "30",
+        "--place-instructions",
+        "side",
+        "--out",
+        path(&data),
+    ]));
+    let info = run(eatrctl().args(["dataset", "info", path(&data), "--json"]));
+    let info: Value = serde_json::from_str(info.trim()).unwrap();
+    let tasks: Vec<&str> = info["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    // Run 1 is told "left", run 2 "right"; neither is told the task file's "blue".
+    for text in [
+        "put the bottle in the left basket",
+        "put the bottle in the right basket",
+    ] {
+        assert!(tasks.contains(&text), "{text}: {tasks:?}");
+    }
+    assert!(!tasks.contains(&"put the bottle in the blue basket"), "{tasks:?}");
+    let output = eatrctl()
+        .args([
+            "demo",
+            "--episodes",
+            "1",
+            "--place-instructions",
+            "both",
+            "--place-instruction",
+            "put the bottle in the red basket",
+            "--out",
+        ])
+        .arg(dir.0.join("other"))
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2), "one or the other");
+}
