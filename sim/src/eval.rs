@@ -20,7 +20,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::episode::{BasketColour, Condition, EpisodeSpec, PositionSet};
+use crate::episode::{BasketColour, Condition, EpisodeSpec, PositionSet, Side};
 use crate::instruction::{basket_target, BasketTarget};
 use crate::SimError;
 
@@ -255,6 +255,10 @@ pub struct Trial {
     pub subtasks: Vec<SubtaskTime>,
     pub min_hand_to_bottle_m: f64,
     pub max_bottle_lift_m: f64,
+    /// The gripper that came closest to the bottle, and the bottle's side of the centre line
+    /// (the expert reaches with the hand on that side).
+    pub nearest_hand: Option<Side>,
+    pub bottle_side: Side,
     /// Wall time the trial took, s.
     pub wall_s: f64,
 }
@@ -331,8 +335,25 @@ impl Trial {
             subtasks,
             min_hand_to_bottle_m: metres("min_hand_to_bottle_m")?,
             max_bottle_lift_m: metres("max_bottle_lift_m")?,
+            nearest_hand: match episode["nearest_hand"].as_str() {
+                None if episode["nearest_hand"].is_null() => None,
+                Some(text) => Some(side(text).ok_or_else(|| broken("nearest_hand"))?),
+                None => return Err(broken("nearest_hand")),
+            },
+            bottle_side: episode["bottle_side"]
+                .as_str()
+                .and_then(side)
+                .ok_or_else(|| broken("bottle_side"))?,
             wall_s: metres("wall_s")?,
         })
+    }
+}
+
+fn side(text: &str) -> Option<Side> {
+    match text {
+        "left" => Some(Side::Left),
+        "right" => Some(Side::Right),
+        _ => None,
     }
 }
 
@@ -413,6 +434,9 @@ pub struct Summary {
     pub colour_compliance: Rate,
     /// Occluded condition only (`n` 0 otherwise): a lift within [`RECOVERY_TIMEOUT_S`].
     pub recovery_success: Rate,
+    /// Over all trials: the gripper that came closest to the bottle is the one on the
+    /// bottle's side (the expert's choice) — where a policy that fails `grasp` went wrong.
+    pub hand_on_bottle_side: Rate,
     /// Mean recovery time over the recovered trials, s; null when none recovered.
     pub mean_recovery_time_s: Option<f64>,
     /// Mean times over the trials that reached them, s.
@@ -465,6 +489,7 @@ impl Summary {
             side_compliance: count(&placed(Some(InstructionKind::Side)), complied),
             colour_compliance: count(&placed(Some(InstructionKind::Colour)), complied),
             recovery_success: count(&occluded, |t| t.recovery_s.is_some()),
+            hand_on_bottle_side: count(&all, |t| t.nearest_hand == Some(t.bottle_side)),
             mean_recovery_time_s: mean(occluded.iter().filter_map(|t| t.recovery_s)),
             mean_t_grasp_s: mean(trials.iter().filter_map(|t| t.t_grasp_s)),
             mean_t_total_s: mean(trials.iter().filter_map(|t| t.t_total_s)),
@@ -513,6 +538,8 @@ mod tests {
             subtasks: Vec::new(),
             min_hand_to_bottle_m: 0.0,
             max_bottle_lift_m: 0.0,
+            nearest_hand: Some(Side::Left),
+            bottle_side: if grasp { Side::Left } else { Side::Right },
             wall_s: 1.0,
         }
     }
@@ -557,6 +584,10 @@ mod tests {
         assert_eq!(s.recovery_success.n, 0);
         assert_eq!(s.recovery_success.rate, None);
         assert_eq!(s.mean_recovery_time_s, None);
+        assert_eq!(
+            s.hand_on_bottle_side.k, 3,
+            "the three that grasped took the bottle's side"
+        );
     }
 
     #[test]

@@ -96,6 +96,11 @@ pub struct EpisodeResult {
     /// highest the bottle was lifted, m: how near a policy that did not succeed came.
     pub min_hand_to_bottle_m: f64,
     pub max_bottle_lift_m: f64,
+    /// The gripper that came closest (`null` for an episode of no tick), and the side of
+    /// the centre line the bottle stands on (left: y >= 0): the expert takes the hand on
+    /// the bottle's side, so the two differing says a policy reached with the other hand.
+    pub nearest_hand: Option<Side>,
+    pub bottle_side: Side,
     /// Episode time to success, s.
     pub t_total_s: Option<f64>,
     pub subtasks: Vec<SubtaskResult>,
@@ -241,6 +246,7 @@ impl Lockstep {
         let mut success_t: Option<f64> = None;
         let mut truth: TaskTruth;
         let (mut min_hand_m, mut max_lift_m) = (f64::INFINITY, 0f64);
+        let mut nearest_hand: Option<Side> = None;
         let max_ticks = (s.timeout_s / clock.tick_s).ceil() as u64;
         let mut tick = 0u64;
         loop {
@@ -249,7 +255,12 @@ impl Lockstep {
             let t_ep = ((ep.world.time_s() - t0) * 1e3).round() / 1e3;
             let state = ep.world.state();
             truth = task_truth(&state, &params);
-            min_hand_m = min_hand_m.min(truth.hand_to_bottle_m[0].min(truth.hand_to_bottle_m[1]));
+            for (hand, side) in [(0, Side::Left), (1, Side::Right)] {
+                if truth.hand_to_bottle_m[hand] < min_hand_m {
+                    min_hand_m = truth.hand_to_bottle_m[hand];
+                    nearest_hand = Some(side);
+                }
+            }
             max_lift_m = max_lift_m.max(truth.bottle_lift_m);
             self.judge(
                 &truth,
@@ -341,6 +352,12 @@ impl Lockstep {
             // Rounded to the mm: no float dust in the JSON.
             min_hand_to_bottle_m: (min_hand_m * 1e3).round() / 1e3,
             max_bottle_lift_m: (max_lift_m * 1e3).round() / 1e3,
+            nearest_hand,
+            bottle_side: if spec.bottle_xy_m[1] >= 0.0 {
+                Side::Left
+            } else {
+                Side::Right
+            },
             t_total_s: success_t,
             subtasks,
             sim_s: ((ep.world.time_s() - t0) * 1e3).round() / 1e3,

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{eatrctl, run, temp_dir};
+use common::{eatrctl, init_tiny, run, temp_dir};
 use serde_json::Value;
 use std::path::Path;
 
@@ -107,6 +107,12 @@ fn assert_summary_follows_from_trials(report: &Value) {
         |t| t["placed_in"] == t["instructed"],
         "compliance",
     );
+    assert_rate(
+        &s["hand_on_bottle_side"],
+        &trials,
+        |t| t["nearest_hand"] == t["bottle_side"],
+        "hand",
+    );
     let occluded = report["condition"] == "occluded";
     let recovery_set: Vec<&Value> = if occluded { trials.clone() } else { Vec::new() };
     assert_rate(
@@ -185,6 +191,10 @@ fn the_experts_evaluation_splits_positions_and_instructions_and_sums_up_its_tria
         // The privileged expert does the task and follows the instruction.
         assert_eq!(trial["success"], true, "{trial}");
         assert_eq!(trial["placed_in"], trial["instructed"], "{trial}");
+        assert_eq!(
+            trial["nearest_hand"], trial["bottle_side"],
+            "the hand on its side"
+        );
         assert!(
             trial["recovery_s"].is_null(),
             "no recovery outside occlusion"
@@ -199,16 +209,7 @@ fn the_experts_evaluation_splits_positions_and_instructions_and_sums_up_its_tria
 fn a_small_networks_occluded_trials_are_its_lockstep_episodes() {
     let dir = temp_dir("sim-eval-model");
     let weights = dir.0.join("tiny.safetensors");
-    run(eatrctl().args([
-        "model",
-        "init",
-        "--preset",
-        "tiny",
-        "--seed",
-        "4",
-        "--out",
-        path(&weights),
-    ]));
+    init_tiny("eatr", Some(4), &weights);
     let out = dir.0.join("tiny.json");
     run(eatrctl().args([
         "sim",
@@ -345,7 +346,10 @@ fn demonstrations_can_take_the_instructions_an_evaluation_gives() {
     ] {
         assert!(tasks.contains(&text), "{text}: {tasks:?}");
     }
-    assert!(!tasks.contains(&"put the bottle in the blue basket"), "{tasks:?}");
+    assert!(
+        !tasks.contains(&"put the bottle in the blue basket"),
+        "{tasks:?}"
+    );
     let output = eatrctl()
         .args([
             "demo",
