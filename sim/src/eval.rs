@@ -118,7 +118,7 @@ impl InstructionChoice {
                 Some(place_instruction(InstructionKind::Colour, k % 2 == 1))
             }
             InstructionChoice::Both => {
-                let kind = if k % 2 == 0 {
+                let kind = if k.is_multiple_of(2) {
                     InstructionKind::Side
                 } else {
                     InstructionKind::Colour
@@ -202,7 +202,7 @@ pub fn plan_trials(
                 PositionChoice::Id => (PositionSet::Id, index),
                 PositionChoice::Ood => (PositionSet::Ood, index),
                 PositionChoice::Both => (
-                    if index % 2 == 0 {
+                    if index.is_multiple_of(2) {
                         PositionSet::Id
                     } else {
                         PositionSet::Ood

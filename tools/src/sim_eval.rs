@@ -186,7 +186,7 @@ fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
     eatr_sim::cli::check_output(&o.out).map_err(bad)?;
     let task_place = Instructions::of_task(config)
         .map_err(bad)?
-        .in_force(Some(3))
+        .in_force(eatr_sim::SUBTASKS.iter().position(|&s| s == "place"))
         .to_string();
     let model = if o.policy == "model" {
         let weights = match &o.weights {
