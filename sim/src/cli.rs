@@ -271,15 +271,15 @@ impl EpisodeRunner {
         Err(SimError::NoMujoco)
     }
 
-    /// Runs episode `args` driven by `policy` (fresh for the episode) and returns the
-    /// contract's JSON object (`sim episode --json`).
+    /// Runs episode `args` driven by `policy` (fresh for the episode) and returns what it
+    /// did (`sim episode --json` prints it).
     #[cfg(feature = "mujoco")]
     pub fn run(
         &mut self,
         config: &Config,
         args: &EpisodeArgs,
         policy: &mut dyn LockstepPolicy,
-    ) -> Result<serde_json::Value, SimError> {
+    ) -> Result<crate::EpisodeResult, SimError> {
         use crate::{EpisodeSpec, Lockstep};
         check_episode(config, args)?;
         let spec = EpisodeSpec::sample(args.seed, args.condition, args.positions);
@@ -297,7 +297,7 @@ impl EpisodeRunner {
         if let Some(trace) = self.trace.as_mut() {
             trace.flush()?;
         }
-        serde_json::to_value(&result).map_err(|e| SimError::State(e.to_string()))
+        Ok(result)
     }
 
     /// [`EpisodeRunner::run`] with a fresh scripted expert as the policy.
@@ -306,7 +306,7 @@ impl EpisodeRunner {
         &mut self,
         config: &Config,
         args: &EpisodeArgs,
-    ) -> Result<serde_json::Value, SimError> {
+    ) -> Result<crate::EpisodeResult, SimError> {
         let mut expert = crate::Expert::new(config)?;
         self.run(config, args, &mut expert)
     }
@@ -316,7 +316,7 @@ impl EpisodeRunner {
         &mut self,
         config: &Config,
         args: &EpisodeArgs,
-    ) -> Result<serde_json::Value, SimError> {
+    ) -> Result<crate::EpisodeResult, SimError> {
         check_episode(config, args)?;
         Err(SimError::NoMujoco)
     }
@@ -327,7 +327,7 @@ impl EpisodeRunner {
         config: &Config,
         args: &EpisodeArgs,
         _policy: &mut dyn LockstepPolicy,
-    ) -> Result<serde_json::Value, SimError> {
+    ) -> Result<crate::EpisodeResult, SimError> {
         check_episode(config, args)?;
         Err(SimError::NoMujoco)
     }

@@ -22,6 +22,7 @@ use std::str::FromStr;
 
 use crate::episode::{BasketColour, Condition, EpisodeSpec, PositionSet, Side};
 use crate::instruction::{basket_target, BasketTarget};
+use crate::outcome::{EpisodeResult, SubtaskResult};
 use crate::SimError;
 
 /// The most trials one evaluation runs.
@@ -220,14 +221,6 @@ pub fn plan_trials(
         .collect())
 }
 
-/// A subtask reached, and when (episode time, s).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-pub struct SubtaskTime {
-    pub name: String,
-    pub done: bool,
-    pub t_s: Option<f64>,
-}
-
 /// What one trial did.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Trial {
@@ -252,7 +245,7 @@ pub struct Trial {
     pub recovery_s: Option<f64>,
     /// Operator interventions (none in simulation; the method allows two per trial).
     pub interventions: u32,
-    pub subtasks: Vec<SubtaskTime>,
+    pub subtasks: Vec<SubtaskResult>,
     pub min_hand_to_bottle_m: f64,
     pub max_bottle_lift_m: f64,
     /// The gripper that came closest to the bottle, and the bottle's side of the centre line
@@ -264,27 +257,14 @@ pub struct Trial {
 }
 
 impl Trial {
-    /// The trial of `plan` from its lockstep episode (`sim episode --json`'s object) in
-    /// `condition`; `instruction` is the `place` instruction in force (the plan's, else the
-    /// task's).
+    /// The trial of `plan` from its lockstep episode in `condition`; `instruction` is the
+    /// `place` instruction in force (the plan's, else the task's).
     pub fn from_episode(
         plan: &TrialPlan,
         condition: Condition,
         instruction: &str,
-        episode: &serde_json::Value,
+        episode: &EpisodeResult,
     ) -> Result<Trial, SimError> {
-        let broken = |field: &str| {
-            SimError::State(format!(
-                "trial {} (seed {}): the episode's `{field}` is missing or of the wrong type",
-                plan.index, plan.seed
-            ))
-        };
-        let flag = |field: &str| episode[field].as_bool().ok_or_else(|| broken(field));
-        let seconds = |field: &str| match &episode[field] {
-            serde_json::Value::Null => Ok(None),
-            v => v.as_f64().map(Some).ok_or_else(|| broken(field)),
-        };
-        let metres = |field: &str| episode[field].as_f64().ok_or_else(|| broken(field));
         let target = basket_target(instruction).ok_or_else(|| {
             SimError::bad(
                 "place instruction",
@@ -292,27 +272,8 @@ impl Trial {
             )
         })?;
         let spec = EpisodeSpec::sample(plan.seed, condition, plan.positions);
-        let placed_in = match episode["placed_in"].as_str() {
-            None if episode["placed_in"].is_null() => None,
-            Some("red") => Some(BasketColour::Red),
-            Some("blue") => Some(BasketColour::Blue),
-            _ => return Err(broken("placed_in")),
-        };
-        let subtasks = episode["subtasks"]
-            .as_array()
-            .ok_or_else(|| broken("subtasks"))?
-            .iter()
-            .map(|s| {
-                Ok(SubtaskTime {
-                    name: s["name"].as_str().ok_or_else(|| broken("subtasks"))?.into(),
-                    done: s["done"].as_bool().ok_or_else(|| broken("subtasks"))?,
-                    t_s: s["t_s"].as_f64(),
-                })
-            })
-            .collect::<Result<Vec<_>, SimError>>()?;
-        let t_grasp_s = seconds("t_grasp_s")?;
         let recovery_s = match condition {
-            Condition::Occluded => t_grasp_s.filter(|&t| t <= RECOVERY_TIMEOUT_S),
+            Condition::Occluded => episode.t_grasp_s.filter(|&t| t <= RECOVERY_TIMEOUT_S),
             _ => None,
         };
         Ok(Trial {
@@ -323,37 +284,22 @@ impl Trial {
                 BasketTarget::Side(_) => InstructionKind::Side,
                 BasketTarget::Colour(_) => InstructionKind::Colour,
             },
-            success: flag("success")?,
-            grasp: flag("grasp")?,
-            placed_in,
+            success: episode.success,
+            grasp: episode.grasp,
+            placed_in: episode.placed_in,
             instructed: target.colour(&spec),
-            returned: flag("returned")?,
-            t_grasp_s,
-            t_total_s: seconds("t_total_s")?,
+            returned: episode.returned,
+            t_grasp_s: episode.t_grasp_s,
+            t_total_s: episode.t_total_s,
             recovery_s,
             interventions: 0,
-            subtasks,
-            min_hand_to_bottle_m: metres("min_hand_to_bottle_m")?,
-            max_bottle_lift_m: metres("max_bottle_lift_m")?,
-            nearest_hand: match episode["nearest_hand"].as_str() {
-                None if episode["nearest_hand"].is_null() => None,
-                Some(text) => Some(side(text).ok_or_else(|| broken("nearest_hand"))?),
-                None => return Err(broken("nearest_hand")),
-            },
-            bottle_side: episode["bottle_side"]
-                .as_str()
-                .and_then(side)
-                .ok_or_else(|| broken("bottle_side"))?,
-            wall_s: metres("wall_s")?,
+            subtasks: episode.subtasks.clone(),
+            min_hand_to_bottle_m: episode.min_hand_to_bottle_m,
+            max_bottle_lift_m: episode.max_bottle_lift_m,
+            nearest_hand: episode.nearest_hand,
+            bottle_side: episode.bottle_side,
+            wall_s: episode.wall_s,
         })
-    }
-}
-
-fn side(text: &str) -> Option<Side> {
-    match text {
-        "left" => Some(Side::Left),
-        "right" => Some(Side::Right),
-        _ => None,
     }
 }
 

@@ -38,6 +38,7 @@ pub mod judge;
 pub mod live;
 pub mod mjcf;
 pub mod occlusion;
+pub mod outcome;
 pub mod policy;
 mod rng;
 pub mod state;
@@ -62,13 +63,14 @@ pub use camera::BottleView;
 pub use episode::{BasketColour, Condition, EpisodeSpec, PositionSet, Side};
 pub use error::SimError;
 pub use instructions::{Instructions, SUBTASKS};
+pub use outcome::{EpisodeResult, SubtaskResult};
 pub use state::{JointState, Pose, SimState};
 pub use truth::{task_truth, TaskParams, TaskTruth};
 
 #[cfg(feature = "mujoco")]
 pub use expert::{Expert, Phase};
 #[cfg(feature = "mujoco")]
-pub use lockstep::{EpisodeResult, Lockstep, LockstepSettings, TickRecord};
+pub use lockstep::{Lockstep, LockstepSettings, TickRecord};
 pub use policy::{LockstepPolicy, PolicyInput, Views};
 #[cfg(feature = "mujoco")]
 pub use render::Renderer;

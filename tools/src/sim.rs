@@ -214,8 +214,9 @@ fn episodes(config: &Config, o: &EpisodeOpts) -> ExitCode {
             }
             None => runner.run_expert(config, args),
         };
-        let json = match result {
-            Ok(json) => json,
+        let json = match result.map(|r| serde_json::to_value(&r)) {
+            Ok(Ok(json)) => json,
+            Ok(Err(e)) => return fail("episode", &SimError::State(e.to_string())),
             Err(e) => return fail("episode", &e),
         };
         succeeded += usize::from(json["success"] == true);

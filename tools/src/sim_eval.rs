@@ -159,7 +159,9 @@ impl Setup<'_> {
                 .as_deref()
                 .unwrap_or(&self.task_place);
             let trial = episode
-                .and_then(|json| Trial::from_episode(plan, self.condition, instruction, &json))
+                .and_then(|episode| {
+                    Trial::from_episode(plan, self.condition, instruction, &episode)
+                })
                 .map_err(|e| {
                     let (code, message) = sim_failure(e);
                     (
