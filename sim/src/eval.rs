@@ -58,7 +58,7 @@ pub enum InstructionChoice {
 }
 
 /// The kind of basket an instruction names.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum InstructionKind {
     Side,
@@ -222,7 +222,7 @@ pub fn plan_trials(
 }
 
 /// What one trial did.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trial {
     pub seed: u64,
     pub positions: PositionSet,
@@ -248,10 +248,10 @@ pub struct Trial {
     pub subtasks: Vec<SubtaskResult>,
     pub min_hand_to_bottle_m: f64,
     pub max_bottle_lift_m: f64,
-    /// The gripper that came closest to the bottle, and the bottle's side of the centre line
-    /// (the expert reaches with the hand on that side).
+    /// The gripper that came closest to the bottle, and the hand the expert grasps with in
+    /// this scene (`sim episode`'s fields of the same names).
     pub nearest_hand: Option<Side>,
-    pub bottle_side: Side,
+    pub expert_hand: Side,
     /// Wall time the trial took, s.
     pub wall_s: f64,
 }
@@ -297,7 +297,7 @@ impl Trial {
             min_hand_to_bottle_m: episode.min_hand_to_bottle_m,
             max_bottle_lift_m: episode.max_bottle_lift_m,
             nearest_hand: episode.nearest_hand,
-            bottle_side: episode.bottle_side,
+            expert_hand: episode.expert_hand,
             wall_s: episode.wall_s,
         })
     }
@@ -380,9 +380,9 @@ pub struct Summary {
     pub colour_compliance: Rate,
     /// Occluded condition only (`n` 0 otherwise): a lift within [`RECOVERY_TIMEOUT_S`].
     pub recovery_success: Rate,
-    /// Over all trials: the gripper that came closest to the bottle is the one on the
-    /// bottle's side (the expert's choice) — where a policy that fails `grasp` went wrong.
-    pub hand_on_bottle_side: Rate,
+    /// Over all trials: the gripper that came closest to the bottle is the one the expert
+    /// grasps with in that scene — where a policy that fails `grasp` went wrong.
+    pub hand_as_expert: Rate,
     /// Mean recovery time over the recovered trials, s; null when none recovered.
     pub mean_recovery_time_s: Option<f64>,
     /// Mean times over the trials that reached them, s.
@@ -435,7 +435,7 @@ impl Summary {
             side_compliance: count(&placed(Some(InstructionKind::Side)), complied),
             colour_compliance: count(&placed(Some(InstructionKind::Colour)), complied),
             recovery_success: count(&occluded, |t| t.recovery_s.is_some()),
-            hand_on_bottle_side: count(&all, |t| t.nearest_hand == Some(t.bottle_side)),
+            hand_as_expert: count(&all, |t| t.nearest_hand == Some(t.expert_hand)),
             mean_recovery_time_s: mean(occluded.iter().filter_map(|t| t.recovery_s)),
             mean_t_grasp_s: mean(trials.iter().filter_map(|t| t.t_grasp_s)),
             mean_t_total_s: mean(trials.iter().filter_map(|t| t.t_total_s)),
@@ -485,7 +485,7 @@ mod tests {
             min_hand_to_bottle_m: 0.0,
             max_bottle_lift_m: 0.0,
             nearest_hand: Some(Side::Left),
-            bottle_side: if grasp { Side::Left } else { Side::Right },
+            expert_hand: if grasp { Side::Left } else { Side::Right },
             wall_s: 1.0,
         }
     }
@@ -531,8 +531,8 @@ mod tests {
         assert_eq!(s.recovery_success.rate, None);
         assert_eq!(s.mean_recovery_time_s, None);
         assert_eq!(
-            s.hand_on_bottle_side.k, 3,
-            "the three that grasped took the bottle's side"
+            s.hand_as_expert.k, 3,
+            "the three that grasped took the expert's hand"
         );
     }
 

@@ -9,9 +9,14 @@
 //! the task truth; a bottle that slips out of the gripper, or that the release leaves outside
 //! the basket, sends the expert back to approach (at most `max_attempts` attempts).
 //!
-//! The grasping hand is the one on the target basket's side (both reach the bottle; a
-//! cross-body carry is at the edge of the arms' reach), unless the instruction names a hand.
-//! Until the gripper moves in, an instruction that names another basket changes the hand.
+//! The grasping hand is the one the instruction names, else the one on the target basket's
+//! side when an instruction has named the basket, else the right one — unless the bottle lies
+//! beyond the demonstrations' band to the left ([`ExpertSettings::left_hand_beyond_y_m`]).
+//! Until the gripper moves in, an instruction that names another basket or hand changes it.
+//! The task names the basket only in `place`, after the grasp, so in the demonstrations the
+//! hand is fixed by where the bottle is: a fixed hand inside the band, not a choice at its
+//! centre line (the bottle's side of it is one patch column of the primary view, and a
+//! network trained on that choice picked the hand at chance, BENCHMARKS.md).
 //!
 //! The joint targets it sends are the IK solution plus a gravity offset `tau_g(q) / kp` per
 //! joint (computed with MuJoCo's inverse dynamics at the target pose, the held bottle included):
@@ -126,6 +131,10 @@ pub struct ExpertSettings {
     pub release_lift_m: f64,
     /// Grasp attempts before giving up.
     pub max_attempts: u32,
+    /// Where the right hand stops being the one that grasps when nothing names a hand or a
+    /// basket: a bottle farther left than this (robot y, left positive), m, is the left
+    /// hand's. Just beyond the ID band (|y| ≤ 0.10 m), so every ID scene is the right hand's.
+    pub left_hand_beyond_y_m: f64,
 }
 
 impl Default for ExpertSettings {
@@ -142,6 +151,7 @@ impl Default for ExpertSettings {
             carry_lift_m: 0.13,
             release_lift_m: 0.025,
             max_attempts: 3,
+            left_hand_beyond_y_m: 0.11,
         }
     }
 }
@@ -208,6 +218,16 @@ pub struct Expert {
     last_obs_tick: Option<u64>,
     jac_p: Vec<f64>,
     jac_r: Vec<f64>,
+}
+
+/// The hand that grasps a bottle at `bottle_y_m` (robot y, left positive) when neither the
+/// instruction nor a named basket decides it.
+pub fn unnamed_hand(bottle_y_m: f64, settings: &ExpertSettings) -> Side {
+    if bottle_y_m > settings.left_hand_beyond_y_m {
+        Side::Left
+    } else {
+        Side::Right
+    }
 }
 
 fn side_index(side: Side) -> usize {
@@ -518,8 +538,7 @@ impl Expert {
             let side = named.unwrap_or_else(|| match basket {
                 Some(b) if b.pos_m[1] > 0.0 => Side::Left,
                 Some(_) => Side::Right,
-                None if truth.bottle.pos_m[1] > 0.0 => Side::Left,
-                None => Side::Right,
+                None => unnamed_hand(truth.bottle.pos_m[1], &self.settings),
             });
             let changed = self.hand.is_some_and(|h| h != side);
             self.hand = Some(side);

@@ -42,6 +42,7 @@ pub mod outcome;
 pub mod policy;
 mod rng;
 pub mod state;
+pub mod study;
 pub mod topics;
 pub mod truth;
 

@@ -276,7 +276,7 @@ impl Lockstep {
             .iter()
             .zip(subtask_t)
             .map(|(name, t)| SubtaskResult {
-                name,
+                name: name.to_string(),
                 done: t.is_some(),
                 t_s: t,
             })
@@ -297,11 +297,10 @@ impl Lockstep {
             min_hand_to_bottle_m: (min_hand_m * 1e3).round() / 1e3,
             max_bottle_lift_m: (max_lift_m * 1e3).round() / 1e3,
             nearest_hand,
-            bottle_side: if spec.bottle_xy_m[1] >= 0.0 {
-                Side::Left
-            } else {
-                Side::Right
-            },
+            expert_hand: crate::expert::unnamed_hand(
+                spec.bottle_xy_m[1],
+                &crate::expert::ExpertSettings::default(),
+            ),
             t_total_s: success_t,
             subtasks,
             sim_s: ((ep.world.time_s() - t0) * 1e3).round() / 1e3,

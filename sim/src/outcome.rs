@@ -4,9 +4,9 @@
 use crate::episode::{BasketColour, Side};
 
 /// One subtask's outcome.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SubtaskResult {
-    pub name: &'static str,
+    pub name: String,
     pub done: bool,
     /// Episode time when it was done, s.
     pub t_s: Option<f64>,
@@ -36,11 +36,12 @@ pub struct EpisodeResult {
     /// highest the bottle was lifted, m: how near a policy that did not succeed came.
     pub min_hand_to_bottle_m: f64,
     pub max_bottle_lift_m: f64,
-    /// The gripper that came closest (`null` for an episode of no tick), and the side of
-    /// the centre line the bottle stands on (left: y >= 0): the expert takes the hand on
-    /// the bottle's side, so the two differing says a policy reached with the other hand.
+    /// The gripper that came closest (`null` for an episode of no tick), and the hand the
+    /// expert grasps with in this scene when the task names the basket only after the grasp
+    /// (the right one, unless the bottle lies beyond the ID band to the left): the two
+    /// differing says a policy reached with another hand than its demonstrations.
     pub nearest_hand: Option<Side>,
-    pub bottle_side: Side,
+    pub expert_hand: Side,
     /// Episode time to success, s.
     pub t_total_s: Option<f64>,
     pub subtasks: Vec<SubtaskResult>,

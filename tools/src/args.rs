@@ -133,6 +133,11 @@ pub fn trials(text: &str) -> Result<usize, String> {
     count(text, 1, 10_000)
 }
 
+/// A period in runs (`demo --occluded-every`): 0 (never) to a hundred thousand.
+pub fn every_runs(text: &str) -> Result<usize, String> {
+    count(text, 0, 100_000)
+}
+
 /// Parallel jobs (`--jobs`): 1 to 64.
 pub fn jobs(text: &str) -> Result<usize, String> {
     count(text, 1, 64)

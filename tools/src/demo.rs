@@ -22,6 +22,7 @@ use eatr_dataset::{DatasetSpec, DatasetWriter, Frame, ImageStorage};
 use eatr_recording::encode_png_rgb;
 use eatr_rt_config::Config;
 use eatr_sim::cli::{DemoFrame, DemoRecorder};
+use eatr_sim::episode::Condition;
 use eatr_sim::SimError;
 
 #[derive(Args)]
@@ -53,6 +54,12 @@ pub struct DemoArgs {
         conflicts_with_all = ["instruction", "place_instruction"]
     )]
     place_instructions: String,
+    /// Every K-th run (the K-th, 2K-th, ...) in the occluded condition, the others in
+    /// --condition: runs in which the bottle is hidden in the primary view and only the
+    /// auxiliary view shows it, what recovery under occlusion asks of a network (0, the
+    /// default: none).
+    #[arg(long, default_value_t = 0, value_name = "K", value_parser = eatr_tools::args::every_runs)]
+    occluded_every: usize,
     /// The dataset directory (must not exist, or be empty).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -163,6 +170,15 @@ fn episodes_of(frames: Vec<(String, f64, Frame)>) -> Vec<(String, Vec<Frame>)> {
         .collect()
 }
 
+/// The condition of attempt `attempt` (from 0): every `occluded_every`-th occluded.
+fn condition_of_run(base: Condition, occluded_every: usize, attempt: usize) -> Condition {
+    if occluded_every > 0 && (attempt + 1).is_multiple_of(occluded_every) {
+        Condition::Occluded
+    } else {
+        base
+    }
+}
+
 pub fn run(config: &Config, args: &DemoArgs) -> ExitCode {
     match record(config, args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -183,6 +199,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         .place_instructions
         .parse()
         .map_err(|e: SimError| bad(e.to_string()))?;
+    let base_condition = episode.condition;
     let mut spec = dataset_spec(config).map_err(bad)?;
     if args.video {
         spec.images = ImageStorage::Video;
@@ -207,6 +224,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
     );
     let wall = Instant::now();
     let (mut kept, mut failed, mut attempts, mut frames_total) = (0usize, 0usize, 0usize, 0u64);
+    let mut occluded_kept = 0usize;
     while kept < args.episodes {
         if attempts >= max_attempts {
             progress.abandon();
@@ -226,6 +244,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         if let Some(text) = place_cycle.place_instruction(attempts) {
             episode.place_instruction = Some(text.to_string());
         }
+        episode.condition = condition_of_run(base_condition, args.occluded_every, attempts);
         let mut frames = Vec::new();
         let mut frame_error = None;
         let result = recorder.record(config, &episode, |tick| match frame(config, tick) {
@@ -252,6 +271,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
                     .map_err(|e| (1, e.to_string()))?;
             }
             kept += 1;
+            occluded_kept += usize::from(episode.condition == Condition::Occluded);
             progress.inc(1);
         } else {
             failed += 1;
@@ -264,7 +284,7 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
     progress.finish_and_clear();
     let summary = writer.finish().map_err(|e| (1, e.to_string()))?;
     eatr_tools::say!(
-        "{}: {} episodes of {kept} runs, {} frames at {} fps ({} expert failures skipped, seeds {}..{}), {:.1} s",
+        "{}: {} episodes of {kept} runs ({occluded_kept} occluded), {} frames at {} fps ({} expert failures skipped, seeds {}..{}), {:.1} s",
         args.out.display(),
         summary.episodes,
         summary.frames,
@@ -275,4 +295,30 @@ fn record(config: &Config, args: &DemoArgs) -> Result<(), (u8, String)> {
         wall.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_kth_run_is_occluded() {
+        let conditions: Vec<Condition> = (0..6)
+            .map(|a| condition_of_run(Condition::Clean, 3, a))
+            .collect();
+        assert_eq!(
+            conditions,
+            [
+                Condition::Clean,
+                Condition::Clean,
+                Condition::Occluded,
+                Condition::Clean,
+                Condition::Clean,
+                Condition::Occluded
+            ]
+        );
+        assert!(
+            (0..10).all(|a| condition_of_run(Condition::HeadMotion, 0, a) == Condition::HeadMotion)
+        );
+    }
 }

@@ -14,6 +14,7 @@ mod scene;
 mod sim;
 mod sim_eval;
 mod sim_model;
+mod sim_report;
 mod status;
 mod stitch;
 mod task;

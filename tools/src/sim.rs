@@ -37,6 +37,14 @@ pub enum SimCmd {
     /// Exit code 0: the trials ran (whatever they scored); 1: MuJoCo unavailable or a trial
     /// failed to run; 2: bad arguments or weights that do not load.
     Eval(crate::sim_eval::EvalOpts),
+    /// The method's study from `sim eval` files (tools/study/run.sh writes them): its four
+    /// tables — main comparison, ablation, position and semantic behaviour, occlusion
+    /// recovery — pooled over training seeds with Wilson 95% intervals, which differences are
+    /// inside the intervals, the study's scale, and plots (docs/evaluation.md).
+    ///
+    /// Exit code 0: written; 2: an evaluation file that cannot be read, is misnamed, or ran
+    /// other trials than the rest of its condition.
+    Report(crate::sim_report::ReportOpts),
     /// Print the task world's MJCF for the config (the humanoid, its stereo rig and the scene).
     Mjcf {
         /// Free the pelvis (a free joint) instead of the fixed mount.
@@ -297,6 +305,7 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
         }
         SimCmd::Episode(o) => episodes(config, &o),
         SimCmd::Eval(o) => crate::sim_eval::run(config, &o),
+        SimCmd::Report(o) => crate::sim_report::run(&o),
         SimCmd::Mjcf { free_base } => {
             let options = eatr_sim::mjcf::MjcfOptions {
                 base: if free_base {

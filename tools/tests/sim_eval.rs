@@ -108,9 +108,9 @@ fn assert_summary_follows_from_trials(report: &Value) {
         "compliance",
     );
     assert_rate(
-        &s["hand_on_bottle_side"],
+        &s["hand_as_expert"],
         &trials,
-        |t| t["nearest_hand"] == t["bottle_side"],
+        |t| t["nearest_hand"] == t["expert_hand"],
         "hand",
     );
     let occluded = report["condition"] == "occluded";
@@ -191,10 +191,7 @@ fn the_experts_evaluation_splits_positions_and_instructions_and_sums_up_its_tria
         // The privileged expert does the task and follows the instruction.
         assert_eq!(trial["success"], true, "{trial}");
         assert_eq!(trial["placed_in"], trial["instructed"], "{trial}");
-        assert_eq!(
-            trial["nearest_hand"], trial["bottle_side"],
-            "the hand on its side"
-        );
+        assert_eq!(trial["nearest_hand"], trial["expert_hand"], "its own hand");
         assert!(
             trial["recovery_s"].is_null(),
             "no recovery outside occlusion"
@@ -320,7 +317,7 @@ fn bad_evaluation_arguments_are_refused_with_what_is_wrong() {
 fn demonstrations_can_take_the_instructions_an_evaluation_gives() {
     let dir = temp_dir("sim-eval-demo");
     let data = dir.0.join("demo");
-    run(eatrctl().args([
+    let printed = run(eatrctl().args([
         "demo",
         "--episodes",
         "2",
@@ -328,9 +325,13 @@ fn demonstrations_can_take_the_instructions_an_evaluation_gives() {
         "30",
         "--place-instructions",
         "side",
+        "--occluded-every",
+        "2",
         "--out",
         path(&data),
     ]));
+    // Run 2 of 2 is occluded.
+    assert!(printed.contains("of 2 runs (1 occluded)"), "{printed}");
     let info = run(eatrctl().args(["dataset", "info", path(&data), "--json"]));
     let info: Value = serde_json::from_str(info.trim()).unwrap();
     let tasks: Vec<&str> = info["tasks"]
@@ -365,4 +366,171 @@ fn demonstrations_can_take_the_instructions_an_evaluation_gives() {
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(2), "one or the other");
+}
+
+/// A trial record as `sim eval` writes it, built by hand.
+fn record(seed: u64, positions: &str, kind: &str, grasp: bool, placed: Option<&str>) -> Value {
+    let instructed = "red";
+    let success = placed == Some(instructed);
+    serde_json::json!({
+        "seed": seed, "positions": positions,
+        "instruction": if kind == "side" { "put the bottle in the left basket" }
+                       else { "put the bottle in the red basket" },
+        "instruction_kind": kind, "success": success, "grasp": grasp,
+        "placed_in": placed, "instructed": instructed, "returned": success,
+        "t_grasp_s": if grasp { Some(9.0) } else { None },
+        "t_total_s": if success { Some(21.0) } else { None },
+        "recovery_s": if grasp { Some(12.5) } else { None },
+        "interventions": 0, "subtasks": [], "min_hand_to_bottle_m": 0.02,
+        "max_bottle_lift_m": 0.1, "nearest_hand": "left", "expert_hand": "left", "wall_s": 1.0
+    })
+}
+
+fn eval_file(policy: &str, condition: &str, trials: Vec<Value>) -> String {
+    serde_json::json!({
+        "policy": policy, "weights": null, "seed": 0, "condition": condition,
+        "positions": "both", "instructions": "both", "timeout_s": 60.0, "latency_ms": 50.0,
+        "mode": "lockstep", "trials": trials, "summary": {}
+    })
+    .to_string()
+}
+
+#[test]
+fn the_study_report_pools_training_seeds_into_the_methods_tables() {
+    let dir = temp_dir("sim-report");
+    let eval = dir.0.join("study/eval");
+    std::fs::create_dir_all(&eval).unwrap();
+    let write = |name: &str, text: String| std::fs::write(eval.join(name), text).unwrap();
+    // EATR seed 0: ID grasped and placed as told, OOD grasped and placed in the wrong basket;
+    // seed 1: ID missed, OOD placed as told. Pooled over the seeds: full-task 2 of 4, grasp 3
+    // of 4, ID grasp 1 of 2, OOD 2 of 2.
+    write(
+        "eatr.seed0.clean.json",
+        eval_file(
+            "eatr-tiny",
+            "clean",
+            vec![
+                record(0, "id", "side", true, Some("red")),
+                record(1, "ood", "colour", true, Some("blue")),
+            ],
+        ),
+    );
+    write(
+        "eatr.seed1.clean.json",
+        eval_file(
+            "eatr-tiny",
+            "clean",
+            vec![
+                record(0, "id", "side", false, None),
+                record(1, "ood", "colour", true, Some("red")),
+            ],
+        ),
+    );
+    write(
+        "expert.clean.json",
+        eval_file(
+            "expert",
+            "clean",
+            vec![
+                record(0, "id", "side", true, Some("red")),
+                record(1, "ood", "colour", true, Some("red")),
+            ],
+        ),
+    );
+    write(
+        "eatr.seed0.occluded.json",
+        eval_file(
+            "eatr-tiny",
+            "occluded",
+            vec![record(0, "id", "colour", true, Some("red"))],
+        ),
+    );
+    // A file still being written (dot name) is not read.
+    write(".cvat.seed0.clean.json", "{".into());
+    let out = dir.0.join("docs/results.md");
+    std::fs::create_dir_all(out.parent().unwrap()).unwrap();
+    let plots = dir.0.join("docs/results");
+    run(eatrctl().args([
+        "sim",
+        "report",
+        "--dir",
+        path(&dir.0.join("study")),
+        "--plots",
+        path(&plots),
+        "--out",
+        path(&out),
+    ]));
+    let md = std::fs::read_to_string(&out).unwrap();
+    let row = |table: &str, name: &str| -> Vec<String> {
+        let section = md.split("## ").find(|s| s.starts_with(table)).unwrap();
+        let line = section
+            .lines()
+            .find(|l| l.starts_with(&format!("| {name} |")))
+            .unwrap_or_else(|| panic!("{table}: no row {name}\n{section}"));
+        line.trim_matches('|')
+            .split(" | ")
+            .map(|c| c.trim().to_string())
+            .collect()
+    };
+    let (p, lo, hi) = wilson(2, 4);
+    let main = row("Main comparison", "EATR-Stereo");
+    assert_eq!(
+        main[1],
+        format!(
+            "{:.1}% (2/4) [{:.1}–{:.1}]",
+            100.0 * p,
+            100.0 * lo,
+            100.0 * hi
+        )
+    );
+    assert!(main[2].starts_with("75.0% (3/4)"), "{main:?}");
+    // Stage: the mean of 75% and 50%.
+    assert!(main[3].starts_with("62.5% ["), "{main:?}");
+    assert_eq!(main[6], "s0: 50.0%, s1: 50.0%");
+    assert!(row("Main comparison", "GR00T")[1..]
+        .iter()
+        .all(|c| c == "—"));
+    let position = row("Position generalisation", "EATR-Stereo");
+    assert!(position[1].starts_with("50.0% (1/2)"), "{position:?}");
+    assert!(position[2].starts_with("100.0% (2/2)"), "{position:?}");
+    assert_eq!(position[3], "-50.0");
+    // Placed: side 1 (red, instructed red), colour 2 (blue, red): 1/1 and 1/2.
+    assert!(position[4].starts_with("100.0% (1/1)"), "{position:?}");
+    assert!(position[5].starts_with("50.0% (1/2)"), "{position:?}");
+    let occlusion = row("Occlusion recovery", "EATR-Stereo");
+    assert!(occlusion[1].starts_with("100.0% (1/1)"), "{occlusion:?}");
+    assert_eq!(occlusion[2], "12.5");
+    assert!(md.contains("![Full-task success per condition](results/success-per-condition.svg)"));
+    for plot in ["success-per-condition.svg", "recovery-times.svg"] {
+        let svg = std::fs::read_to_string(plots.join(plot)).unwrap();
+        assert!(svg.contains("EATR-Stereo"), "{plot}");
+    }
+
+    // Evaluations of other trials in one condition are refused, by file.
+    write(
+        "cvat.seed0.clean.json",
+        eval_file(
+            "cvat-tiny",
+            "clean",
+            vec![record(0, "id", "side", true, Some("red"))],
+        ),
+    );
+    let output = eatrctl()
+        .args([
+            "sim",
+            "report",
+            "--dir",
+            path(&dir.0.join("study")),
+            "--out",
+        ])
+        .arg(dir.0.join("other.md"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("cvat.seed0.clean.json") && stderr.contains("trial count"),
+        "{stderr}"
+    );
+    assert!(!dir.0.join("other.md").exists());
 }

@@ -1,0 +1,178 @@
+#!/usr/bin/env bash
+# The method's study (issue 17, docs/results.md): the nine configurations trained on the same
+# demonstrations with identical settings and steps, two training seeds each, every one
+# evaluated on the same lockstep trials with the expert beside them, then the four tables.
+#
+#   tools/study/run.sh [--scale local|paper] [--table main|ablation|position|occlusion|all]
+#                      [--dir DIR] [--seeds "0 1"] [--jobs J] [--report-only] [--publish]
+#
+# Every step writes its output under a temporary name and renames it when done, and is skipped
+# when its output exists: stop the study at any point (Ctrl-C, a machine's time limit) and the
+# same command goes on where it stopped — a training run resumes from its newest checkpoint
+# with its data order and optimizer state (eatrctl train --resume). `--table T` runs only what
+# table T needs (its configurations, its condition). The report (`eatrctl sim report`) is
+# written from whatever evaluations exist, so a partial study shows dashes where it has none;
+# `--publish` writes it to docs/results.md, its plots to docs/results/ and copies the
+# evaluation files (every trial's record) to docs/results/eval/.
+#
+# Scales:
+#   local  what 2 CPU cores allow (the numbers in docs/results.md): the `tiny` preset, 150
+#          expert runs (every 5th occluded, instructions side and colour in turn), 12 000
+#          steps at batch 16; 20 clean trials (ID and OOD alternating, side and colour
+#          instructions in turn) and 10 occluded trials per model. ~25 min of training and
+#          ~5 min of evaluation per model on 2 Zen 5 vCPUs: ~9 h for the whole study.
+#   paper  the method's protocol: the `paper` preset, 250 expert runs (1000 segmented
+#          demonstrations), 60 000 steps at batch 512, 20 + 10 trials as the method. This
+#          needs a GPU: eatrctl train has no CUDA path yet (issue 16), so on CPUs it would
+#          take months; the command is here so that the protocol is one command where one
+#          exists.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+say() { echo "study: $*" >&2; }
+die() { echo "study: error: $*" >&2; exit 2; }
+
+scale=local table=all dir="" seeds="0 1" jobs=2 report_only=no publish=no
+while (($#)); do
+    case "$1" in
+        --scale) scale="${2:?--scale needs local or paper}"; shift 2 ;;
+        --table) table="${2:?--table needs main, ablation, position, occlusion or all}"; shift 2 ;;
+        --dir) dir="${2:?--dir needs a folder}"; shift 2 ;;
+        --seeds) seeds="${2:?--seeds needs training seeds, e.g. \"0 1\"}"; shift 2 ;;
+        --jobs) jobs="${2:?--jobs needs a count}"; shift 2 ;;
+        --report-only) report_only=yes; shift ;;
+        --publish) publish=yes; shift ;;
+        -h | --help) sed -n '2,/^set -euo/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'; exit 0 ;;
+        *) die "unknown option $1 (see --help)" ;;
+    esac
+done
+
+case "$scale" in
+    local) preset=tiny demo_runs=150 steps=12000 batch=16 lr=1e-3 trials=20 occ_trials=10 ;;
+    paper) preset=paper demo_runs=250 steps=60000 batch=512 lr=1e-4 trials=20 occ_trials=10 ;;
+    *) die "--scale must be local or paper, got $scale" ;;
+esac
+[[ $seeds =~ ^[0-9]+( [0-9]+)*$ ]] || die "--seeds must be training seeds separated by spaces, got \"$seeds\""
+[[ $jobs =~ ^[0-9]+$ ]] && ((jobs >= 1 && jobs <= 64)) || die "--jobs must be in 1..=64, got $jobs"
+dir="${dir:-study/$scale}"
+demo_seed=3000 val_seed=9000 val_runs=5 occluded_every=5 eval_seed=0
+timeout_s=60 occ_timeout_s=120
+
+main=(mono wide gr00t stereopolicy eatr)
+ablation=(main-xattn cvat cvat-flat stereo-route eatr)
+all=(eatr cvat cvat-flat gr00t stereopolicy mono wide main-xattn stereo-route)
+case "$table" in
+    main) variants=("${main[@]}") conditions=(clean) ;;
+    ablation) variants=("${ablation[@]}") conditions=(clean) ;;
+    position) variants=("${all[@]}") conditions=(clean) ;;
+    occlusion) variants=("${all[@]}") conditions=(occluded) ;;
+    all) variants=("${all[@]}") conditions=(clean occluded) ;;
+    *) die "--table must be main, ablation, position, occlusion or all, got $table" ;;
+esac
+
+# The build: MuJoCo (fetched on first use) and eatrctl in release, as tools/run-sim.sh does.
+MUJOCO_DYNAMIC_LINK_DIR="$(tools/fetch-mujoco.sh)" || die "tools/fetch-mujoco.sh failed (see above)"
+export MUJOCO_DYNAMIC_LINK_DIR LD_LIBRARY_PATH="$MUJOCO_DYNAMIC_LINK_DIR${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+command -v cargo >/dev/null || die "cargo not found: install Rust (https://rustup.rs)"
+say "building eatrctl (release, with MuJoCo; a no-op once built)"
+cargo build --release --features eatr-sim/mujoco --bin eatrctl >&2
+eatrctl=target/release/eatrctl
+
+mkdir -p "$dir/eval" "$dir/weights" "$dir/logs"
+cpu="$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//' || true)"
+cat >"$dir/study.json.partial" <<EOF
+{
+  "scale": "$scale",
+  "preset": "$preset",
+  "variant_settings": "identical for all nine: eatrctl train --batch $batch --lr $lr --steps $steps",
+  "demo_runs": $demo_runs,
+  "demos": "eatrctl demo --episodes $demo_runs --seed $demo_seed --place-instructions both --occluded-every $occluded_every",
+  "validation": "eatrctl demo --episodes $val_runs --seed $val_seed",
+  "steps": $steps,
+  "batch": $batch,
+  "lr": $lr,
+  "train_seeds": "$seeds",
+  "clean_trials": "eatrctl sim eval --trials $trials --seed $eval_seed --positions both --instructions both --timeout-s $timeout_s",
+  "occluded_trials": "eatrctl sim eval --trials $occ_trials --seed $eval_seed --condition occluded --timeout-s $occ_timeout_s",
+  "machine": "$(nproc) CPUs, ${cpu:-unknown CPU}, Linux $(uname -r)"
+}
+EOF
+mv "$dir/study.json.partial" "$dir/study.json"
+
+# `step NAME CMD...`: runs CMD, and appends NAME and its wall time to wall.tsv.
+step() {
+    local name="$1" t0=$SECONDS
+    shift
+    say "$name"
+    "$@"
+    printf '%s\t%d\n' "$name" $((SECONDS - t0)) >>"$dir/wall.tsv"
+}
+
+# A dataset is complete once renamed from its .partial folder; a cut one is started again.
+dataset() {
+    local out="$1"
+    shift
+    [[ -d $out ]] && return 0
+    rm -rf "$out.partial"
+    step "$(basename "$out")" "$eatrctl" demo "$@" --out "$out.partial"
+    mv "$out.partial" "$out"
+}
+
+train() {
+    local variant="$1" seed="$2"
+    local out="$dir/weights/$variant.seed$seed.safetensors"
+    [[ -f $out ]] && return 0
+    local resume=() checkpoints="$out.checkpoints"
+    local newest
+    newest="$(ls "$checkpoints"/step-*.safetensors 2>/dev/null | sort | tail -n 1 || true)"
+    [[ -n $newest ]] && resume=(--resume "$newest") && say "resuming $variant seed $seed from $newest"
+    step "train $variant seed $seed" "$eatrctl" train --dataset "$dir/demos" --val-dataset "$dir/val" \
+        --val-every $((steps / 12)) --variant "$variant" --preset "$preset" --steps "$steps" \
+        --batch "$batch" --lr "$lr" --seed "$seed" --checkpoint-every $((steps / 12)) \
+        --checkpoint-dir "$checkpoints" --log "$dir/logs/$variant.seed$seed.jsonl" --log-every 50 \
+        "${resume[@]}" --out "$out"
+}
+
+evaluate() {
+    local name="$1" condition="$2"
+    shift 2
+    local out="$dir/eval/$name.$condition.json"
+    [[ -f $out ]] && return 0
+    local args=(--trials "$trials" --seed "$eval_seed" --positions both --instructions both --timeout-s "$timeout_s")
+    [[ $condition == occluded ]] &&
+        args=(--trials "$occ_trials" --seed "$eval_seed" --condition occluded --timeout-s "$occ_timeout_s")
+    step "eval $name $condition" "$eatrctl" sim eval "$@" "${args[@]}" --jobs "$jobs" --out "$dir/eval/.$name.$condition.json"
+    mv "$dir/eval/.$name.$condition.json" "$out"
+}
+
+if [[ $report_only == no ]]; then
+    dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
+        --occluded-every "$occluded_every"
+    dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
+    for condition in "${conditions[@]}"; do
+        evaluate expert "$condition" --policy expert
+    done
+    # Seed by seed, so that a partial study has every configuration once before any twice.
+    for seed in $seeds; do
+        for variant in "${variants[@]}"; do
+            train "$variant" "$seed"
+            for condition in "${conditions[@]}"; do
+                evaluate "$variant.seed$seed" "$condition" --weights "$dir/weights/$variant.seed$seed.safetensors"
+            done
+        done
+    done
+fi
+
+notes=()
+[[ -f docs/results-notes.md ]] && notes=(--notes docs/results-notes.md)
+if [[ $publish == yes ]]; then
+    mkdir -p docs/results/eval
+    cp "$dir/study.json" docs/results/study.json
+    [[ -f $dir/wall.tsv ]] && cp "$dir/wall.tsv" docs/results/wall.tsv
+    cp "$dir"/eval/*.json docs/results/eval/ 2>/dev/null || true
+    "$eatrctl" sim report --dir docs/results "${notes[@]}" --plots docs/results --out docs/results.md
+    say "published: docs/results.md, docs/results/"
+else
+    "$eatrctl" sim report --dir "$dir" "${notes[@]}" --plots "$dir/plots" --out "$dir/results.md"
+    say "report: $dir/results.md (--publish writes docs/results.md)"
+fi
