@@ -10,8 +10,8 @@
 //! the basket, sends the expert back to approach (at most `max_attempts` attempts).
 //!
 //! The grasping hand is the one the instruction names, else the one on the target basket's
-//! side when an instruction has named the basket, else the right one — unless the bottle lies
-//! beyond the demonstrations' band to the left ([`ExpertSettings::left_hand_beyond_y_m`]).
+//! side when an instruction has named the basket, else the right one for a bottle in the ID
+//! region (the demonstrations'), and the one on the bottle's side beyond it ([`unnamed_hand`]).
 //! Until the gripper moves in, an instruction that names another basket or hand changes it.
 //! The task names the basket only in `place`, after the grasp, so in the demonstrations the
 //! hand is fixed by where the bottle is: a fixed hand inside the band, not a choice at its
@@ -131,10 +131,6 @@ pub struct ExpertSettings {
     pub release_lift_m: f64,
     /// Grasp attempts before giving up.
     pub max_attempts: u32,
-    /// Where the right hand stops being the one that grasps when nothing names a hand or a
-    /// basket: a bottle farther left than this (robot y, left positive), m, is the left
-    /// hand's. Just beyond the ID band (|y| ≤ 0.10 m), so every ID scene is the right hand's.
-    pub left_hand_beyond_y_m: f64,
 }
 
 impl Default for ExpertSettings {
@@ -151,7 +147,6 @@ impl Default for ExpertSettings {
             carry_lift_m: 0.13,
             release_lift_m: 0.025,
             max_attempts: 3,
-            left_hand_beyond_y_m: 0.11,
         }
     }
 }
@@ -220,13 +215,23 @@ pub struct Expert {
     jac_r: Vec<f64>,
 }
 
-/// The hand that grasps a bottle at `bottle_y_m` (robot y, left positive) when neither the
-/// instruction nor a named basket decides it.
-pub fn unnamed_hand(bottle_y_m: f64, settings: &ExpertSettings) -> Side {
-    if bottle_y_m > settings.left_hand_beyond_y_m {
-        Side::Left
-    } else {
+/// How far outside the ID region (m) a bottle still counts as in it: the bottle is knocked
+/// by a few mm before the hand is chosen.
+const ID_REGION_MARGIN_M: f64 = 0.01;
+
+/// The hand that grasps a bottle at `bottle_xy_m` (robot x forward, y left) when neither the
+/// instruction nor a named basket decides it: the right one inside the ID region (the right
+/// arm reaches all of it), the one on the bottle's side beyond it, where a cross-body reach
+/// is at the edge of the arm's range.
+pub fn unnamed_hand(bottle_xy_m: [f64; 2]) -> Side {
+    let [x, y] = bottle_xy_m;
+    let within = |v: f64, [lo, hi]: [f64; 2]| {
+        (lo - ID_REGION_MARGIN_M..=hi + ID_REGION_MARGIN_M).contains(&v)
+    };
+    if (within(x, crate::episode::ID_X_M) && within(y, crate::episode::ID_Y_M)) || y < 0.0 {
         Side::Right
+    } else {
+        Side::Left
     }
 }
 
@@ -538,7 +543,7 @@ impl Expert {
             let side = named.unwrap_or_else(|| match basket {
                 Some(b) if b.pos_m[1] > 0.0 => Side::Left,
                 Some(_) => Side::Right,
-                None => unnamed_hand(truth.bottle.pos_m[1], &self.settings),
+                None => unnamed_hand([truth.bottle.pos_m[0], truth.bottle.pos_m[1]]),
             });
             let changed = self.hand.is_some_and(|h| h != side);
             self.hand = Some(side);

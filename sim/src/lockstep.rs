@@ -297,10 +297,7 @@ impl Lockstep {
             min_hand_to_bottle_m: (min_hand_m * 1e3).round() / 1e3,
             max_bottle_lift_m: (max_lift_m * 1e3).round() / 1e3,
             nearest_hand,
-            expert_hand: crate::expert::unnamed_hand(
-                spec.bottle_xy_m[1],
-                &crate::expert::ExpertSettings::default(),
-            ),
+            expert_hand: crate::expert::unnamed_hand(spec.bottle_xy_m),
             t_total_s: success_t,
             subtasks,
             sim_s: ((ep.world.time_s() - t0) * 1e3).round() / 1e3,

@@ -38,7 +38,7 @@ pub struct EpisodeResult {
     pub max_bottle_lift_m: f64,
     /// The gripper that came closest (`null` for an episode of no tick), and the hand the
     /// expert grasps with in this scene when the task names the basket only after the grasp
-    /// (the right one, unless the bottle lies beyond the ID band to the left): the two
+    /// (the right one, unless the bottle lies outside the ID region on the left): the two
     /// differing says a policy reached with another hand than its demonstrations.
     pub nearest_hand: Option<Side>,
     pub expert_hand: Side,

@@ -173,7 +173,9 @@ pub struct BackboneArgs {
     /// The frozen backbone the network is made for.
     #[arg(long, default_value = "seeded", value_parser = ["seeded", "pretrained"])]
     backbone: String,
-    /// Feature-map stride of the pretrained image encoder (16 or 32).
+    /// Stride of the image tokens, px (16 or 32): the pretrained encoder's feature-map
+    /// stride, or the seeded backbone's patch size (32: a quarter of the tokens, each over
+    /// four times the pixels).
     #[arg(long, default_value_t = 16)]
     stride: usize,
 }
@@ -190,7 +192,16 @@ impl BackboneArgs {
                     max_text_tokens: 32,
                 })
             }
-            _ => Ok(BackboneConfig::seeded(seed)),
+            _ => match self.stride {
+                16 | 32 => Ok(BackboneConfig::Seeded {
+                    seed,
+                    patch_px: self.stride,
+                    max_text_tokens: 32,
+                }),
+                other => Err(bad(format!(
+                    "--stride {other} is not 16 or 32 (the seeded backbone's patch size)"
+                ))),
+            },
         }
     }
 }
@@ -981,4 +992,32 @@ fn info(weights: &Path) -> CmdResult {
         params as f64 / 1e6
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(backbone: &str, stride: usize) -> BackboneArgs {
+        BackboneArgs {
+            backbone: backbone.into(),
+            stride,
+        }
+    }
+
+    #[test]
+    fn the_stride_is_the_seeded_backbones_patch_size() {
+        assert_eq!(
+            args("seeded", 16).config(7).unwrap(),
+            BackboneConfig::seeded(7)
+        );
+        match args("seeded", 32).config(7).unwrap() {
+            BackboneConfig::Seeded { seed, patch_px, .. } => assert_eq!((seed, patch_px), (7, 32)),
+            other => panic!("{other:?}"),
+        }
+        for backbone in ["seeded", "pretrained"] {
+            let error = args(backbone, 24).config(0).unwrap_err().1;
+            assert!(error.contains("--stride 24 is not 16 or 32"), "{error}");
+        }
+    }
 }
