@@ -170,7 +170,10 @@ fn report(o: &ReportOpts) -> Result<(), String> {
     if let Some(manifest) = &manifest {
         md.push_str("## Scale and settings\n\n");
         for (key, value) in manifest {
-            md.push_str(&format!("- `{key}`: {value}\n"));
+            match value {
+                serde_json::Value::String(text) => md.push_str(&format!("- `{key}`: {text}\n")),
+                other => md.push_str(&format!("- `{key}`: {other}\n")),
+            }
         }
         md.push('\n');
     }

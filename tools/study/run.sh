@@ -79,7 +79,8 @@ cargo build --release --features eatr-sim/mujoco --bin eatrctl >&2
 eatrctl=target/release/eatrctl
 
 mkdir -p "$dir/eval" "$dir/weights" "$dir/logs"
-cpu="$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//' || true)"
+field() { grep -m1 "^$1" /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//' || true; }
+cpu="$(field 'model name') (family $(field 'cpu family') model $(field 'model'), $(grep -qw avx512f /proc/cpuinfo && echo AVX-512 || echo no AVX-512))"
 cat >"$dir/study.json.partial" <<EOF
 {
   "scale": "$scale",
@@ -146,12 +147,13 @@ evaluate() {
 }
 
 if [[ $report_only == no ]]; then
-    dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
-        --occluded-every "$occluded_every"
-    dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
+    # The expert first: its rows take seconds, and every table is read against them.
     for condition in "${conditions[@]}"; do
         evaluate expert "$condition" --policy expert
     done
+    dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
+        --occluded-every "$occluded_every"
+    dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
     # Seed by seed, so that a partial study has every configuration once before any twice.
     for seed in $seeds; do
         for variant in "${variants[@]}"; do
