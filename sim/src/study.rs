@@ -24,18 +24,8 @@ use crate::{Condition, SimError};
 pub const MAIN: [&str; 5] = ["mono", "wide", "gr00t", "stereopolicy", "eatr"];
 /// The configurations of its ablation.
 pub const ABLATION: [&str; 5] = ["main-xattn", "cvat", "cvat-flat", "stereo-route", "eatr"];
-/// All nine, in the order of the method's position and semantic table.
-pub const ALL: [&str; 9] = [
-    "mono",
-    "wide",
-    "gr00t",
-    "stereopolicy",
-    "main-xattn",
-    "cvat",
-    "cvat-flat",
-    "stereo-route",
-    "eatr",
-];
+/// All nine, in the order of the method's position and semantic table (the config's order).
+pub const ALL: [&str; 9] = eatr_rt_config::MODEL_VARIANTS;
 /// The scripted, privileged policy every table ends with: the task's ceiling.
 pub const EXPERT: &str = "expert";
 
