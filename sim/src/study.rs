@@ -158,13 +158,23 @@ impl Table {
     }
 }
 
-/// A table column: its header and the metric it shows.
-type Column = (&'static str, fn(&Summary) -> Rate);
+/// A table column: its header, the metric it shows and how a cell writes it
+/// ([`rate_cell`], or [`stage_cell`] for a stage rate, which has no count of its own).
+type Column = (&'static str, fn(&Summary) -> Rate, fn(Rate) -> String);
+
+/// `labels`, then the expert: the rows of every table, in order.
+pub fn with_expert(labels: &[&'static str]) -> Vec<&'static str> {
+    labels
+        .iter()
+        .copied()
+        .chain(std::iter::once(EXPERT))
+        .collect()
+}
 
 /// The evaluations of a study, grouped by configuration and condition.
 #[derive(Debug, Clone, Default)]
 pub struct Study {
-    groups: BTreeMap<(String, &'static str), Vec<Evaluation>>,
+    groups: BTreeMap<(String, Condition), Vec<Evaluation>>,
 }
 
 /// The metrics of one configuration in one condition: pooled over its training seeds, and
@@ -181,15 +191,18 @@ impl Study {
     /// trials — seeds, positions, instructions, timeout, charged latency — or the tables
     /// would compare different things; a configuration's training seed may appear once.
     pub fn new(evaluations: Vec<Evaluation>) -> Result<Study, SimError> {
-        let mut groups: BTreeMap<(String, &'static str), Vec<Evaluation>> = BTreeMap::new();
-        let mut reference: BTreeMap<&'static str, Evaluation> = BTreeMap::new();
-        for evaluation in evaluations {
-            let condition = evaluation.file.condition.as_str();
-            if let Some(first) = reference.get(condition) {
-                check_same_trials(first, &evaluation)?;
-            } else {
-                reference.insert(condition, evaluation.clone());
+        let mut first: BTreeMap<Condition, &Evaluation> = BTreeMap::new();
+        for evaluation in &evaluations {
+            match first.get(&evaluation.file.condition) {
+                Some(reference) => check_same_trials(reference, evaluation)?,
+                None => {
+                    first.insert(evaluation.file.condition, evaluation);
+                }
             }
+        }
+        let mut groups: BTreeMap<(String, Condition), Vec<Evaluation>> = BTreeMap::new();
+        for evaluation in evaluations {
+            let condition = evaluation.file.condition;
             let group = groups
                 .entry((evaluation.label.clone(), condition))
                 .or_default();
@@ -199,7 +212,8 @@ impl Study {
                     format!(
                         "a second evaluation of {} with the same training seed in the {} \
                          condition",
-                        evaluation.label, condition
+                        evaluation.label,
+                        condition.as_str()
                     ),
                 ));
             }
@@ -222,13 +236,9 @@ impl Study {
 
     /// The conditions any configuration was evaluated in.
     pub fn conditions(&self) -> Vec<Condition> {
-        let mut out: Vec<Condition> = Vec::new();
-        for (_, condition) in self.groups.keys() {
-            let c: Condition = condition.parse().expect("a condition's own name");
-            if !out.contains(&c) {
-                out.push(c);
-            }
-        }
+        let mut out: Vec<Condition> = self.groups.keys().map(|(_, c)| *c).collect();
+        out.sort();
+        out.dedup();
         out
     }
 
@@ -240,7 +250,7 @@ impl Study {
     /// One configuration's metrics in `condition`, pooled over its training seeds (its
     /// trials side by side: each seed ran the same scenes).
     pub fn pooled(&self, label: &str, condition: Condition) -> Option<Pooled> {
-        let group = self.groups.get(&(label.to_string(), condition.as_str()))?;
+        let group = self.groups.get(&(label.to_string(), condition))?;
         let trials: Vec<Trial> = group
             .iter()
             .flat_map(|e| e.file.trials.iter().cloned())
@@ -261,11 +271,11 @@ impl Study {
             &MAIN,
             condition,
             &[
-                ("Full-task success", |s| s.full_task_success),
-                ("Grasp success", |s| s.grasp_success),
-                ("Stage success", |s| s.stage_success),
-                ("ID stage success", |s| s.id_stage_success),
-                ("OOD stage success", |s| s.ood_stage_success),
+                ("Full-task success", |s| s.full_task_success, rate_cell),
+                ("Grasp success", |s| s.grasp_success, rate_cell),
+                ("Stage success", |s| s.stage_success, stage_cell),
+                ("ID stage success", |s| s.id_stage_success, stage_cell),
+                ("OOD stage success", |s| s.ood_stage_success, stage_cell),
             ],
         );
         table.caption = format!(
@@ -284,9 +294,9 @@ impl Study {
             &ABLATION,
             condition,
             &[
-                ("Full-task success", |s| s.full_task_success),
-                ("Grasp success", |s| s.grasp_success),
-                ("Stage success", |s| s.stage_success),
+                ("Full-task success", |s| s.full_task_success, rate_cell),
+                ("Grasp success", |s| s.grasp_success, rate_cell),
+                ("Stage success", |s| s.stage_success, stage_cell),
             ],
         );
         table.caption = format!(
@@ -310,30 +320,20 @@ impl Study {
             "Left/Right compliance",
             "Colour compliance",
         ];
-        let rows = ALL
-            .iter()
-            .chain(std::iter::once(&EXPERT))
-            .map(|label| {
-                let cells = match self.pooled(label, condition) {
-                    None => vec!["—".to_string(); columns.len()],
-                    Some(p) => {
-                        let s = &p.summary;
-                        let gap = match (s.id_grasp_success.rate, s.ood_grasp_success.rate) {
-                            (Some(id), Some(ood)) => format!("{:.1}", 100.0 * (id - ood)),
-                            _ => "—".into(),
-                        };
-                        vec![
-                            rate_cell(s.id_grasp_success),
-                            rate_cell(s.ood_grasp_success),
-                            gap,
-                            rate_cell(s.side_compliance),
-                            rate_cell(s.colour_compliance),
-                        ]
-                    }
-                };
-                (display_name(label).to_string(), cells)
-            })
-            .collect();
+        let rows = self.rows(&ALL, condition, columns.len(), |p| {
+            let s = &p.summary;
+            let gap = match (s.id_grasp_success.rate, s.ood_grasp_success.rate) {
+                (Some(id), Some(ood)) => format!("{:.1}", 100.0 * (id - ood)),
+                _ => "—".into(),
+            };
+            vec![
+                rate_cell(s.id_grasp_success),
+                rate_cell(s.ood_grasp_success),
+                gap,
+                rate_cell(s.side_compliance),
+                rate_cell(s.colour_compliance),
+            ]
+        });
         Table {
             caption: format!(
                 "Position generalisation and semantic compliance, {} condition. Compliance is \
@@ -351,23 +351,15 @@ impl Study {
     /// Occlusion recovery: a lift within 90 s, and the mean time over the recovered trials.
     pub fn occlusion_table(&self) -> Table {
         let condition = Condition::Occluded;
-        let rows = ALL
-            .iter()
-            .chain(std::iter::once(&EXPERT))
-            .map(|label| {
-                let cells = match self.pooled(label, condition) {
-                    None => vec!["—".to_string(); 3],
-                    Some(p) => vec![
-                        rate_cell(p.summary.recovery_success),
-                        p.summary
-                            .mean_recovery_time_s
-                            .map_or("—".into(), |t| format!("{t:.1}")),
-                        rate_cell(p.summary.full_task_success),
-                    ],
-                };
-                (display_name(label).to_string(), cells)
-            })
-            .collect();
+        let rows = self.rows(&ALL, condition, 3, |p| {
+            vec![
+                rate_cell(p.summary.recovery_success),
+                p.summary
+                    .mean_recovery_time_s
+                    .map_or("—".into(), |t| format!("{t:.1}")),
+                rate_cell(p.summary.full_task_success),
+            ]
+        });
         Table {
             caption: "Severe asymmetric-occlusion recovery: the bottle hidden in the primary \
                       view, partly visible in the auxiliary one. Mean time over the recovered \
@@ -383,33 +375,42 @@ impl Study {
         }
     }
 
-    fn rate_table(&self, labels: &[&str], condition: Condition, columns: &[Column]) -> Table {
-        let rows = labels
-            .iter()
-            .chain(std::iter::once(&EXPERT))
+    /// One row per configuration of `labels` and the expert: `cells` of its pooled metrics,
+    /// or `width` dashes where it has not been evaluated in `condition`.
+    fn rows(
+        &self,
+        labels: &[&'static str],
+        condition: Condition,
+        width: usize,
+        cells: impl Fn(&Pooled) -> Vec<String>,
+    ) -> Vec<(String, Vec<String>)> {
+        with_expert(labels)
+            .into_iter()
             .map(|label| {
                 let cells = match self.pooled(label, condition) {
-                    None => vec!["—".to_string(); columns.len() + 1],
-                    Some(p) => {
-                        let mut cells: Vec<String> = columns
-                            .iter()
-                            .map(|(name, metric)| {
-                                let rate = metric(&p.summary);
-                                if name.contains("tage") {
-                                    stage_cell(rate)
-                                } else {
-                                    rate_cell(rate)
-                                }
-                            })
-                            .collect();
-                        cells.push(per_seed_cell(&p, columns[0].1));
-                        cells
-                    }
+                    None => vec!["—".to_string(); width],
+                    Some(p) => cells(&p),
                 };
                 (display_name(label).to_string(), cells)
             })
-            .collect();
-        let mut header: Vec<String> = columns.iter().map(|(name, _)| name.to_string()).collect();
+            .collect()
+    }
+
+    fn rate_table(
+        &self,
+        labels: &[&'static str],
+        condition: Condition,
+        columns: &[Column],
+    ) -> Table {
+        let rows = self.rows(labels, condition, columns.len() + 1, |p| {
+            let mut cells: Vec<String> = columns
+                .iter()
+                .map(|(_, metric, cell)| cell(metric(&p.summary)))
+                .collect();
+            cells.push(per_seed_cell(p, columns[0].1));
+            cells
+        });
+        let mut header: Vec<String> = columns.iter().map(|(name, ..)| name.to_string()).collect();
         header.push(format!("{} per training seed", columns[0].0));
         Table {
             caption: String::new(),

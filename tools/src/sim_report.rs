@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::Args;
-use eatr_sim::study::{display_name, Evaluation, Study, Table, ALL, EXPERT};
+use eatr_sim::study::{display_name, with_expert, Evaluation, Study, Table, ALL};
 use eatr_sim::Condition;
 use plotters::prelude::*;
 
@@ -44,6 +44,34 @@ pub fn run(o: &ReportOpts) -> ExitCode {
 const MAX_FILES: usize = 4096;
 /// The largest evaluation file read, bytes (10 000 trials of ~1 kB).
 const MAX_FILE_BYTES: u64 = 64 << 20;
+/// The largest settings, notes or wall-time file read, bytes.
+const MAX_TEXT_BYTES: u64 = 1 << 20;
+
+/// A whole text file, refused (not read) when over `max_bytes`, or when it grows past them
+/// while read.
+fn read_text(path: &Path, max_bytes: u64) -> Result<String, String> {
+    use std::io::Read;
+    let failed = |e: std::io::Error| format!("{}: {e}", path.display());
+    let file = std::fs::File::open(path).map_err(failed)?;
+    let size = file.metadata().map_err(failed)?.len();
+    if size > max_bytes {
+        return Err(format!(
+            "{}: {size} bytes, more than such a file holds ({max_bytes})",
+            path.display()
+        ));
+    }
+    let mut text = String::with_capacity(size as usize);
+    file.take(max_bytes + 1)
+        .read_to_string(&mut text)
+        .map_err(failed)?;
+    if text.len() as u64 > max_bytes {
+        return Err(format!(
+            "{}: grew past {max_bytes} bytes while read",
+            path.display()
+        ));
+    }
+    Ok(text)
+}
 
 fn read_study(dir: &Path) -> Result<Study, String> {
     let eval_dir = dir.join("eval");
@@ -71,18 +99,7 @@ fn read_study(dir: &Path) -> Result<Study, String> {
     names.sort();
     let mut evaluations = Vec::new();
     for name in names {
-        let path = eval_dir.join(&name);
-        let size = std::fs::metadata(&path)
-            .map_err(|e| format!("{}: {e}", path.display()))?
-            .len();
-        if size > MAX_FILE_BYTES {
-            return Err(format!(
-                "{}: {size} bytes, more than an evaluation holds ({MAX_FILE_BYTES})",
-                path.display()
-            ));
-        }
-        let text =
-            std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let text = read_text(&eval_dir.join(&name), MAX_FILE_BYTES)?;
         evaluations.push(
             Evaluation::parse(&name, &text).map_err(|e| format!("{}: {e}", eval_dir.display()))?,
         );
@@ -96,7 +113,7 @@ fn read_manifest(dir: &Path) -> Result<Option<serde_json::Map<String, serde_json
     if !path.exists() {
         return Ok(None);
     }
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = read_text(&path, MAX_TEXT_BYTES)?;
     match serde_json::from_str(&text) {
         Ok(serde_json::Value::Object(map)) => Ok(Some(map)),
         Ok(_) => Err(format!("{}: not a JSON object", path.display())),
@@ -153,9 +170,7 @@ fn report(o: &ReportOpts) -> Result<(), String> {
     let study = read_study(&o.dir)?;
     let manifest = read_manifest(&o.dir)?;
     let notes = match &o.notes {
-        Some(path) => {
-            Some(std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?)
-        }
+        Some(path) => Some(read_text(path, MAX_TEXT_BYTES)?),
         None => None,
     };
     let mut md = String::new();
@@ -233,7 +248,8 @@ fn report(o: &ReportOpts) -> Result<(), String> {
         }
     }
     let wall = o.dir.join("wall.tsv");
-    if let Ok(text) = std::fs::read_to_string(&wall) {
+    if wall.exists() {
+        let text = read_text(&wall, MAX_TEXT_BYTES)?;
         md.push_str("## Wall time of each step\n\n| Step | Wall time (s) |\n|---|---|\n");
         for line in text.lines().filter(|l| !l.trim().is_empty()) {
             let mut parts = line.rsplitn(2, '\t');
@@ -252,16 +268,14 @@ fn report(o: &ReportOpts) -> Result<(), String> {
         ));
     }
     eatr_rt_config::files::write_output(&o.out, md.as_bytes())?;
+    let conditions = study.conditions();
     eatr_tools::say!(
         "{}: {} evaluations of {} configurations",
         o.out.display(),
         study.len(),
-        ALL.iter()
-            .chain(std::iter::once(&EXPERT))
-            .filter(|l| study
-                .conditions()
-                .iter()
-                .any(|c| study.pooled(l, *c).is_some()))
+        with_expert(&ALL)
+            .into_iter()
+            .filter(|l| conditions.iter().any(|c| study.pooled(l, *c).is_some()))
             .count()
     );
     Ok(())
@@ -286,10 +300,6 @@ fn relative_to(path: &Path, base: &Path) -> String {
     out.display().to_string()
 }
 
-fn labels() -> Vec<&'static str> {
-    ALL.iter().copied().chain(std::iter::once(EXPERT)).collect()
-}
-
 fn condition_colour(condition: Condition) -> RGBColor {
     match condition {
         Condition::Clean => RGBColor(70, 120, 200),
@@ -302,7 +312,7 @@ fn condition_colour(condition: Condition) -> RGBColor {
 /// Wilson 95% intervals.
 fn draw_success(study: &Study, out: &Path) -> Result<(), String> {
     let conditions = study.conditions();
-    let labels = labels();
+    let labels = with_expert(&ALL);
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (1400, 520)).into_drawing_area();
@@ -380,7 +390,7 @@ fn draw_success(study: &Study, out: &Path) -> Result<(), String> {
 
 /// Each recovered occluded trial's recovery time, per configuration, and the 90-s limit.
 fn draw_recovery(study: &Study, out: &Path) -> Result<(), String> {
-    let labels = labels();
+    let labels = with_expert(&ALL);
     let limit_s = eatr_sim::eval::RECOVERY_TIMEOUT_S;
     let mut svg = String::new();
     {
