@@ -222,18 +222,20 @@ fn episodes(config: &Config, o: &EpisodeOpts) -> ExitCode {
             }
             None => runner.run_expert(config, args),
         };
-        let json = match result.map(|r| serde_json::to_value(&r)) {
-            Ok(Ok(json)) => json,
-            Ok(Err(e)) => return fail("episode", &SimError::State(e.to_string())),
+        let episode = match result {
+            Ok(episode) => episode,
             Err(e) => return fail("episode", &e),
         };
-        succeeded += usize::from(json["success"] == true);
-        grasped += usize::from(json["grasp"] == true);
-        if let Some(list) = json["subtasks"].as_array() {
-            for (count, subtask) in subtasks_done.iter_mut().zip(list) {
-                *count += usize::from(subtask["done"] == true);
-            }
+        succeeded += usize::from(episode.success);
+        grasped += usize::from(episode.grasp);
+        for (count, subtask) in subtasks_done.iter_mut().zip(&episode.subtasks) {
+            *count += usize::from(subtask.done);
         }
+        // The printed forms (JSON's `null` for what was not reached) come from one place.
+        let json = match serde_json::to_value(&episode) {
+            Ok(json) => json,
+            Err(e) => return fail("episode", &SimError::State(e.to_string())),
+        };
         if o.json {
             eatr_tools::say!("{json}");
         } else {
