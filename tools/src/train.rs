@@ -23,7 +23,7 @@ use eatr_policy::robot::robot_net_config;
 use eatr_rt_config::Config;
 use eatr_train::checkpoint::{self, RunRecord};
 use eatr_train::features::{feature_bytes, featurise, featurise_with, FrozenEncoder};
-use eatr_train::{AdamWConfig, Balance, TrainConfig, Trainer};
+use eatr_train::{AdamWConfig, Balance, HeldOut, TrainConfig, Trainer};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -513,7 +513,7 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         .val_every
         .map(|k| k as u64)
         .unwrap_or((args.steps as u64 / 10).max(1));
-    let held_out_loss = |trainer: &Trainer| -> Result<Option<f64>, Failure> {
+    let held_out_loss = |trainer: &Trainer| -> Result<Option<HeldOut>, Failure> {
         match &held_out {
             Some(set) => trainer
                 .held_out_loss(set, args.val_batches as u64)
@@ -575,7 +575,8 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
                     "wall_s": wall_before + wall.elapsed().as_secs_f64(),
                 });
                 if let Some(v) = val_loss {
-                    line["val_loss"] = serde_json::json!(v);
+                    line["val_loss"] = serde_json::json!(v.loss);
+                    line["val_loss_views_swapped"] = serde_json::json!(v.loss_views_swapped);
                 }
                 writeln!(out, "{line}")
                     .and_then(|()| out.flush())
@@ -610,7 +611,12 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         trainer.steps_done(),
         first_loss.map_or("-".into(), |l| format!("{l:.4}")),
         last_loss.map_or("-".into(), |l| format!("{l:.4}")),
-        last_val.map_or(String::new(), |v| format!(" (held out {v:.4})")),
+        last_val.map_or(String::new(), |v: HeldOut| format!(
+            " (held out {:.4}; {:.4} with each sample's views swapped for another's: x{:.2})",
+            v.loss,
+            v.loss_views_swapped,
+            v.view_reliance()
+        )),
         steps_run as f64 / loop_start.elapsed().as_secs_f64().max(1e-9),
         wall_s
     );

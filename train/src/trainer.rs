@@ -58,6 +58,24 @@ pub struct StepLog {
     pub epoch: f64,
 }
 
+/// The objective on a held-out set ([`Trainer::held_out_loss`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeldOut {
+    pub loss: f64,
+    /// The same samples, draws and batches with each sample's two views taken from another
+    /// sample of its task in the batch. `loss_views_swapped - loss` is how much the network
+    /// relies on its cameras: about zero for one that predicts from the language and the
+    /// state history alone (a policy that reaches for the same place in every scene).
+    pub loss_views_swapped: f64,
+}
+
+impl HeldOut {
+    /// `loss_views_swapped / loss`: 1 for a network blind to its views.
+    pub fn view_reliance(&self) -> f64 {
+        self.loss_views_swapped / self.loss.max(f64::MIN_POSITIVE)
+    }
+}
+
 pub struct Trainer {
     net: EatrStereo,
     /// The pretrained backbone's adapters, trained with the network: the samples then hold
@@ -182,6 +200,7 @@ impl Trainer {
             &self.set,
             &mut self.order,
             step,
+            Views::Own,
             &self.device,
         )
     }
@@ -190,7 +209,7 @@ impl Trainer {
     /// normalised as the training set), drawn from a fixed order, times and noise: the same
     /// samples and draws at every call, so calls through a run make a curve. Nothing is
     /// updated.
-    pub fn held_out_loss(&self, set: &TrainingSet, batches: u64) -> Result<f64, TrainError> {
+    pub fn held_out_loss(&self, set: &TrainingSet, batches: u64) -> Result<HeldOut, TrainError> {
         let (mine, theirs) = (self.set.shape(), set.shape());
         if (
             mine.token_width,
@@ -220,19 +239,26 @@ impl Trainer {
             set.len(),
             self.config.batch,
         );
-        let mut total = 0.0;
-        for step in 0..batches.max(1) {
-            let loss = objective_on(
-                &self.net,
-                self.adapters.as_ref(),
-                set,
-                &mut order,
-                step,
-                &self.device,
-            )?;
-            total += f64::from(loss.detach().to_vec1::<f32>()?[0]);
+        let batches = batches.max(1);
+        let (mut own, mut swapped) = (0.0, 0.0);
+        for step in 0..batches {
+            for (views, sum) in [(Views::Own, &mut own), (Views::Swapped, &mut swapped)] {
+                let loss = objective_on(
+                    &self.net,
+                    self.adapters.as_ref(),
+                    set,
+                    &mut order,
+                    step,
+                    views,
+                    &self.device,
+                )?;
+                *sum += f64::from(loss.detach().to_vec1::<f32>()?[0]);
+            }
         }
-        Ok(total / batches.max(1) as f64)
+        Ok(HeldOut {
+            loss: own / batches as f64,
+            loss_views_swapped: swapped / batches as f64,
+        })
     }
 
     /// One step: the batch's loss, its gradients, one AdamW update at the schedule's rate.
@@ -295,12 +321,32 @@ impl Trainer {
 
 /// The objective on `order`'s batch `step` of `set`, batch-mean over its task groups; the
 /// samples' features through `adapters` first when there are adapters.
+/// Whose views a sample is scored with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Views {
+    Own,
+    /// Each sample's views are those of the next sample of its task in the batch (its
+    /// language, states and actions its own): a network that ignores its cameras scores the
+    /// same as with [`Views::Own`].
+    Swapped,
+}
+
+/// Rolls `tokens` `(n, ..)` by one sample along the batch axis.
+fn roll_by_one(tokens: &Tensor) -> candle_core::Result<Tensor> {
+    let n = tokens.dim(0)?;
+    if n < 2 {
+        return Ok(tokens.clone());
+    }
+    Tensor::cat(&[tokens.narrow(0, 1, n - 1)?, tokens.narrow(0, 0, 1)?], 0)
+}
+
 fn objective_on(
     net: &EatrStereo,
     adapters: Option<&Adapters>,
     set: &TrainingSet,
     order: &mut DataOrder,
     step: u64,
+    views: Views,
     device: &Device,
 ) -> candle_core::Result<Tensor> {
     let shape = set.shape();
@@ -339,6 +385,10 @@ fn objective_on(
                 adapters.text(&data.l)?,
             ),
             None => (data.m.clone(), data.a.clone(), data.l.clone()),
+        };
+        let (m, a) = match views {
+            Views::Own => (m, a),
+            Views::Swapped => (roll_by_one(&m)?, roll_by_one(&a)?),
         };
         let obs = Observation {
             m: &m,
@@ -455,6 +505,51 @@ mod tests {
     }
 
     #[test]
+    fn swapping_the_views_changes_the_held_out_loss_only_where_the_views_differ() {
+        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
+        let data = set(&config, 4, 6);
+        let trainer =
+            Trainer::new(&config, initial(&config), data.clone(), train_config(20)).unwrap();
+        let held = trainer.held_out_loss(&data, 2).unwrap();
+        assert!(
+            (held.loss_views_swapped - held.loss).abs() > 1e-6,
+            "the views of another sample leave the loss at {:.6}",
+            held.loss
+        );
+        // Every sample with the same two views: swapping them changes nothing.
+        let shape = data.shape();
+        let view: Vec<f32> = (0..shape.tokens * shape.token_width)
+            .map(|k| (k as f32 * 0.37).sin())
+            .collect();
+        let shared = TrainingSet::new(
+            shape,
+            (0..4)
+                .map(|e| EpisodeFeatures {
+                    task: 0,
+                    primary: vec![view.clone(); 6],
+                    auxiliary: vec![view.iter().map(|v| -v).collect(); 6],
+                    states: (0..6)
+                        .map(|t| vec![(e * 6 + t) as f32 * 0.1; shape.state_dim])
+                        .collect(),
+                    actions: (0..6)
+                        .map(|t| vec![e as f32 - 0.1 * t as f32; shape.action_dim])
+                        .collect(),
+                })
+                .collect(),
+            vec![Tensor::ones(
+                (1, 3, shape.text_width),
+                candle_core::DType::F32,
+                &Device::Cpu,
+            )
+            .unwrap()],
+        )
+        .unwrap();
+        let held = trainer.held_out_loss(&shared, 2).unwrap();
+        assert_eq!(held.loss, held.loss_views_swapped);
+        assert!((held.view_reliance() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
     fn training_lowers_the_loss() {
         let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
         let mut trainer = Trainer::new(
@@ -480,7 +575,12 @@ mod tests {
             trainer.step().unwrap();
         }
         let after = trainer.held_out_loss(&data, 2).unwrap();
-        assert!(after < before, "held-out loss {before:.4} -> {after:.4}");
+        assert!(
+            after.loss < before.loss,
+            "held-out loss {:.4} -> {:.4}",
+            before.loss,
+            after.loss
+        );
         assert_eq!(trainer.steps_done(), 20, "evaluating trains nothing");
     }
 
