@@ -72,7 +72,7 @@ pub fn age_ms(text: &str) -> Result<f64, String> {
     within(text, 0.0, true, 10_000.0, "ms")
 }
 
-/// A probability: 0 to 1 (`--drop`, `--corrupt`, `--history-dropout`).
+/// A probability: 0 to 1 (`--drop`, `--corrupt`).
 pub fn probability(text: &str) -> Result<f64, String> {
     within(text, 0.0, false, 1.0, "")
 }
@@ -161,6 +161,11 @@ pub fn every_steps(text: &str) -> Result<usize, String> {
 /// A learning rate: more than 0, at most 1.
 pub fn learning_rate(text: &str) -> Result<f64, String> {
     within(text, 0.0, true, 1.0, "")
+}
+
+/// A probability: in 0..=1 (`--history-dropout`).
+pub fn probability(text: &str) -> Result<f64, String> {
+    within(text, 0.0, false, 1.0, "")
 }
 
 /// A memory budget, GiB: more than 0, at most 1024.
