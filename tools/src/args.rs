@@ -163,11 +163,6 @@ pub fn learning_rate(text: &str) -> Result<f64, String> {
     within(text, 0.0, true, 1.0, "")
 }
 
-/// A probability: in 0..=1 (`--history-dropout`).
-pub fn probability(text: &str) -> Result<f64, String> {
-    within(text, 0.0, false, 1.0, "")
-}
-
 /// A memory budget, GiB: more than 0, at most 1024.
 pub fn memory_gib(text: &str) -> Result<f64, String> {
     within(text, 0.0, true, 1024.0, "GiB")
@@ -176,16 +171,6 @@ pub fn memory_gib(text: &str) -> Result<f64, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_probability_is_in_zero_to_one() {
-        assert_eq!(probability("0"), Ok(0.0));
-        assert_eq!(probability("0.5"), Ok(0.5));
-        assert_eq!(probability("1"), Ok(1.0));
-        assert!(probability("1.5").unwrap_err().contains("0..=1"));
-        assert!(probability("-0.1").is_err());
-        assert!(probability("nan").is_err());
-    }
 
     #[test]
     fn each_range_refuses_what_a_loop_cannot_run_and_names_itself() {

@@ -50,11 +50,6 @@ pub struct TrainArgs {
     /// the one with the most frames: docs/training.md).
     #[arg(long, default_value_t = Balance::Frames, value_name = "frames|tasks")]
     balance: Balance,
-    /// The probability that a training sample's older states are replaced by its newest, as
-    /// if the robot had stood still: the network cannot then continue the motion it sees in
-    /// the history and must find the target in its views (docs/training.md).
-    #[arg(long, default_value_t = 0.0, value_name = "P", value_parser = eatr_tools::args::probability)]
-    history_dropout: f64,
     /// Start from these weights (same variant and preset) instead of seeded ones.
     #[arg(long, value_name = "W0.safetensors", conflicts_with = "resume")]
     init: Option<PathBuf>,
@@ -410,7 +405,6 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         seed: args.seed,
         optimizer: AdamWConfig::default(),
         balance: args.balance,
-        history_dropout: args.history_dropout,
     };
     let mut trainer = match adapter_stride {
         None => Trainer::new(&start.net, start.tensors, featurised.set, train_config),
@@ -428,14 +422,9 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         let r = &ckpt.record;
         if r.config != train_config {
             return Err(bad(format!(
-                "the checkpoint's run had --steps {} --batch {} --lr {} --seed {} --balance {} \
-                 --history-dropout {}; give the same to resume it",
-                r.config.steps,
-                r.config.batch,
-                r.config.lr,
-                r.config.seed,
-                r.config.balance,
-                r.config.history_dropout
+                "the checkpoint's run had --steps {} --batch {} --lr {} --seed {} --balance {}; \
+                 give the same to resume it",
+                r.config.steps, r.config.batch, r.config.lr, r.config.seed, r.config.balance
             )));
         }
         if r.dataset != featurised.fingerprint {

@@ -152,20 +152,6 @@ impl DataOrder {
     }
 
     /// Times and noise of step `step`, `per_sample` noise values each.
-    /// Which samples of step `step` stand still (`--history-dropout`), each with
-    /// probability `p`; all `false` when `p` is 0, without a draw.
-    pub fn still(&self, step: u64, p: f64) -> Vec<bool> {
-        if p <= 0.0 {
-            return vec![false; self.batch];
-        }
-        let mut rng = SplitMix64::new(
-            self.seed ^ 0x5711_0000_0000_0000 ^ step.wrapping_mul(0x94D0_49BB_1331_11EB),
-        );
-        (0..self.batch)
-            .map(|_| f64::from(rng.uniform_f32(0.0, 1.0)) < p)
-            .collect()
-    }
-
     pub fn draws(&self, step: u64, per_sample: usize) -> StepDraws {
         let mut rng = SplitMix64::new(
             self.seed ^ 0x0153_0000_0000_0000 ^ step.wrapping_mul(0xBF58_476D_1CE4_E5B9),
@@ -181,18 +167,6 @@ impl DataOrder {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn standing_still_is_drawn_per_step_with_its_probability() {
-        let order = DataOrder::new(3, 10, 1000);
-        assert!(order.still(7, 0.0).iter().all(|&k| !k));
-        assert!(order.still(7, 1.0).iter().all(|&k| k));
-        let half = order.still(7, 0.5);
-        assert_eq!(half, order.still(7, 0.5), "a function of the step");
-        assert_ne!(half, order.still(8, 0.5));
-        let share = half.iter().filter(|&&k| k).count();
-        assert!((400..600).contains(&share), "{share} of 1000 at p = 0.5");
-    }
 
     #[test]
     fn each_epoch_visits_every_sample_once() {

@@ -29,10 +29,6 @@ pub struct TrainConfig {
     /// How often each sample comes in an epoch (checkpoints from before it: every frame once).
     #[serde(default)]
     pub balance: Balance,
-    /// The probability that a training sample's older states are replaced by its newest
-    /// one, as if the robot had stood still (`--history-dropout`; 0 before it existed).
-    #[serde(default)]
-    pub history_dropout: f64,
 }
 
 /// A run cannot start or go on.
@@ -205,7 +201,6 @@ impl Trainer {
             &mut self.order,
             step,
             Views::Own,
-            self.config.history_dropout,
             &self.device,
         )
     }
@@ -255,7 +250,6 @@ impl Trainer {
                     &mut order,
                     step,
                     views,
-                    0.0,
                     &self.device,
                 )?;
                 *sum += f64::from(loss.detach().to_vec1::<f32>()?[0]);
@@ -346,17 +340,6 @@ fn roll_by_one(tokens: &Tensor) -> candle_core::Result<Tensor> {
     Tensor::cat(&[tokens.narrow(0, 1, n - 1)?, tokens.narrow(0, 0, 1)?], 0)
 }
 
-/// `states` `(n, K, D_s)` with every state of the samples where `flags` `(n, 1, 1)` is 1
-/// replaced by the sample's newest: the history of a robot that stood still.
-fn stand_still(states: &Tensor, flags: &Tensor) -> candle_core::Result<Tensor> {
-    let history = states.dim(1)?;
-    let newest = states
-        .narrow(1, history - 1, 1)?
-        .broadcast_as(states.shape())?;
-    let flags = flags.broadcast_as(states.shape())?;
-    (states * (1.0 - &flags)?)? + (newest * flags)?
-}
-
 fn objective_on(
     net: &EatrStereo,
     adapters: Option<&Adapters>,
@@ -364,14 +347,12 @@ fn objective_on(
     order: &mut DataOrder,
     step: u64,
     views: Views,
-    history_dropout: f64,
     device: &Device,
 ) -> candle_core::Result<Tensor> {
     let shape = set.shape();
     let indices = order.batch(step);
     let per_sample = shape.horizon * shape.action_dim;
     let draws = order.draws(step, per_sample);
-    let still = order.still(step, history_dropout);
     // Group by task, keeping each sample's position for its draws.
     let mut groups: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
     for (position, &sample) in indices.iter().enumerate() {
@@ -409,20 +390,11 @@ fn objective_on(
             Views::Own => (m, a),
             Views::Swapped => (roll_by_one(&m)?, roll_by_one(&a)?),
         };
-        let s = if still.iter().any(|&k| k) {
-            let flags: Vec<f32> = positions
-                .iter()
-                .map(|&p| f32::from(u8::from(still[p])))
-                .collect();
-            stand_still(&data.s, &Tensor::from_vec(flags, (n, 1, 1), device)?)?
-        } else {
-            data.s.clone()
-        };
         let obs = Observation {
             m: &m,
             a: &a,
             l: &l,
-            s: &s,
+            s: &data.s,
         };
         let part = flow_matching_loss(net, &obs, &data.actions, &t, &noise)?.loss;
         let weighted = (part * (n as f64 / batch))?;
@@ -518,7 +490,6 @@ mod tests {
             seed: 5,
             optimizer: AdamWConfig::default(),
             balance: Balance::Frames,
-            history_dropout: 0.0,
         }
     }
 
@@ -576,46 +547,6 @@ mod tests {
         let held = trainer.held_out_loss(&shared, 2).unwrap();
         assert_eq!(held.loss, held.loss_views_swapped);
         assert!((held.view_reliance() - 1.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn a_sample_that_stands_still_has_its_newest_state_throughout() {
-        let states = Tensor::arange(0f32, 12.0, &Device::Cpu)
-            .unwrap()
-            .reshape((2, 3, 2))
-            .unwrap();
-        let flags = Tensor::from_vec(vec![0f32, 1.0], (2, 1, 1), &Device::Cpu).unwrap();
-        let out = stand_still(&states, &flags).unwrap();
-        assert_eq!(
-            out.to_vec3::<f32>().unwrap(),
-            vec![
-                vec![vec![0.0, 1.0], vec![2.0, 3.0], vec![4.0, 5.0]],
-                vec![vec![10.0, 11.0], vec![10.0, 11.0], vec![10.0, 11.0]],
-            ]
-        );
-    }
-
-    #[test]
-    fn history_dropout_changes_the_training_loss_and_not_the_held_out_one() {
-        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
-        let data = set(&config, 3, 8);
-        let mut plain =
-            Trainer::new(&config, initial(&config), data.clone(), train_config(4)).unwrap();
-        let mut dropped = Trainer::new(
-            &config,
-            initial(&config),
-            data.clone(),
-            TrainConfig {
-                history_dropout: 1.0,
-                ..train_config(4)
-            },
-        )
-        .unwrap();
-        assert_eq!(
-            plain.held_out_loss(&data, 2).unwrap(),
-            dropped.held_out_loss(&data, 2).unwrap()
-        );
-        assert_ne!(plain.step().unwrap().loss, dropped.step().unwrap().loss);
     }
 
     #[test]
