@@ -117,7 +117,6 @@ pub fn weights_for_config(config: &eatr_rt_config::Config) -> Result<(PathBuf, b
             BackboneConfig::Pretrained {
                 stride: model.feature_stride,
                 max_text_tokens: 32,
-                position_code: true,
             },
             format!("-pretrained{}", model.feature_stride),
         ),

@@ -117,7 +117,6 @@ fn a_pretrained_network_without_encoders_says_how_to_fetch_them() {
     let backbone = BackboneConfig::Pretrained {
         stride: 16,
         max_text_tokens: 32,
-        position_code: true,
     };
     let init = init_weights(&net, &backbone, &robot_normalisation(&config.robot), 1).unwrap();
     assert!(init.tensors.contains_key("backbone.adapter.vision.weight"));

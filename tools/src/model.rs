@@ -190,7 +190,6 @@ impl BackboneArgs {
                 Ok(BackboneConfig::Pretrained {
                     stride: self.stride,
                     max_text_tokens: 32,
-                    position_code: true,
                 })
             }
             _ => match self.stride {

@@ -15,7 +15,7 @@ use candle_core::{Device, Tensor};
 use clap::Args;
 use eatr_dataset::Dataset;
 use eatr_policy::net::file::{WeightsFile, BACKBONE_KEY, NETWORK_KEY};
-use eatr_policy::net::pretrained::{feature_grid, PretrainedEncoders};
+use eatr_policy::net::pretrained::PretrainedEncoders;
 use eatr_policy::net::{
     init_weights, BackboneConfig, NetConfig, Normalisation, Preset, SeededBackbone, Variant,
 };
@@ -23,7 +23,7 @@ use eatr_policy::robot::robot_net_config;
 use eatr_rt_config::Config;
 use eatr_train::checkpoint::{self, RunRecord};
 use eatr_train::features::{feature_bytes, featurise, featurise_with, FrozenEncoder};
-use eatr_train::{AdamWConfig, AdapterShape, Balance, HeldOut, TrainConfig, Trainer};
+use eatr_train::{AdamWConfig, Balance, HeldOut, TrainConfig, Trainer};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -317,7 +317,6 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         BackboneConfig::Pretrained {
             stride,
             max_text_tokens,
-            ..
         } => {
             let dir = crate::model::encoders_of(config, args.encoders.as_deref());
             Frozen::Pretrained(Box::new(
@@ -411,17 +410,7 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         None => Trainer::new(&start.net, start.tensors, featurised.set, train_config),
         Some(stride) => Trainer::with_adapters(
             &start.net,
-            AdapterShape {
-                stride,
-                position_code: matches!(
-                    start.backbone,
-                    BackboneConfig::Pretrained {
-                        position_code: true,
-                        ..
-                    }
-                ),
-                grid: feature_grid(stride, width_px, height_px),
-            },
+            stride,
             start.tensors,
             featurised.set,
             train_config,

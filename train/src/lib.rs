@@ -27,4 +27,4 @@ pub use optimizer::{AdamW, AdamWConfig, StepReport};
 pub use order::Balance;
 pub use samples::{EpisodeFeatures, SampleShape, TrainingSet};
 pub use schedule::WarmupCosine;
-pub use trainer::{AdapterShape, HeldOut, StepLog, TrainConfig, TrainError, Trainer};
+pub use trainer::{HeldOut, StepLog, TrainConfig, TrainError, Trainer};

@@ -76,22 +76,11 @@ impl HeldOut {
     }
 }
 
-/// The pretrained backbone's adapters a run trains.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct AdapterShape {
-    /// The encoder's feature-map stride (16 or 32).
-    pub stride: usize,
-    /// Whether image tokens get their cell's position code (`BackboneConfig::Pretrained`).
-    pub position_code: bool,
-    /// `(rows, cols)` of one view's feature map ([`eatr_policy::net::pretrained::feature_grid`]).
-    pub grid: (usize, usize),
-}
-
 pub struct Trainer {
     net: EatrStereo,
     /// The pretrained backbone's adapters, trained with the network: the samples then hold
     /// the encoders' features, which the adapters map to tokens at every step.
-    adapters: Option<(Adapters, (usize, usize))>,
+    adapters: Option<Adapters>,
     scope: Scope,
     optimizer: AdamW,
     schedule: WarmupCosine,
@@ -113,22 +102,22 @@ impl Trainer {
         Self::build(net_config, None, initial, set, config)
     }
 
-    /// A run that also trains the adapters of the pretrained backbone `adapters`
+    /// A run that also trains the adapters of the pretrained backbone at `stride`
     /// (`backbone.adapter.{vision,text}`, read from `initial` like every other tensor), on
     /// samples of the encoders' features ([`crate::features::FrozenEncoder::PreAdapter`]).
     pub fn with_adapters(
         net_config: &NetConfig,
-        adapters: AdapterShape,
+        stride: usize,
         initial: HashMap<String, Tensor>,
         set: TrainingSet,
         config: TrainConfig,
     ) -> Result<Self, TrainError> {
-        Self::build(net_config, Some(adapters), initial, set, config)
+        Self::build(net_config, Some(stride), initial, set, config)
     }
 
     fn build(
         net_config: &NetConfig,
-        adapter_shape: Option<AdapterShape>,
+        adapter_stride: Option<usize>,
         initial: HashMap<String, Tensor>,
         set: TrainingSet,
         config: TrainConfig,
@@ -139,7 +128,7 @@ impl Trainer {
         let shape = set.shape();
         // What the samples' features must be: the network's tokens, or the encoders' output
         // the adapters take.
-        let (image_width, text_width) = match adapter_shape.map(|a| a.stride) {
+        let (image_width, text_width) = match adapter_stride {
             None => (net_config.token_width, net_config.token_width),
             Some(stride) => (
                 feature_channels(stride).ok_or_else(|| {
@@ -166,22 +155,8 @@ impl Trainer {
         let device = Device::Cpu;
         let scope = Scope::trainable(initial, &device);
         let net = EatrStereo::load(net_config, &scope)?;
-        if let Some(a) = adapter_shape {
-            if a.grid.0 * a.grid.1 != shape.tokens {
-                return Err(TrainError::Data(format!(
-                    "the samples have {} image features a view, a {} x {} feature grid has {}",
-                    shape.tokens,
-                    a.grid.0,
-                    a.grid.1,
-                    a.grid.0 * a.grid.1
-                )));
-            }
-        }
-        let adapters = adapter_shape
-            .map(|a| {
-                Adapters::load(&scope, a.stride, net_config.token_width, a.position_code)
-                    .map(|adapters| (adapters, a.grid))
-            })
+        let adapters = adapter_stride
+            .map(|stride| Adapters::load(&scope, stride, net_config.token_width))
             .transpose()
             .map_err(|e| TrainError::Adapters(e.to_string()))?;
         let optimizer = AdamW::new(scope.vars(), config.optimizer)?;
@@ -367,7 +342,7 @@ fn roll_by_one(tokens: &Tensor) -> candle_core::Result<Tensor> {
 
 fn objective_on(
     net: &EatrStereo,
-    adapters: Option<&(Adapters, (usize, usize))>,
+    adapters: Option<&Adapters>,
     set: &TrainingSet,
     order: &mut DataOrder,
     step: u64,
@@ -404,9 +379,9 @@ fn objective_on(
         let t = Tensor::from_vec(t, n, device)?;
         let noise = Tensor::from_vec(noise, (n, shape.horizon, shape.action_dim), device)?;
         let (m, a, l) = match adapters {
-            Some((adapters, grid)) => (
-                adapters.vision(&data.m, *grid)?,
-                adapters.vision(&data.a, *grid)?,
+            Some(adapters) => (
+                adapters.vision(&data.m)?,
+                adapters.vision(&data.a)?,
                 adapters.text(&data.l)?,
             ),
             None => (data.m.clone(), data.a.clone(), data.l.clone()),
@@ -651,39 +626,8 @@ mod tests {
     fn initial_with_adapters(config: &NetConfig, stride: usize) -> HashMap<String, Tensor> {
         let seeded = Scope::seeded(1, &Device::Cpu);
         EatrStereo::load(config, &seeded).unwrap();
-        Adapters::load(&seeded, stride, config.token_width, true).unwrap();
+        Adapters::load(&seeded, stride, config.token_width).unwrap();
         seeded.created().into_iter().collect()
-    }
-
-    /// The fixtures' 6 image features a view as a 2 x 3 grid, with position codes.
-    fn shape(stride: usize) -> AdapterShape {
-        AdapterShape {
-            stride,
-            position_code: true,
-            grid: (2, 3),
-        }
-    }
-
-    #[test]
-    fn features_that_do_not_fill_the_grid_are_refused() {
-        let config = NetConfig::preset(Variant::Eatr, Preset::Tiny);
-        let err = Trainer::with_adapters(
-            &config,
-            AdapterShape {
-                grid: (3, 3),
-                ..shape(16)
-            },
-            initial_with_adapters(&config, 16),
-            set_of_widths(&config, 1, 3, 112, MiniLm::WIDTH),
-            train_config(2),
-        )
-        .err()
-        .expect("refused");
-        assert!(
-            err.to_string()
-                .contains("6 image features a view, a 3 x 3 feature grid has 9"),
-            "{err}"
-        );
     }
 
     fn flat(t: &Tensor) -> Vec<f32> {
@@ -698,7 +642,7 @@ mod tests {
         let init = initial_with_adapters(&config, 16);
         let before = flat(&init["backbone.adapter.vision.weight"]);
         let mut trainer =
-            Trainer::with_adapters(&config, shape(16), init, data, train_config(60)).unwrap();
+            Trainer::with_adapters(&config, 16, init, data, train_config(60)).unwrap();
         assert_60_steps_lower_the_loss(&mut trainer);
         let weights = trainer.weights().unwrap();
         for name in [
@@ -717,7 +661,7 @@ mod tests {
         // Tokens where the adapters want features: refused, the widths named.
         let err = Trainer::with_adapters(
             &config,
-            shape(16),
+            16,
             initial_with_adapters(&config, 16),
             set(&config, 1, 3),
             train_config(2),
@@ -741,7 +685,7 @@ mod tests {
         let data = set_of_widths(&config, 2, 5, 1280, MiniLm::WIDTH);
         let mut trainer = Trainer::with_adapters(
             &config,
-            shape(32),
+            32,
             initial_with_adapters(&config, 32),
             data,
             train_config(1),

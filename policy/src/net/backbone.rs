@@ -83,13 +83,6 @@ pub enum BackboneConfig {
         stride: usize,
         /// Text tokens kept, including `[CLS]` and `[SEP]`.
         max_text_tokens: usize,
-        /// Each image token gets the 2-D sinusoidal code of its feature-map cell after the
-        /// adapter. Without it the tokens say what is in a view and not where: attention over
-        /// a set of tokens cannot tell them apart by place, and a network trained on them
-        /// reaches for the same point in every scene. `false` only in files made before it
-        /// existed.
-        #[serde(default)]
-        position_code: bool,
     },
 }
 
@@ -118,7 +111,6 @@ impl BackboneConfig {
             BackboneConfig::Pretrained {
                 stride,
                 max_text_tokens,
-                ..
             } => {
                 if ![16, 32].contains(stride) {
                     problems.push(format!("stride must be 16 or 32, got {stride}"));
@@ -204,27 +196,16 @@ impl SeededBackbone {
                 return Ok(codes.clone());
             }
         }
-        let codes = (grid_position_codes(rows, cols, self.width, &self.device)? * 0.1)?;
+        let mut codes = vec![0f32; rows * cols * self.width];
+        let half = self.width / 2;
+        for (t, code) in codes.chunks_exact_mut(self.width).enumerate() {
+            position_code((t / cols) as f64, half, &mut code[..half]);
+            position_code((t % cols) as f64, half, &mut code[half..]);
+        }
+        let codes = (Tensor::from_vec(codes, (rows * cols, self.width), &self.device)? * 0.1)?;
         *cached = Some(((rows, cols), codes.clone()));
         Ok(codes)
     }
-}
-
-/// The 2-D position codes of a `rows x cols` token grid, row-major, `(rows * cols, width)`:
-/// the first half of each code is its row's 1-D code, the second half its column's.
-pub(crate) fn grid_position_codes(
-    rows: usize,
-    cols: usize,
-    width: usize,
-    device: &Device,
-) -> Result<Tensor> {
-    let mut codes = vec![0f32; rows * cols * width];
-    let half = width / 2;
-    for (t, code) in codes.chunks_exact_mut(width).enumerate() {
-        position_code((t / cols) as f64, half, &mut code[..half]);
-        position_code((t % cols) as f64, half, &mut code[half..]);
-    }
-    Tensor::from_vec(codes, (rows * cols, width), device)
 }
 
 /// `sin/cos` position code of width `width` at position `pos` (one axis).

@@ -55,13 +55,8 @@ pub fn init_weights(
         path: "<init>".into(),
         source: Box::new(source),
     })?;
-    if let BackboneConfig::Pretrained {
-        stride,
-        position_code,
-        ..
-    } = backbone
-    {
-        super::pretrained::Adapters::load(&scope, *stride, config.token_width, *position_code)
+    if let BackboneConfig::Pretrained { stride, .. } = backbone {
+        super::pretrained::Adapters::load(&scope, *stride, config.token_width)
             .map_err(|e| PolicyError::Backbone(e.to_string()))?;
     }
     let mut tensors = scope.created();
@@ -155,14 +150,12 @@ impl EatrPolicy {
             BackboneConfig::Pretrained {
                 stride,
                 max_text_tokens,
-                position_code,
             } => Box::new(
                 super::pretrained::PretrainedBackbone::load(
                     &scope,
                     encoders_dir,
                     stride,
                     max_text_tokens,
-                    position_code,
                     config.token_width,
                     &device,
                 )

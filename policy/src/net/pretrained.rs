@@ -435,18 +435,6 @@ pub fn load_efficientnet(
 pub struct Adapters {
     vision: Linear,
     text: Linear,
-    /// Whether image tokens get their cell's 2-D position code (`BackboneConfig::Pretrained`'s
-    /// `position_code`).
-    position_code: bool,
-    /// The codes of the last grid seen, `(rows, cols)` and `(N, d)`: a camera's size does
-    /// not change, so they are made once.
-    grid_codes: std::sync::Mutex<Option<((usize, usize), Tensor)>>,
-}
-
-/// The feature map's `(rows, cols)` for a `width_px x height_px` view at `stride` (the
-/// convolutions pad like TensorFlow's "SAME", so a partial cell counts).
-pub fn feature_grid(stride: usize, width_px: usize, height_px: usize) -> (usize, usize) {
-    (height_px.div_ceil(stride), width_px.div_ceil(stride))
 }
 
 impl Adapters {
@@ -454,48 +442,19 @@ impl Adapters {
         root: &Scope,
         stride: usize,
         width: usize,
-        position_code: bool,
     ) -> std::result::Result<Self, PretrainedError> {
         let channels = feature_channels(stride).ok_or(PretrainedError::Stride(stride))?;
         let scope = root.pp("backbone").pp("adapter");
         Ok(Self {
             vision: Linear::load(&scope.pp("vision"), channels, width)?,
             text: Linear::load(&scope.pp("text"), MiniLm::WIDTH, width)?,
-            position_code,
-            grid_codes: std::sync::Mutex::new(None),
         })
     }
 
-    /// `(B, N, C)` image features ([`PretrainedEncoders::image_features`]) of a `grid`
-    /// (`rows x cols = N`, [`feature_grid`]) to `(B, N, d)` tokens: the adapter, then each
-    /// cell's position code where the backbone has them.
-    pub fn vision(&self, features: &Tensor, grid: (usize, usize)) -> Result<Tensor> {
-        let tokens = self.vision.forward(features)?;
-        if !self.position_code {
-            return Ok(tokens);
-        }
-        let (_, n, d) = tokens.dims3()?;
-        if grid.0 * grid.1 != n {
-            candle_core::bail!(
-                "{n} image features do not fill a {} x {} feature grid",
-                grid.0,
-                grid.1
-            );
-        }
-        let mut cached = self
-            .grid_codes
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let codes = match cached.as_ref() {
-            Some((seen, codes)) if *seen == grid => codes.clone(),
-            _ => {
-                let codes =
-                    super::backbone::grid_position_codes(grid.0, grid.1, d, tokens.device())?;
-                *cached = Some((grid, codes.clone()));
-                codes
-            }
-        };
-        tokens.broadcast_add(&codes)
+    /// `(B, N, C)` image features ([`PretrainedEncoders::image_features`]) to `(B, N, d)`
+    /// tokens.
+    pub fn vision(&self, features: &Tensor) -> Result<Tensor> {
+        self.vision.forward(features)
     }
 
     /// `(B, N_L, 384)` text features ([`PretrainedEncoders::text_features`]) to
@@ -576,13 +535,12 @@ impl PretrainedBackbone {
         dir: &Path,
         stride: usize,
         max_text_tokens: usize,
-        position_code: bool,
         width: usize,
         device: &Device,
     ) -> std::result::Result<Self, PretrainedError> {
         Ok(Self {
             encoders: PretrainedEncoders::load(dir, stride, max_text_tokens, device)?,
-            adapters: Adapters::load(root, stride, width, position_code)?,
+            adapters: Adapters::load(root, stride, width)?,
             width,
         })
     }
@@ -601,54 +559,10 @@ impl Backbone for PretrainedBackbone {
     }
 
     fn encode_image(&self, image: &Image<'_>) -> Result<Tensor> {
-        let grid = feature_grid(self.encoders.stride(), image.width_px, image.height_px);
-        self.adapters
-            .vision(&self.encoders.image_features(image)?, grid)
+        self.adapters.vision(&self.encoders.image_features(image)?)
     }
 
     fn encode_text(&self, text: &str) -> Result<Tensor> {
         self.adapters.text(&self.encoders.text_features(text)?)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_feature_grid_counts_a_partial_cell() {
-        assert_eq!(feature_grid(16, 320, 240), (15, 20));
-        assert_eq!(feature_grid(32, 320, 240), (8, 10));
-    }
-
-    #[test]
-    fn each_image_token_gets_its_cells_position_code() {
-        let device = Device::Cpu;
-        // Two scopes of one seed: the same adapter weights.
-        let with = Adapters::load(&Scope::seeded(3, &device), 16, 8, true).unwrap();
-        let without = Adapters::load(&Scope::seeded(3, &device), 16, 8, false).unwrap();
-        let features = Tensor::ones((2, 6, 112), candle_core::DType::F32, &device).unwrap();
-        let added = (with.vision(&features, (2, 3)).unwrap()
-            - without.vision(&features, (2, 3)).unwrap())
-        .unwrap();
-        let codes = super::super::backbone::grid_position_codes(2, 3, 8, &device).unwrap();
-        let codes = codes.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        for sample in 0..2 {
-            let got = added.get(sample).unwrap().flatten_all().unwrap();
-            for (g, c) in got.to_vec1::<f32>().unwrap().iter().zip(&codes) {
-                assert!((g - c).abs() < 1e-5, "token minus adapter {g}, code {c}");
-            }
-        }
-        // Tokens at different cells differ; the same features give the same tokens without.
-        let rows = added.get(0).unwrap().to_vec2::<f32>().unwrap();
-        assert_ne!(rows[0], rows[4]);
-        let plain = without.vision(&features, (2, 3)).unwrap().get(0).unwrap();
-        let plain = plain.to_vec2::<f32>().unwrap();
-        assert_eq!(plain[0], plain[4]);
-        let err = with.vision(&features, (3, 3)).unwrap_err().to_string();
-        assert!(
-            err.contains("6 image features do not fill a 3 x 3 feature grid"),
-            "{err}"
-        );
     }
 }
