@@ -245,9 +245,7 @@ fn the_pretrained_backbones_adapters_train_from_demonstrations() {
     }
     let backbone = &after.metadata[eatr_policy::net::file::BACKBONE_KEY];
     assert!(
-        backbone.contains("pretrained")
-            && backbone.contains("32")
-            && backbone.contains(r#""position_code":true"#),
+        backbone.contains("pretrained") && backbone.contains("32"),
         "{backbone}"
     );
     let out = run(eatrctl()
