@@ -21,6 +21,7 @@ use eatr_policy::net::{
 };
 use eatr_policy::robot::robot_net_config;
 use eatr_rt_config::Config;
+use eatr_train::cache::{CacheCounts, FeatureCache};
 use eatr_train::checkpoint::{self, RunRecord};
 use eatr_train::features::{feature_bytes, featurise, featurise_with, FrozenEncoder};
 use eatr_train::{AdamWConfig, Balance, HeldOut, TrainConfig, Trainer};
@@ -92,6 +93,12 @@ pub struct TrainArgs {
     /// GiB.
     #[arg(long, default_value_t = 8.0, value_parser = eatr_tools::args::memory_gib)]
     max_feature_gib: f64,
+    /// Keep the backbone's tokens of every episode under DIR (one directory per dataset and
+    /// backbone) and read them from there next time, instead of decoding and encoding every
+    /// frame again: a resumed or repeated run starts in seconds. The same size on disk as in
+    /// memory (docs/training.md).
+    #[arg(long, value_name = "DIR")]
+    feature_cache: Option<PathBuf>,
     /// The trained weights (a weights file `eatrd policy` and `eatrctl model` load).
     #[arg(long, value_name = "W.safetensors")]
     out: PathBuf,
@@ -345,16 +352,59 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         .expect("a valid template"),
     );
     let max_bytes = (args.max_feature_gib * f64::from(1u32 << 30)) as u64;
+    // What makes the tokens: a cache made for anything else is another directory.
+    let encoder = format!(
+        "{};variant={};token_width={};tokens={tokens_per_view};views={width_px}x{height_px}",
+        serde_json::to_string(&start.backbone).expect("the backbone config serialises"),
+        start.net.variant,
+        frozen.image_width(),
+    );
+    let cache_for = |dir: &std::path::Path| -> Result<Option<FeatureCache>, Failure> {
+        args.feature_cache
+            .as_ref()
+            .map(|root| {
+                FeatureCache::open(root, dir, &encoder)
+                    .map_err(|e| failed(format!("--feature-cache: {e}")))
+            })
+            .transpose()
+    };
+    let train_cache = cache_for(&args.dataset)?;
     let featurised = featurise(
         &dataset,
         frozen,
         &start.net,
         tokens_per_view,
         max_bytes,
+        train_cache.as_ref(),
         |done, _| bar.set_position(done),
     )
     .map_err(|e| bad(format!("{}: {e}", args.dataset.display())))?;
     bar.finish_and_clear();
+    let report_cache = |what: &str,
+                        cache: &Option<FeatureCache>,
+                        counts: CacheCounts,
+                        refusals: &[String]| {
+        if let Some(cache) = cache {
+            for reason in refusals.iter().take(3) {
+                eatr_tools::esay!(
+                    "eatrctl train: --feature-cache: not used, encoded again: {reason}"
+                );
+            }
+            eatr_tools::say!(
+                "{what} features: {} episodes from {}, {} encoded and written, {} cached files replaced",
+                counts.read,
+                cache.dir().display(),
+                counts.written,
+                counts.refused
+            );
+        }
+    };
+    report_cache(
+        "training",
+        &train_cache,
+        featurised.cache,
+        &featurised.cache_refusals,
+    );
     // The held-out set, scaled as the training set: checked and featurised before any step.
     let held_out = match &args.val_dataset {
         Some(dir) => {
@@ -382,6 +432,7 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
                 frozen.image_width(),
                 &start.net,
             );
+            let val_cache = cache_for(dir)?;
             let val = featurise_with(
                 &val,
                 frozen,
@@ -389,9 +440,11 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
                 tokens_per_view,
                 max_bytes.saturating_sub(used),
                 Some(&featurised.normalisation),
+                val_cache.as_ref(),
                 |_, _| {},
             )
             .map_err(|e| bad(format!("--val-dataset {}: {e}", dir.display())))?;
+            report_cache("held-out", &val_cache, val.cache, &val.cache_refusals);
             Some(val.set)
         }
         None => None,

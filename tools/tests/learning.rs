@@ -415,13 +415,24 @@ fn a_stopped_run_resumes_to_the_weights_of_an_uninterrupted_one() {
         .args(extra);
         cmd
     };
+    // The uninterrupted run fills a feature cache; the stopped and resumed runs read their
+    // tokens from it: the same weights bit for bit say the cached tokens are the encoder's.
+    let cache = d.join("features");
     let straight = d.join("straight.safetensors");
-    run(&mut train(&straight, &[]));
+    let first = run(&mut train(&straight, &["--feature-cache", path(&cache)]));
+    assert!(
+        first.contains("training features: 0 episodes from")
+            && first.contains("4 encoded and written, 0 cached files replaced"),
+        "{first}"
+    );
 
     // Stopped once its log shows step 8 (a checkpoint at step 5 exists by then).
     let stopped = d.join("stopped.safetensors");
     let log = d.join("stopped.jsonl");
-    let mut child = train(&stopped, &["--log", path(&log)])
+    let mut child = train(
+        &stopped,
+        &["--log", path(&log), "--feature-cache", path(&cache)],
+    )
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -459,10 +470,34 @@ fn a_stopped_run_resumes_to_the_weights_of_an_uninterrupted_one() {
         .unwrap();
     assert_eq!(refused.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&refused.stderr).contains("give the same to resume it"));
-    run(&mut train(
+    // One cached episode file cut short: refused, encoded again and replaced.
+    let episode_file = std::fs::read_dir(&cache)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
+        .join("episode_000000.bin");
+    let bytes = std::fs::read(&episode_file).unwrap();
+    std::fs::write(&episode_file, &bytes[..bytes.len() / 2]).unwrap();
+    let resumed = run(&mut train(
         &stopped,
-        &["--resume", path(&ckpt), "--log", path(&log)],
+        &[
+            "--resume",
+            path(&ckpt),
+            "--log",
+            path(&log),
+            "--feature-cache",
+            path(&cache),
+        ],
     ));
+    assert!(
+        resumed.contains("training features: 3 episodes from")
+            && resumed.contains("1 encoded and written, 1 cached files replaced")
+            && resumed.contains("not used, encoded again"),
+        "{resumed}"
+    );
+    assert_eq!(std::fs::read(&episode_file).unwrap(), bytes, "replaced whole");
     let curve = losses(&log);
     assert_eq!(curve.last().unwrap().0, 24, "the log goes on to the end");
     tensors_equal(&straight, &stopped);

@@ -12,6 +12,7 @@ use eatr_policy::net::backbone::side_by_side;
 use eatr_policy::net::pretrained::PretrainedEncoders;
 use eatr_policy::net::{Backbone, Image, NetConfig, Normalisation};
 
+use crate::cache::{CacheCounts, EpisodeShape, FeatureCache};
 use crate::checkpoint::{fingerprint, DatasetFingerprint};
 use crate::samples::{EpisodeFeatures, SampleShape, TrainingSet};
 
@@ -27,6 +28,10 @@ pub struct Featurised {
     pub normalisation: Normalisation,
     pub fingerprint: DatasetFingerprint,
     pub tasks: Vec<String>,
+    /// What the feature cache gave and took (all zero without one).
+    pub cache: CacheCounts,
+    /// Why cached episode files were not used, one line each (they were replaced).
+    pub cache_refusals: Vec<String>,
 }
 
 /// Mean and standard deviation (population) of each dimension, the std floored at
@@ -128,6 +133,7 @@ pub fn featurise(
     net: &NetConfig,
     tokens_per_view: usize,
     max_feature_bytes: u64,
+    cache: Option<&FeatureCache>,
     progress: impl FnMut(u64, u64),
 ) -> Result<Featurised, String> {
     featurise_with(
@@ -137,12 +143,16 @@ pub fn featurise(
         tokens_per_view,
         max_feature_bytes,
         None,
+        cache,
         progress,
     )
 }
 
 /// [`featurise`], normalised with `normalisation` when given (a held-out set is scaled as
-/// the training set it is compared with) instead of the dataset's own statistics.
+/// the training set it is compared with) instead of the dataset's own statistics. With a
+/// `cache` ([`FeatureCache`], made for this dataset and encoder) an episode whose tokens are
+/// in it is read without its images, and every other one is written to it.
+#[allow(clippy::too_many_arguments)]
 pub fn featurise_with(
     dataset: &Dataset,
     backbone: FrozenEncoder<'_>,
@@ -150,6 +160,7 @@ pub fn featurise_with(
     tokens_per_view: usize,
     max_feature_bytes: u64,
     normalisation: Option<&Normalisation>,
+    cache: Option<&FeatureCache>,
     mut progress: impl FnMut(u64, u64),
 ) -> Result<Featurised, String> {
     let needed = feature_bytes(
@@ -189,9 +200,26 @@ pub fn featurise_with(
     let mut episodes = Vec::new();
     let mut done = 0u64;
     let mut token_count = None;
+    let (mut counts, mut refusals) = (CacheCounts::default(), Vec::new());
+    let two_views = net.variant.uses_auxiliary() && !net.variant.wide_image();
     for meta in dataset.episodes() {
+        let shape = EpisodeShape {
+            frames: meta.length,
+            views: if two_views { 2 } else { 1 },
+            tokens: tokens_per_view as u64,
+            width: backbone.image_width() as u64,
+        };
+        let cached = match cache.map(|c| c.read(meta.episode_index, shape)) {
+            Some(Ok(tokens)) => tokens,
+            Some(Err(reason)) => {
+                counts.refused += 1;
+                refusals.push(reason);
+                None
+            }
+            None => None,
+        };
         let episode = dataset
-            .read_episode(meta.episode_index, true)
+            .read_episode(meta.episode_index, cached.is_none())
             .map_err(|e| e.to_string())?;
         let task = match tasks.iter().position(|t| *t == episode.task) {
             Some(k) => k,
@@ -207,6 +235,28 @@ pub fn featurise_with(
             states: Vec::new(),
             actions: Vec::new(),
         };
+        if let Some((primary, auxiliary)) = cached {
+            if primary.len() != episode.frames.len() {
+                return Err(format!(
+                    "episode {}: {} frames, its cached tokens {}",
+                    meta.episode_index,
+                    episode.frames.len(),
+                    primary.len()
+                ));
+            }
+            token_count.get_or_insert(tokens_per_view);
+            features.primary = primary;
+            features.auxiliary = auxiliary;
+            for frame in episode.frames {
+                features.states.push(frame.state);
+                features.actions.push(frame.action);
+            }
+            counts.read += 1;
+            done += features.states.len() as u64;
+            progress(done, summary.frames);
+            episodes.push(features);
+            continue;
+        }
         for (t, frame) in episode.frames.into_iter().enumerate() {
             let what = |view: &str| format!("episode {} frame {t} {view} view", meta.episode_index);
             let decode = |png: &[u8], view: &str| {
@@ -233,6 +283,18 @@ pub fn featurise_with(
             }
             features.states.push(frame.state);
             features.actions.push(frame.action);
+        }
+        if let Some(cache) = cache {
+            // The cache is only worth it if the tokens are the backbone's usual count.
+            if token_count == Some(tokens_per_view) {
+                cache.write(
+                    meta.episode_index,
+                    &features.primary,
+                    &features.auxiliary,
+                    shape,
+                )?;
+                counts.written += 1;
+            }
         }
         done += features.states.len() as u64;
         progress(done, summary.frames);
@@ -318,6 +380,8 @@ pub fn featurise_with(
         normalisation,
         fingerprint,
         tasks,
+        cache: counts,
+        cache_refusals: refusals,
     })
 }
 

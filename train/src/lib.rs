@@ -14,6 +14,7 @@
 //! The objective itself (flow matching, the time draw) is
 //! [`eatr_policy::net::objective`], next to the network it trains.
 
+pub mod cache;
 pub mod checkpoint;
 pub mod features;
 pub mod memory;
