@@ -352,11 +352,20 @@ fn train(config: &Config, args: &TrainArgs) -> Result<ExitCode, Failure> {
         .expect("a valid template"),
     );
     let max_bytes = (args.max_feature_gib * f64::from(1u32 << 30)) as u64;
-    // What makes the tokens: a cache made for anything else is another directory.
+    // What makes the tokens: a cache made for anything else is another directory. The
+    // variants that see the same views share one (the pretrained features come before the
+    // adapters, so every variant and preset on one stride shares them).
+    let views = match (
+        start.net.variant.uses_auxiliary(),
+        start.net.variant.wide_image(),
+    ) {
+        (_, true) => "side-by-side",
+        (true, false) => "primary+auxiliary",
+        (false, false) => "primary",
+    };
     let encoder = format!(
-        "{};variant={};token_width={};tokens={tokens_per_view};views={width_px}x{height_px}",
+        "{};views={views};token_width={};tokens={tokens_per_view};view_px={width_px}x{height_px}",
         serde_json::to_string(&start.backbone).expect("the backbone config serialises"),
-        start.net.variant,
         frozen.image_width(),
     );
     let cache_for = |dir: &std::path::Path| -> Result<Option<FeatureCache>, Failure> {

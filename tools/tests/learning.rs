@@ -433,10 +433,10 @@ fn a_stopped_run_resumes_to_the_weights_of_an_uninterrupted_one() {
         &stopped,
         &["--log", path(&log), "--feature-cache", path(&cache)],
     )
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(600);
     loop {
         let steps = std::fs::read_to_string(&log)
@@ -497,7 +497,11 @@ fn a_stopped_run_resumes_to_the_weights_of_an_uninterrupted_one() {
             && resumed.contains("not used, encoded again"),
         "{resumed}"
     );
-    assert_eq!(std::fs::read(&episode_file).unwrap(), bytes, "replaced whole");
+    assert_eq!(
+        std::fs::read(&episode_file).unwrap(),
+        bytes,
+        "replaced whole"
+    );
     let curve = losses(&log);
     assert_eq!(curve.last().unwrap().0, 24, "the log goes on to the end");
     tensors_equal(&straight, &stopped);
