@@ -239,7 +239,11 @@ print(len(fi))
         .lines()
         .filter_map(|line| {
             let json: serde_json::Value = serde_json::from_str(line).unwrap();
-            Some((json["step"].as_u64()?, json["val_loss"].as_f64()?))
+            let val = json["val_loss"].as_f64()?;
+            // Beside each held-out loss, the same batches with other samples' views.
+            let swapped = json["val_loss_views_swapped"].as_f64();
+            assert!(swapped.is_some_and(f64::is_finite), "{line}");
+            Some((json["step"].as_u64()?, val))
         })
         .collect();
     let steps: Vec<u64> = val.iter().map(|v| v.0).collect();
@@ -249,7 +253,10 @@ print(len(fi))
     // training episodes use: an episode with the other hand moves joints the training set
     // never moved, scaled by a floored std, and its held-out loss is in the hundreds.)
     assert!(val[3].1 < val[0].1, "held-out loss does not fall: {val:?}");
-    assert!(said.contains("(held out "), "{said}");
+    assert!(
+        said.contains("(held out ") && said.contains("with each sample's views swapped"),
+        "{said}"
+    );
     println!("held-out loss {val:?}");
     let bench = run(eatrctl().args([
         "model",
