@@ -1,7 +1,7 @@
 //! A disk cache of what the frozen encoder makes of each episode's views
 //! (`eatrctl train --feature-cache DIR`), so a run that is stopped, resumed or repeated does
-//! not decode and encode every frame again: on the pretrained backbone that is ~36 minutes of
-//! two cores for 29 000 frames, on the seeded one about two.
+//! not decode and encode every frame again: on the pretrained backbone at stride 16 that took
+//! 1792 s of two cores for 29 000 frames, read back from the cache 38 s (BENCHMARKS.md).
 //!
 //! One directory per (dataset, encoder): its name is a digest of every file of the dataset
 //! (relative path, size, modification time) and of the caller's description of the encoder,

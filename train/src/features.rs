@@ -107,21 +107,53 @@ fn tokens(backbone: FrozenEncoder<'_>, image: &Image<'_>) -> Result<(Vec<f32>, u
     Ok((flat, n))
 }
 
+/// What of a frame's two views the backbone encodes for a variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ViewLayout {
+    /// The primary view alone (the variants without the auxiliary view).
+    Primary,
+    /// Each view on its own.
+    PrimaryAndAuxiliary,
+    /// One image of the two side by side (`wide`).
+    SideBySide,
+}
+
+impl ViewLayout {
+    pub fn of(net: &NetConfig) -> Self {
+        match (net.variant.uses_auxiliary(), net.variant.wide_image()) {
+            (_, true) => ViewLayout::SideBySide,
+            (true, false) => ViewLayout::PrimaryAndAuxiliary,
+            (false, false) => ViewLayout::Primary,
+        }
+    }
+
+    /// Token sequences a frame gives.
+    pub fn encoded_views(self) -> u64 {
+        match self {
+            ViewLayout::PrimaryAndAuxiliary => 2,
+            ViewLayout::Primary | ViewLayout::SideBySide => 1,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ViewLayout::Primary => "primary",
+            ViewLayout::PrimaryAndAuxiliary => "primary+auxiliary",
+            ViewLayout::SideBySide => "side-by-side",
+        }
+    }
+}
+
 /// Bytes the tokens of `frames` frames take in memory: `tokens_per_view` tokens of
 /// `token_width` f32 values ([`FrozenEncoder::image_width`]) for each view the variant
-/// encodes (one for `wide` and the variants without the auxiliary view, else two).
+/// encodes ([`ViewLayout::encoded_views`]).
 pub fn feature_bytes(
     frames: u64,
     tokens_per_view: usize,
     token_width: usize,
     net: &NetConfig,
 ) -> u64 {
-    let views = if net.variant.uses_auxiliary() && !net.variant.wide_image() {
-        2
-    } else {
-        1
-    };
-    frames * views * tokens_per_view as u64 * token_width as u64 * 4
+    frames * ViewLayout::of(net).encoded_views() * tokens_per_view as u64 * token_width as u64 * 4
 }
 
 /// Featurises every episode of `dataset` for the network `net`; `progress(frames_done,
@@ -201,11 +233,11 @@ pub fn featurise_with(
     let mut done = 0u64;
     let mut token_count = None;
     let (mut counts, mut refusals) = (CacheCounts::default(), Vec::new());
-    let two_views = net.variant.uses_auxiliary() && !net.variant.wide_image();
+    let layout = ViewLayout::of(net);
     for meta in dataset.episodes() {
         let shape = EpisodeShape {
             frames: meta.length,
-            views: if two_views { 2 } else { 1 },
+            views: layout.encoded_views(),
             tokens: tokens_per_view as u64,
             width: backbone.image_width() as u64,
         };
@@ -235,66 +267,67 @@ pub fn featurise_with(
             states: Vec::new(),
             actions: Vec::new(),
         };
-        if let Some((primary, auxiliary)) = cached {
-            if primary.len() != episode.frames.len() {
-                return Err(format!(
-                    "episode {}: {} frames, its cached tokens {}",
-                    meta.episode_index,
-                    episode.frames.len(),
-                    primary.len()
-                ));
+        match cached {
+            Some((primary, auxiliary)) => {
+                if primary.len() != episode.frames.len() {
+                    return Err(format!(
+                        "episode {}: {} frames, its cached tokens {}",
+                        meta.episode_index,
+                        episode.frames.len(),
+                        primary.len()
+                    ));
+                }
+                token_count.get_or_insert(tokens_per_view);
+                features.primary = primary;
+                features.auxiliary = auxiliary;
+                counts.read += 1;
             }
-            token_count.get_or_insert(tokens_per_view);
-            features.primary = primary;
-            features.auxiliary = auxiliary;
-            for frame in episode.frames {
-                features.states.push(frame.state);
-                features.actions.push(frame.action);
+            None => {
+                for (t, frame) in episode.frames.iter().enumerate() {
+                    let what = |view: &str| {
+                        format!("episode {} frame {t} {view} view", meta.episode_index)
+                    };
+                    let decode = |png: &[u8], view: &str| {
+                        decode_rgb8(png, width_px, height_px)
+                            .map_err(|e| format!("{}: {e}", what(view)))
+                    };
+                    let (left, right) = (
+                        decode(&frame.left_png, "left")?,
+                        decode(&frame.right_png, "right")?,
+                    );
+                    let primary = Image::new(width, height, &left).ok_or_else(|| what("left"))?;
+                    let auxiliary =
+                        Image::new(width, height, &right).ok_or_else(|| what("right"))?;
+                    let (m, n) = if layout == ViewLayout::SideBySide {
+                        let wide = side_by_side(&primary, &auxiliary);
+                        let image = Image::new(width, height, &wide).ok_or_else(|| what("wide"))?;
+                        tokens(backbone, &image)?
+                    } else {
+                        tokens(backbone, &primary)?
+                    };
+                    // Every view has the spec's size; TrainingSet::new checks every frame's width.
+                    token_count.get_or_insert(n);
+                    features.primary.push(m);
+                    if layout == ViewLayout::PrimaryAndAuxiliary {
+                        features.auxiliary.push(tokens(backbone, &auxiliary)?.0);
+                    }
+                }
+                // A cache file holds `tokens_per_view` tokens a view: tokens of another
+                // count (a backbone that disagrees with its own count) are not kept.
+                if let Some(cache) = cache.filter(|_| token_count == Some(tokens_per_view)) {
+                    cache.write(
+                        meta.episode_index,
+                        &features.primary,
+                        &features.auxiliary,
+                        shape,
+                    )?;
+                    counts.written += 1;
+                }
             }
-            counts.read += 1;
-            done += features.states.len() as u64;
-            progress(done, summary.frames);
-            episodes.push(features);
-            continue;
         }
-        for (t, frame) in episode.frames.into_iter().enumerate() {
-            let what = |view: &str| format!("episode {} frame {t} {view} view", meta.episode_index);
-            let decode = |png: &[u8], view: &str| {
-                decode_rgb8(png, width_px, height_px).map_err(|e| format!("{}: {e}", what(view)))
-            };
-            let (left, right) = (
-                decode(&frame.left_png, "left")?,
-                decode(&frame.right_png, "right")?,
-            );
-            let primary = Image::new(width, height, &left).ok_or_else(|| what("left"))?;
-            let auxiliary = Image::new(width, height, &right).ok_or_else(|| what("right"))?;
-            let (m, n) = if net.variant.wide_image() {
-                let wide = side_by_side(&primary, &auxiliary);
-                let image = Image::new(width, height, &wide).ok_or_else(|| what("wide"))?;
-                tokens(backbone, &image)?
-            } else {
-                tokens(backbone, &primary)?
-            };
-            // Every view has the spec's size; TrainingSet::new checks every frame's width.
-            token_count.get_or_insert(n);
-            features.primary.push(m);
-            if net.variant.uses_auxiliary() && !net.variant.wide_image() {
-                features.auxiliary.push(tokens(backbone, &auxiliary)?.0);
-            }
+        for frame in episode.frames {
             features.states.push(frame.state);
             features.actions.push(frame.action);
-        }
-        if let Some(cache) = cache {
-            // The cache is only worth it if the tokens are the backbone's usual count.
-            if token_count == Some(tokens_per_view) {
-                cache.write(
-                    meta.episode_index,
-                    &features.primary,
-                    &features.auxiliary,
-                    shape,
-                )?;
-                counts.written += 1;
-            }
         }
         done += features.states.len() as u64;
         progress(done, summary.frames);

@@ -319,8 +319,6 @@ impl Trainer {
     }
 }
 
-/// The objective on `order`'s batch `step` of `set`, batch-mean over its task groups; the
-/// samples' features through `adapters` first when there are adapters.
 /// Whose views a sample is scored with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Views {
@@ -331,15 +329,8 @@ enum Views {
     Swapped,
 }
 
-/// Rolls `tokens` `(n, ..)` by one sample along the batch axis.
-fn roll_by_one(tokens: &Tensor) -> candle_core::Result<Tensor> {
-    let n = tokens.dim(0)?;
-    if n < 2 {
-        return Ok(tokens.clone());
-    }
-    Tensor::cat(&[tokens.narrow(0, 1, n - 1)?, tokens.narrow(0, 0, 1)?], 0)
-}
-
+/// The objective on `order`'s batch `step` of `set`, batch-mean over its task groups; the
+/// samples' features through `adapters` first when there are adapters.
 fn objective_on(
     net: &EatrStereo,
     adapters: Option<&Adapters>,
@@ -388,7 +379,8 @@ fn objective_on(
         };
         let (m, a) = match views {
             Views::Own => (m, a),
-            Views::Swapped => (roll_by_one(&m)?, roll_by_one(&a)?),
+            // Sample i gets sample i + 1's views (the last the first's).
+            Views::Swapped => (m.roll(-1, 0)?, a.roll(-1, 0)?),
         };
         let obs = Observation {
             m: &m,
