@@ -312,41 +312,13 @@ fn spawn(exe: &std::path::Path, role: Role, options: &UpOptions) -> Result<Child
     if let Some(anchor) = options.replay_anchor_ns {
         command.env(crate::replay::ANCHOR_ENV, anchor.to_string());
     }
-    end_with_this_process(&mut command);
+    // A role must not outlive its supervisor, however the supervisor ends; the death signal
+    // follows the thread that spawned the child, which is the supervision loop: the `up`
+    // thread for the system's whole life.
+    eatr_rt_config::rt::end_with_this_process(&mut command);
     command
         .spawn()
         .map_err(|e| format!("cannot start {role}: {e}"))
-}
-
-/// A role must not outlive its supervisor, however the supervisor ends (SIGKILL, a panic, the
-/// OOM killer): the kernel sends the child SIGTERM when its parent dies, and the role stops
-/// the way SIGTERM stops it (the executor holds, the bridge damps). The death signal follows
-/// the thread that spawned the child, which is the supervision loop: the `up` thread for the
-/// system's whole life.
-fn end_with_this_process(command: &mut Command) {
-    use std::os::unix::process::CommandExt;
-    let supervisor_pid = std::process::id() as libc::pid_t;
-    // SAFETY: between fork and exec the closure calls only async-signal-safe functions
-    // (prctl, getppid) and allocates nothing.
-    unsafe {
-        command.pre_exec(move || {
-            if libc::prctl(
-                libc::PR_SET_PDEATHSIG,
-                libc::SIGTERM as libc::c_ulong,
-                0,
-                0,
-                0,
-            ) != 0
-            {
-                return Err(std::io::Error::last_os_error());
-            }
-            // The supervisor died before the death signal was armed: it will never come.
-            if libc::getppid() != supervisor_pid {
-                return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
-            }
-            Ok(())
-        });
-    }
 }
 
 /// One supervision step of one role: reap it if it died and schedule its restart, start it

@@ -19,6 +19,37 @@ pub struct RtReport {
     pub warnings: Vec<String>,
 }
 
+/// Makes the child `command` starts end with this process, however this process ends
+/// (SIGKILL, a panic, the OOM killer): the kernel sends the child SIGTERM when its parent
+/// dies, and the child stops the way SIGTERM stops it (the executor holds, the bridge damps).
+/// The death signal follows the *thread* that spawns the child: spawn from one that lives as
+/// long as the child should (the supervision loop, a command's main thread).
+pub fn end_with_this_process(command: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    let parent_pid = std::process::id() as libc::pid_t;
+    // SAFETY: between fork and exec the closure calls only async-signal-safe functions
+    // (prctl, getppid) and allocates nothing.
+    unsafe {
+        command.pre_exec(move || {
+            if libc::prctl(
+                libc::PR_SET_PDEATHSIG,
+                libc::SIGTERM as libc::c_ulong,
+                0,
+                0,
+                0,
+            ) != 0
+            {
+                return Err(io::Error::last_os_error());
+            }
+            // The parent died before the death signal was armed: it will never come.
+            if libc::getppid() != parent_pid {
+                return Err(io::Error::from_raw_os_error(libc::ESRCH));
+            }
+            Ok(())
+        });
+    }
+}
+
 /// Keeps freed heap memory in the process instead of handing it back to the kernel.
 ///
 /// glibc serves allocations above its mmap threshold (128 KiB at first) with fresh

@@ -266,6 +266,26 @@ pub fn gait_offsets_rad(t_s: f64, phase_rad: f64) -> [f64; 4] {
     ]
 }
 
+/// How far outside the ID region (m) a bottle still counts as in it: the bottle is knocked
+/// by a few mm before the hand is chosen.
+const ID_REGION_MARGIN_M: f64 = 0.01;
+
+/// The hand that grasps a bottle at `bottle_xy_m` (robot x forward, y left) when neither the
+/// instruction nor a named basket decides it: the right one inside the ID region (the right
+/// arm reaches all of it), the one on the bottle's side beyond it, where a cross-body reach
+/// is at the edge of the arm's range.
+pub fn unnamed_hand(bottle_xy_m: [f64; 2]) -> Side {
+    let [x, y] = bottle_xy_m;
+    let within = |v: f64, [lo, hi]: [f64; 2]| {
+        (lo - ID_REGION_MARGIN_M..=hi + ID_REGION_MARGIN_M).contains(&v)
+    };
+    if (within(x, ID_X_M) && within(y, ID_Y_M)) || y < 0.0 {
+        Side::Right
+    } else {
+        Side::Left
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -455,8 +455,10 @@ pub struct Report {
     pub positions: String,
     pub instructions: String,
     pub timeout_s: f64,
-    pub latency_ms: f64,
-    /// `lockstep`: world, policy and executor stepped together in simulated time.
+    /// The policy time charged per step in lockstep, ms; `null` live (the policy's own).
+    pub latency_ms: Option<f64>,
+    /// `lockstep`: world, policy and executor stepped together in simulated time; `live`:
+    /// through the running system in real time (`--live`).
     pub mode: &'static str,
     pub trials: Vec<Trial>,
     pub summary: Summary,

@@ -15,6 +15,8 @@
 //! - [`occlusion`]: the occluder placement from the two camera frusta.
 //! - [`policy`]: [`policy::LockstepPolicy`], what drives a lockstep episode (the expert, a
 //!   network), and what it is handed at a tick.
+//! - [`tally`]: what an episode's task truth added up to (first grasp, nearest gripper,
+//!   highest lift), the same for a lockstep and a live trial.
 //! - [`topics`]: `sim/state` and `sim/task`, the world's services in the running system.
 //! - [`live`]: the world, the renderer and the expert for the roles, behind traits, so that a
 //!   build without MuJoCo compiles the roles and refuses the MuJoCo engine with a clear error.
@@ -43,6 +45,7 @@ pub mod policy;
 mod rng;
 pub mod state;
 pub mod study;
+pub mod tally;
 pub mod topics;
 pub mod truth;
 

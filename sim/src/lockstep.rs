@@ -21,6 +21,7 @@ pub use crate::outcome::{EpisodeResult, SubtaskResult};
 use crate::policy::{LockstepPolicy, PolicyInput, Views};
 use crate::render::Renderer;
 use crate::state::{JointState, SimState};
+use crate::tally::Tally;
 use crate::truth::{task_truth, TaskParams, TaskTruth};
 use crate::world::World;
 use crate::SimError;
@@ -186,11 +187,9 @@ impl Lockstep {
             rejected: 0,
         };
         let mut subtask_t: [Option<f64>; 5] = [None; 5];
-        let mut grasp_t: Option<f64> = None;
         let mut success_t: Option<f64> = None;
         let mut truth: TaskTruth;
-        let (mut min_hand_m, mut max_lift_m) = (f64::INFINITY, 0f64);
-        let mut nearest_hand: Option<Side> = None;
+        let mut tally = Tally::default();
         let max_ticks = (s.timeout_s / clock.tick_s).ceil() as u64;
         let mut tick = 0u64;
         loop {
@@ -199,21 +198,8 @@ impl Lockstep {
             let t_ep = ((ep.world.time_s() - t0) * 1e3).round() / 1e3;
             let state = ep.world.state();
             truth = task_truth(&state, &params);
-            for (hand, side) in [(0, Side::Left), (1, Side::Right)] {
-                if truth.hand_to_bottle_m[hand] < min_hand_m {
-                    min_hand_m = truth.hand_to_bottle_m[hand];
-                    nearest_hand = Some(side);
-                }
-            }
-            max_lift_m = max_lift_m.max(truth.bottle_lift_m);
-            self.judge(
-                &truth,
-                ep.policy.hand(),
-                told.target,
-                t_ep,
-                &mut subtask_t,
-                &mut grasp_t,
-            );
+            tally.observe(&truth, t_ep);
+            self.judge(&truth, ep.policy.hand(), told.target, t_ep, &mut subtask_t);
             // A subtask judged done brings the next one's instruction into force.
             told.follow(
                 s.instructions
@@ -289,15 +275,14 @@ impl Lockstep {
             instruction: told.target_instruction,
             instructions: told.given,
             success: success_t.is_some(),
-            grasp: grasp_t.is_some(),
+            grasp: tally.t_grasp_s().is_some(),
             placed_in: truth.placed_in,
             returned: truth.returned,
-            t_grasp_s: grasp_t,
-            // Rounded to the mm: no float dust in the JSON.
-            min_hand_to_bottle_m: (min_hand_m * 1e3).round() / 1e3,
-            max_bottle_lift_m: (max_lift_m * 1e3).round() / 1e3,
-            nearest_hand,
-            expert_hand: crate::expert::unnamed_hand(spec.bottle_xy_m),
+            t_grasp_s: tally.t_grasp_s(),
+            min_hand_to_bottle_m: tally.min_hand_to_bottle_m(),
+            max_bottle_lift_m: tally.max_bottle_lift_m(),
+            nearest_hand: tally.nearest_hand(),
+            expert_hand: crate::episode::unnamed_hand(spec.bottle_xy_m),
             t_total_s: success_t,
             subtasks,
             sim_s: ((ep.world.time_s() - t0) * 1e3).round() / 1e3,
@@ -321,11 +306,7 @@ impl Lockstep {
         target: Option<BasketColour>,
         t_s: f64,
         done: &mut [Option<f64>; 5],
-        grasp_t: &mut Option<f64>,
     ) {
-        if truth.grasped && grasp_t.is_none() {
-            *grasp_t = Some(t_s);
-        }
         let judge = SubtaskJudge {
             approach_done_m: self.settings.approach_done_m,
         };

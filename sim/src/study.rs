@@ -58,7 +58,8 @@ pub struct EvalFile {
     pub positions: String,
     pub instructions: String,
     pub timeout_s: f64,
-    pub latency_ms: f64,
+    /// `null` for a live evaluation (no charged latency).
+    pub latency_ms: Option<f64>,
     pub trials: Vec<Trial>,
 }
 
@@ -510,10 +511,11 @@ fn check_same_trials(first: &Evaluation, other: &Evaluation) -> Result<(), SimEr
         ));
     }
     if a.latency_ms != b.latency_ms {
+        let shown = |l: Option<f64>| l.map_or("none (live)".to_string(), |ms| format!("{ms} ms"));
         return Err(differs(
             "charged latency",
-            format!("{} ms", a.latency_ms),
-            format!("{} ms", b.latency_ms),
+            shown(a.latency_ms),
+            shown(b.latency_ms),
         ));
     }
     Ok(())

@@ -1,71 +1,55 @@
 #!/usr/bin/env bash
-# Trained weights in the running system, scene by scene, beside the same scenes in lockstep
-# (BENCHMARKS.md, "The trained network in the running system"): for each seed, `eatrd up --sim`
-# on the default config with `simrobot.seed` set to it and `--policy model --weights W`, the
-# bottle-to-basket sequencer and `eatr-task-monitor --sim-truth` judging each subtask, until
-# the task finishes or TIMEOUT_S pass; then `eatrctl sim episode --policy model` on the same
-# seeds. One line per scene and a summary of each.
+# The same policy through the running system and in lockstep, on the same scenes, in one run
+# (BENCHMARKS.md, "Lockstep and live"): `eatrctl sim eval --live` (each trial a whole
+# `eatrd up --sim`, the sequencer and `eatr-task-monitor --sim-truth`, docs/evaluation.md),
+# then `eatrctl sim eval` in lockstep on the same seeds, and the two side by side.
 #
-#   tools/bench/system_episodes.sh [WEIGHTS] [FIRST_SEED] [SCENES] [TIMEOUT_S]
+#   tools/bench/system_episodes.sh [WEIGHTS|expert] [FIRST_SEED] [SCENES] [TIMEOUT_S] [CONDITION]
 #
-# Defaults: models/eatr-tiny-bottle-to-basket.safetensors, seeds 0..9, 45 s per scene. Uses
-# target/release/{eatrd,eatrctl,eatr-task-monitor} built with --features eatr-sim/mujoco.
-# Logs stay under $OUT (default: a new temporary directory). The running system's sampler
-# noise is `policy.model.noise_seed` (0), the lockstep's `noise_seed ^ seed`: the two draw
-# different chunks from the same network, so compare rates, not scenes.
+# Defaults: models/eatr-tiny-bottle-to-basket.safetensors, seeds 0..9, 45 s per scene, clean.
+# Uses target/release/{eatrd,eatrctl,eatr-task-monitor} built with --features eatr-sim/mujoco.
+# Reports and each live trial's logs stay under $OUT (default: a new temporary directory).
+# The live system is not deterministic (chunks meet ticks by the wall clock): compare rates,
+# not scenes.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 WEIGHTS="${1:-models/eatr-tiny-bottle-to-basket.safetensors}"
 FIRST="${2:-0}"
 SCENES="${3:-10}"
 TIMEOUT_S="${4:-45}"
+CONDITION="${5:-clean}"
 OUT="${OUT:-$(mktemp -d)}"
 mkdir -p "$OUT"
 B=target/release
 for bin in eatrd eatrctl eatr-task-monitor; do
     [[ -x $B/$bin ]] || { echo "system_episodes: $B/$bin missing: build with --features eatr-sim/mujoco" >&2; exit 2; }
 done
-[[ -f $WEIGHTS ]] || { echo "system_episodes: $WEIGHTS: no such weights file" >&2; exit 2; }
-up=""
-monitor=""
-cleanup() {
-    [[ -n $monitor ]] && kill "$monitor" 2>/dev/null || true
-    [[ -n $up ]] && { kill -INT "$up" 2>/dev/null || true; wait "$up" 2>/dev/null || true; }
-}
-trap cleanup EXIT INT TERM
+if [[ $WEIGHTS == expert ]]; then
+    policy=(--policy expert)
+else
+    [[ -f $WEIGHTS ]] || { echo "system_episodes: $WEIGHTS: no such weights file" >&2; exit 2; }
+    policy=(--weights "$WEIGHTS")
+fi
+common=("${policy[@]}" --trials "$SCENES" --seed "$FIRST" --timeout-s "$TIMEOUT_S" --condition "$CONDITION")
 
 echo "# $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) CPUs, Linux $(uname -r), $(date -u +%F)"
-echo "# weights $WEIGHTS, seeds $FIRST..$((FIRST + SCENES - 1)), $TIMEOUT_S s per scene, logs in $OUT"
-system_ok=0
-for ((seed = FIRST; seed < FIRST + SCENES; seed++)); do
-    dir="$OUT/system-$seed"
-    mkdir -p "$dir"
-    # Its own service names, so nothing else running on the machine is touched.
-    sed -e "s/^service_prefix = \"eatr\"/service_prefix = \"sysep-$$-$seed\"/" \
-        -e "s/^iceoryx2_prefix = \"iox2_\"/iceoryx2_prefix = \"se$$s${seed}_\"/" \
-        -e "/^\[simrobot\]/,/^\[/ s/^seed = .*/seed = $seed/" \
-        config/humanoid-33dof.toml > "$dir/config.toml"
-    grep -q "^seed = $seed\$" "$dir/config.toml" || { echo "system_episodes: could not set simrobot.seed" >&2; exit 1; }
-    "$B/eatrd" up --sim --config "$dir/config.toml" --policy model --weights "$WEIGHTS" \
-        --duration "$((TIMEOUT_S + 30))" > "$dir/up.log" 2>&1 &
-    up=$!
-    start=$(date +%s.%N)
-    status=0
-    "$B/eatr-task-monitor" --sim-truth --config "$dir/config.toml" --timeout-s "$TIMEOUT_S" \
-        > "$dir/monitor.log" 2>&1 || status=$?
-    took=$(python3 -c "import time; print(f'{time.time() - $start:.1f}')")
-    kill -INT "$up" 2>/dev/null || true
-    wait "$up" 2>/dev/null || true
-    up=""
-    done_count=$(grep -c ' done — ' "$dir/monitor.log" || true)
-    if grep -q 'finished after' "$dir/monitor.log"; then
-        verdict="success"
-        system_ok=$((system_ok + 1))
-    else
-        verdict="failed (exit $status): $(tail -1 "$dir/monitor.log" | cut -c1-150)"
-    fi
-    echo "system seed $seed: $done_count/5 subtasks done in ${took} s wall, $verdict"
-done
-echo "system: $system_ok/$SCENES succeeded"
-RAYON_NUM_THREADS=1 "$B/eatrctl" sim episode --policy model --weights "$WEIGHTS" \
-    --seed "$FIRST" --episodes "$SCENES" --timeout-s "$TIMEOUT_S" 2>&1 | sed 's/^/lockstep /'
+echo "# $WEIGHTS, $CONDITION, seeds $FIRST..$((FIRST + SCENES - 1)), $TIMEOUT_S s per scene, reports in $OUT"
+"$B/eatrctl" sim eval "${common[@]}" --live --out "$OUT/live.json"
+"$B/eatrctl" sim eval "${common[@]}" --jobs 2 --out "$OUT/lockstep.json"
+python3 - "$OUT/live.json" "$OUT/lockstep.json" <<'PY'
+import json, sys
+live, lock = (json.load(open(p)) for p in sys.argv[1:3])
+def done(t):
+    return sum(s["done"] for s in t["subtasks"])
+def fmt(x):
+    return "-" if x is None else f"{x:.1f}"
+print("| seed | live: subtasks, success, grasp s, total s | lockstep: subtasks, success, grasp s, total s |")
+print("|---:|---|---|")
+for a, b in zip(live["trials"], lock["trials"]):
+    row = lambda t: f"{done(t)}/5, {'yes' if t['success'] else 'no'}, {fmt(t['t_grasp_s'])}, {fmt(t['t_total_s'])}"
+    print(f"| {a['seed']} | {row(a)} | {row(b)} |")
+for name, r in (("live", live), ("lockstep", lock)):
+    s = r["summary"]
+    f, g = s["full_task_success"], s["grasp_success"]
+    print(f"{name}: full task {f['k']}/{f['n']} (95% {f['lo']:.2f}-{f['hi']:.2f}), grasp {g['k']}/{g['n']}")
+PY

@@ -13,6 +13,7 @@ mod record;
 mod scene;
 mod sim;
 mod sim_eval;
+mod sim_live;
 mod sim_model;
 mod sim_report;
 mod status;
@@ -212,7 +213,7 @@ fn main() -> ExitCode {
     match cli.command {
         Cmd::Stitch { .. } => unreachable!("handled above"),
         Cmd::Model { cmd } => model::run(&config, cmd),
-        Cmd::Sim { cmd } => sim::run(&config, cmd),
+        Cmd::Sim { cmd } => sim::run(&config, cli.config.as_deref(), cmd),
         Cmd::Demo(args) => demo::run(&config, &args),
         Cmd::Dataset { cmd } => dataset::run(&config, cmd),
         Cmd::Train(args) => train::run(&config, &args),

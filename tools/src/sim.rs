@@ -277,7 +277,9 @@ fn fail(what: &str, e: &SimError) -> ExitCode {
     }
 }
 
-pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
+/// Runs `eatrctl sim CMD`; `config_path` is the `--config` file (`None`: the built-in one),
+/// which `sim eval --live` makes its trials' configs from.
+pub fn run(config: &Config, config_path: Option<&std::path::Path>, cmd: SimCmd) -> ExitCode {
     match cmd {
         SimCmd::Render(o) => {
             let parsed = o
@@ -306,7 +308,7 @@ pub fn run(config: &Config, cmd: SimCmd) -> ExitCode {
             }
         }
         SimCmd::Episode(o) => episodes(config, &o),
-        SimCmd::Eval(o) => crate::sim_eval::run(config, &o),
+        SimCmd::Eval(o) => crate::sim_eval::run(config, config_path, &o),
         SimCmd::Report(o) => crate::sim_report::run(&o),
         SimCmd::Mjcf { free_base } => {
             let options = eatr_sim::mjcf::MjcfOptions {

@@ -1,9 +1,10 @@
 //! `eatrctl sim eval`: the method's evaluation of a policy in the MuJoCo task world — seeded
 //! lockstep trials, the same scenes for every policy, and the method's metrics with Wilson
 //! 95% intervals (`eatr_sim::eval`), written as one JSON file. Trials run on `--jobs`
-//! threads, each with its own world, renderer and copy of the network.
+//! threads, each with its own world, renderer and copy of the network; with `--live`, one
+//! after another through the running system (`crate::sim_live`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
@@ -17,6 +18,7 @@ use eatr_sim::eval::{
 use eatr_sim::policy::LockstepPolicy;
 use eatr_sim::{Condition, Instructions, SimError};
 
+use crate::sim_live::{LivePolicy, LiveRunner};
 use crate::sim_model::ModelDriver;
 
 #[derive(Args)]
@@ -55,9 +57,16 @@ pub struct EvalOpts {
     /// Simulated time after which a trial fails, s.
     #[arg(long, default_value_t = 120.0, value_parser = eatr_tools::args::duration_s)]
     timeout_s: f64,
-    /// Compute time charged per policy step, in simulated ms.
-    #[arg(long, default_value_t = 50.0, value_parser = eatr_tools::args::latency_ms)]
-    latency_ms: f64,
+    /// Compute time charged per policy step, in simulated ms (lockstep; default 50). A live
+    /// trial's policy takes the time it takes.
+    #[arg(long, value_parser = eatr_tools::args::latency_ms)]
+    latency_ms: Option<f64>,
+    /// Run each trial through the real processes in real time — `eatrd up --sim` on the
+    /// trial's scene, the task sequencer, `eatr-task-monitor --sim-truth` — instead of in
+    /// lockstep: the same policy through capture, IPC, stitching and the safety chain. One
+    /// trial at a time; each trial's config and logs go to `<--out>.live/trial-NNN/`.
+    #[arg(long)]
+    live: bool,
     /// Trials run at once, each on its own thread with its own world and network (the
     /// network's kernels share the machine's threads).
     #[arg(long, default_value_t = 1, value_parser = eatr_tools::args::jobs)]
@@ -77,10 +86,13 @@ fn sim_failure(e: SimError) -> Failure {
     }
 }
 
-pub fn run(config: &Config, o: &EvalOpts) -> ExitCode {
+/// Lockstep's charged policy time when `--latency-ms` is not given, ms.
+const DEFAULT_LATENCY_MS: f64 = 50.0;
+
+pub fn run(config: &Config, config_path: Option<&Path>, o: &EvalOpts) -> ExitCode {
     // Before any thread exists: each job's network gets its share of the CPUs.
     eatr_policy::net::set_thread_defaults_shared(o.jobs.min(o.trials));
-    match eval(config, o) {
+    match eval(config, config_path, o) {
         Ok(()) => ExitCode::SUCCESS,
         Err((code, message)) => {
             eatr_tools::esay!("eatrctl sim eval: {message}");
@@ -176,7 +188,7 @@ impl Setup<'_> {
     }
 }
 
-fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
+fn eval(config: &Config, config_path: Option<&Path>, o: &EvalOpts) -> Result<(), Failure> {
     let bad = |e: SimError| (2u8, e.to_string());
     let condition: Condition = o.condition.parse().map_err(bad)?;
     let positions: PositionChoice = o.positions.parse().map_err(bad)?;
@@ -185,6 +197,23 @@ fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
     if o.policy != "model" && (o.weights.is_some() || o.encoders.is_some()) {
         return Err((2, "--weights and --encoders are for --policy model".into()));
     }
+    if o.live && o.jobs > 1 {
+        return Err((
+            2,
+            "--live runs one trial at a time (each is a whole system in real time on this \
+             machine's CPUs): leave out --jobs"
+                .into(),
+        ));
+    }
+    if o.live && o.latency_ms.is_some() {
+        return Err((
+            2,
+            "--latency-ms charges a lockstep episode for the policy's time; a live trial's \
+             policy takes the time it takes: leave it out"
+                .into(),
+        ));
+    }
+    let latency_ms = o.latency_ms.unwrap_or(DEFAULT_LATENCY_MS);
     eatr_sim::cli::check_output(&o.out).map_err(bad)?;
     let task_place = Instructions::of_task(config)
         .map_err(bad)?
@@ -216,7 +245,7 @@ fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
         condition,
         task_place,
         timeout_s: o.timeout_s,
-        latency_s: o.latency_ms / 1000.0,
+        latency_s: latency_ms / 1000.0,
         model,
     };
     // Every argument of every trial is checked before the first runs.
@@ -232,51 +261,33 @@ fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
         )
         .expect("a valid template"),
     );
-    let jobs = o.jobs.min(plans.len());
-    let next = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
-    let mut trials: Vec<Option<Trial>> = vec![None; plans.len()];
-    let mut first_error: Option<Failure> = None;
-    std::thread::scope(|scope| {
-        let (tx, rx) = mpsc::channel();
-        let mut handles = Vec::with_capacity(jobs);
-        for _ in 0..jobs {
-            let tx = tx.clone();
-            let (setup, plans, next, stop) = (&setup, &plans, &next, &stop);
-            handles.push(scope.spawn(move || setup.work(plans, next, stop, &tx)));
-        }
-        drop(tx);
-        let (mut done, mut succeeded) = (0usize, 0usize);
-        for (index, result) in rx {
-            match result {
-                Ok(trial) => {
-                    done += 1;
-                    succeeded += usize::from(trial.success);
-                    progress.set_message(format!("{succeeded}/{done} succeeded"));
-                    progress.inc(1);
-                    trials[index] = Some(trial);
-                }
-                Err(e) => {
-                    stop.store(true, Ordering::Relaxed);
-                    first_error.get_or_insert(e);
-                }
-            }
-        }
-        for handle in handles {
-            if handle.join().is_err() {
-                first_error.get_or_insert((1, "a trial's thread panicked".into()));
-            }
-        }
-    });
-    if let Some(e) = first_error {
-        progress.abandon();
-        return Err(e);
-    }
-    progress.finish_and_clear();
-    let trials: Vec<Trial> = trials.into_iter().flatten().collect();
-    if trials.len() != plans.len() {
-        return Err((1, format!("{} of {} trials ran", trials.len(), plans.len())));
-    }
+    let trials = if o.live {
+        let policy = match &setup.model {
+            Some((weights, encoders)) => LivePolicy::Model {
+                weights: absolute(weights)?,
+                encoders: absolute(encoders)?,
+            },
+            None => LivePolicy::Expert,
+        };
+        let runner = LiveRunner::new(
+            config,
+            config_path,
+            policy,
+            policy_name.clone(),
+            condition,
+            o.timeout_s,
+            &o.out,
+        )?;
+        eatr_tools::say!(
+            "sim eval --live: {} trials through `eatrd up --sim`, one at a time; configs and \
+             logs in {}",
+            plans.len(),
+            runner.logs().display()
+        );
+        run_live(&setup, &runner, &plans, &progress)?
+    } else {
+        run_lockstep(&setup, &plans, o.jobs, &progress)?
+    };
     let summary = Summary::of(&trials, condition);
     let report = Report {
         policy: policy_name,
@@ -286,8 +297,8 @@ fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
         positions: positions.to_string(),
         instructions: instructions.to_string(),
         timeout_s: o.timeout_s,
-        latency_ms: o.latency_ms,
-        mode: "lockstep",
+        latency_ms: (!o.live).then_some(latency_ms),
+        mode: if o.live { "live" } else { "lockstep" },
         trials,
         summary,
     };
@@ -335,4 +346,99 @@ fn eval(config: &Config, o: &EvalOpts) -> Result<(), Failure> {
     }
     eatr_tools::say!("  report: {}", o.out.display());
     Ok(())
+}
+
+/// The trials in lockstep, on `jobs` threads.
+fn run_lockstep(
+    setup: &Setup<'_>,
+    plans: &[TrialPlan],
+    jobs: usize,
+    progress: &indicatif::ProgressBar,
+) -> Result<Vec<Trial>, Failure> {
+    let jobs = jobs.min(plans.len());
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let mut trials: Vec<Option<Trial>> = vec![None; plans.len()];
+    let mut first_error: Option<Failure> = None;
+    std::thread::scope(|scope| {
+        let (tx, rx) = mpsc::channel();
+        let mut handles = Vec::with_capacity(jobs);
+        for _ in 0..jobs {
+            let tx = tx.clone();
+            let (next, stop) = (&next, &stop);
+            handles.push(scope.spawn(move || setup.work(plans, next, stop, &tx)));
+        }
+        drop(tx);
+        let (mut done, mut succeeded) = (0usize, 0usize);
+        for (index, result) in rx {
+            match result {
+                Ok(trial) => {
+                    done += 1;
+                    succeeded += usize::from(trial.success);
+                    progress.set_message(format!("{succeeded}/{done} succeeded"));
+                    progress.inc(1);
+                    trials[index] = Some(trial);
+                }
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    first_error.get_or_insert(e);
+                }
+            }
+        }
+        for handle in handles {
+            if handle.join().is_err() {
+                first_error.get_or_insert((1, "a trial's thread panicked".into()));
+            }
+        }
+    });
+    if let Some(e) = first_error {
+        progress.abandon();
+        return Err(e);
+    }
+    progress.finish_and_clear();
+    let trials: Vec<Trial> = trials.into_iter().flatten().collect();
+    if trials.len() != plans.len() {
+        return Err((1, format!("{} of {} trials ran", trials.len(), plans.len())));
+    }
+    Ok(trials)
+}
+
+/// The trials through the running system, one after another.
+fn run_live(
+    setup: &Setup<'_>,
+    runner: &LiveRunner<'_>,
+    plans: &[TrialPlan],
+    progress: &indicatif::ProgressBar,
+) -> Result<Vec<Trial>, Failure> {
+    let mut trials = Vec::with_capacity(plans.len());
+    let mut succeeded = 0usize;
+    for (index, plan) in plans.iter().enumerate() {
+        let episode = runner
+            .run(index, plan)
+            .inspect_err(|_| progress.abandon())?;
+        let instruction = plan
+            .place_instruction
+            .as_deref()
+            .unwrap_or(&setup.task_place);
+        let trial =
+            Trial::from_episode(plan, setup.condition, instruction, &episode).map_err(|e| {
+                progress.abandon();
+                let (code, message) = sim_failure(e);
+                (
+                    code,
+                    format!("trial {index} (seed {}): {message}", plan.seed),
+                )
+            })?;
+        succeeded += usize::from(trial.success);
+        progress.set_message(format!("{succeeded}/{} succeeded", index + 1));
+        progress.inc(1);
+        trials.push(trial);
+    }
+    progress.finish_and_clear();
+    Ok(trials)
+}
+
+/// `path` from the root: a trial's config lives in another folder than the one it was named from.
+fn absolute(path: &Path) -> Result<PathBuf, Failure> {
+    std::path::absolute(path).map_err(|e| (2, format!("{}: {e}", path.display())))
 }

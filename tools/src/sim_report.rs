@@ -139,16 +139,19 @@ fn scale_line(
         .evaluations()
         .find(|e| e.file.condition == condition)
         .map(|e| {
+            let (kind, charged) = match e.file.latency_ms {
+                Some(ms) => ("lockstep", format!(", {ms} ms charged per policy step")),
+                None => ("live", String::new()),
+            };
             format!(
-                "{} lockstep trials per training seed (scenes {}..{}, {} positions, {} \
-                 instructions, {} s timeout, {} ms charged per policy step)",
+                "{} {kind} trials per training seed (scenes {}..{}, {} positions, {} \
+                 instructions, {} s timeout{charged})",
                 e.file.trials.len(),
                 e.file.seed,
                 e.file.seed + e.file.trials.len() as u64 - 1,
                 e.file.positions,
                 e.file.instructions,
                 e.file.timeout_s,
-                e.file.latency_ms
             )
         })
         .unwrap_or_else(|| "no trials yet".into());

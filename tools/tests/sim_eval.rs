@@ -261,6 +261,87 @@ fn a_small_networks_occluded_trials_are_its_lockstep_episodes() {
     }
 }
 
+/// `--live`: the expert's trial through `eatrd up --sim`, the sequencer and the task monitor,
+/// scored from what the running system publishes. The live system is not deterministic (chunks
+/// meet ticks by the wall clock), so what is asserted is what every run of the expert does:
+/// it grasps, the subtasks are timed in order, and nothing of the trial's system is left in
+/// shared memory (the domain's last segment goes only once no node of it is alive).
+#[test]
+fn a_live_trial_runs_the_whole_system_and_leaves_nothing_behind() {
+    let dir = temp_dir("sim-eval-live");
+    let out = dir.0.join("live.json");
+    let printed = run(eatrctl().args([
+        "sim",
+        "eval",
+        "--policy",
+        "expert",
+        "--live",
+        "--trials",
+        "1",
+        "--seed",
+        "7",
+        "--timeout-s",
+        "60",
+        "--out",
+        path(&out),
+    ]));
+    assert!(printed.contains("full-task success"), "{printed}");
+    let report = read(&out);
+    assert_eq!(report["mode"], "live");
+    assert!(report["latency_ms"].is_null(), "nothing charged live");
+    let trial = &report["trials"][0];
+    assert_eq!(trial["seed"], 7);
+    assert_eq!(trial["grasp"], true, "{trial}");
+    let t_grasp = trial["t_grasp_s"].as_f64().unwrap();
+    assert!(t_grasp > 0.0 && t_grasp < 60.0, "{trial}");
+    assert!(
+        trial["min_hand_to_bottle_m"].as_f64().unwrap() < 0.05,
+        "{trial}"
+    );
+    let subtasks = trial["subtasks"].as_array().unwrap();
+    let names: Vec<&str> = subtasks
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["search", "approach", "grasp", "place", "return"]);
+    // Done in order, each no earlier than the one before; the bottle was lifted by the
+    // time `grasp` was judged done.
+    let times: Vec<Option<f64>> = subtasks.iter().map(|s| s["t_s"].as_f64()).collect();
+    assert!(times[2].is_some(), "grasp judged done: {trial}");
+    assert!(times.windows(2).all(|w| match w {
+        [Some(a), Some(b)] => a <= b,
+        [None, Some(_)] => false,
+        _ => true,
+    }));
+    assert!(times[2].unwrap() >= t_grasp, "{trial}");
+    assert_eq!(
+        trial["success"],
+        times.iter().all(Option::is_some),
+        "success is every subtask done: {trial}"
+    );
+    assert_summary_follows_from_trials(&report);
+
+    // The trial's own config, task file and logs stay for whoever looks into it.
+    let trial_dir = dir.0.join("live.json.live").join("trial-000");
+    let config = std::fs::read_to_string(trial_dir.join("config.toml")).unwrap();
+    assert!(config.contains("seed = 7"), "{config}");
+    let up_log = std::fs::read_to_string(trial_dir.join("up.log")).unwrap();
+    assert!(up_log.contains("set_instruction"), "{up_log}");
+    // Its domain is gone from /dev/shm: every process of it ended and cleaned up.
+    let table: toml::Table = config.parse().unwrap();
+    let prefix = table["ipc"]["iceoryx2_prefix"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|name| name.starts_with(&prefix))
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
 #[test]
 fn bad_evaluation_arguments_are_refused_with_what_is_wrong() {
     let dir = temp_dir("sim-eval-bad");
@@ -309,6 +390,30 @@ fn bad_evaluation_arguments_are_refused_with_what_is_wrong() {
     refused(
         &["--trials", "2", "--out", "/nonexistent-eatr-dir/r.json"],
         "does not exist",
+    );
+    refused(
+        &[
+            "--trials",
+            "2",
+            "--live",
+            "--jobs",
+            "2",
+            "--out",
+            path(&out),
+        ],
+        "one trial at a time",
+    );
+    refused(
+        &[
+            "--trials",
+            "2",
+            "--live",
+            "--latency-ms",
+            "3",
+            "--out",
+            path(&out),
+        ],
+        "takes the time it takes",
     );
     assert!(!out.exists(), "nothing written");
 }
