@@ -4,7 +4,8 @@
 # evaluated on the same lockstep trials with the expert beside them, then the four tables.
 #
 #   tools/study/run.sh [--scale local|paper] [--table main|ablation|position|occlusion|all]
-#                      [--dir DIR] [--seeds "0 1"] [--jobs J] [--report-only] [--publish]
+#                      [--backbone pretrained|seeded] [--dir DIR] [--seeds "0 1"] [--jobs J]
+#                      [--report-only] [--publish]
 #
 # Every step writes its output under a temporary name and renames it when done, and is skipped
 # when its output exists: stop the study at any point (Ctrl-C, a machine's time limit) and the
@@ -15,12 +16,24 @@
 # `--publish` writes it to docs/results.md, its plots to docs/results/ and copies the
 # evaluation files (every trial's record) to docs/results/eval/.
 #
+# Backbone: `pretrained` (the default: EfficientNet-Lite0 at stride 16 and MiniLM, fetched
+# by tools/fetch-encoders.sh) — the frozen encoder the method assumes. On the `seeded`
+# backbone's tokens the network never learns to find the bottle (BENCHMARKS.md, "The network
+# learns to look on the pretrained backbone, not on the seeded one"), so nine configurations
+# that differ only in how they bring the views in would differ by noise; `seeded` stays for
+# a quick run of the machinery. The backbone's features are computed once per set of views
+# and shared by every configuration that encodes the same views (`--feature-cache`,
+# $dir/features: ~7 GB for the local demonstrations).
+#
 # Scales:
 #   local  what 2 CPU cores allow (the numbers in docs/results.md): the `tiny` preset, 150
 #          expert runs (every 5th occluded, instructions side and colour in turn), 12 000
 #          steps at batch 16; 20 clean trials (ID and OOD alternating, side and colour
-#          instructions in turn) and 10 occluded trials per model. ~25 min of training and
-#          ~5 min of evaluation per model on 2 Zen 5 vCPUs: ~9 h for the whole study.
+#          instructions in turn) and 10 occluded trials per model. On 2 Zen 5 vCPUs with the
+#          pretrained backbone: ~30 min of features per set of views (three sets: stereo,
+#          the primary view alone, the two side by side for `wide`), ~30 min of training
+#          (7 steps/s) and ~20 min of evaluation (~50 s a trial on one core) per model: ~16 h
+#          for the whole study. With `--backbone seeded`: ~25 + 5 min per model, ~9 h.
 #   paper  the method's protocol: the `paper` preset, 250 expert runs (1000 segmented
 #          demonstrations), 60 000 steps at batch 512, 20 + 10 trials as the method. This
 #          needs a GPU: eatrctl train has no CUDA path yet (issue 16), so on CPUs it would
@@ -32,11 +45,12 @@ cd "$(dirname "$0")/../.."
 say() { echo "study: $*" >&2; }
 die() { echo "study: error: $*" >&2; exit 2; }
 
-scale=local table=all dir="" seeds="0 1" jobs=2 report_only=no publish=no
+scale=local table=all backbone=pretrained dir="" seeds="0 1" jobs=2 report_only=no publish=no
 while (($#)); do
     case "$1" in
         --scale) scale="${2:?--scale needs local or paper}"; shift 2 ;;
         --table) table="${2:?--table needs main, ablation, position, occlusion or all}"; shift 2 ;;
+        --backbone) backbone="${2:?--backbone needs pretrained or seeded}"; shift 2 ;;
         --dir) dir="${2:?--dir needs a folder}"; shift 2 ;;
         --seeds) seeds="${2:?--seeds needs training seeds, e.g. \"0 1\"}"; shift 2 ;;
         --jobs) jobs="${2:?--jobs needs a count}"; shift 2 ;;
@@ -52,9 +66,18 @@ case "$scale" in
     paper) preset=paper demo_runs=250 steps=60000 batch=512 lr=1e-4 trials=20 occ_trials=10 ;;
     *) die "--scale must be local or paper, got $scale" ;;
 esac
+case "$backbone" in
+    pretrained) backbone_args=(--backbone pretrained --stride 16) ;;
+    seeded) backbone_args=(--backbone seeded) ;;
+    *) die "--backbone must be pretrained or seeded, got $backbone" ;;
+esac
 [[ $seeds =~ ^[0-9]+( [0-9]+)*$ ]] || die "--seeds must be training seeds separated by spaces, got \"$seeds\""
 [[ $jobs =~ ^[0-9]+$ ]] && ((jobs >= 1 && jobs <= 64)) || die "--jobs must be in 1..=64, got $jobs"
-dir="${dir:-study/$scale}"
+# The seeded study keeps its own folder by default: its weights and evaluations are not the
+# pretrained one's.
+suffix=""
+[[ $backbone == seeded ]] && suffix=-seeded
+dir="${dir:-study/$scale$suffix}"
 demo_seed=3000 val_seed=9000 val_runs=5 occluded_every=5 eval_seed=0
 timeout_s=60 occ_timeout_s=120
 
@@ -77,6 +100,10 @@ command -v cargo >/dev/null || die "cargo not found: install Rust (https://rustu
 say "building eatrctl (release, with MuJoCo; a no-op once built)"
 cargo build --release --features eatr-sim/mujoco --bin eatrctl >&2
 eatrctl=target/release/eatrctl
+if [[ $backbone == pretrained ]]; then
+    say "fetching the pretrained encoders (a no-op once present)"
+    tools/fetch-encoders.sh >&2 || die "tools/fetch-encoders.sh failed (see above)"
+fi
 
 mkdir -p "$dir/eval" "$dir/weights" "$dir/logs"
 field() { grep -m1 "^$1" /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//' || true; }
@@ -85,7 +112,8 @@ cat >"$dir/study.json.partial" <<EOF
 {
   "scale": "$scale",
   "preset": "$preset",
-  "variant_settings": "identical for all nine: eatrctl train --batch $batch --lr $lr --steps $steps",
+  "backbone": "${backbone_args[*]}",
+  "variant_settings": "identical for all nine: eatrctl train ${backbone_args[*]} --batch $batch --lr $lr --steps $steps",
   "demo_runs": $demo_runs,
   "demos": "eatrctl demo --episodes $demo_runs --seed $demo_seed --place-instructions both --occluded-every $occluded_every",
   "validation": "eatrctl demo --episodes $val_runs --seed $val_seed",
@@ -128,7 +156,8 @@ train() {
     newest="$(ls "$checkpoints"/step-*.safetensors 2>/dev/null | sort | tail -n 1 || true)"
     [[ -n $newest ]] && resume=(--resume "$newest") && say "resuming $variant seed $seed from $newest"
     step "train $variant seed $seed" "$eatrctl" train --dataset "$dir/demos" --val-dataset "$dir/val" \
-        --val-every $((steps / 12)) --variant "$variant" --preset "$preset" --steps "$steps" \
+        --val-every $((steps / 12)) --variant "$variant" --preset "$preset" "${backbone_args[@]}" \
+        --feature-cache "$dir/features" --steps "$steps" \
         --batch "$batch" --lr "$lr" --seed "$seed" --checkpoint-every $((steps / 12)) \
         --checkpoint-dir "$checkpoints" --log "$dir/logs/$variant.seed$seed.jsonl" --log-every 50 \
         "${resume[@]}" --out "$out"
