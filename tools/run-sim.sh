@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Run the whole system in simulation on the default config: the MuJoCo task world (the
 # humanoid on its stand, the table, the bottle, a red and a blue basket), every role, the
-# bottle-to-basket task sequencer, the scripted expert as the policy (until a trained network
-# ships) and the task monitor judging each subtask from the world's task truth.
+# bottle-to-basket task sequencer, the scripted expert as the policy (`--policy model --weights
+# models/eatr-tiny-bottle-to-basket.safetensors`: the trained network, after fetching its
+# pretrained encoders) and the task monitor judging each subtask from the world's task truth.
 #
 #   tools/run-sim.sh [eatrd up options: --duration S, --config FILE, --policy KIND, ...]
 #
@@ -55,10 +56,18 @@ for ((i = 0; i < ${#args[@]}; i++)); do
         --config=*) config_args=("${args[i]}") ;;
     esac
 done
-has_policy=no
-for a in "$@"; do [[ $a == --policy || $a == --policy=* ]] && has_policy=yes; done
+has_policy=no network=no
+for a in "$@"; do
+    [[ $a == --policy || $a == --policy=* ]] && has_policy=yes
+    [[ $a == model || $a == --policy=model || $a == --weights || $a == --weights=* ]] && network=yes
+done
 policy_args=()
 [[ $has_policy == yes ]] || policy_args=(--policy expert)
+# The shipped weights sit on the pretrained backbone: the policy role loads its encoders.
+if [[ $network == yes ]]; then
+    say "fetching the pretrained encoders (first run only)"
+    tools/fetch-encoders.sh >&2 || die "tools/fetch-encoders.sh failed (see above)"
+fi
 
 target/release/eatrd up --sim "${policy_args[@]}" "$@" &
 up=$!

@@ -254,6 +254,27 @@ pub struct Trial {
     pub expert_hand: Side,
     /// Wall time the trial took, s.
     pub wall_s: f64,
+    /// What the running system measured of itself over a live trial (`--live`); absent in
+    /// lockstep, where the policy is charged a fixed time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub live: Option<LiveStats>,
+}
+
+/// A live trial's policy and executor as their health showed them over the trial (from the
+/// first subtask's start to the end; start-up not counted).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LiveStats {
+    /// Chunks the policy published, and their rate over the trial, Hz.
+    pub policy_chunks: u64,
+    pub policy_rate_hz: f64,
+    /// Policy cycles longer than the policy's period, and periods skipped by a late wake-up.
+    pub policy_overruns: u64,
+    pub policy_missed_periods: u64,
+    /// Observation to chunk at the end of the trial (the role's recent window), ms.
+    pub policy_latency_ms_p50: f64,
+    pub policy_latency_ms_p99: f64,
+    /// Executor ticks past their deadline over the trial.
+    pub executor_deadline_misses: u64,
 }
 
 impl Trial {
@@ -299,6 +320,7 @@ impl Trial {
             nearest_hand: episode.nearest_hand,
             expert_hand: episode.expert_hand,
             wall_s: episode.wall_s,
+            live: None,
         })
     }
 }
@@ -489,6 +511,7 @@ mod tests {
             nearest_hand: Some(Side::Left),
             expert_hand: if grasp { Side::Left } else { Side::Right },
             wall_s: 1.0,
+            live: None,
         }
     }
 

@@ -602,6 +602,7 @@ mod tests {
             nearest_hand: Some(Side::Left),
             expert_hand: Side::Left,
             wall_s: 1.0,
+            live: None,
         }
     }
 

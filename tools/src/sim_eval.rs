@@ -413,14 +413,14 @@ fn run_live(
     let mut trials = Vec::with_capacity(plans.len());
     let mut succeeded = 0usize;
     for (index, plan) in plans.iter().enumerate() {
-        let episode = runner
+        let (episode, stats) = runner
             .run(index, plan)
             .inspect_err(|_| progress.abandon())?;
         let instruction = plan
             .place_instruction
             .as_deref()
             .unwrap_or(&setup.task_place);
-        let trial =
+        let mut trial =
             Trial::from_episode(plan, setup.condition, instruction, &episode).map_err(|e| {
                 progress.abandon();
                 let (code, message) = sim_failure(e);
@@ -429,6 +429,7 @@ fn run_live(
                     format!("trial {index} (seed {}): {message}", plan.seed),
                 )
             })?;
+        trial.live = stats;
         succeeded += usize::from(trial.success);
         progress.set_message(format!("{succeeded}/{} succeeded", index + 1));
         progress.inc(1);

@@ -24,8 +24,9 @@ use eatr_rt_config::Config;
 use eatr_shm_schema::health::{AnyHealth, ExecutorCounters, HealthSubscriber};
 use eatr_shm_schema::ipc::{Ipc, IpcOptions};
 use eatr_shm_schema::services::TaskStateTopic;
+use eatr_shm_schema::HealthCommon;
 use eatr_shm_schema::{Role, TaskPhase, TaskState};
-use eatr_sim::eval::TrialPlan;
+use eatr_sim::eval::{LiveStats, TrialPlan};
 use eatr_sim::tally::Tally;
 use eatr_sim::topics::SimTaskTopic;
 use eatr_sim::{Condition, EpisodeResult, EpisodeSpec, SubtaskResult, TaskTruth, SUBTASKS};
@@ -70,6 +71,36 @@ pub struct LiveEpisode {
     finished: bool,
     last_truth: Option<TaskTruth>,
     counters: Option<ExecutorCounters>,
+    /// The policy's and the executor's health, first seen with the clock running and newest.
+    policy: Option<(Snapshot, Snapshot)>,
+    executor: Option<(Snapshot, Snapshot)>,
+}
+
+/// The numbers of one role's health sample a trial's [`LiveStats`] come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Snapshot {
+    /// Episode time when it was taken, s.
+    t_s: f64,
+    outputs: u64,
+    overruns: u64,
+    missed: u64,
+    deadline_misses: u64,
+    latency_ms_p50: f64,
+    latency_ms_p99: f64,
+}
+
+impl Snapshot {
+    fn of(common: &HealthCommon, t_s: f64) -> Self {
+        Snapshot {
+            t_s,
+            outputs: common.output_count,
+            overruns: common.overruns,
+            missed: common.missed_ticks,
+            deadline_misses: common.deadline_misses,
+            latency_ms_p50: f64::from(common.latency_ms_p50),
+            latency_ms_p99: f64::from(common.latency_ms_p99),
+        }
+    }
 }
 
 impl Default for LiveEpisode {
@@ -85,6 +116,8 @@ impl Default for LiveEpisode {
             finished: false,
             last_truth: None,
             counters: None,
+            policy: None,
+            executor: None,
         }
     }
 }
@@ -137,9 +170,45 @@ impl LiveEpisode {
         self.last_truth = Some(truth.clone());
     }
 
-    /// Takes the executor's newest counters (they count from the executor's start).
-    pub fn observe_executor(&mut self, counters: &ExecutorCounters) {
+    /// Takes the executor's newest health (its counters count from the executor's start).
+    pub fn observe_executor(&mut self, common: &HealthCommon, counters: &ExecutorCounters) {
         self.counters = Some(*counters);
+        Self::keep(&mut self.executor, common, self.t0_s.map(|_| self.t_ep_s));
+    }
+
+    /// Takes the policy role's newest health.
+    pub fn observe_policy(&mut self, common: &HealthCommon) {
+        Self::keep(&mut self.policy, common, self.t0_s.map(|_| self.t_ep_s));
+    }
+
+    /// The first and the newest snapshot taken with the clock running (`t_s`).
+    fn keep(slot: &mut Option<(Snapshot, Snapshot)>, common: &HealthCommon, t_s: Option<f64>) {
+        let Some(t_s) = t_s else { return };
+        let now = Snapshot::of(common, t_s);
+        match slot {
+            Some((_, newest)) => *newest = now,
+            None => *slot = Some((now, now)),
+        }
+    }
+
+    /// The policy's and the executor's figures over the trial, when both were seen.
+    pub fn live_stats(&self) -> Option<LiveStats> {
+        let ((p0, p1), (e0, e1)) = (self.policy?, self.executor?);
+        let chunks = p1.outputs.saturating_sub(p0.outputs);
+        let span_s = p1.t_s - p0.t_s;
+        Some(LiveStats {
+            policy_chunks: chunks,
+            policy_rate_hz: if span_s > 0.0 {
+                (chunks as f64 / span_s * 100.0).round() / 100.0
+            } else {
+                0.0
+            },
+            policy_overruns: p1.overruns.saturating_sub(p0.overruns),
+            policy_missed_periods: p1.missed.saturating_sub(p0.missed),
+            policy_latency_ms_p50: (p1.latency_ms_p50 * 10.0).round() / 10.0,
+            policy_latency_ms_p99: (p1.latency_ms_p99 * 10.0).round() / 10.0,
+            executor_deadline_misses: e1.deadline_misses.saturating_sub(e0.deadline_misses),
+        })
     }
 
     /// Whether the episode clock runs: the first subtask ran and a truth came after.
@@ -469,8 +538,13 @@ impl<'a> LiveRunner<'a> {
         Ok((config_path, config))
     }
 
-    /// Runs trial `index` of `plan` through a fresh running system.
-    pub fn run(&self, index: usize, plan: &TrialPlan) -> Result<EpisodeResult, Failure> {
+    /// Runs trial `index` of `plan` through a fresh running system: its outcome, and what
+    /// the system measured of itself over it.
+    pub fn run(
+        &self,
+        index: usize,
+        plan: &TrialPlan,
+    ) -> Result<(EpisodeResult, Option<LiveStats>), Failure> {
         let dir = self.logs.join(format!("trial-{index:03}"));
         let (config_path, trial_config) = self.write_trial(index, plan, &dir)?;
         let log = |name: &str| -> Result<(File, File), Failure> {
@@ -499,6 +573,9 @@ impl<'a> LiveRunner<'a> {
             .map_err(|e| ipc_err(&e))?;
         let mut executor =
             HealthSubscriber::new(&ipc, &trial_config.ipc.service_prefix, Role::Executor)
+                .map_err(|e| ipc_err(&e))?;
+        let mut policy_health =
+            HealthSubscriber::new(&ipc, &trial_config.ipc.service_prefix, Role::Policy)
                 .map_err(|e| ipc_err(&e))?;
 
         let (up_out, up_err) = log("up.log")?;
@@ -562,7 +639,10 @@ impl<'a> LiveRunner<'a> {
                 Err(e) => return Err(ipc_err(&e)),
             }
             if let Some(AnyHealth::Executor(health)) = executor.latest().map_err(|e| ipc_err(&e))? {
-                episode.observe_executor(&health.counters);
+                episode.observe_executor(&health.common, &health.counters);
+            }
+            if let Some(health) = policy_health.latest().map_err(|e| ipc_err(&e))? {
+                episode.observe_policy(health.common());
             }
             if episode.running() {
                 started_at.get_or_insert_with(Instant::now);
@@ -613,14 +693,15 @@ impl<'a> LiveRunner<'a> {
             .iter()
             .map(|j| j.name.clone())
             .collect();
-        Ok(episode.result(
+        let result = episode.result(
             &self.policy_name,
             &spec,
             &self.task,
             &place,
             &joints,
             wall_s,
-        ))
+        );
+        Ok((result, episode.live_stats()))
     }
 }
 
@@ -758,7 +839,12 @@ mod tests {
         counters.chunks_too_late = 2;
         counters.clamps_vel = 4;
         counters.clamps_by_joint[7][1] = 4;
-        ep.observe_executor(&counters);
+        let mut common = *eatr_shm_schema::health::ExecutorHealth::zeroed_box();
+        ep.observe_executor(&common.common, &counters);
+        let mut policy = common.common;
+        policy.output_count = 40;
+        policy.overruns = 3;
+        ep.observe_policy(&policy);
         let task = TaskFile::bottle_to_basket();
         let spec = EpisodeSpec::sample(3, Condition::Clean, PositionSet::Id);
         let joints: Vec<String> = (0..33).map(|j| format!("j{j}")).collect();
@@ -782,6 +868,19 @@ mod tests {
 
         ep.observe_truth(&truth(20.25, 0.05, false));
         ep.observe_task(&state(5, TaskPhase::Finished));
+        policy.output_count = 40 + 130;
+        policy.overruns = 5;
+        policy.latency_ms_p50 = 31.25;
+        ep.observe_policy(&policy);
+        common.common.deadline_misses = 1;
+        ep.observe_executor(&common.common, &counters);
+        let stats = ep.live_stats().unwrap();
+        // Counted from the first sample with the clock running (5 s) to the last (18.25 s).
+        assert_eq!(stats.policy_chunks, 130);
+        assert_eq!(stats.policy_rate_hz, 9.81);
+        assert_eq!(stats.policy_overruns, 2);
+        assert_eq!(stats.policy_latency_ms_p50, 31.3);
+        assert_eq!(stats.executor_deadline_misses, 1);
         assert!(ep.finished());
         let r = ep.result("expert", &spec, &task, "put it in red", &joints, 19.0);
         assert!(r.success);
@@ -793,11 +892,12 @@ mod tests {
     #[test]
     fn a_latched_safe_executor_ends_the_trial() {
         let mut ep = LiveEpisode::default();
-        ep.observe_executor(&counters());
+        let common = eatr_shm_schema::health::ExecutorHealth::zeroed_box().common;
+        ep.observe_executor(&common, &counters());
         assert!(!ep.latched_safe());
         let mut latched = counters();
         latched.safe_latches = 1;
-        ep.observe_executor(&latched);
+        ep.observe_executor(&common, &latched);
         assert!(ep.latched_safe());
     }
 }

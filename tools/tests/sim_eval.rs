@@ -319,6 +319,11 @@ fn a_live_trial_runs_the_whole_system_and_leaves_nothing_behind() {
         times.iter().all(Option::is_some),
         "success is every subtask done: {trial}"
     );
+    // What the running system measured of itself over the trial: the policy published.
+    let live = &trial["live"];
+    assert!(live["policy_chunks"].as_u64().unwrap() > 0, "{trial}");
+    assert!(live["policy_rate_hz"].as_f64().unwrap() > 0.0, "{trial}");
+    assert!(live["executor_deadline_misses"].is_u64(), "{trial}");
     assert_summary_follows_from_trials(&report);
 
     // The trial's own config, task file and logs stay for whoever looks into it.
