@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Run the whole system in simulation on the default config: the MuJoCo task world (the
 # humanoid on its stand, the table, the bottle, a red and a blue basket), every role, the
-# bottle-to-basket task sequencer, the scripted expert as the policy (`--policy model --weights
-# models/eatr-tiny-bottle-to-basket.safetensors`: the trained network, after fetching its
-# pretrained encoders) and the task monitor judging each subtask from the world's task truth.
+# bottle-to-basket task sequencer, the trained network as the policy
+# (models/eatr-tiny-bottle-to-basket.safetensors on its pretrained encoders, fetched on the
+# first run; `--policy expert` runs the scripted expert instead) and the task monitor judging
+# each subtask from the world's task truth.
 #
 #   tools/run-sim.sh [eatrd up options: --duration S, --config FILE, --policy KIND, ...]
 #
@@ -61,8 +62,12 @@ for a in "$@"; do
     [[ $a == --policy || $a == --policy=* ]] && has_policy=yes
     [[ $a == model || $a == --policy=model || $a == --weights || $a == --weights=* ]] && network=yes
 done
+# By default the shipped trained network; `--policy KIND` or `--weights W` choose otherwise.
 policy_args=()
-[[ $has_policy == yes ]] || policy_args=(--policy expert)
+if [[ $has_policy == no && $network == no ]]; then
+    policy_args=(--policy model --weights models/eatr-tiny-bottle-to-basket.safetensors)
+    network=yes
+fi
 # The shipped weights sit on the pretrained backbone: the policy role loads its encoders.
 if [[ $network == yes ]]; then
     say "fetching the pretrained encoders (first run only)"
