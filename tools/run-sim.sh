@@ -70,6 +70,13 @@ if [[ $has_policy == no && $network == no ]]; then
 fi
 # The shipped weights sit on the pretrained backbone: the policy role loads its encoders.
 if [[ $network == yes ]]; then
+    # The converter of tools/fetch-encoders.sh runs on python3 with pip and numpy.
+    if command -v dpkg-query >/dev/null; then
+        missing=()
+        python3 -m pip --version >/dev/null 2>&1 || missing+=(python3-pip)
+        python3 -c "import numpy" 2>/dev/null || missing+=(python3-numpy)
+        [[ ${#missing[@]} == 0 ]] || apt_install "${missing[@]}"
+    fi
     say "fetching the pretrained encoders (first run only)"
     tools/fetch-encoders.sh >&2 || die "tools/fetch-encoders.sh failed (see above)"
 fi
