@@ -347,6 +347,79 @@ fn a_live_trial_runs_the_whole_system_and_leaves_nothing_behind() {
     assert!(left.is_empty(), "left in /dev/shm: {left:?}");
 }
 
+/// The processes of `/proc` whose command line names `needle`.
+fn processes_naming(needle: &str) -> Vec<u32> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .map(|cmdline| String::from_utf8_lossy(&cmdline).contains(needle))
+                .unwrap_or(false)
+        })
+        .collect()
+}
+
+/// Polls `done` every 50 ms for up to `limit_s`: a child's log and `/proc` give no event to
+/// wait on.
+fn within(limit_s: u64, mut done: impl FnMut() -> bool) -> bool {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(limit_s);
+    while std::time::Instant::now() < deadline {
+        if done() {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    done()
+}
+
+/// `eatrctl sim eval --live` killed mid-trial (SIGKILL: no clean-up of its own runs) takes
+/// the system it started with it: no role outlives it.
+#[test]
+fn a_killed_live_evaluation_leaves_no_process_behind() {
+    let dir = temp_dir("sim-eval-live-killed");
+    let out = dir.0.join("killed.json");
+    let mut evaluation = eatrctl()
+        .args([
+            "sim",
+            "eval",
+            "--policy",
+            "expert",
+            "--live",
+            "--trials",
+            "1",
+            "--seed",
+            "7",
+            "--timeout-s",
+            "120",
+            "--out",
+            path(&out),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let trial_dir = dir.0.join("killed.json.live").join("trial-000");
+    let config = trial_dir.join("config.toml");
+    let needle = path(&config).to_string();
+    // The system runs: the sequencer is up and some role has the trial's config.
+    let running = within(90, || {
+        std::fs::read_to_string(trial_dir.join("up.log"))
+            .is_ok_and(|log| log.contains("sequencer ready"))
+    });
+    assert!(running, "the trial's system did not start");
+    assert!(
+        !processes_naming(&needle).is_empty(),
+        "no process runs the trial"
+    );
+    evaluation.kill().unwrap();
+    evaluation.wait().unwrap();
+    let gone = within(30, || processes_naming(&needle).is_empty());
+    assert!(gone, "left running: {:?}", processes_naming(&needle));
+    assert!(!out.exists(), "no report from a killed evaluation");
+}
+
 #[test]
 fn bad_evaluation_arguments_are_refused_with_what_is_wrong() {
     let dir = temp_dir("sim-eval-bad");
