@@ -329,6 +329,8 @@ pub struct LiveRunner<'a> {
     timeout_s: f64,
     task: TaskFile,
     logs: PathBuf,
+    /// The robot's joints in order, for the joints clamped most.
+    joint_names: Vec<String>,
 }
 
 /// The binaries `--live` runs, beside this one.
@@ -443,6 +445,7 @@ impl<'a> LiveRunner<'a> {
             timeout_s,
             task,
             logs,
+            joint_names: config.robot.joints.iter().map(|j| j.name.clone()).collect(),
         })
     }
 
@@ -451,14 +454,14 @@ impl<'a> LiveRunner<'a> {
         &self.logs
     }
 
-    /// Writes trial `index`'s config and task file into its folder; returns the config's path
-    /// and the service prefix it runs under.
+    /// Writes trial `index`'s config and task file into its folder; returns the config's path,
+    /// the config as loaded, and the trial's task (the plan's `place` instruction in it).
     fn write_trial(
         &self,
         index: usize,
         plan: &TrialPlan,
         dir: &Path,
-    ) -> Result<(PathBuf, Config), Failure> {
+    ) -> Result<(PathBuf, Config, TaskFile), Failure> {
         let io = |what: &Path, e: std::io::Error| (1, format!("{}: {e}", what.display()));
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
         let mut task = self.task.clone();
@@ -535,7 +538,7 @@ impl<'a> LiveRunner<'a> {
         let mut config = Config::load(Some(&config_path))
             .map_err(|e| (2, format!("trial {index}'s config: {e}")))?;
         config.use_simulation();
-        Ok((config_path, config))
+        Ok((config_path, config, task))
     }
 
     /// Runs trial `index` of `plan` through a fresh running system: its outcome, and what
@@ -546,15 +549,7 @@ impl<'a> LiveRunner<'a> {
         plan: &TrialPlan,
     ) -> Result<(EpisodeResult, Option<LiveStats>), Failure> {
         let dir = self.logs.join(format!("trial-{index:03}"));
-        let (config_path, trial_config) = self.write_trial(index, plan, &dir)?;
-        let log = |name: &str| -> Result<(File, File), Failure> {
-            let path = dir.join(name);
-            let file = File::create(&path).map_err(|e| (1, format!("{}: {e}", path.display())))?;
-            let copy = file
-                .try_clone()
-                .map_err(|e| (1, format!("{}: {e}", path.display())))?;
-            Ok((file, copy))
-        };
+        let (config_path, trial_config, task) = self.write_trial(index, plan, &dir)?;
         let ipc_options = IpcOptions::new(
             &trial_config.ipc.service_prefix,
             &trial_config.ipc.iceoryx2_prefix,
@@ -578,40 +573,35 @@ impl<'a> LiveRunner<'a> {
             HealthSubscriber::new(&ipc, &trial_config.ipc.service_prefix, Role::Policy)
                 .map_err(|e| ipc_err(&e))?;
 
-        let (up_out, up_err) = log("up.log")?;
-        let mut up_command = Command::new(&self.eatrd);
-        up_command
-            .arg("up")
-            .arg("--sim")
-            .arg("--config")
-            .arg(&config_path)
-            // The system stops itself should this process fail to stop it.
-            .arg("--duration")
-            .arg(format!("{:.0}", self.timeout_s + STARTUP_TIMEOUT_S + 60.0))
-            .stdin(Stdio::null())
-            .stdout(up_out)
-            .stderr(up_err);
-        eatr_rt_config::rt::end_with_this_process(&mut up_command);
-        let up = up_command
-            .spawn()
-            .map_err(|e| (1, format!("cannot start {}: {e}", self.eatrd.display())))?;
-        let mut up = Stopping::new(up, libc::SIGINT);
-        let (mon_out, mon_err) = log("monitor.log")?;
-        let mut monitor_command = Command::new(&self.monitor);
-        monitor_command
-            .arg("--sim-truth")
-            .arg("--config")
-            .arg(&config_path)
-            .arg("--timeout-s")
-            .arg(format!("{:.0}", self.timeout_s + STARTUP_TIMEOUT_S + 30.0))
-            .stdin(Stdio::null())
-            .stdout(mon_out)
-            .stderr(mon_err);
-        eatr_rt_config::rt::end_with_this_process(&mut monitor_command);
-        let monitor = monitor_command
-            .spawn()
-            .map_err(|e| (1, format!("cannot start {}: {e}", self.monitor.display())))?;
-        let mut monitor = Stopping::new(monitor, libc::SIGTERM);
+        let config_arg = config_path.as_os_str();
+        // The system stops itself should this process fail to stop it.
+        let duration_s = format!("{:.0}", self.timeout_s + STARTUP_TIMEOUT_S + 60.0);
+        let mut up = start(
+            &self.eatrd,
+            &[
+                "up".as_ref(),
+                "--sim".as_ref(),
+                "--config".as_ref(),
+                config_arg,
+                "--duration".as_ref(),
+                duration_s.as_ref(),
+            ],
+            &dir.join("up.log"),
+            libc::SIGINT,
+        )?;
+        let monitor_timeout_s = format!("{:.0}", self.timeout_s + STARTUP_TIMEOUT_S + 30.0);
+        let mut monitor = start(
+            &self.monitor,
+            &[
+                "--sim-truth".as_ref(),
+                "--config".as_ref(),
+                config_arg,
+                "--timeout-s".as_ref(),
+                monitor_timeout_s.as_ref(),
+            ],
+            &dir.join("monitor.log"),
+            libc::SIGTERM,
+        )?;
 
         let launched = Instant::now();
         let mut started_at: Option<Instant> = None;
@@ -678,31 +668,46 @@ impl<'a> LiveRunner<'a> {
         monitor.stop();
         up.stop();
         let spec = EpisodeSpec::sample(plan.seed, self.condition, plan.positions);
-        let place = self
-            .task
+        // The trial's own task names its `place` instruction: the plan's, else the file's.
+        let place = task
             .subtask
             .iter()
             .find(|s| s.name == "place")
-            .map(|s| s.instruction.clone())
-            .unwrap_or_default();
-        let place = plan.place_instruction.clone().unwrap_or(place);
-        let joints: Vec<String> = self
-            .config
-            .robot
-            .joints
-            .iter()
-            .map(|j| j.name.clone())
-            .collect();
+            .map_or("", |s| s.instruction.as_str());
         let result = episode.result(
             &self.policy_name,
             &spec,
-            &self.task,
-            &place,
-            &joints,
+            &task,
+            place,
+            &self.joint_names,
             wall_s,
         );
         Ok((result, episode.live_stats()))
     }
+}
+
+/// Starts `program` with `args`, its standard output and error into `log`, ending with this
+/// process and stopped with `signal` when dropped.
+fn start(
+    program: &Path,
+    args: &[&std::ffi::OsStr],
+    log: &Path,
+    signal: libc::c_int,
+) -> Result<Stopping, Failure> {
+    let io = |e: std::io::Error| (1, format!("{}: {e}", log.display()));
+    let out = File::create(log).map_err(io)?;
+    let err = out.try_clone().map_err(io)?;
+    let mut command = Command::new(program);
+    command
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err);
+    eatr_rt_config::rt::end_with_this_process(&mut command);
+    let child = command
+        .spawn()
+        .map_err(|e| (1, format!("cannot start {}: {e}", program.display())))?;
+    Ok(Stopping::new(child, signal))
 }
 
 /// A child that is stopped with `signal` (then killed after [`STOP_GRACE`]) when it goes out
