@@ -28,7 +28,7 @@
 # Scales:
 #   local  what 2 CPU cores allow (the numbers in docs/results.md): the `tiny` preset, 150
 #          expert runs (every 5th occluded, instructions side and colour in turn), 12 000
-#          steps at batch 16; 20 clean trials (ID and OOD alternating, side and colour
+#          steps at batch 16 with the tasks balanced (the shipped network's recipe); 20 clean trials (ID and OOD alternating, side and colour
 #          instructions in turn) and 10 occluded trials per model. On 2 Zen 5 vCPUs with the
 #          pretrained backbone: ~30 min of features per set of views (three sets: stereo,
 #          the primary view alone, the two side by side for `wide`), ~30 min of training
@@ -113,7 +113,7 @@ cat >"$dir/study.json.partial" <<EOF
   "scale": "$scale",
   "preset": "$preset",
   "backbone": "${backbone_args[*]}",
-  "variant_settings": "identical for all nine: eatrctl train ${backbone_args[*]} --batch $batch --lr $lr --steps $steps",
+  "variant_settings": "identical for all nine: eatrctl train ${backbone_args[*]} --balance tasks --batch $batch --lr $lr --steps $steps",
   "demo_runs": $demo_runs,
   "demos": "eatrctl demo --episodes $demo_runs --seed $demo_seed --place-instructions both --occluded-every $occluded_every",
   "validation": "eatrctl demo --episodes $val_runs --seed $val_seed",
@@ -157,7 +157,7 @@ train() {
     [[ -n $newest ]] && resume=(--resume "$newest") && say "resuming $variant seed $seed from $newest"
     step "train $variant seed $seed" "$eatrctl" train --dataset "$dir/demos" --val-dataset "$dir/val" \
         --val-every $((steps / 12)) --variant "$variant" --preset "$preset" "${backbone_args[@]}" \
-        --feature-cache "$dir/features" --steps "$steps" \
+        --feature-cache "$dir/features" --balance tasks --steps "$steps" \
         --batch "$batch" --lr "$lr" --seed "$seed" --checkpoint-every $((steps / 12)) \
         --checkpoint-dir "$checkpoints" --log "$dir/logs/$variant.seed$seed.jsonl" --log-every 50 \
         "${resume[@]}" --out "$out"

@@ -1,0 +1,142 @@
+//! What a link counts: messages received, lost (sequence gaps), stale (older than one already
+//! taken: reordered or duplicated, dropped) and the bytes per second.
+//!
+//! ```
+//! use eatr_remote::link::{SeqTracker, Verdict};
+//! let mut seqs = SeqTracker::default();
+//! assert_eq!(seqs.take(1), Verdict::Fresh);
+//! assert_eq!(seqs.take(4), Verdict::Fresh); // 2 and 3 were lost
+//! assert_eq!(seqs.take(3), Verdict::Stale); // arrived late: the newer one was already used
+//! assert_eq!((seqs.received(), seqs.lost(), seqs.stale()), (2, 2, 1));
+//! ```
+
+use std::collections::VecDeque;
+
+/// What to do with a received message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Newer than everything before it: use it.
+    Fresh,
+    /// Not newer than one already used: drop it (the newest wins).
+    Stale,
+    /// Its sequence went back to the start: the sender restarted. Use it.
+    Restarted,
+}
+
+/// Sequence numbers of one stream from one sender (each writer numbers its samples from 1).
+#[derive(Debug, Clone, Default)]
+pub struct SeqTracker {
+    last: Option<u64>,
+    received: u64,
+    lost: u64,
+    stale: u64,
+    restarts: u64,
+}
+
+impl SeqTracker {
+    /// Takes the sequence number of a received message.
+    pub fn take(&mut self, seq: u64) -> Verdict {
+        let verdict = match self.last {
+            None => Verdict::Fresh,
+            Some(last) if seq > last => {
+                self.lost += seq - last - 1;
+                Verdict::Fresh
+            }
+            // A writer starts again at 1: a restarted role, not a message from the past.
+            Some(last) if seq == 1 && last > 1 => {
+                self.restarts += 1;
+                Verdict::Restarted
+            }
+            Some(_) => {
+                self.stale += 1;
+                return Verdict::Stale;
+            }
+        };
+        self.last = Some(seq);
+        self.received += 1;
+        verdict
+    }
+
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+    pub fn lost(&self) -> u64 {
+        self.lost
+    }
+    pub fn stale(&self) -> u64 {
+        self.stale
+    }
+    pub fn restarts(&self) -> u64 {
+        self.restarts
+    }
+}
+
+/// Bytes per second over the last second.
+#[derive(Debug, Clone, Default)]
+pub struct Bandwidth {
+    window: VecDeque<(u64, usize)>,
+    in_window: usize,
+    total: u64,
+}
+
+impl Bandwidth {
+    const WINDOW_NS: u64 = 1_000_000_000;
+
+    /// Counts `bytes` moved at `now_ns`.
+    pub fn add(&mut self, now_ns: u64, bytes: usize) {
+        self.window.push_back((now_ns, bytes));
+        self.in_window += bytes;
+        self.total += bytes as u64;
+        self.expire(now_ns);
+    }
+
+    fn expire(&mut self, now_ns: u64) {
+        while let Some(&(t, b)) = self.window.front() {
+            if now_ns.saturating_sub(t) < Self::WINDOW_NS {
+                break;
+            }
+            self.window.pop_front();
+            self.in_window -= b;
+        }
+    }
+
+    /// Bytes moved in the second before `now_ns`.
+    pub fn bytes_per_s(&mut self, now_ns: u64) -> usize {
+        self.expire(now_ns);
+        self.in_window
+    }
+
+    /// Bytes moved since the start.
+    pub fn total_bytes(&self) -> u64 {
+        self.total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gaps_are_losses_old_ones_are_stale_and_a_restart_is_seen() {
+        let mut s = SeqTracker::default();
+        for seq in [5, 6, 9, 9, 7, 10] {
+            s.take(seq);
+        }
+        assert_eq!((s.received(), s.lost(), s.stale()), (4, 2, 2));
+        assert_eq!(s.take(1), Verdict::Restarted);
+        assert_eq!(s.take(2), Verdict::Fresh);
+        assert_eq!((s.restarts(), s.lost()), (1, 2));
+    }
+
+    #[test]
+    fn bandwidth_counts_the_last_second_only() {
+        let mut b = Bandwidth::default();
+        for k in 0..20u64 {
+            b.add(k * 100_000_000, 1000);
+        }
+        // At 1.9 s the window holds the sends at 1.0..=1.9 s.
+        assert_eq!(b.bytes_per_s(1_900_000_000), 10_000);
+        assert_eq!(b.bytes_per_s(10_000_000_000), 0);
+        assert_eq!(b.total_bytes(), 20_000);
+    }
+}
