@@ -90,6 +90,9 @@ enum Cmd {
     Simrobot(RoleArgs),
     /// The task sequencer: steps through the subtasks of a task file on completion signals.
     Task(RoleArgs),
+    /// The remote link (`[remote]`): the policy's inputs to a policy host over Zenoh and its
+    /// chunks back (docs/remote.md).
+    Remote(RoleArgs),
 }
 
 fn main() -> ExitCode {
@@ -112,6 +115,7 @@ fn main() -> ExitCode {
         Cmd::Executor(args) => run_role(Role::Executor, args),
         Cmd::Simrobot(args) => run_role(Role::Simrobot, args),
         Cmd::Task(args) => run_role(Role::Task, args),
+        Cmd::Remote(args) => run_role(Role::Remote, args),
     }
 }
 
@@ -281,6 +285,7 @@ fn run_role(role: Role, args: RoleArgs) -> ExitCode {
             Role::Executor => roles::executor::run(ctx),
             Role::Simrobot => roles::simrobot::run(ctx),
             Role::Task => roles::task::run(ctx),
+            Role::Remote => roles::remote::run(ctx),
             Role::Supervisor => Err(RoleError::Setup("use `eatrd up`".into())),
         });
     match result {

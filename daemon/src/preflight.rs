@@ -47,6 +47,7 @@ pub fn check(config: &Config, roles: &[Role]) -> Vec<Problem> {
             Role::Capture => camera(config, &mut problems),
             Role::Policy => policy(config, &mut problems),
             Role::Task => task(config, &mut problems),
+            Role::Remote => remote(config, &mut problems),
             Role::Executor | Role::Supervisor => {}
         }
     }
@@ -208,6 +209,26 @@ fn mujoco_engine(config: &Config, problems: &mut Vec<Problem>) {
 }
 
 /// `path` exists and can be opened for reading.
+/// The remote link has a side and its certificates can be read.
+fn remote(config: &Config, problems: &mut Vec<Problem>) {
+    let remote = &config.remote;
+    if remote.side == eatr_rt_config::RemoteSide::Off {
+        problems.push(problem(
+            "remote.side",
+            "is \"off\": the remote role needs \"robot\" or \"policy\" (docs/remote.md)",
+        ));
+    }
+    if let Some(tls) = &remote.tls {
+        readable(
+            &tls.root_ca_certificate,
+            "remote.tls.root_ca_certificate",
+            problems,
+        );
+        readable(&tls.certificate, "remote.tls.certificate", problems);
+        readable(&tls.private_key, "remote.tls.private_key", problems);
+    }
+}
+
 fn readable(path: &Path, field: &str, problems: &mut Vec<Problem>) {
     let opened = if path.is_dir() {
         std::fs::read_dir(path).map(|_| ())

@@ -16,7 +16,7 @@
 //! restart policy `never`, or died more often than its restart budget allows; 2 bad arguments
 //! or config; 3 another system runs with this service prefix.
 
-use eatr_rt_config::{Config, RestartPolicy};
+use eatr_rt_config::{Config, RemoteSide, RestartPolicy};
 use eatr_shm_schema::health::{SupervisorHealth, ROLE_SLOTS};
 use eatr_shm_schema::ipc::{cleanup_domain, list_nodes, monotonic_ns, Ipc, IpcOptions};
 use eatr_shm_schema::{HealthSubscriber, Role, RoleState};
@@ -84,7 +84,8 @@ impl Running {
 }
 
 /// The roles of a config in start order: the simulated robot first when every bus is
-/// simulated or `sim_robot` asks for it on hardware buses.
+/// simulated or `sim_robot` asks for it on hardware buses; with `[remote]` the robot runs the
+/// remote role instead of the policy, and the policy host only the remote role and the policy.
 pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
     let mut roles = Vec::new();
     let buses_simulated = config
@@ -96,7 +97,17 @@ pub fn start_order(config: &Config, sim_robot: bool) -> Vec<Role> {
     if (buses_simulated || sim_robot) && config.proprio.replay.is_none() {
         roles.push(Role::Simrobot);
     }
-    roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Policy]);
+    match config.remote.side {
+        // The policy host runs the policy on what the robot forwards: nothing else.
+        RemoteSide::Policy => return vec![Role::Remote, Role::Policy],
+        // The robot's policy runs elsewhere: the remote role brings its chunks.
+        RemoteSide::Robot => {
+            roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Remote])
+        }
+        RemoteSide::Off => {
+            roles.extend([Role::Proprio, Role::Capture, Role::Executor, Role::Policy])
+        }
+    }
     // The sequencer asks the executor for instructions: after it.
     if config.runs_task() {
         roles.push(Role::Task);

@@ -9,6 +9,7 @@
 //! - [`clock`]: the offset between the two hosts' `CLOCK_MONOTONIC`s, estimated from round
 //!   trips on the link, and the restamping of received times into the local clock.
 //! - [`link`]: the counters a link reports (sequence gaps, stale messages, bytes per second).
+//! - [`peer`]: when to ping, whether the peer answers, its clock.
 //!
 //! The `eatrd remote` role moves these bytes over Zenoh; everything it decides is here and is
 //! tested without processes or sockets.
@@ -24,7 +25,7 @@
 //! state.tick_period_ns = 100_000_000;
 //! state.mode = Mode::Running.into();
 //! let mut bytes = Vec::new();
-//! wire::encode_executor(&state, &mut bytes);
+//! wire::encode_executor(&state, 1, &mut bytes);
 //!
 //! // On the policy host, whose clock reads 400 µs more than the robot's (the peer).
 //! let clock = ClockMap::from_offset_ns(-400_000);
@@ -37,5 +38,6 @@
 
 pub mod clock;
 pub mod link;
+pub mod peer;
 pub mod views;
 pub mod wire;

@@ -19,6 +19,9 @@ pub enum Verdict {
     Fresh,
     /// Not newer than one already used: drop it (the newest wins).
     Stale,
+    /// The same as the last one (a sender's deliberate repeat, e.g. the instruction, resent
+    /// every second so a restarted peer has it): drop it, not counted as stale.
+    Repeat,
     /// Its sequence went back to the start: the sender restarted. Use it.
     Restarted,
 }
@@ -43,6 +46,7 @@ impl SeqTracker {
                 Verdict::Fresh
             }
             // A writer starts again at 1: a restarted role, not a message from the past.
+            Some(last) if seq == last => return Verdict::Repeat,
             Some(last) if seq == 1 && last > 1 => {
                 self.restarts += 1;
                 Verdict::Restarted
@@ -106,6 +110,16 @@ impl Bandwidth {
         self.in_window
     }
 
+    /// Bytes moved in the second before `now_ns`, without forgetting older sends (for a
+    /// reader that cannot mutate: a health report).
+    pub fn bytes_per_s_at(&self, now_ns: u64) -> usize {
+        self.window
+            .iter()
+            .filter(|(t, _)| now_ns.saturating_sub(*t) < Self::WINDOW_NS)
+            .map(|(_, b)| b)
+            .sum()
+    }
+
     /// Bytes moved since the start.
     pub fn total_bytes(&self) -> u64 {
         self.total
@@ -119,10 +133,12 @@ mod tests {
     #[test]
     fn gaps_are_losses_old_ones_are_stale_and_a_restart_is_seen() {
         let mut s = SeqTracker::default();
-        for seq in [5, 6, 9, 9, 7, 10] {
+        for seq in [5, 6, 9, 8, 7, 10] {
             s.take(seq);
         }
         assert_eq!((s.received(), s.lost(), s.stale()), (4, 2, 2));
+        assert_eq!(s.take(10), Verdict::Repeat);
+        assert_eq!(s.stale(), 2, "a repeat is not stale");
         assert_eq!(s.take(1), Verdict::Restarted);
         assert_eq!(s.take(2), Verdict::Fresh);
         assert_eq!((s.restarts(), s.lost()), (1, 2));
@@ -135,6 +151,7 @@ mod tests {
             b.add(k * 100_000_000, 1000);
         }
         // At 1.9 s the window holds the sends at 1.0..=1.9 s.
+        assert_eq!(b.bytes_per_s_at(1_900_000_000), 10_000);
         assert_eq!(b.bytes_per_s(1_900_000_000), 10_000);
         assert_eq!(b.bytes_per_s(10_000_000_000), 0);
         assert_eq!(b.total_bytes(), 20_000);

@@ -9,7 +9,7 @@
 //! | 1 | [`Message`] | what the body is |
 //! | 1 | reserved, 0 | |
 //! | 4 | the sample schema's version ([`SCHEMA_VERSION`]) | both hosts must run the same one |
-//! | 8 | `seq` | the sample's own sequence number (gaps are losses) |
+//! | 8 | `seq` | the sender's count of this stream's messages, from 1 (gaps are losses on the link) |
 //! | 8 | `t_ns` | the sample's stamp, in the sender's `CLOCK_MONOTONIC` |
 //!
 //! Bodies carry only what is used (the joints of the robot, the rows of the chunk, the
@@ -147,6 +147,7 @@ pub enum EncodeError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Envelope {
     pub message: Message,
+    /// The sender's count of this stream's messages (from 1).
     pub seq: u64,
     /// In the sender's clock.
     pub t_ns: u64,
@@ -326,10 +327,12 @@ impl<'a> Reader<'a> {
 
 // ---- stereo ------------------------------------------------------------------------------
 
-/// Encodes the used part of `frame`, its views with `codec`, into `out` (cleared first).
+/// Encodes the used part of `frame`, its views with `codec`, into `out` (cleared first), as
+/// message `seq` of its stream.
 pub fn encode_stereo(
     frame: &StereoFrame,
     codec: ViewCodec,
+    seq: u64,
     out: &mut Vec<u8>,
 ) -> Result<(), EncodeError> {
     let (width, height) = (frame.width_px, frame.height_px);
@@ -339,7 +342,7 @@ pub fn encode_stereo(
     if frame.pixel_format() != Ok(PixelFormat::Rgb8) {
         return Err(EncodeError::PixelFormat(frame.pixel_format));
     }
-    write_envelope(out, Message::Stereo, frame.header.seq, frame.header.t_ns);
+    write_envelope(out, Message::Stereo, seq, frame.header.t_ns);
     let (code, quality) = codec.wire_code();
     out.put_u32(width);
     out.put_u32(height);
@@ -411,10 +414,10 @@ pub fn decode_stereo(
 // ---- proprio -----------------------------------------------------------------------------
 
 /// Encodes the used joints and buses of `state` into `out` (cleared first).
-pub fn encode_proprio(state: &ProprioState, out: &mut Vec<u8>) {
+pub fn encode_proprio(state: &ProprioState, seq: u64, out: &mut Vec<u8>) {
     let joints = (state.n_joints as usize).min(MAX_DOF);
     let buses = (state.n_buses as usize).min(MAX_BUSES);
-    write_envelope(out, Message::Proprio, state.header.seq, state.header.t_ns);
+    write_envelope(out, Message::Proprio, seq, state.header.t_ns);
     out.put_u32(joints as u32);
     out.put_u32(buses as u32);
     out.put_u64(state.valid_mask);
@@ -515,8 +518,8 @@ pub fn decode_proprio(
 pub const MAX_TICK_PERIOD_NS: u64 = 1_000_000_000;
 
 /// Encodes `state` into `out` (cleared first).
-pub fn encode_executor(state: &ExecutorState, out: &mut Vec<u8>) {
-    write_envelope(out, Message::Executor, state.header.seq, state.header.t_ns);
+pub fn encode_executor(state: &ExecutorState, seq: u64, out: &mut Vec<u8>) {
+    write_envelope(out, Message::Executor, seq, state.header.t_ns);
     out.put_u64(state.tick);
     out.put_u64(state.tick_period_ns);
     out.put_u64(state.last_chunk_obs_tick);
@@ -568,14 +571,9 @@ pub fn decode_executor(
 // ---- instruction -------------------------------------------------------------------------
 
 /// Encodes `instruction` into `out` (cleared first).
-pub fn encode_instruction(instruction: &TaskInstruction, out: &mut Vec<u8>) {
+pub fn encode_instruction(instruction: &TaskInstruction, seq: u64, out: &mut Vec<u8>) {
     let text = instruction.text().unwrap_or("").as_bytes();
-    write_envelope(
-        out,
-        Message::Instruction,
-        instruction.header.seq,
-        instruction.header.t_ns,
-    );
+    write_envelope(out, Message::Instruction, seq, instruction.header.t_ns);
     out.put_u32(instruction.epoch);
     out.put_u32(instruction.id);
     out.put_u32(text.len() as u32);
@@ -607,10 +605,10 @@ pub fn decode_instruction(
 // ---- chunk -------------------------------------------------------------------------------
 
 /// Encodes the used rows of `chunk` into `out` (cleared first).
-pub fn encode_chunk(chunk: &ActionChunk, out: &mut Vec<u8>) {
+pub fn encode_chunk(chunk: &ActionChunk, seq: u64, out: &mut Vec<u8>) {
     let rows = chunk.rows();
     let dof = (chunk.dof as usize).min(MAX_DOF);
-    write_envelope(out, Message::Chunk, chunk.header.seq, chunk.header.t_ns);
+    write_envelope(out, Message::Chunk, seq, chunk.header.t_ns);
     out.put_u64(chunk.obs_tick);
     out.put_u64(chunk.t_obs_ns);
     out.put_u64(chunk.t_ready_ns);

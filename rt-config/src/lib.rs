@@ -117,6 +117,17 @@ impl Config {
                         }
                     }
                 }
+                if let (Some(tls), Some(dir)) = (&mut config.remote.tls, path.parent()) {
+                    for file in [
+                        &mut tls.root_ca_certificate,
+                        &mut tls.certificate,
+                        &mut tls.private_key,
+                    ] {
+                        if file.is_relative() {
+                            *file = dir.join(&*file);
+                        }
+                    }
+                }
                 config.check(&path.display().to_string())?;
                 Ok(config)
             }

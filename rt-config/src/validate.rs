@@ -25,6 +25,15 @@ pub const MAX_VIEW_WIDTH_PX: u32 = eatr_shm_schema::MAX_VIEW_WIDTH_PX as u32;
 /// Largest view the frame sample can carry, in pixels.
 pub const MAX_VIEW_HEIGHT_PX: u32 = eatr_shm_schema::MAX_VIEW_HEIGHT_PX as u32;
 
+/// What a state may age on the policy host besides the link's delay (its period on the
+/// robot, the remote role's loop on both hosts), in ms.
+pub const REMOTE_STATE_MARGIN_MS: f64 = 20.0;
+/// What a frame may age besides the link's delay (the camera's period, encoding and
+/// decoding), in ms.
+pub const REMOTE_FRAME_MARGIN_MS: f64 = 100.0;
+/// The policy's inference time the robot's chunk deadline allows besides the link, in ms.
+pub const REMOTE_INFERENCE_MARGIN_MS: f64 = 150.0;
+
 /// One thing wrong with a config, at a field path like `robot.joints[4].limits.vel_rad_s`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Problem {
@@ -83,7 +92,14 @@ impl Problems {
         self.within(path, value, (0.0, DURATION_S.1), "s");
     }
 
-    fn within(&mut self, path: impl Into<String>, value: f64, (lo, hi): (f64, f64), unit: &str) {
+    /// A value in `lo..=hi` of `unit` (the range a table defines for one field).
+    pub(crate) fn within(
+        &mut self,
+        path: impl Into<String>,
+        value: f64,
+        (lo, hi): (f64, f64),
+        unit: &str,
+    ) {
         if !(value.is_finite() && (lo..=hi).contains(&value)) {
             self.push(path, format!("must be in {lo}..={hi} {unit}, got {value}"));
         }
@@ -138,6 +154,8 @@ pub fn validate(config: &Config) -> Vec<Problem> {
     config.supervisor.validate(p);
     cross.silent_timeout_outlasts_health_period(p);
     config.task.validate(p);
+    config.remote.validate(p);
+    cross.remote_timeouts_cover_the_link(p);
     problems.0
 }
 
@@ -292,6 +310,52 @@ impl<'a> Cross<'a> {
     }
 
     /// The joints on each bus must fit its bit rate (`proprio.max_bus_load_pct`).
+    /// A remote link adds its delay to what the policy host reads and to when the robot gets
+    /// its chunks: the timeouts that measure them must cover it (docs/remote.md, "Timeouts").
+    pub(crate) fn remote_timeouts_cover_the_link(&self, p: &mut Problems) {
+        let config = self.config;
+        let delay_ms = config.remote.link_delay_ms;
+        if !delay_ms.is_finite() {
+            return;
+        }
+        let mut at_least = |path: &str, value: f64, need: f64, why: &str| {
+            if value.is_finite() && value < need {
+                p.push(
+                    path,
+                    format!(
+                        "is {value} ms, less than the {need} ms {why} with remote.link_delay_ms = {delay_ms}: raise it to at least {need}"
+                    ),
+                );
+            }
+        };
+        match config.remote.side {
+            crate::RemoteSide::Off => {}
+            crate::RemoteSide::Policy => {
+                at_least(
+                    "policy.state_timeout_ms",
+                    config.policy.state_timeout_ms,
+                    delay_ms + REMOTE_STATE_MARGIN_MS,
+                    "a state is old when it arrives",
+                );
+                at_least(
+                    "policy.camera_timeout_ms",
+                    config.policy.camera_timeout_ms,
+                    delay_ms + REMOTE_FRAME_MARGIN_MS,
+                    "a frame is old when it arrives",
+                );
+            }
+            crate::RemoteSide::Robot => {
+                let period_ms = 1000.0 / config.policy.rate_hz;
+                at_least(
+                    "executor.chunk_deadline_ms",
+                    config.executor.chunk_deadline_ms,
+                    period_ms + 2.0 * delay_ms + REMOTE_INFERENCE_MARGIN_MS,
+                    "between two chunks (the policy's period, the delay both ways, its inference)",
+                );
+            }
+        }
+    }
+
     pub(crate) fn bus_loads(&self, p: &mut Problems) {
         let (config, proprio) = (self.config, &self.config.proprio);
         if proprio.bus_rate_hz.is_finite() && proprio.imu_rate_hz.is_finite() {

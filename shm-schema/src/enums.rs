@@ -91,6 +91,9 @@ wire_enum! {
         Supervisor = 6 => "supervisor",
         /// The task sequencer (optional).
         Task = 7 => "task",
+        /// The remote link (optional): forwards the policy's inputs to a policy host over
+        /// Zenoh and its chunks back (`[remote]`, docs/remote.md).
+        Remote = 8 => "remote",
     }
 }
 

@@ -53,7 +53,7 @@ pub use text::*;
 
 /// Version of this schema. Bump it on any change of a payload's layout or meaning; roles of
 /// different versions refuse to talk to each other instead of misreading samples.
-pub const SCHEMA_VERSION: u32 = 7;
+pub const SCHEMA_VERSION: u32 = 8;
 
 /// Most joints a sample can carry.
 pub const MAX_DOF: usize = 64;

@@ -5,5 +5,6 @@ pub mod capture;
 pub mod executor;
 pub mod policy;
 pub mod proprio;
+pub mod remote;
 pub mod simrobot;
 pub mod task;

@@ -97,7 +97,7 @@ fn every_message_comes_back_with_its_stamps_in_the_local_clock() {
     let mut bytes = Vec::new();
 
     let sent = proprio();
-    encode_proprio(&sent, &mut bytes);
+    encode_proprio(&sent, 11, &mut bytes);
     let sample_bytes = std::mem::size_of::<ProprioState>();
     assert!(
         bytes.len() * 2 < sample_bytes,
@@ -113,7 +113,7 @@ fn every_message_comes_back_with_its_stamps_in_the_local_clock() {
     assert_eq!(*got, *want);
 
     let sent = executor();
-    encode_executor(&sent, &mut bytes);
+    encode_executor(&sent, 900, &mut bytes);
     let mut got = ExecutorState::zeroed_box();
     decode_executor(&bytes, &clock(), &mut got).unwrap();
     let mut want = *sent;
@@ -121,7 +121,7 @@ fn every_message_comes_back_with_its_stamps_in_the_local_clock() {
     assert_eq!(*got, want);
 
     let sent = chunk();
-    encode_chunk(&sent, &mut bytes);
+    encode_chunk(&sent, 41, &mut bytes);
     let mut got = ActionChunk::zeroed_box();
     decode_chunk(&bytes, &clock(), &mut got).unwrap();
     let mut want = sent.boxed_copy();
@@ -131,7 +131,7 @@ fn every_message_comes_back_with_its_stamps_in_the_local_clock() {
     assert_eq!(*got, *want);
 
     let sent = instruction();
-    encode_instruction(&sent, &mut bytes);
+    encode_instruction(&sent, 5, &mut bytes);
     let mut got = TaskInstruction::zeroed_box();
     decode_instruction(&bytes, &clock(), &mut got).unwrap();
     assert_eq!(got.text(), sent.text());
@@ -158,7 +158,7 @@ fn a_stereo_pair_comes_back_exact_lossless_and_close_as_jpeg() {
         ViewCodec::Png,
         ViewCodec::Jpeg { quality: 95 },
     ] {
-        encode_stereo(&sent, codec, &mut bytes).unwrap();
+        encode_stereo(&sent, codec, 77, &mut bytes).unwrap();
         let mut got = StereoFrame::zeroed_box();
         assert_eq!(decode_stereo(&bytes, &clock(), &mut got).unwrap(), codec);
         assert_eq!((got.width_px, got.height_px), (64, 48));
@@ -188,7 +188,7 @@ fn a_stereo_pair_comes_back_exact_lossless_and_close_as_jpeg() {
     let mut big = stereo(8, 8);
     big.width_px = 641;
     assert!(matches!(
-        encode_stereo(&big, ViewCodec::Raw, &mut bytes),
+        encode_stereo(&big, ViewCodec::Raw, 1, &mut bytes),
         Err(EncodeError::Size { .. })
     ));
 }
@@ -198,15 +198,15 @@ fn a_stereo_pair_comes_back_exact_lossless_and_close_as_jpeg() {
 fn every_truncation_is_an_error_not_a_panic() {
     let mut messages = Vec::new();
     let mut b = Vec::new();
-    encode_proprio(&proprio(), &mut b);
+    encode_proprio(&proprio(), 1, &mut b);
     messages.push(b.clone());
-    encode_executor(&executor(), &mut b);
+    encode_executor(&executor(), 1, &mut b);
     messages.push(b.clone());
-    encode_chunk(&chunk(), &mut b);
+    encode_chunk(&chunk(), 1, &mut b);
     messages.push(b.clone());
-    encode_instruction(&instruction(), &mut b);
+    encode_instruction(&instruction(), 1, &mut b);
     messages.push(b.clone());
-    encode_stereo(&stereo(16, 8), ViewCodec::Png, &mut b).unwrap();
+    encode_stereo(&stereo(16, 8), ViewCodec::Png, 1, &mut b).unwrap();
     messages.push(b.clone());
     encode_ping(1, 2, &mut b);
     let ping = decode_ping(&b).unwrap();
@@ -234,7 +234,7 @@ fn every_truncation_is_an_error_not_a_panic() {
 #[test]
 fn bad_envelopes_and_out_of_range_fields_are_named() {
     let mut b = Vec::new();
-    encode_executor(&executor(), &mut b);
+    encode_executor(&executor(), 1, &mut b);
     let mut s = ExecutorState::zeroed_box();
     let c = ClockMap::SAME_CLOCK;
 
@@ -277,7 +277,7 @@ fn bad_envelopes_and_out_of_range_fields_are_named() {
     );
 
     // A chunk with a NaN target, or more rows than a chunk holds, leaves the sample as it was.
-    encode_chunk(&chunk(), &mut b);
+    encode_chunk(&chunk(), 1, &mut b);
     let mut got = ActionChunk::zeroed_box();
     let targets_at = b.len() - 30 * 33 * 4;
     let mut bad = b.clone();
@@ -294,7 +294,7 @@ fn bad_envelopes_and_out_of_range_fields_are_named() {
     let err = decode_chunk(&bad, &c, &mut got).unwrap_err();
     assert_eq!(err.to_string(), "chunk: horizon = 65 is outside 0..=64");
 
-    encode_proprio(&proprio(), &mut b);
+    encode_proprio(&proprio(), 1, &mut b);
     let mut bad = b.clone();
     bad[ENVELOPE_BYTES..ENVELOPE_BYTES + 4].copy_from_slice(&1000u32.to_le_bytes());
     let err = decode_proprio(&bad, &c, &mut ProprioState::zeroed_box()).unwrap_err();
@@ -304,7 +304,7 @@ fn bad_envelopes_and_out_of_range_fields_are_named() {
     );
 
     // A view length beyond any view is refused before it is read.
-    encode_stereo(&stereo(16, 8), ViewCodec::Raw, &mut b).unwrap();
+    encode_stereo(&stereo(16, 8), ViewCodec::Raw, 1, &mut b).unwrap();
     let len_at = ENVELOPE_BYTES + 4 + 4 + 4 + 24;
     let mut bad = b.clone();
     bad[len_at..len_at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
@@ -319,7 +319,7 @@ fn bad_envelopes_and_out_of_range_fields_are_named() {
     let err = decode_stereo(&bad, &c, &mut StereoFrame::zeroed_box()).unwrap_err();
     assert_eq!(err.to_string(), "stereo: width_px = 0 is outside 1..=640");
 
-    encode_instruction(&instruction(), &mut b);
+    encode_instruction(&instruction(), 1, &mut b);
     let mut bad = b.clone();
     let text_at = ENVELOPE_BYTES + 12;
     bad[text_at] = 0xff;
@@ -378,7 +378,7 @@ proptest! {
     #[test]
     fn flipped_bytes_never_panic(at in any::<prop::sample::Index>(), value in any::<u8>()) {
         let mut b = Vec::new();
-        encode_chunk(&chunk(), &mut b);
+        encode_chunk(&chunk(), 1, &mut b);
         let i = at.index(b.len());
         b[i] = value;
         let mut sinks = Sinks::new();

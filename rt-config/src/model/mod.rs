@@ -15,6 +15,7 @@ mod ipc;
 mod joints;
 mod policy;
 mod proprio;
+mod remote;
 mod robot;
 mod rt;
 mod simrobot;
@@ -34,6 +35,10 @@ pub use policy::{
     MODEL_PRESETS, MODEL_VARIANTS,
 };
 pub use proprio::{BusConfig, BusTransport, ProprioConfig};
+pub use remote::{
+    Endpoint, RemoteConfig, RemoteSide, RemoteTlsConfig, RemoteViews, MAX_REMOTE_ENDPOINTS,
+    REMOTE_LINK_DELAY_MS, REMOTE_PING_HZ, REMOTE_RATE_HZ,
+};
 pub use robot::{ActuatorModel, PoseConfig, RobotConfig};
 pub use rt::{RtConfig, RtRoleConfig};
 pub use simrobot::{
@@ -64,4 +69,6 @@ pub struct Config {
     pub supervisor: SupervisorConfig,
     #[serde(default)]
     pub task: TaskConfig,
+    #[serde(default)]
+    pub remote: RemoteConfig,
 }

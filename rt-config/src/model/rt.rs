@@ -21,6 +21,8 @@ pub struct RtConfig {
     pub simrobot: RtRoleConfig,
     #[serde(default)]
     pub task: RtRoleConfig,
+    #[serde(default)]
+    pub remote: RtRoleConfig,
     /// `eatrd up` itself.
     #[serde(default)]
     pub supervisor: RtRoleConfig,
@@ -52,6 +54,7 @@ impl RtConfig {
             Role::Executor => &self.executor,
             Role::Simrobot => &self.simrobot,
             Role::Task => &self.task,
+            Role::Remote => &self.remote,
             Role::Supervisor => &self.supervisor,
         }
     }

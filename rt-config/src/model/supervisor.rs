@@ -24,6 +24,7 @@ pub struct RestartPolicies {
     pub executor: Option<RestartPolicy>,
     pub simrobot: Option<RestartPolicy>,
     pub task: Option<RestartPolicy>,
+    pub remote: Option<RestartPolicy>,
 }
 
 impl RestartPolicies {
@@ -36,6 +37,7 @@ impl RestartPolicies {
             "executor" => self.executor,
             "simrobot" => self.simrobot,
             "task" => self.task,
+            "remote" => self.remote,
             _ => None,
         };
         configured.unwrap_or(RestartPolicy::OnFailure)

@@ -25,7 +25,8 @@ mod roles;
 pub use common::{HealthCommon, HealthNames, DETAIL_BYTES};
 pub use roles::{
     BusHealth, CaptureCounters, CaptureSourceKind, CountersJson, ExecutorCounters, PolicyCounters,
-    ProprioCounters, SimrobotCounters, SupervisorCounters, TaskCounters, ROLE_SLOTS,
+    ProprioCounters, RemoteCounters, SimrobotCounters, SupervisorCounters, TaskCounters,
+    ROLE_SLOTS,
 };
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -110,6 +111,10 @@ role_health!(
     TaskHealth, TaskCounters, Role::Task, "eatr::TaskHealth"
 );
 role_health!(
+    /// `health/remote`.
+    RemoteHealth, RemoteCounters, Role::Remote, "eatr::RemoteHealth"
+);
+role_health!(
     /// `health/supervisor`.
     SupervisorHealth, SupervisorCounters, Role::Supervisor, "eatr::SupervisorHealth"
 );
@@ -125,6 +130,7 @@ pub enum AnyHealth {
     Capture(CaptureHealth),
     Simrobot(SimrobotHealth),
     Task(TaskHealth),
+    Remote(RemoteHealth),
     Supervisor(SupervisorHealth),
 }
 
@@ -137,6 +143,7 @@ macro_rules! each_health {
             AnyHealth::Capture($h) => $body,
             AnyHealth::Simrobot($h) => $body,
             AnyHealth::Task($h) => $body,
+            AnyHealth::Remote($h) => $body,
             AnyHealth::Supervisor($h) => $body,
         }
     };
@@ -164,6 +171,7 @@ pub enum HealthSubscriber {
     Capture(Subscriber<CaptureHealth>),
     Simrobot(Subscriber<SimrobotHealth>),
     Task(Subscriber<TaskHealth>),
+    Remote(Subscriber<RemoteHealth>),
     Supervisor(Subscriber<SupervisorHealth>),
 }
 
@@ -178,6 +186,7 @@ impl HealthSubscriber {
             Role::Capture => Self::Capture(ipc.subscriber_on(&service, HEALTH_QOS)?),
             Role::Simrobot => Self::Simrobot(ipc.subscriber_on(&service, HEALTH_QOS)?),
             Role::Task => Self::Task(ipc.subscriber_on(&service, HEALTH_QOS)?),
+            Role::Remote => Self::Remote(ipc.subscriber_on(&service, HEALTH_QOS)?),
             Role::Supervisor => Self::Supervisor(ipc.subscriber_on(&service, HEALTH_QOS)?),
         })
     }
@@ -191,6 +200,7 @@ impl HealthSubscriber {
             Self::Capture(s) => s.latest()?.map(AnyHealth::Capture),
             Self::Simrobot(s) => s.latest()?.map(AnyHealth::Simrobot),
             Self::Task(s) => s.latest()?.map(AnyHealth::Task),
+            Self::Remote(s) => s.latest()?.map(AnyHealth::Remote),
             Self::Supervisor(s) => s.latest()?.map(AnyHealth::Supervisor),
         })
     }

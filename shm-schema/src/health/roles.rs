@@ -318,8 +318,57 @@ impl CountersJson for TaskCounters {
     }
 }
 
+/// The remote link's counters (`eatrd remote`): what crossed the link, what was lost or
+/// refused, the peer's clock and the link's state.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
+#[repr(C)]
+#[type_name("eatr::RemoteCounters")]
+pub struct RemoteCounters {
+    /// 1 while the peer answers pings within `remote.peer_timeout_ms`.
+    pub peer_up: u64,
+    /// Times the peer went silent (the link was lost or the peer stopped).
+    pub link_losses: u64,
+    /// Times the peer answered again after being silent.
+    pub reconnects: u64,
+    /// Times the peer's samples started again from seq 1 (a restarted role or host).
+    pub peer_restarts: u64,
+    pub messages_sent: u64,
+    pub messages_received: u64,
+    pub bytes_sent: u64,
+    pub bytes_received: u64,
+    /// Bytes sent and received over the last second.
+    pub bytes_sent_per_s: u64,
+    pub bytes_received_per_s: u64,
+    /// Samples the peer sent that never arrived (sequence gaps).
+    pub messages_lost: u64,
+    /// Messages older than one already republished (reordered, duplicated): dropped.
+    pub messages_stale: u64,
+    /// Messages refused as malformed (the log names the first of each burst).
+    pub decode_errors: u64,
+    /// Sends the link refused (congestion: the newest frame replaces a waiting one).
+    pub send_errors: u64,
+    /// Received samples not republished because the peer's clock is not known yet.
+    pub held_for_clock: u64,
+    pub pings_sent: u64,
+    pub pongs_received: u64,
+    /// Round trips refused by the clock estimator (impossible stamps).
+    pub clock_rejected: u64,
+    /// The newest round-trip time, in µs.
+    pub rtt_us: u64,
+    /// The round-trip time of the trip the clock offset comes from, in µs.
+    pub rtt_min_us: u64,
+    /// Peer clock minus this host's clock, in µs (0 until known).
+    pub clock_offset_us: i64,
+}
+
+impl CountersJson for RemoteCounters {
+    fn to_json(&self, _names: &HealthNames) -> Map<String, Value> {
+        scalars(self)
+    }
+}
+
 /// Roles a supervisor can run, by their wire value (index = `Role as u32`).
-pub const ROLE_SLOTS: usize = 8;
+pub const ROLE_SLOTS: usize = 9;
 
 /// The supervisor's restarts per role it runs.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]

@@ -23,8 +23,27 @@ use std::time::Duration;
 /// Roles a running system must have.
 pub const REQUIRED_ROLES: [Role; 4] = [Role::Capture, Role::Proprio, Role::Policy, Role::Executor];
 
+/// The roles a system of `config` cannot run without: [`REQUIRED_ROLES`], with `[remote]`
+/// the robot's remote role instead of its policy, and on the policy host only the remote
+/// role and the policy.
+pub fn required_roles(config: &Config) -> Vec<Role> {
+    match config.remote.side {
+        eatr_rt_config::RemoteSide::Off => REQUIRED_ROLES.to_vec(),
+        eatr_rt_config::RemoteSide::Robot => {
+            vec![Role::Capture, Role::Proprio, Role::Remote, Role::Executor]
+        }
+        eatr_rt_config::RemoteSide::Policy => vec![Role::Remote, Role::Policy],
+    }
+}
+
 /// Roles shown only while they have a node.
-const OPTIONAL_ROLES: [Role; 3] = [Role::Simrobot, Role::Task, Role::Supervisor];
+const OPTIONAL_ROLES: [Role; 5] = [
+    Role::Simrobot,
+    Role::Task,
+    Role::Remote,
+    Role::Policy,
+    Role::Supervisor,
+];
 
 /// The state of the system as a whole.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -124,6 +143,8 @@ pub struct Monitor {
     robot: String,
     /// This process's observer node, which must not count as a running eatr process.
     own_node: String,
+    /// The roles the system cannot run without ([`required_roles`]).
+    required: Vec<Role>,
     /// Joint and bus names the health counters are shown with.
     names: HealthNames,
     ipc: Option<Ipc>,
@@ -141,6 +162,7 @@ impl Monitor {
         Self {
             options: IpcOptions::new(&config.ipc.service_prefix, &config.ipc.iceoryx2_prefix),
             own_node: format!("{prefix}.eatrctl-{}", std::process::id()),
+            required: required_roles(config),
             prefix,
             robot: config.robot.name.clone(),
             names: HealthNames {
@@ -184,15 +206,14 @@ impl Monitor {
     pub fn poll(&mut self, timeout: Duration) -> Result<Status, String> {
         let prefix = self.prefix.clone();
         let nodes = list_nodes(&self.options).map_err(|e| e.to_string())?;
-        let shown_roles: Vec<Role> = REQUIRED_ROLES
-            .iter()
-            .copied()
-            .chain(
-                OPTIONAL_ROLES
-                    .into_iter()
-                    .filter(|&r| node_of(&nodes, &prefix, r).is_some()),
-            )
-            .collect();
+        let shown_roles: Vec<Role> =
+            self.required
+                .iter()
+                .copied()
+                .chain(OPTIONAL_ROLES.into_iter().filter(|&r| {
+                    !self.required.contains(&r) && node_of(&nodes, &prefix, r).is_some()
+                }))
+                .collect();
         let any_alive = nodes.iter().any(|n| {
             n.alive && n.name != self.own_node && n.name.starts_with(&format!("{prefix}."))
         });
@@ -230,6 +251,7 @@ impl Monitor {
             .map(|(&role, health)| report_of(&nodes, &prefix, role, health))
             .collect();
         Ok(summarise(
+            &self.required,
             &prefix,
             &self.robot,
             &self.names,
@@ -321,6 +343,7 @@ fn report_of(
 /// The status of the shown `roles`: running when every required role is alive and says it
 /// is ok or degraded.
 fn summarise(
+    required: &[Role],
     prefix: &str,
     robot: &str,
     names: &HealthNames,
@@ -329,7 +352,7 @@ fn summarise(
 ) -> Status {
     let healthy = roles
         .iter()
-        .filter(|r| REQUIRED_ROLES.contains(&r.role) && r.alive)
+        .filter(|r| required.contains(&r.role) && r.alive)
         .filter_map(RoleReport::common)
         .filter(|h| matches!(h.state(), Ok(RoleState::Ok | RoleState::Degraded)))
         .count();
@@ -338,7 +361,7 @@ fn summarise(
     let supervisor_dead = roles.iter().any(|r| r.role == Role::Supervisor && !r.alive);
     let state = if !any_alive {
         SystemState::Stopped
-    } else if healthy == REQUIRED_ROLES.len() && !supervisor_dead {
+    } else if healthy == required.len() && !supervisor_dead {
         SystemState::Running
     } else {
         SystemState::Degraded
@@ -382,7 +405,15 @@ mod tests {
     }
 
     fn state_of(roles: Vec<RoleReport>) -> SystemState {
-        summarise("eatr", "r", &HealthNames::default(), roles, true).state
+        summarise(
+            &REQUIRED_ROLES,
+            "eatr",
+            "r",
+            &HealthNames::default(),
+            roles,
+            true,
+        )
+        .state
     }
 
     #[test]

@@ -4,7 +4,8 @@
 use super::json::{detail, last_sample_age_ms, rate_hz, state_word};
 use super::{jitter_us, latency_ms, mode_word, RoleReport, Status};
 use eatr_shm_schema::health::{
-    CaptureHealth, ExecutorHealth, PolicyHealth, ProprioHealth, SupervisorHealth, TaskHealth,
+    CaptureHealth, ExecutorHealth, PolicyHealth, ProprioHealth, RemoteHealth, SupervisorHealth,
+    TaskHealth,
 };
 use eatr_shm_schema::{AnyHealth, HealthCommon, HealthNames, Role, MAX_BUSES};
 use serde_json::Value;
@@ -85,6 +86,7 @@ fn role_details(report: &RoleReport, names: &HealthNames) -> String {
         AnyHealth::Policy(p) => policy_details(p),
         AnyHealth::Task(t) if detail(h).is_some() => task_details(t),
         AnyHealth::Supervisor(s) => supervisor_details(s),
+        AnyHealth::Remote(r) => remote_details(r),
         AnyHealth::Proprio(p) if p.counters.replaying == 0 => proprio_details(p, names),
         AnyHealth::Capture(c) if c.counters.source == 1 => v4l2_capture_details(c),
         // Replaying roles (capture, proprio) say what they play and how far they are.
@@ -136,6 +138,21 @@ fn policy_details(p: &PolicyHealth) -> String {
         "{} chunks={} latency p50={p50}ms p99={p99}ms refused={refused}",
         detail(&p.common).unwrap_or("-"),
         c.chunks,
+    )
+}
+
+/// The link: its state and peer (the detail line), what it lost and refused.
+fn remote_details(r: &RemoteHealth) -> String {
+    let c = &r.counters;
+    format!(
+        "{} lost={} stale={} refused={} link_losses={} reconnects={} overruns={}",
+        detail(&r.common).unwrap_or("-"),
+        c.messages_lost,
+        c.messages_stale,
+        c.decode_errors,
+        c.link_losses,
+        c.reconnects,
+        r.common.overruns
     )
 }
 
