@@ -418,3 +418,72 @@ fn the_safe_latch_and_the_silence_timeout_have_ranges() {
         .iter()
         .any(|p| p.starts_with("executor.max_safe_recoveries: must be in 1..=64, got 65")));
 }
+
+fn with_remote(table: &str) -> String {
+    format!("{}\n[remote]\n{table}\n", crate::BUILTIN_CONFIG)
+}
+
+#[test]
+fn a_remote_link_is_checked_where_it_is_declared() {
+    let ok = with_remote("side = \"robot\"\nlisten = [\"tcp/127.0.0.1:7447\"]");
+    Config::from_toml_str(&ok, "test.toml").expect("a loopback link is valid");
+    let problems = problems_of(&with_remote(
+        "side = \"policy\"\nconnect = [\"udp/1.2.3.4:7447\", \"tcp/10.0.0.2\", \"tls/10.0.0.2:7447\", \"tcp/10.0.0.2:99999\"]\njpeg_quality = 0\nrate_hz = 1e9\nlink_delay_ms = 5000.0",
+    ));
+    for want in [
+        "remote.connect[0]: \"udp/1.2.3.4:7447\": protocol \"udp\" is not one eatr builds with (tcp or tls)",
+        "remote.connect[1]: \"tcp/10.0.0.2\" has no :PORT",
+        "remote.connect[2]: \"tls/10.0.0.2:7447\" needs [remote.tls] (its certificates)",
+        "remote.connect[3]: \"tcp/10.0.0.2:99999\": port \"99999\" is not in 0..=65535",
+        "remote.jpeg_quality: must be in 1..=100, got 0",
+        "remote.rate_hz: must be in 10..=2000 Hz, got 1000000000",
+        "remote.link_delay_ms: must be in 0..=1000 ms, got 5000",
+    ] {
+        assert!(problems.iter().any(|p| p == want), "missing {want:?} in {problems:#?}");
+    }
+    let problems = problems_of(&with_remote("side = \"robot\""));
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.starts_with("remote.side: is \"robot\" but neither")),
+        "{problems:?}"
+    );
+    // Plain TCP leaves the machine only with a warning-free config on loopback.
+    let problems = problems_of(&with_remote(
+        "side = \"robot\"\nlisten = [\"tcp/0.0.0.0:7447\"]",
+    ));
+    assert!(
+        problems
+            .iter()
+            .any(|p| p.contains("leaves this machine unauthenticated")),
+        "{problems:?}"
+    );
+}
+
+#[test]
+fn the_timeouts_must_cover_the_declared_link_delay() {
+    let problems = problems_of(&with_remote(
+        "side = \"policy\"\nconnect = [\"tcp/127.0.0.1:7447\"]\nlink_delay_ms = 100.0",
+    ));
+    assert_eq!(
+        problems,
+        vec!["policy.state_timeout_ms: is 50 ms, less than the 120 ms a state is old when it arrives with remote.link_delay_ms = 100: raise it to at least 120".to_string()]
+    );
+    let problems = problems_of(&with_remote(
+        "side = \"robot\"\nlisten = [\"tcp/127.0.0.1:7447\"]\nlink_delay_ms = 100.0",
+    ));
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    assert!(
+        problems[0].starts_with("executor.chunk_deadline_ms: is 350 ms, less than the 450 ms"),
+        "{problems:?}"
+    );
+    // The expert reads the simulated world on the robot's host.
+    let text = with_remote("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:7447\"]").replacen(
+        "kind = \"model\"",
+        "kind = \"expert\"",
+        1,
+    );
+    assert!(problems_of(&text)
+        .iter()
+        .any(|p| p.starts_with("policy.kind: \"expert\"")));
+}

@@ -318,6 +318,14 @@ impl<'a> Cross<'a> {
         if !delay_ms.is_finite() {
             return;
         }
+        if config.remote.side == crate::RemoteSide::Policy
+            && config.policy.kind == crate::PolicyKind::Expert
+        {
+            p.push(
+                "policy.kind",
+                "\"expert\" reads the simulated world's truth on the robot's host: it cannot run on a policy host (use model or scripted)",
+            );
+        }
         let mut at_least = |path: &str, value: f64, need: f64, why: &str| {
             if value.is_finite() && value < need {
                 p.push(

@@ -18,6 +18,7 @@ mod hostile_input;
 mod model_system;
 mod payload_roundtrip;
 mod recording;
+mod remote;
 mod security;
 mod sim_world;
 mod soak;

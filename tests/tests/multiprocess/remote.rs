@@ -1,0 +1,161 @@
+//! The policy on another host (`eatrd remote`, docs/remote.md): two whole systems with their
+//! own shared-memory domains — the robot (`eatrd up --sim`, the remote role instead of the
+//! policy) and the policy host (`eatrd up`: the remote role and the policy) — joined only by
+//! Zenoh over TCP on loopback. The robot runs on the policy host's chunks; when the policy
+//! host stops, the robot drains and holds; when it comes back, the robot runs again without
+//! restarting anything.
+
+use eatr_tests::{wait_for, TestSystem};
+use std::time::Duration;
+
+/// A port nobody listens on now (bound and released: the tests of this binary run in one
+/// process, and nothing else on a test machine takes ports at random).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+fn with_remote(text: String, table: &str) -> String {
+    format!("{text}\n[remote]\n{table}\n")
+}
+
+fn role<'a>(status: &'a serde_json::Value, role: &str) -> &'a serde_json::Value {
+    &status["roles"][role]
+}
+
+fn counter(status: &serde_json::Value, role_name: &str, name: &str) -> u64 {
+    role(status, role_name)["counters"][name]
+        .as_u64()
+        .unwrap_or(0)
+}
+
+#[test]
+fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
+    let port = free_port();
+    let mut robot = TestSystem::new("remote-robot", |t| {
+        with_remote(
+            t,
+            &format!("side = \"robot\"\nlisten = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+    });
+    let mut policy_host = TestSystem::new("remote-policy", |t| {
+        with_remote(
+            t,
+            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+    });
+    robot.spawn_eatrd_logged(&["up", "--sim"]);
+    policy_host.spawn_eatrd_logged(&["up"]);
+
+    // The robot runs on chunks computed on the other host, its clock measured.
+    let running = wait_for(Duration::from_secs(60), || {
+        let (_, status) = robot.status();
+        let executor = role(&status, "executor");
+        (executor["mode"] == "running"
+            && counter(&status, "executor", "chunks_accepted") >= 10
+            && counter(&status, "remote", "peer_up") == 1)
+            .then_some(status)
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "the robot never ran on the remote policy:\nrobot: {}\npolicy host: {}",
+            robot.log_tail(30),
+            policy_host.log_tail(30)
+        )
+    });
+    assert!(role(&running, "policy").is_null() || role(&running, "policy")["alive"] == false);
+    let (_, host) = policy_host.status();
+    assert_eq!(
+        role(&host, "policy")["alive"],
+        true,
+        "the policy runs on the policy host"
+    );
+    assert!(counter(&host, "policy", "chunks") >= 10);
+    // Both ends on one clock here: the estimated offset is within the round trip.
+    let offset_us = role(&running, "remote")["counters"]["clock_offset_us"]
+        .as_i64()
+        .unwrap();
+    let rtt_us = counter(&running, "remote", "rtt_min_us") as i64;
+    assert!(
+        offset_us.abs() <= rtt_us.max(1000),
+        "offset {offset_us} µs with a {rtt_us} µs round trip on one clock"
+    );
+    assert!(
+        counter(&host, "remote", "bytes_received_per_s") > 10_000,
+        "views arrive"
+    );
+    let executor_pid = role(&running, "executor")["pid"].clone();
+    let remote_pid = role(&running, "remote")["pid"].clone();
+
+    // The policy host goes away: no chunk comes, the robot drains its buffer and holds.
+    policy_host.stop_all();
+    let held = wait_for(Duration::from_secs(20), || {
+        let (_, status) = robot.status();
+        let mode = role(&status, "executor")["mode"]
+            .as_str()
+            .map(str::to_owned);
+        (matches!(mode.as_deref(), Some("hold"))
+            && counter(&status, "remote", "link_losses") >= 1
+            && counter(&status, "remote", "peer_up") == 0)
+            .then_some(status)
+    });
+    assert!(
+        held.is_some(),
+        "no hold after the link was lost:\n{}",
+        robot.log_tail(30)
+    );
+
+    // It comes back: the same robot processes run on its chunks again.
+    let mut policy_host = TestSystem::new("remote-policy2", |t| {
+        with_remote(
+            t,
+            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+    });
+    policy_host.spawn_eatrd_logged(&["up"]);
+    let resumed = wait_for(Duration::from_secs(60), || {
+        let (_, status) = robot.status();
+        (role(&status, "executor")["mode"] == "running"
+            && counter(&status, "remote", "reconnects") >= 1)
+            .then_some(status)
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "the robot did not resume:\nrobot: {}\npolicy host: {}",
+            robot.log_tail(30),
+            policy_host.log_tail(30)
+        )
+    });
+    assert_eq!(role(&resumed, "executor")["pid"], executor_pid);
+    assert_eq!(role(&resumed, "remote")["pid"], remote_pid);
+    assert_eq!(counter(&resumed, "supervisor", "restarts.remote"), 0);
+    assert_eq!(counter(&resumed, "remote", "decode_errors"), 0);
+}
+
+#[test]
+fn check_config_refuses_a_link_the_timeouts_cannot_take() {
+    let sys = TestSystem::new("remote-config", |t| {
+        let t = t.replacen("state_timeout_ms = 50.0", "state_timeout_ms = 50.0", 1);
+        with_remote(
+            t,
+            "side = \"policy\"\nconnect = [\"tcp/192.168.1.20:7447\"]\nlink_delay_ms = 80.0",
+        )
+    });
+    let out = std::process::Command::new(eatr_tests::bin_path("eatrd"))
+        .arg("check-config")
+        .arg(&sys.config_path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("policy.state_timeout_ms: is 50 ms, less than the 100 ms"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("remote.connect[0]: leaves this machine unauthenticated"),
+        "{stderr}"
+    );
+}
