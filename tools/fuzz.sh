@@ -15,7 +15,7 @@ seconds="${1:-20}"
 shift || true
 targets=("$@")
 if [ "${#targets[@]}" -eq 0 ]; then
-    targets=(can_frame candump_log mcap_reader weights_file config_toml task_file stitch_case shm_messages)
+    targets=(can_frame candump_log mcap_reader weights_file config_toml task_file stitch_case shm_messages remote_wire)
 fi
 if ! [[ "$seconds" =~ ^[0-9]+$ ]] || [ "$seconds" -lt 1 ] || [ "$seconds" -gt 86400 ]; then
     echo "fuzz: SECONDS_PER_TARGET must be a whole number in 1..=86400, got '$seconds'" >&2
@@ -63,6 +63,10 @@ fi
 if [ -d "$seeds/can_frame" ]; then
     printf '\x07\x00\x00\x00\x08\x7c\xed\x7f\xf4\xcd\x99\x98\x00\x01\x07\x80\x10\x80\x10' \
         > "$seeds/can_frame/reply"
+fi
+if [ -d "$seeds/remote_wire" ]; then
+    # A proprio body of two joints (the target wraps bodies in a valid envelope itself).
+    printf '\x02\x02\x00\x00\x00\x00\x00\x00\x00\x03\x00\x00\x00\x00\x00\x00\x00' > "$seeds/remote_wire/proprio"
 fi
 if [ -d "$seeds/shm_messages" ]; then
     head -c 512 /dev/zero > "$seeds/shm_messages/zeroed"

@@ -159,3 +159,99 @@ fn check_config_refuses_a_link_the_timeouts_cannot_take() {
         "{stderr}"
     );
 }
+
+/// A certificate authority and what it signs, as PEM files in `dir`.
+struct TestCa {
+    params: rcgen::CertificateParams,
+    key: rcgen::KeyPair,
+    pem: std::path::PathBuf,
+}
+
+impl TestCa {
+    fn new(dir: &std::path::Path, name: &str) -> Self {
+        let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+        params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+        params
+            .distinguished_name
+            .push(rcgen::DnType::CommonName, name);
+        let key = rcgen::KeyPair::generate().unwrap();
+        let cert = params.self_signed(&key).unwrap();
+        let pem = dir.join(format!("{name}.pem"));
+        std::fs::write(&pem, cert.pem()).unwrap();
+        Self { params, key, pem }
+    }
+
+    /// A certificate for `host` (an IP address: the name the peer verifies), and its key.
+    fn issue(&self, dir: &std::path::Path, name: &str, host: &str) -> String {
+        let params = rcgen::CertificateParams::new(vec![host.to_string()]).unwrap();
+        let key = rcgen::KeyPair::generate().unwrap();
+        let issuer = rcgen::Issuer::from_params(&self.params, &self.key);
+        let cert = params.signed_by(&key, &issuer).unwrap();
+        let (cert_path, key_path) = (
+            dir.join(format!("{name}.pem")),
+            dir.join(format!("{name}.key")),
+        );
+        std::fs::write(&cert_path, cert.pem()).unwrap();
+        std::fs::write(&key_path, key.serialize_pem()).unwrap();
+        format!(
+            "[remote.tls]\nroot_ca_certificate = \"{}\"\ncertificate = \"{}\"\nprivate_key = \"{}\"\n",
+            self.pem.display(),
+            cert_path.display(),
+            key_path.display()
+        )
+    }
+}
+
+#[test]
+fn over_tls_only_a_peer_the_robots_ca_signed_gets_in() {
+    let port = free_port();
+    let certs = std::env::temp_dir().join(format!("eatr-remote-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&certs).unwrap();
+    let ca = TestCa::new(&certs, "eatr-test-ca");
+    let robot_tls = ca.issue(&certs, "robot", "127.0.0.1");
+    let host_tls = ca.issue(&certs, "policy-host", "127.0.0.1");
+    let intruder_ca = TestCa::new(&certs, "someone-else");
+    let intruder_tls = intruder_ca.issue(&certs, "intruder", "127.0.0.1");
+    let endpoint = format!("tls/127.0.0.1:{port}");
+
+    let mut robot = TestSystem::new("remote-tls-robot", |t| {
+        with_remote(
+            t,
+            &format!("side = \"robot\"\nlisten = [\"{endpoint}\"]\n{robot_tls}"),
+        )
+    });
+    let mut intruder = TestSystem::new("remote-tls-intruder", |t| {
+        with_remote(
+            t,
+            &format!("side = \"policy\"\nconnect = [\"{endpoint}\"]\n{intruder_tls}"),
+        )
+    });
+    let mut policy_host = TestSystem::new("remote-tls-policy", |t| {
+        with_remote(
+            t,
+            &format!("side = \"policy\"\nconnect = [\"{endpoint}\"]\n{host_tls}"),
+        )
+    });
+    robot.spawn_eatrd_logged(&["up", "--sim"]);
+    intruder.spawn_eatrd_logged(&["up"]);
+    policy_host.spawn_eatrd_logged(&["up"]);
+
+    let running = wait_for(Duration::from_secs(60), || {
+        let (_, status) = robot.status();
+        (role(&status, "executor")["mode"] == "running"
+            && counter(&status, "executor", "chunks_accepted") >= 10)
+            .then_some(status)
+    });
+    assert!(
+        running.is_some(),
+        "no run over TLS:\nrobot: {}\npolicy host: {}",
+        robot.log_tail(30),
+        policy_host.log_tail(30)
+    );
+    // The intruder, dialling the same listener all along, never got an answer.
+    let (_, intruder_status) = intruder.status();
+    assert_eq!(counter(&intruder_status, "remote", "pongs_received"), 0);
+    assert_eq!(counter(&intruder_status, "remote", "peer_up"), 0);
+    assert_eq!(counter(&intruder_status, "policy", "chunks"), 0);
+    let _ = std::fs::remove_dir_all(&certs);
+}
