@@ -13,7 +13,9 @@ use std::hint::black_box;
 
 fn view(path: &str) -> (u32, u32, Vec<u8>) {
     let file = std::fs::File::open(format!("{}/../{path}", env!("CARGO_MANIFEST_DIR"))).unwrap();
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().unwrap();
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap();
     let mut rgb = vec![0u8; reader.output_buffer_size().unwrap()];
     let info = reader.next_frame(&mut rgb).unwrap();
     rgb.truncate(info.buffer_size());
@@ -49,7 +51,9 @@ fn stereo(c: &mut Criterion) {
         });
         let mut into = StereoFrame::zeroed_box();
         group.bench_function(format!("decode {codec}"), |b| {
-            b.iter(|| wire::decode_stereo(black_box(&bytes), &ClockMap::SAME_CLOCK, &mut into).unwrap())
+            b.iter(|| {
+                wire::decode_stereo(black_box(&bytes), &ClockMap::SAME_CLOCK, &mut into).unwrap()
+            })
         });
     }
     group.finish();

@@ -426,6 +426,12 @@ fn with_remote(table: &str) -> String {
 #[test]
 fn a_remote_link_is_checked_where_it_is_declared() {
     let ok = with_remote("side = \"robot\"\nlisten = [\"tcp/127.0.0.1:7447\"]");
+    let host = with_remote("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:7447\"]").replacen(
+        "max_skew_ms = 100.0",
+        "max_skew_ms = 150.0",
+        1,
+    );
+    Config::from_toml_str(&host, "test.toml").expect("a policy host with the skew a link needs");
     Config::from_toml_str(&ok, "test.toml").expect("a loopback link is valid");
     let problems = problems_of(&with_remote(
         "side = \"policy\"\nconnect = [\"udp/1.2.3.4:7447\", \"tcp/10.0.0.2\", \"tls/10.0.0.2:7447\", \"tcp/10.0.0.2:99999\"]\njpeg_quality = 0\nrate_hz = 1e9\nlink_delay_ms = 5000.0",
@@ -467,7 +473,10 @@ fn the_timeouts_must_cover_the_declared_link_delay() {
     ));
     assert_eq!(
         problems,
-        vec!["policy.state_timeout_ms: is 50 ms, less than the 120 ms a state is old when it arrives with remote.link_delay_ms = 100: raise it to at least 120".to_string()]
+        vec![
+            "policy.state_timeout_ms: is 50 ms, less than the 120 ms a state is old when it arrives with remote.link_delay_ms = 100: raise it to at least 120".to_string(),
+            "policy.max_skew_ms: is 100 ms, less than the 230 ms between the newest frame and the newest state with remote.link_delay_ms = 100: raise it to at least 230".to_string(),
+        ]
     );
     let problems = problems_of(&with_remote(
         "side = \"robot\"\nlisten = [\"tcp/127.0.0.1:7447\"]\nlink_delay_ms = 100.0",

@@ -31,6 +31,8 @@ pub const REMOTE_STATE_MARGIN_MS: f64 = 20.0;
 /// What a frame may age besides the link's delay (the camera's period, encoding and
 /// decoding), in ms.
 pub const REMOTE_FRAME_MARGIN_MS: f64 = 100.0;
+/// What encoding, decoding and both hosts' loops add to a frame's age beside a state's, in ms.
+pub const REMOTE_SKEW_MARGIN_MS: f64 = 30.0;
 /// The policy's inference time the robot's chunk deadline allows besides the link, in ms.
 pub const REMOTE_INFERENCE_MARGIN_MS: f64 = 150.0;
 
@@ -350,6 +352,17 @@ impl<'a> Cross<'a> {
                     config.policy.camera_timeout_ms,
                     delay_ms + REMOTE_FRAME_MARGIN_MS,
                     "a frame is old when it arrives",
+                );
+                // Locally the camera renders just before the policy observes; across hosts
+                // the two schedules have any phase, so the newest frame can be a whole camera
+                // period older than the newest state, plus what encoding and the link add.
+                let frame_period_ms =
+                    1000.0 / config.camera.rate_hz.min(config.policy.rate_hz).max(1e-3);
+                at_least(
+                    "policy.max_skew_ms",
+                    config.policy.max_skew_ms,
+                    frame_period_ms + delay_ms + REMOTE_SKEW_MARGIN_MS,
+                    "between the newest frame and the newest state",
                 );
             }
             crate::RemoteSide::Robot => {

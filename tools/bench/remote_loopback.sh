@@ -23,6 +23,8 @@ make_config() { # NAME PREFIX REMOTE_TABLE
     sed -e "s/^service_prefix = \"eatr\"/service_prefix = \"$2\"/" \
         -e "s/^iceoryx2_prefix = \"iox2_\"/iceoryx2_prefix = \"${2}_\"/" \
         -e 's/^kind = "model" .*/kind = "scripted"/' config/humanoid-33dof.toml >"$dir/$1.toml"
+    # A policy host needs the frame-to-state skew a link adds (docs/remote.md, "Timeouts").
+    [[ $3 == *'side = "policy"'* ]] && sed -i 's/^max_skew_ms = 100.0/max_skew_ms = 150.0/' "$dir/$1.toml"
     [[ -n $3 ]] && printf '\n[remote]\n%b\n' "$3" >>"$dir/$1.toml"
     return 0
 }

@@ -17,7 +17,14 @@ fn free_port() -> u16 {
         .expect("a free port")
 }
 
+/// `text` with a `[remote]` table; a policy host also gets the frame-to-state skew a link
+/// needs (docs/remote.md, "Timeouts").
 fn with_remote(text: String, table: &str) -> String {
+    let text = if table.contains("side = \"policy\"") {
+        text.replacen("max_skew_ms = 100.0", "max_skew_ms = 150.0", 1)
+    } else {
+        text
+    };
     format!("{text}\n[remote]\n{table}\n")
 }
 
@@ -137,7 +144,6 @@ fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
 #[test]
 fn check_config_refuses_a_link_the_timeouts_cannot_take() {
     let sys = TestSystem::new("remote-config", |t| {
-        let t = t.replacen("state_timeout_ms = 50.0", "state_timeout_ms = 50.0", 1);
         with_remote(
             t,
             "side = \"policy\"\nconnect = [\"tcp/192.168.1.20:7447\"]\nlink_delay_ms = 80.0",
