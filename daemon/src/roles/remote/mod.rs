@@ -177,15 +177,7 @@ impl RemoteRole {
             RemoteViews::Png => ViewCodec::Png,
             RemoteViews::Raw => ViewCodec::Raw,
         };
-        let receives: &[Stream] = match remote.side {
-            RemoteSide::Policy => &[
-                Stream::Stereo,
-                Stream::Proprio,
-                Stream::Executor,
-                Stream::Instruction,
-            ],
-            _ => &[Stream::Chunk],
-        };
+        let receives = zenoh_link::received_streams(remote.side);
         let endpoints = remote
             .listen
             .iter()
@@ -450,16 +442,7 @@ impl Role for RemoteRole {
             self.peer.peer_restarted();
             self.tx.counters.peer_restarts += 1;
         }
-        let streams: &[Stream] = match self.side {
-            RemoteSide::Policy => &[
-                Stream::Executor,
-                Stream::Proprio,
-                Stream::Instruction,
-                Stream::Stereo,
-            ],
-            _ => &[Stream::Chunk],
-        };
-        for &stream in streams {
+        for &stream in zenoh_link::received_streams(self.side) {
             while let Some(bytes) = self.tx.link.receive(stream) {
                 let now_ns = monotonic_ns();
                 self.tx.counters.messages_received += 1;

@@ -81,6 +81,28 @@ impl Stream {
     }
 }
 
+/// The data streams `side` receives, in the order a cycle reads them (the executor's state
+/// first: the policy's gate needs the newest one beside the newest state and frame).
+pub fn received_streams(side: RemoteSide) -> &'static [Stream] {
+    match side {
+        RemoteSide::Policy => &[
+            Stream::Executor,
+            Stream::Proprio,
+            Stream::Instruction,
+            Stream::Stereo,
+        ],
+        _ => &[Stream::Chunk],
+    }
+}
+
+/// The data streams `side` sends.
+pub fn sent_streams(side: RemoteSide) -> &'static [Stream] {
+    received_streams(match side {
+        RemoteSide::Policy => RemoteSide::Robot,
+        _ => RemoteSide::Policy,
+    })
+}
+
 fn other(side: RemoteSide) -> &'static str {
     match side {
         RemoteSide::Robot => "policy",
@@ -168,6 +190,26 @@ impl PingAnswers {
 /// Pongs kept until the loop reads them.
 const PONG_QUEUE: usize = 16;
 
+/// A publisher of `stream` on `key`.
+fn publisher(
+    session: &zenoh::Session,
+    stream: Stream,
+    key: String,
+) -> Result<zenoh::pubsub::Publisher<'static>, LinkError> {
+    session
+        .declare_publisher(key.clone())
+        // A message the link cannot take now is dropped, never waited for: the next one is
+        // newer, and the loop must not block on the network.
+        .congestion_control(CongestionControl::Drop)
+        .priority(stream.priority())
+        .express(true)
+        .wait()
+        .map_err(|e| LinkError::Declare {
+            key,
+            reason: e.to_string(),
+        })
+}
+
 /// The session and its ports.
 pub struct ZenohLink {
     // Dropped last: the ports below belong to it.
@@ -198,26 +240,7 @@ impl ZenohLink {
         })?;
         let me = remote.side.as_str();
         let peer = other(remote.side);
-        let (sends, receives): (&[Stream], &[Stream]) = match remote.side {
-            RemoteSide::Policy => (
-                &[Stream::Chunk],
-                &[
-                    Stream::Stereo,
-                    Stream::Proprio,
-                    Stream::Executor,
-                    Stream::Instruction,
-                ],
-            ),
-            _ => (
-                &[
-                    Stream::Stereo,
-                    Stream::Proprio,
-                    Stream::Executor,
-                    Stream::Instruction,
-                ],
-                &[Stream::Chunk],
-            ),
-        };
+        let (sends, receives) = (sent_streams(remote.side), received_streams(remote.side));
         let prefix = &remote.key_prefix;
         let (pong_tx, pongs) = crossbeam::channel::bounded(PONG_QUEUE);
         let mut link = Self {
@@ -241,14 +264,7 @@ impl ZenohLink {
             key: key.to_string(),
             reason: e.to_string(),
         };
-        let pong_publisher = link
-            .session
-            .declare_publisher(pong_key.clone())
-            .congestion_control(CongestionControl::Drop)
-            .priority(Stream::Pong.priority())
-            .express(true)
-            .wait()
-            .map_err(|e| declare_error(&pong_key, e))?;
+        let pong_publisher = publisher(&link.session, Stream::Pong, pong_key)?;
         let answers = Arc::clone(&link.ping_answers);
         let ping_key = key(prefix, Stream::Ping, peer);
         let answerer = link
@@ -301,19 +317,7 @@ impl ZenohLink {
     }
 
     fn declare_publisher(&mut self, stream: Stream, key: String) -> Result<(), LinkError> {
-        let publisher = self
-            .session
-            .declare_publisher(key.clone())
-            // A message the link cannot take now is dropped, never waited for: the next
-            // one is newer, and the loop must not block on the network.
-            .congestion_control(CongestionControl::Drop)
-            .priority(stream.priority())
-            .express(true)
-            .wait()
-            .map_err(|e| LinkError::Declare {
-                key,
-                reason: e.to_string(),
-            })?;
+        let publisher = publisher(&self.session, stream, key)?;
         self.publishers.push((stream, publisher));
         Ok(())
     }
