@@ -31,6 +31,8 @@ use eatr_shm_schema::{
     ActionChunk, ExecutorState, ProprioState, RoleState, StereoFrame, TaskInstruction, ZeroValid,
 };
 
+use std::sync::atomic::Ordering;
+
 use crate::runtime::{self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
 use crate::timing::LatencyStats;
 
@@ -262,7 +264,6 @@ impl RemoteRole {
         };
         match self.peer.on_pong(seq, t0, t1, t2, received_ns) {
             Ok(event) => {
-                self.tx.counters.pongs_received += 1;
                 if let Some(estimate) = self.peer.estimate() {
                     self.rtt.record_ns(estimate.last_rtt_ns.max(0) as u64);
                 }
@@ -469,7 +470,6 @@ impl Role for RemoteRole {
         if let Some((seq, t0)) = self.peer.ping_due(monotonic_ns()) {
             wire::encode_ping(seq, t0, &mut self.buf);
             self.tx.send(Stream::Ping, &self.buf, now_ns);
-            self.tx.counters.pings_sent += 1;
         }
         self.forward_observations(cycle.now_ns);
         self.forward_chunks(cycle.now_ns);
@@ -492,6 +492,15 @@ impl Role for RemoteRole {
         c.link_losses = self.peer.losses();
         c.reconnects = self.peer.reconnects();
         c.clock_rejected = self.peer.clock_rejected();
+        c.pings_sent = self.peer.pings_sent();
+        c.pongs_received = self.peer.pongs();
+        // Pings the answerer (on Zenoh's thread) could not read count as refused messages.
+        c.decode_errors += self
+            .tx
+            .link
+            .ping_answers()
+            .malformed
+            .load(Ordering::Relaxed);
         c.bytes_sent_per_s = self.tx.sent.bytes_per_s_at(now_ns) as u64;
         c.bytes_received_per_s = self.tx.received.bytes_per_s_at(now_ns) as u64;
         for (_, seqs) in &self.seqs {

@@ -173,7 +173,6 @@ pub enum LinkError {
 /// What the ping answerer (on Zenoh's own thread) counts for the loop.
 #[derive(Debug, Default)]
 pub struct PingAnswers {
-    pub answered: AtomicU64,
     pub malformed: AtomicU64,
     /// The peer's pings started again from 1: another remote role, maybe another clock.
     peer_restarted: AtomicBool,
@@ -284,9 +283,8 @@ impl ZenohLink {
                 }
                 let mut pong = Vec::with_capacity(wire::ENVELOPE_BYTES + 16);
                 wire::encode_pong(&ping, t1_ns, monotonic_ns(), &mut pong);
-                if pong_publisher.put(pong).wait().is_ok() {
-                    answers.answered.fetch_add(1, Ordering::Relaxed);
-                }
+                // A pong the link cannot take is a lost round trip: the next ping measures again.
+                let _ = pong_publisher.put(pong).wait();
             })
             .wait()
             .map_err(|e| declare_error(&ping_key, e))?;
