@@ -42,18 +42,23 @@ export CARGO_PROFILE_RELEASE_DEBUG=0
 export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
 cross=(--release --target aarch64-unknown-linux-gnu --target-dir target/aarch64)
 
+# One feature resolution for every step, so the test build reuses the dependencies the
+# binaries were built with. `--workspace` each time: selecting packages with `-p` resolves
+# features anew and rebuilt candle and iceoryx2 twice more (45 of this script's 50 minutes in
+# one CI run). And a test target in the binaries' build too: a build with tests in it turns on
+# what dev-dependencies ask of shared crates (proptest's `getrandom/std`), one without them does
+# not, and the two differ in getrandom → ahash → all of Zenoh, tempfile and zip → candle:
+# everything was built twice (+7 minutes once Zenoh came in).
+tests_built=(--test numpy_parity --test policy_runner)
 log "cross-building the workspace"
-cargo build "${cross[@]}" --workspace --bins
+cargo build "${cross[@]}" --workspace --bins "${tests_built[@]}"
 [[ $build_only == 1 ]] && exit 0
 
-# One feature resolution for every step (`--workspace` each time), so the test build reuses the
-# dependencies the binaries were built with: selecting packages with `-p` resolves features
-# anew and rebuilt candle and iceoryx2 twice more (45 of this script's 50 minutes in one CI
-# run). Doctests are left out (`--lib`, and only the named integration tests): each would be
-# one more cross-linked binary.
+# Doctests are left out (`--lib`, and only the named integration tests): each would be one
+# more cross-linked binary.
 log "unit tests of every crate and the policy's numpy parity under qemu-aarch64"
 # Left out under emulation: the trainer's 60 optimisation steps (130 s under qemu-aarch64 for
 # candle's portable ops, which the x86-64 run checks; the policy's own kernels are in the
 # parity test).
-cargo test "${cross[@]}" --workspace --lib --test numpy_parity --test policy_runner \
+cargo test "${cross[@]}" --workspace --lib "${tests_built[@]}" \
     -- --nocapture --skip trainer::tests::training_lowers_the_loss 2>&1 | grep -v '^test .* \.\.\. ok$'

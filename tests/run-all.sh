@@ -8,6 +8,8 @@
 # 2. builds once in release and runs every unit, property and multi-process test; the
 #    fault-injection suite and the soak run last with their output shown (kill counts,
 #    recovery times, RSS, lateness);
+#    then the remote-inference scenarios between network namespaces (tests/remote/run.sh:
+#    delay, jitter, loss and a cut link in a user-space relay);
 #    then every fuzz target for 10 s (tools/fuzz.sh, unoptimised build; installs nightly and
 #    cargo-fuzz);
 # 3. cross-builds the workspace for aarch64 and runs the unit tests of every crate (the
@@ -54,6 +56,9 @@ phase "fault injection and soak" cargo test --workspace --release --features eat
 # Every parser and decoder under coverage-guided fuzzing for a bounded time, from the
 # repository's seeds and every input that once crashed a target (docs/fuzzing.md); built
 # unoptimised, with overflow checks, in half the build time of an optimised campaign.
+# The policy on another host over real networking: network namespaces joined through a
+# user-space relay with delay, jitter and loss (tests/remote/run.sh).
+phase remote tests/remote/run.sh
 EATR_FUZZ_PROFILE=dev phase fuzzing tools/fuzz.sh 10
 phase aarch64 tests/aarch64.sh
 phase packages tests/package.sh

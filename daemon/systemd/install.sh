@@ -45,7 +45,7 @@ if [[ -e /etc/eatr/eatr.toml ]]; then
 else
     install -m 0644 "$config" /etc/eatr/eatr.toml
 fi
-install -m 0644 "$repo/docs/deploy.md" "$repo/docs/can.md" "$repo/docs/operations.md" "$prefix/share/doc/eatr/"
+install -m 0644 "$repo/docs/deploy.md" "$repo/docs/can.md" "$repo/docs/operations.md" "$repo/docs/remote.md" "$prefix/share/doc/eatr/"
 for unit in "$here"/eatr-*.service "$here"/eatr.target; do
     sed -e "s#/usr/bin/eatrd#$prefix/bin/eatrd#" \
         -e "s#/usr/share/doc/eatr#$prefix/share/doc/eatr#" \

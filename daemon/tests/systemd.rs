@@ -25,8 +25,8 @@ fn unit_files() -> Vec<PathBuf> {
 #[test]
 fn every_unit_passes_systemd_analyze_verify() {
     let files = unit_files();
-    // Four roles, the optional task sequencer, the target.
-    assert_eq!(files.len(), 6, "{files:?}");
+    // Four roles, the optional task sequencer and remote link, the target.
+    assert_eq!(files.len(), 7, "{files:?}");
     let dir = std::env::temp_dir().join(format!("eatr-units-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     // ExecStart must name an existing binary: point it at the one this build made.

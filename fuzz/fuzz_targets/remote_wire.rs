@@ -53,6 +53,9 @@ fn decode(bytes: &[u8], clock: &ClockMap) {
         Message::Pong => {
             let _ = wire::decode_pong(bytes);
         }
+        Message::FrameAck => {
+            let _ = wire::decode_frame_ack(bytes);
+        }
     }
 }
 
@@ -67,7 +70,7 @@ fuzz_target!(|data: &[u8]| {
         let mut message = Vec::with_capacity(wire::ENVELOPE_BYTES + body.len());
         message.extend_from_slice(&wire::MAGIC);
         message.extend_from_slice(&wire::WIRE_VERSION.to_le_bytes());
-        message.push(kind % 8);
+        message.push(kind % 9);
         message.push(0);
         message.extend_from_slice(&SCHEMA_VERSION.to_le_bytes());
         message.extend_from_slice(&[1, 0, 0, 0, 0, 0, 0, 0, 2, 0, 0, 0, 0, 0, 0, 0]);

@@ -57,10 +57,13 @@ pub enum Message {
     Ping = 6,
     /// The answer to a ping.
     Pong = 7,
+    /// The policy host has the stereo pair of a link seq (policy host → robot): the robot
+    /// sends the next pair only then, so one pair at most is ever in flight.
+    FrameAck = 8,
 }
 
 impl Message {
-    pub const ALL: [Message; 7] = [
+    pub const ALL: [Message; 8] = [
         Message::Stereo,
         Message::Proprio,
         Message::Executor,
@@ -68,6 +71,7 @@ impl Message {
         Message::Chunk,
         Message::Ping,
         Message::Pong,
+        Message::FrameAck,
     ];
 
     pub fn as_str(&self) -> &'static str {
@@ -79,6 +83,7 @@ impl Message {
             Message::Chunk => "chunk",
             Message::Ping => "ping",
             Message::Pong => "pong",
+            Message::FrameAck => "frame_ack",
         }
     }
 
@@ -713,6 +718,23 @@ pub fn decode_pong(bytes: &[u8]) -> Result<(u64, u64, u64, u64), DecodeError> {
     let t1_ns = r.u64("t1_ns")?;
     r.end()?;
     Ok((envelope.seq, t0_ns, t1_ns, envelope.t_ns))
+}
+
+// ---- frame ack ---------------------------------------------------------------------------
+
+/// The policy host has the stereo pair whose link seq is `stereo_seq` (republished, or refused:
+/// either way the robot may send the next). `seq` is the ack stream's own link seq.
+pub fn encode_frame_ack(seq: u64, stereo_seq: u64, t_ns: u64, out: &mut Vec<u8>) {
+    write_envelope(out, Message::FrameAck, seq, t_ns);
+    out.put_u64(stereo_seq);
+}
+
+/// An ack's stereo seq.
+pub fn decode_frame_ack(bytes: &[u8]) -> Result<u64, DecodeError> {
+    let (_, mut r) = body(bytes, Message::FrameAck)?;
+    let stereo_seq = r.u64("stereo_seq")?;
+    r.end()?;
+    Ok(stereo_seq)
 }
 
 #[cfg(test)]

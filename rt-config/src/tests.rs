@@ -474,7 +474,7 @@ fn the_timeouts_must_cover_the_declared_link_delay() {
     assert_eq!(
         problems,
         vec![
-            "policy.state_timeout_ms: is 50 ms, less than the 120 ms a state is old when it arrives with remote.link_delay_ms = 100: raise it to at least 120".to_string(),
+            "policy.state_timeout_ms: is 50 ms, less than the 120 ms a state is old when it arrives (remote.state_hz's period, the delay, the loops) with remote.link_delay_ms = 100: raise it to at least 120".to_string(),
             "policy.max_skew_ms: is 100 ms, less than the 230 ms between the newest frame and the newest state with remote.link_delay_ms = 100: raise it to at least 230".to_string(),
         ]
     );
@@ -485,6 +485,25 @@ fn the_timeouts_must_cover_the_declared_link_delay() {
     assert!(
         problems[0].starts_with("executor.chunk_deadline_ms: is 350 ms, less than the 450 ms"),
         "{problems:?}"
+    );
+    // States forwarded at 20 Hz are up to 50 ms old before the link adds its delay.
+    let problems = problems_of(
+        &with_remote(
+            "side = \"policy\"\nconnect = [\"tcp/127.0.0.1:7447\"]\nstate_hz = 20.0\nlink_delay_ms = 0.0",
+        )
+        .replacen("max_skew_ms = 100.0", "max_skew_ms = 150.0", 1),
+    );
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    assert!(
+        problems[0].starts_with("policy.state_timeout_ms: is 50 ms, less than the 65 ms"),
+        "{problems:?}"
+    );
+    let problems = problems_of(&with_remote(
+        "side = \"robot\"\nlisten = [\"tcp/127.0.0.1:7447\"]\nrate_hz = 100.0\nstate_hz = 150.0",
+    ));
+    assert_eq!(
+        problems,
+        vec!["remote.state_hz: is 150 Hz, above remote.rate_hz = 100 Hz: the loop forwards at most one state a cycle; lower it or raise remote.rate_hz".to_string()]
     );
     // The expert reads the simulated world on the robot's host.
     let text = with_remote("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:7447\"]").replacen(

@@ -25,9 +25,9 @@ pub const MAX_VIEW_WIDTH_PX: u32 = eatr_shm_schema::MAX_VIEW_WIDTH_PX as u32;
 /// Largest view the frame sample can carry, in pixels.
 pub const MAX_VIEW_HEIGHT_PX: u32 = eatr_shm_schema::MAX_VIEW_HEIGHT_PX as u32;
 
-/// What a state may age on the policy host besides the link's delay (its period on the
-/// robot, the remote role's loop on both hosts), in ms.
-pub const REMOTE_STATE_MARGIN_MS: f64 = 20.0;
+/// What a state may age on the policy host besides the link's delay and the period it is
+/// forwarded at (`remote.state_hz`): the remote role's loop on both hosts, in ms.
+pub const REMOTE_STATE_MARGIN_MS: f64 = 15.0;
 /// What a frame may age besides the link's delay (the camera's period, encoding and
 /// decoding), in ms.
 pub const REMOTE_FRAME_MARGIN_MS: f64 = 100.0;
@@ -341,11 +341,12 @@ impl<'a> Cross<'a> {
         match config.remote.side {
             crate::RemoteSide::Off => {}
             crate::RemoteSide::Policy => {
+                let state_period_ms = 1000.0 / config.remote.state_hz.max(1e-3);
                 at_least(
                     "policy.state_timeout_ms",
                     config.policy.state_timeout_ms,
-                    delay_ms + REMOTE_STATE_MARGIN_MS,
-                    "a state is old when it arrives",
+                    state_period_ms + delay_ms + REMOTE_STATE_MARGIN_MS,
+                    "a state is old when it arrives (remote.state_hz's period, the delay, the loops)",
                 );
                 at_least(
                     "policy.camera_timeout_ms",

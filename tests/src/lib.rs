@@ -4,7 +4,9 @@
 
 pub mod bus_tap;
 pub mod can_scenario;
+pub mod certs;
 mod machine;
+pub mod netem;
 
 use machine::Slot;
 
@@ -59,6 +61,8 @@ pub struct TestSystem {
     pub config_path: PathBuf,
     pub options: IpcOptions,
     children: Vec<Child>,
+    /// The network namespace `eatrd` runs in (`ip netns exec`), if not this process's.
+    netns: Option<String>,
     /// Last: released after the children are stopped (fields drop after `Drop::drop`).
     _slot: Slot,
 }
@@ -111,13 +115,34 @@ impl TestSystem {
             config_path,
             options: IpcOptions::new(&service_prefix, &iceoryx2_prefix),
             children: Vec::new(),
+            netns: None,
             _slot: slot,
+        }
+    }
+
+    /// Runs this system's `eatrd` in the network namespace `name` (which must exist): its
+    /// sockets are that namespace's, its shared memory still this machine's, so `status`
+    /// and `eatrctl` work from here. `ip netns exec` replaces itself with `eatrd`, so the
+    /// child's pid is eatrd's and signals reach it.
+    pub fn in_netns(&mut self, name: &str) {
+        self.netns = Some(name.to_string());
+    }
+
+    fn eatrd_command(&self) -> Command {
+        match &self.netns {
+            Some(ns) => {
+                let mut command = Command::new("ip");
+                command.args(["netns", "exec", ns]).arg(bin_path("eatrd"));
+                command
+            }
+            None => Command::new(bin_path("eatrd")),
         }
     }
 
     /// Starts `eatrd ARGS --config <this system's config>` with output captured.
     pub fn spawn_eatrd(&mut self, args: &[&str]) -> &mut Child {
-        let child = Command::new(bin_path("eatrd"))
+        let child = self
+            .eatrd_command()
             .args(args)
             .arg("--config")
             .arg(&self.config_path)
@@ -137,7 +162,8 @@ impl TestSystem {
             .append(true)
             .open(self.dir.join("eatrd.log"))
             .expect("log file");
-        let child = Command::new(bin_path("eatrd"))
+        let child = self
+            .eatrd_command()
             .args(args)
             .arg("--config")
             .arg(&self.config_path)
@@ -182,8 +208,9 @@ impl TestSystem {
         let out = self.eatrctl(&["status", "--json"]);
         let json = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
             panic!(
-                "status output is not JSON ({e}): {}",
-                String::from_utf8_lossy(&out.stdout)
+                "status output is not JSON ({e}): {}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
             )
         });
         (out.status.code().unwrap_or(-1), json)

@@ -147,6 +147,10 @@ fn every_message_comes_back_with_its_stamps_in_the_local_clock() {
         decode_pong(&bytes).unwrap(),
         (9, ping_at, 3_000_000, 3_100_000)
     );
+
+    encode_frame_ack(4, 77, 5_000, &mut bytes);
+    assert_eq!(decode_frame_ack(&bytes).unwrap(), 77);
+    assert_eq!(read_envelope(&bytes).unwrap().0.seq, 4);
 }
 
 #[test]
@@ -211,6 +215,8 @@ fn every_truncation_is_an_error_not_a_panic() {
     encode_ping(1, 2, &mut b);
     let ping = decode_ping(&b).unwrap();
     encode_pong(&ping, 3, 4, &mut b);
+    messages.push(b.clone());
+    encode_frame_ack(1, 2, 3, &mut b);
     messages.push(b.clone());
     let mut sinks = Sinks::new();
     for message in &messages {
@@ -357,6 +363,7 @@ impl Sinks {
             Message::Chunk => decode_chunk(bytes, &c, &mut self.chunk),
             Message::Ping => decode_ping(bytes).map(|_| ()),
             Message::Pong => decode_pong(bytes).map(|_| ()),
+            Message::FrameAck => decode_frame_ack(bytes).map(|_| ()),
         }
     }
 }
@@ -366,7 +373,7 @@ proptest! {
 
     /// Any bytes after a valid envelope of any kind: an error or a message, never a panic.
     #[test]
-    fn arbitrary_bodies_never_panic(kind in 1u8..=7, body in proptest::collection::vec(any::<u8>(), 0..4096)) {
+    fn arbitrary_bodies_never_panic(kind in 1u8..=8, body in proptest::collection::vec(any::<u8>(), 0..4096)) {
         let mut bytes = Vec::new();
         write_envelope(&mut bytes, Message::from_code(kind).unwrap(), 1, 2);
         bytes.extend_from_slice(&body);

@@ -37,7 +37,7 @@ pub use policy::{
 pub use proprio::{BusConfig, BusTransport, ProprioConfig};
 pub use remote::{
     Endpoint, RemoteConfig, RemoteSide, RemoteTlsConfig, RemoteViews, MAX_REMOTE_ENDPOINTS,
-    REMOTE_LINK_DELAY_MS, REMOTE_PING_HZ, REMOTE_RATE_HZ,
+    REMOTE_LINK_DELAY_MS, REMOTE_PING_HZ, REMOTE_RATE_HZ, REMOTE_STATE_HZ,
 };
 pub use robot::{ActuatorModel, PoseConfig, RobotConfig};
 pub use rt::{RtConfig, RtRoleConfig};

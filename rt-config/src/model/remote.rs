@@ -83,6 +83,13 @@ pub struct RemoteConfig {
     /// core; lower it on a slow board, where `eatrctl status` counts the overruns).
     #[serde(default = "default_rate_hz")]
     pub rate_hz: f64,
+    /// Proprioceptive states forwarded per second (robot side), at most one a cycle (so at most
+    /// `rate_hz`), in Hz: the policy reads one at each observation, so fewer save the link's
+    /// bandwidth (33 joints: 736 bytes a state, 147 KB/s at 200 Hz) at the price of older
+    /// states (`check-config` asks `policy.state_timeout_ms` to cover the period). Set the
+    /// same on both hosts: the policy host checks its timeouts with it.
+    #[serde(default = "default_state_hz")]
+    pub state_hz: f64,
     /// Clock pings per second.
     #[serde(default = "default_ping_hz")]
     pub ping_hz: f64,
@@ -106,6 +113,9 @@ fn default_jpeg_quality() -> u8 {
 fn default_rate_hz() -> f64 {
     200.0
 }
+fn default_state_hz() -> f64 {
+    200.0
+}
 fn default_ping_hz() -> f64 {
     10.0
 }
@@ -126,6 +136,7 @@ impl Default for RemoteConfig {
             views: RemoteViews::Jpeg,
             jpeg_quality: default_jpeg_quality(),
             rate_hz: default_rate_hz(),
+            state_hz: default_state_hz(),
             ping_hz: default_ping_hz(),
             peer_timeout_ms: default_peer_timeout_ms(),
             link_delay_ms: default_link_delay_ms(),
@@ -136,6 +147,8 @@ impl Default for RemoteConfig {
 
 /// The role's loop rate, in Hz: fast enough to add little delay, slow enough to stay idle.
 pub const REMOTE_RATE_HZ: (f64, f64) = (10.0, 2000.0);
+/// States forwarded per second.
+pub const REMOTE_STATE_HZ: (f64, f64) = (1.0, 2000.0);
 /// Clock pings per second.
 pub const REMOTE_PING_HZ: (f64, f64) = (0.1, 100.0);
 /// The worst one-way link delay a config may declare, in ms (beyond it the chunks would be
@@ -208,6 +221,16 @@ impl RemoteConfig {
             );
         }
         p.within("remote.rate_hz", remote.rate_hz, REMOTE_RATE_HZ, "Hz");
+        p.within("remote.state_hz", remote.state_hz, REMOTE_STATE_HZ, "Hz");
+        if remote.state_hz > remote.rate_hz {
+            p.push(
+                "remote.state_hz",
+                format!(
+                    "is {} Hz, above remote.rate_hz = {} Hz: the loop forwards at most one state a cycle; lower it or raise remote.rate_hz",
+                    remote.state_hz, remote.rate_hz
+                ),
+            );
+        }
         p.within("remote.ping_hz", remote.ping_hz, REMOTE_PING_HZ, "Hz");
         p.duration_ms("remote.peer_timeout_ms", remote.peer_timeout_ms);
         p.within(

@@ -347,6 +347,8 @@ pub struct RemoteCounters {
     pub decode_errors: u64,
     /// Sends the link refused (congestion: the newest frame replaces a waiting one).
     pub send_errors: u64,
+    /// Stereo pairs the policy host never acknowledged within 1 s (the next was sent anyway).
+    pub frame_ack_timeouts: u64,
     /// Received samples not republished because the peer's clock is not known yet.
     pub held_for_clock: u64,
     pub pings_sent: u64,
@@ -359,6 +361,11 @@ pub struct RemoteCounters {
     pub rtt_min_us: u64,
     /// Peer clock minus this host's clock, in µs (0 until known).
     pub clock_offset_us: i64,
+    /// Robot side: from the policy's observation (its `t_obs_ns`, in this host's clock) to the
+    /// chunk in this host's shared memory, µs, since the role started (0 before a chunk): a
+    /// local policy's `latency_ms` plus the way back.
+    pub obs_to_chunk_us_p50: u64,
+    pub obs_to_chunk_us_p99: u64,
 }
 
 impl CountersJson for RemoteCounters {

@@ -43,10 +43,17 @@ fn task_file() -> PathBuf {
 fn a_recorded_30_s_run_reads_back_with_the_mcap_python_reader_plots_and_replays() {
     // The dataset built from the recording leaves out a subtask during which the executor
     // left RUNNING. A policy stalled past the 350 ms chunk deadline by the machine (a shared
-    // CI host) drains the executor, and that is timing, not what this test is about: the
-    // deadline here is 2 s, well inside a 3 s chunk.
+    // CI host) drains the executor, and a simulated robot stalled past the 50 ms proprio
+    // timeout sends it to SAFE; that is timing, not what this test is about: the deadline here
+    // is 2 s, well inside a 3 s chunk, and the proprio timeout 1 s (a CI run lost the
+    // `grasp` stretch to an "executor left RUNNING" with 50 ms).
     let mut sys = TestSystem::alone("record", |t| {
         t.replacen("chunk_deadline_ms = 350.0", "chunk_deadline_ms = 2000.0", 1)
+            .replacen(
+                "proprio_timeout_ms = 50.0",
+                "proprio_timeout_ms = 1000.0",
+                1,
+            )
     });
     let task = task_file();
     sys.spawn_eatrd_logged(&["up", "--sim", "--task", task.to_str().unwrap()]);

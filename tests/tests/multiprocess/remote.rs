@@ -5,6 +5,7 @@
 //! host stops, the robot drains and holds; when it comes back, the robot runs again without
 //! restarting anything.
 
+use eatr_tests::certs::TestCa;
 use eatr_tests::{wait_for, TestSystem};
 use std::time::Duration;
 
@@ -164,48 +165,6 @@ fn check_config_refuses_a_link_the_timeouts_cannot_take() {
         stderr.contains("remote.connect[0]: leaves this machine unauthenticated"),
         "{stderr}"
     );
-}
-
-/// A certificate authority and what it signs, as PEM files in `dir`.
-struct TestCa {
-    params: rcgen::CertificateParams,
-    key: rcgen::KeyPair,
-    pem: std::path::PathBuf,
-}
-
-impl TestCa {
-    fn new(dir: &std::path::Path, name: &str) -> Self {
-        let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
-        params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
-        params
-            .distinguished_name
-            .push(rcgen::DnType::CommonName, name);
-        let key = rcgen::KeyPair::generate().unwrap();
-        let cert = params.self_signed(&key).unwrap();
-        let pem = dir.join(format!("{name}.pem"));
-        std::fs::write(&pem, cert.pem()).unwrap();
-        Self { params, key, pem }
-    }
-
-    /// A certificate for `host` (an IP address: the name the peer verifies), and its key.
-    fn issue(&self, dir: &std::path::Path, name: &str, host: &str) -> String {
-        let params = rcgen::CertificateParams::new(vec![host.to_string()]).unwrap();
-        let key = rcgen::KeyPair::generate().unwrap();
-        let issuer = rcgen::Issuer::from_params(&self.params, &self.key);
-        let cert = params.signed_by(&key, &issuer).unwrap();
-        let (cert_path, key_path) = (
-            dir.join(format!("{name}.pem")),
-            dir.join(format!("{name}.key")),
-        );
-        std::fs::write(&cert_path, cert.pem()).unwrap();
-        std::fs::write(&key_path, key.serialize_pem()).unwrap();
-        format!(
-            "[remote.tls]\nroot_ca_certificate = \"{}\"\ncertificate = \"{}\"\nprivate_key = \"{}\"\n",
-            self.pem.display(),
-            cert_path.display(),
-            key_path.display()
-        )
-    }
 }
 
 #[test]

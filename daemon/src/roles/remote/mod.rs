@@ -46,6 +46,9 @@ const INSTRUCTION_RESEND_NS: u64 = 1_000_000_000;
 const ERROR_LOG_PERIOD_NS: u64 = 5_000_000_000;
 /// Round trips the clock estimate is taken over (~3 s at the default 10 Hz).
 const CLOCK_WINDOW: usize = 32;
+/// A stereo pair the policy host has not acknowledged this long is given up on (an ack lost,
+/// a peer restarted) and the next one sent, in ns.
+const FRAME_ACK_TIMEOUT_NS: u64 = 1_000_000_000;
 
 pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
     ctx.apply_rt();
@@ -87,6 +90,15 @@ enum Ports {
         instruction: Box<TaskInstruction>,
         have_instruction: bool,
         instruction_sent_ns: u64,
+        /// The pair on the link (its link seq, when it was sent): the next waits for its ack,
+        /// so however slow the link, the policy host gets the newest pair, never a queue of
+        /// stale ones in this host's socket buffer.
+        frame_in_flight: Option<(u64, u64)>,
+        /// States go out at `remote.state_hz` at most: on a grid of this period, a cycle
+        /// within half a loop period of its slot taking it (the loop's wake-ups jitter).
+        state_period_ns: u64,
+        state_slack_ns: u64,
+        state_sent_ns: u64,
     },
     Policy {
         frames_out: Publisher<StereoFrame>,
@@ -117,17 +129,22 @@ impl Tx {
         *count
     }
 
-    fn send(&mut self, stream: Stream, bytes: &[u8], now_ns: u64) {
+    /// Sends `bytes` on `stream`; whether the link took it.
+    fn send(&mut self, stream: Stream, bytes: &[u8], now_ns: u64) -> bool {
         match self.link.send(stream, bytes) {
             Ok(()) => {
                 self.counters.messages_sent += 1;
                 self.counters.bytes_sent += bytes.len() as u64;
                 self.sent.add(now_ns, bytes.len());
-                if !matches!(stream, Stream::Ping | Stream::Pong) {
+                if !matches!(stream, Stream::Ping | Stream::Pong | Stream::FrameAck) {
                     self.delivered += 1;
                 }
+                true
             }
-            Err(_) => self.counters.send_errors += 1,
+            Err(_) => {
+                self.counters.send_errors += 1;
+                false
+            }
         }
     }
 }
@@ -143,6 +160,8 @@ struct RemoteRole {
     /// The peer's sequence numbers, per stream received.
     seqs: Vec<(Stream, SeqTracker)>,
     rtt: LatencyStats,
+    /// Robot side: each republished chunk's observation (`t_obs_ns`, restamped) to now.
+    obs_to_chunk: LatencyStats,
     errors_logged_ns: u64,
     errors_since_log: u64,
     endpoints: String,
@@ -170,6 +189,10 @@ impl RemoteRole {
                 instruction: TaskInstruction::zeroed_box(),
                 have_instruction: false,
                 instruction_sent_ns: 0,
+                frame_in_flight: None,
+                state_period_ns: (1e9 / remote.state_hz) as u64,
+                state_slack_ns: (0.5e9 / remote.rate_hz) as u64,
+                state_sent_ns: 0,
             },
         };
         let codec = match remote.views {
@@ -210,6 +233,7 @@ impl RemoteRole {
                 .map(|&s| (s, SeqTracker::default()))
                 .collect(),
             rtt: LatencyStats::default(),
+            obs_to_chunk: LatencyStats::default(),
             errors_logged_ns: 0,
             errors_since_log: 0,
             endpoints,
@@ -310,7 +334,19 @@ impl RemoteRole {
                 Stream::Instruction,
             ) => instructions_out.send_if(0, |i| wire::decode_instruction(bytes, clock, i)),
             (Ports::Robot { chunks_out, .. }, Stream::Chunk) => {
-                chunks_out.send_if(0, |c| wire::decode_chunk(bytes, clock, c))
+                let mut t_obs_ns = 0;
+                let sent = chunks_out.send_if(0, |c| {
+                    wire::decode_chunk(bytes, clock, c)?;
+                    t_obs_ns = c.t_obs_ns;
+                    Ok(())
+                });
+                // What the link adds to the policy's own latency: the chunk is in the robot's
+                // shared memory now (BENCHMARKS.md compares it with a local policy's).
+                if matches!(sent, Ok(Ok(_))) && t_obs_ns != 0 {
+                    self.obs_to_chunk
+                        .record_ns(monotonic_ns().saturating_sub(t_obs_ns));
+                }
+                sent
             }
             _ => return Ok(()),
         };
@@ -338,6 +374,7 @@ impl RemoteRole {
             Stream::Proprio => Message::Proprio,
             Stream::Executor => Message::Executor,
             Stream::Instruction => Message::Instruction,
+            Stream::FrameAck => Message::FrameAck,
             _ => Message::Chunk,
         };
         if envelope.message != expected {
@@ -350,6 +387,12 @@ impl RemoteRole {
         if !self.admit(stream, envelope.seq) {
             return;
         }
+        match stream {
+            Stream::FrameAck => return self.on_frame_ack(bytes, now_ns),
+            // Acked whether it can be republished or not: the ack only says it left the link.
+            Stream::Stereo => self.ack_frame(envelope.seq, now_ns),
+            _ => {}
+        }
         let Some(clock) = self.peer.clock() else {
             // Its stamps cannot be compared with ours yet: the policy would misjudge ages.
             self.tx.counters.held_for_clock += 1;
@@ -357,6 +400,30 @@ impl RemoteRole {
         };
         if let Err(e) = self.republish(stream, bytes, &clock) {
             self.malformed(stream, &e, now_ns);
+        }
+    }
+
+    /// Policy host: the pair of link seq `stereo_seq` has arrived.
+    fn ack_frame(&mut self, stereo_seq: u64, now_ns: u64) {
+        let seq = self.tx.next_seq(Stream::FrameAck);
+        wire::encode_frame_ack(seq, stereo_seq, now_ns, &mut self.buf);
+        self.tx.send(Stream::FrameAck, &self.buf, now_ns);
+    }
+
+    /// Robot: the policy host has a pair; if it is the one in flight, the next may go.
+    fn on_frame_ack(&mut self, bytes: &[u8], now_ns: u64) {
+        match wire::decode_frame_ack(bytes) {
+            Ok(acked) => {
+                if let Ports::Robot {
+                    frame_in_flight, ..
+                } = &mut self.ports
+                {
+                    if frame_in_flight.is_some_and(|(seq, _)| seq <= acked) {
+                        *frame_in_flight = None;
+                    }
+                }
+            }
+            Err(e) => self.malformed(Stream::FrameAck, &e, now_ns),
         }
     }
 
@@ -370,25 +437,49 @@ impl RemoteRole {
             instruction,
             have_instruction,
             instruction_sent_ns,
+            frame_in_flight,
+            state_period_ns,
+            state_slack_ns,
+            state_sent_ns,
             ..
         } = &mut self.ports
         else {
             return;
         };
         let (codec, buf, tx) = (self.codec, &mut self.buf, &mut self.tx);
-        let seq = tx.encoded[Stream::Stereo.index()] + 1;
-        match frames.with_latest(|f| wire::encode_stereo(f, codec, seq, buf)) {
-            Ok(Some(Ok(()))) => {
-                tx.next_seq(Stream::Stereo);
-                tx.send(Stream::Stereo, buf, now_ns)
+        if let Some((_, sent_ns)) = *frame_in_flight {
+            if now_ns.saturating_sub(sent_ns) >= FRAME_ACK_TIMEOUT_NS {
+                tx.counters.frame_ack_timeouts += 1;
+                *frame_in_flight = None;
             }
-            Ok(Some(Err(e))) => tracing::debug!("remote: stereo frame not sent: {e}"),
-            _ => {}
         }
-        let seq = tx.encoded[Stream::Proprio.index()] + 1;
-        if let Ok(Some(())) = proprio.with_latest(|s| wire::encode_proprio(s, seq, buf)) {
-            tx.next_seq(Stream::Proprio);
-            tx.send(Stream::Proprio, buf, now_ns);
+        // While a pair is in flight the newest waits in its subscriber (it keeps one).
+        if frame_in_flight.is_none() {
+            let seq = tx.encoded[Stream::Stereo.index()] + 1;
+            match frames.with_latest(|f| wire::encode_stereo(f, codec, seq, buf)) {
+                Ok(Some(Ok(()))) => {
+                    tx.next_seq(Stream::Stereo);
+                    if tx.send(Stream::Stereo, buf, now_ns) {
+                        *frame_in_flight = Some((seq, now_ns));
+                    }
+                }
+                Ok(Some(Err(e))) => tracing::debug!("remote: stereo frame not sent: {e}"),
+                _ => {}
+            }
+        }
+        let since_ns = now_ns.saturating_sub(*state_sent_ns);
+        if since_ns + *state_slack_ns >= *state_period_ns {
+            let seq = tx.encoded[Stream::Proprio.index()] + 1;
+            if let Ok(Some(())) = proprio.with_latest(|s| wire::encode_proprio(s, seq, buf)) {
+                tx.next_seq(Stream::Proprio);
+                tx.send(Stream::Proprio, buf, now_ns);
+                // On the period's grid, so a loop a little late does not lower the rate.
+                *state_sent_ns = if since_ns < 2 * *state_period_ns {
+                    *state_sent_ns + *state_period_ns
+                } else {
+                    now_ns
+                };
+            }
         }
         let seq = tx.encoded[Stream::Executor.index()] + 1;
         if let Ok(Some(())) = executor.with_latest(|s| wire::encode_executor(s, seq, buf)) {
@@ -512,6 +603,8 @@ impl Role for RemoteRole {
             c.rtt_min_us = (e.rtt_ns / 1000) as u64;
             c.clock_offset_us = e.offset_ns / 1000;
         }
+        c.obs_to_chunk_us_p50 = self.obs_to_chunk.quantile_us(0.5) as u64;
+        c.obs_to_chunk_us_p99 = self.obs_to_chunk.quantile_us(0.99) as u64;
         h.counters = c;
         report_latency(&mut h.common, &self.rtt);
         let state = match (self.peer.is_up(), estimate) {

@@ -30,10 +30,11 @@ pub enum Stream {
     Chunk,
     Ping,
     Pong,
+    FrameAck,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 7] = [
+    pub const ALL: [Stream; 8] = [
         Stream::Stereo,
         Stream::Proprio,
         Stream::Executor,
@@ -41,6 +42,7 @@ impl Stream {
         Stream::Chunk,
         Stream::Ping,
         Stream::Pong,
+        Stream::FrameAck,
     ];
 
     /// Its index in [`Stream::ALL`].
@@ -57,6 +59,7 @@ impl Stream {
             Stream::Chunk => "chunk",
             Stream::Ping => "ping",
             Stream::Pong => "pong",
+            Stream::FrameAck => "frame_ack",
         }
     }
 
@@ -65,7 +68,7 @@ impl Stream {
     fn ring(&self) -> usize {
         match self {
             Stream::Stereo => 1,
-            Stream::Chunk => 2,
+            Stream::Chunk | Stream::FrameAck => 2,
             Stream::Proprio | Stream::Executor | Stream::Instruction => 8,
             Stream::Ping | Stream::Pong => 8,
         }
@@ -74,7 +77,7 @@ impl Stream {
     fn priority(&self) -> Priority {
         match self {
             // Chunks and the clock decide whether the robot moves: ahead of the pixels.
-            Stream::Chunk | Stream::Ping | Stream::Pong => Priority::RealTime,
+            Stream::Chunk | Stream::Ping | Stream::Pong | Stream::FrameAck => Priority::RealTime,
             Stream::Proprio | Stream::Executor | Stream::Instruction => Priority::InteractiveHigh,
             Stream::Stereo => Priority::DataHigh,
         }
@@ -91,7 +94,8 @@ pub fn received_streams(side: RemoteSide) -> &'static [Stream] {
             Stream::Instruction,
             Stream::Stereo,
         ],
-        _ => &[Stream::Chunk],
+        // The acks pace the pairs: one in flight at a time.
+        _ => &[Stream::Chunk, Stream::FrameAck],
     }
 }
 
