@@ -50,8 +50,10 @@ cross=(--release --target aarch64-unknown-linux-gnu --target-dir target/aarch64)
 # not, and the two differ in getrandom → ahash → all of Zenoh, tempfile and zip → candle:
 # everything was built twice (+7 minutes once Zenoh came in).
 tests_built=(--test numpy_parity --test policy_runner)
+# The binaries of the arm64 package, not the test tools of eatr-tests (x86-64 runs those).
+package_bins=(--bin eatrd --bin eatrctl --bin eatr-task-monitor)
 log "cross-building the workspace"
-cargo build "${cross[@]}" --workspace --bins "${tests_built[@]}"
+cargo build "${cross[@]}" --workspace "${package_bins[@]}" "${tests_built[@]}"
 [[ $build_only == 1 ]] && exit 0
 
 # Doctests are left out (`--lib`, and only the named integration tests): each would be one

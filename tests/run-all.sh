@@ -58,7 +58,7 @@ phase "fault injection and soak" cargo test --workspace --release --features eat
 # unoptimised, with overflow checks, in half the build time of an optimised campaign.
 # The policy on another host over real networking: network namespaces joined through a
 # user-space relay with delay, jitter and loss (tests/remote/run.sh).
-phase remote tests/remote/run.sh
+phase remote tests/remote/run.sh --seconds 10
 EATR_FUZZ_PROFILE=dev phase fuzzing tools/fuzz.sh 10
 phase aarch64 tests/aarch64.sh
 phase packages tests/package.sh

@@ -35,12 +35,23 @@ pub fn load_config(path: Option<&Path>, sim: bool) -> Result<Config, ConfigError
 /// Logging to stderr (journald picks it up under systemd); `EATR_LOG` filters
 /// (default `info`). iceoryx2's own logger is limited to warnings.
 pub fn init_logging(role: &str) {
-    use tracing_subscriber::EnvFilter;
+    use crate::roles::remote::tls_refusals::{self, TlsRefusals};
+    use tracing_subscriber::filter::Targets;
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::{EnvFilter, Layer};
     let filter = EnvFilter::try_from_env("EATR_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let log = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_target(false)
+        .with_filter(filter);
+    // Zenoh's refused TLS peers, counted for the remote role's health (its own filter: it sees
+    // those warnings whatever EATR_LOG says, and nothing else).
+    let refusals = TlsRefusals
+        .with_filter(Targets::new().with_target(tls_refusals::TARGET, tracing::Level::WARN));
+    let _ = tracing_subscriber::registry()
+        .with(log)
+        .with(refusals)
         .try_init();
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
     tracing::debug!(role, "logging ready");

@@ -349,6 +349,9 @@ pub struct RemoteCounters {
     pub send_errors: u64,
     /// Stereo pairs the policy host never acknowledged within 1 s (the next was sent anyway).
     pub frame_ack_timeouts: u64,
+    /// TLS handshakes this host's listener refused (a certificate no configured authority
+    /// signed, none, the wrong name).
+    pub peers_refused: u64,
     /// Received samples not republished because the peer's clock is not known yet.
     pub held_for_clock: u64,
     pub pings_sent: u64,

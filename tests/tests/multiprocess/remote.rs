@@ -218,5 +218,19 @@ fn over_tls_only_a_peer_the_robots_ca_signed_gets_in() {
     assert_eq!(counter(&intruder_status, "remote", "pongs_received"), 0);
     assert_eq!(counter(&intruder_status, "remote", "peer_up"), 0);
     assert_eq!(counter(&intruder_status, "policy", "chunks"), 0);
+    // And the robot counted it away, every time it tried.
+    let (_, robot_status) = robot.status();
+    assert!(
+        counter(&robot_status, "remote", "peers_refused") >= 1,
+        "{}",
+        robot.log_tail(30)
+    );
+    assert!(
+        robot
+            .log_tail(200)
+            .contains("refused a peer's TLS handshake"),
+        "{}",
+        robot.log_tail(30)
+    );
     let _ = std::fs::remove_dir_all(&certs);
 }

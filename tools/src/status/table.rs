@@ -144,16 +144,26 @@ fn policy_details(p: &PolicyHealth) -> String {
 /// The link: its state and peer (the detail line), what it lost and refused.
 fn remote_details(r: &RemoteHealth) -> String {
     let c = &r.counters;
-    format!(
-        "{} lost={} stale={} refused={} link_losses={} reconnects={} overruns={}",
+    let mut line = format!(
+        "{} lost={} stale={} refused={} tls_refused={} link_losses={} reconnects={} overruns={}",
         detail(&r.common).unwrap_or("-"),
         c.messages_lost,
         c.messages_stale,
         c.decode_errors,
+        c.peers_refused,
         c.link_losses,
         c.reconnects,
         r.common.overruns
-    )
+    );
+    // The robot's side: what the link adds to the policy's latency.
+    if c.obs_to_chunk_us_p50 > 0 {
+        line += &format!(
+            " obs->chunk p50={:.1}ms p99={:.1}ms",
+            c.obs_to_chunk_us_p50 as f64 / 1000.0,
+            c.obs_to_chunk_us_p99 as f64 / 1000.0
+        );
+    }
+    line
 }
 
 fn task_details(t: &TaskHealth) -> String {

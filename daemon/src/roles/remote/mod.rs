@@ -36,6 +36,7 @@ use std::sync::atomic::Ordering;
 use crate::runtime::{self, report_latency, Cycle, Outputs, Pace, Role, RoleContext, RoleError};
 use crate::timing::LatencyStats;
 
+pub mod tls_refusals;
 mod zenoh_link;
 pub use zenoh_link::{key, zenoh_config, LinkError, Stream, ZenohLink};
 
@@ -166,6 +167,9 @@ struct RemoteRole {
     errors_since_log: u64,
     endpoints: String,
     peer_timeout_ms: f64,
+    /// TLS refusals already logged, and when.
+    peers_refused_logged: u64,
+    refusal_logged_ns: u64,
 }
 
 impl RemoteRole {
@@ -238,6 +242,8 @@ impl RemoteRole {
             errors_since_log: 0,
             endpoints,
             peer_timeout_ms: remote.peer_timeout_ms,
+            peers_refused_logged: tls_refusals::refused(),
+            refusal_logged_ns: 0,
         })
     }
 
@@ -554,6 +560,19 @@ impl Role for RemoteRole {
                 self.peer_timeout_ms
             );
         }
+        let refused = tls_refusals::refused();
+        if refused > self.peers_refused_logged {
+            // Once per burst: a peer dialling with a bad certificate retries every second.
+            if cycle.now_ns.saturating_sub(self.refusal_logged_ns) >= ERROR_LOG_PERIOD_NS {
+                tracing::warn!(
+                    refused = refused - self.peers_refused_logged,
+                    "remote: refused a peer's TLS handshake ({}): only a certificate that [remote.tls] root_ca_certificate signed gets in",
+                    tls_refusals::last_reason()
+                );
+                self.peers_refused_logged = refused;
+                self.refusal_logged_ns = cycle.now_ns;
+            }
+        }
     }
 
     fn write(&mut self, cycle: &Cycle, out: &mut Outputs) {
@@ -585,6 +604,7 @@ impl Role for RemoteRole {
         c.clock_rejected = self.peer.clock_rejected();
         c.pings_sent = self.peer.pings_sent();
         c.pongs_received = self.peer.pongs();
+        c.peers_refused = tls_refusals::refused();
         // Pings the answerer (on Zenoh's thread) could not read count as refused messages.
         c.decode_errors += self
             .tx
