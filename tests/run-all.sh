@@ -45,6 +45,10 @@ tools/fetch-python-tools.sh
 MUJOCO_DYNAMIC_LINK_DIR="$(tools/fetch-mujoco.sh)"
 export MUJOCO_DYNAMIC_LINK_DIR
 cargo --version
+# Linked with lld (tools/cc-lld; installed by tests/hil/setup.sh): the build links ~60 release
+# test binaries, and GNU ld took twice as long. Only for the build and the test phases that
+# reuse it: the fuzz and aarch64 builds (their own target directories) link as they always did.
+export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER="$PWD/tools/cc-lld"
 phase build cargo test --workspace --release --features eatr-sim/mujoco --no-run
 phase tests cargo test --workspace --release --features eatr-sim/mujoco -- \
     --skip kill_and_stop_roles_during_motion_without_breaking_a_limit \
@@ -53,13 +57,13 @@ phase tests cargo test --workspace --release --features eatr-sim/mujoco -- \
 # One at a time: each starts a whole system, and the soak's figures are the system's alone.
 phase "fault injection and soak" cargo test --workspace --release --features eatr-sim/mujoco \
     --test multiprocess -- --nocapture --test-threads 1 fault_injection:: soak::
-# Every parser and decoder under coverage-guided fuzzing for a bounded time, from the
-# repository's seeds and every input that once crashed a target (docs/fuzzing.md); built
-# unoptimised, with overflow checks, in half the build time of an optimised campaign.
 # The policy on another host over real networking: network namespaces joined through a
 # user-space relay with delay, jitter and loss (tests/remote/run.sh).
 phase remote tests/remote/run.sh --seconds 10
-EATR_FUZZ_PROFILE=dev phase fuzzing tools/fuzz.sh 10
-phase aarch64 tests/aarch64.sh
+# Every parser and decoder under coverage-guided fuzzing for a bounded time, from the
+# repository's seeds and every input that once crashed a target (docs/fuzzing.md); built
+# unoptimised, with overflow checks, in half the build time of an optimised campaign.
+EATR_FUZZ_PROFILE=dev phase fuzzing env -u CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER tools/fuzz.sh 10
+phase aarch64 env -u CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER tests/aarch64.sh
 phase packages tests/package.sh
 phase hil tests/hil/run.sh

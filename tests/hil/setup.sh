@@ -24,8 +24,9 @@ command -v apt-get >/dev/null || die "apt-get not found: this script supports De
 # ---- 1. host packages -------------------------------------------------------
 # systemd: `systemd-analyze verify` of the units (daemon/tests/systemd.rs). libclang-dev: the
 # `v4l` crate generates its V4L2 bindings with bindgen at build time. ffmpeg: datasets whose
-# views are videos (`--video`; dataset/tests/video.rs, tools/tests/learning.rs).
-pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd libclang-dev ffmpeg)
+# views are videos (`--video`; dataset/tests/video.rs, tools/tests/learning.rs). lld: the
+# linker of tests/run-all.sh's build (tools/cc-lld).
+pkgs=(qemu-system-x86 busybox-static cpio kmod can-utils xz-utils systemd libclang-dev ffmpeg lld)
 missing=()
 for p in "${pkgs[@]}"; do
     if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed'; then
