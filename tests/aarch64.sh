@@ -59,8 +59,9 @@ cargo build "${cross[@]}" --workspace "${package_bins[@]}" "${tests_built[@]}"
 # Doctests are left out (`--lib`, and only the named integration tests): each would be one
 # more cross-linked binary.
 log "unit tests of every crate and the policy's numpy parity under qemu-aarch64"
-# Left out under emulation: the trainer's 60 optimisation steps (130 s under qemu-aarch64 for
-# candle's portable ops, which the x86-64 run checks; the policy's own kernels are in the
-# parity test).
+# Left out under emulation: the trainer's optimisation runs (its 60-step test alone took 130 s
+# under qemu-aarch64, the rest 45 s more) — candle's portable ops, which the x86-64 run checks;
+# the policy's own kernels are in the parity test. The trainer's optimizer, schedule and data
+# order tests still run here.
 cargo test "${cross[@]}" --workspace --lib "${tests_built[@]}" \
-    -- --nocapture --skip trainer::tests::training_lowers_the_loss 2>&1 | grep -v '^test .* \.\.\. ok$'
+    -- --nocapture --skip trainer::tests:: 2>&1 | grep -v '^test .* \.\.\. ok$'

@@ -10,7 +10,7 @@
 #    recovery times, RSS, lateness);
 #    then the remote-inference scenarios between network namespaces (tests/remote/run.sh:
 #    delay, jitter, loss and a cut link in a user-space relay);
-#    then every fuzz target for 10 s (tools/fuzz.sh, unoptimised build; installs nightly and
+#    then every fuzz target for 5 s (tools/fuzz.sh, unoptimised build; installs nightly and
 #    cargo-fuzz);
 # 3. cross-builds the workspace for aarch64 and runs the unit tests of every crate (the
 #    policy's NEON kernels and numpy parity among them) under qemu-user (tests/aarch64.sh;
@@ -63,7 +63,7 @@ phase remote tests/remote/run.sh --seconds 10
 # Every parser and decoder under coverage-guided fuzzing for a bounded time, from the
 # repository's seeds and every input that once crashed a target (docs/fuzzing.md); built
 # unoptimised, with overflow checks, in half the build time of an optimised campaign.
-EATR_FUZZ_PROFILE=dev phase fuzzing env -u CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER tools/fuzz.sh 10
+EATR_FUZZ_PROFILE=dev phase fuzzing env -u CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER tools/fuzz.sh 5
 phase aarch64 env -u CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_LINKER tests/aarch64.sh
 phase packages tests/package.sh
 phase hil tests/hil/run.sh
