@@ -32,7 +32,10 @@ pub mod validate;
 
 pub use model::*;
 pub use robot::BodyGroup;
-pub use validate::{validate, Problem, MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_STATE};
+pub use validate::{
+    validate, Problem, MAX_BUSES, MAX_DOF, MAX_HORIZON, MAX_STATE, REMOTE_FRAME_MARGIN_MS,
+    REMOTE_INFERENCE_MARGIN_MS, REMOTE_SKEW_MARGIN_MS, REMOTE_STATE_MARGIN_MS,
+};
 
 use std::fmt;
 use std::path::{Path, PathBuf};

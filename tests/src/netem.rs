@@ -128,10 +128,6 @@ impl LinkModel {
         })
     }
 
-    pub fn params(&self) -> &LinkParams {
-        &self.params
-    }
-
     pub fn counts(&self) -> LinkCounts {
         self.counts
     }

@@ -119,6 +119,16 @@ struct Direction {
 }
 
 impl Direction {
+    fn new(name: &'static str, model: LinkModel) -> Self {
+        Self {
+            name,
+            model,
+            waiting: VecDeque::new(),
+            oversize: 0,
+            send_errors: 0,
+        }
+    }
+
     /// Reads every frame waiting on `from` and decides each one's fate.
     fn receive(&mut self, from: &OwnedFd, buf: &mut [u8], now_ns: u64) {
         loop {
@@ -194,20 +204,8 @@ fn run(args: &Args) -> Result<(), String> {
         seed,
     };
     let model = |seed| LinkModel::new(params(seed)).map_err(|e| format!("--{e}").replace('_', "-"));
-    let mut a_to_b = Direction {
-        name: "a_to_b",
-        model: model(args.seed)?,
-        waiting: VecDeque::new(),
-        oversize: 0,
-        send_errors: 0,
-    };
-    let mut b_to_a = Direction {
-        name: "b_to_a",
-        model: model(args.seed.wrapping_add(1))?,
-        waiting: VecDeque::new(),
-        oversize: 0,
-        send_errors: 0,
-    };
+    let mut a_to_b = Direction::new("a_to_b", model(args.seed)?);
+    let mut b_to_a = Direction::new("b_to_a", model(args.seed.wrapping_add(1))?);
     let a = packet_socket(&args.a).map_err(|e| format!("--a {}: {e}", args.a))?;
     let b = packet_socket(&args.b).map_err(|e| format!("--b {}: {e}", args.b))?;
     eprintln!(

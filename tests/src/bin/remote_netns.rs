@@ -18,6 +18,10 @@
 //! measurements as JSON with `--out`. Exits 0 only when every scenario passed.
 
 use clap::Parser;
+use eatr_rt_config::{
+    REMOTE_FRAME_MARGIN_MS, REMOTE_INFERENCE_MARGIN_MS, REMOTE_SKEW_MARGIN_MS,
+    REMOTE_STATE_MARGIN_MS,
+};
 use eatr_tests::certs::TestCa;
 use eatr_tests::{bin_path, wait_for, TestSystem};
 use serde_json::{json, Value};
@@ -149,8 +153,10 @@ const SCENARIOS: [Scenario; 5] = [
     },
 ];
 
-/// The executor's tick, ms (the default config's 10 Hz).
+/// The executor's tick and the policy's period, ms (the default config's 10 Hz both).
 const TICK_MS: f64 = 100.0;
+/// The camera's period, ms (the default config's 30 Hz).
+const CAMERA_PERIOD_MS: f64 = 1000.0 / 30.0;
 
 fn role<'a>(status: &'a Value, name: &str) -> &'a Value {
     &status["roles"][name]
@@ -183,19 +189,25 @@ fn edit_config(
             "state_timeout_ms = 50.0",
             &format!(
                 "state_timeout_ms = {:.1}",
-                (1000.0 / state_hz + worst_ms + 15.0).max(50.0)
+                (1000.0 / state_hz + worst_ms + REMOTE_STATE_MARGIN_MS).max(50.0)
             ),
             1,
         )
         .replacen(
             "camera_timeout_ms = 200.0",
-            &format!("camera_timeout_ms = {:.1}", (worst_ms + 100.0).max(200.0)),
+            &format!(
+                "camera_timeout_ms = {:.1}",
+                (worst_ms + REMOTE_FRAME_MARGIN_MS).max(200.0)
+            ),
             1,
         )
         .replacen(
             "max_skew_ms = 100.0",
-            // 1000 / min(camera 30 Hz, policy 10 Hz) + D + 30.
-            &format!("max_skew_ms = {:.1}", 130.0 + worst_ms),
+            // The longer of the camera's and the policy's periods, the delay, the margin.
+            &format!(
+                "max_skew_ms = {:.1}",
+                CAMERA_PERIOD_MS.max(TICK_MS) + worst_ms + REMOTE_SKEW_MARGIN_MS
+            ),
             1,
         )
     } else {
@@ -214,10 +226,10 @@ fn edit_config(
     )
 }
 
-/// The robot's chunk deadline for a link: 1000 / policy 10 Hz + 2 D + 150 (docs/remote.md,
-/// "Timeouts"), never below the default 350.
+/// The robot's chunk deadline for a link: the policy's period, the delay both ways and the
+/// inference margin (docs/remote.md, "Timeouts"), never below the default 350.
 fn chunk_deadline_ms(worst_ms: f64) -> f64 {
-    (250.0 + 2.0 * worst_ms).max(350.0)
+    (TICK_MS + 2.0 * worst_ms + REMOTE_INFERENCE_MARGIN_MS).max(350.0)
 }
 
 /// `eatr-netem` in the relay namespace; its counts come back as JSON when it is stopped.
@@ -461,23 +473,16 @@ fn run_scenario(
         measured["robot_out_bytes_per_s"] = json!(counter(robot_end, "remote", "bytes_sent_per_s"));
         measured["messages_lost"] = json!(delta(&w, "remote", "messages_lost"));
         if let Some(h) = &w.host_end {
-            let refused: u64 = role(h, "policy")["counters"]
+            let by_reason: serde_json::Map<String, Value> = role(h, "policy")["counters"]
                 .as_object()
-                .map(|c| {
-                    c.iter()
-                        .filter(|(k, _)| k.starts_with("refused_"))
-                        .filter_map(|(_, v)| v.as_u64())
-                        .sum()
-                })
-                .unwrap_or(0);
+                .into_iter()
+                .flatten()
+                .filter(|(k, v)| k.starts_with("refused_") && v.as_u64() != Some(0))
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect();
+            let refused: u64 = by_reason.values().filter_map(Value::as_u64).sum();
             measured["policy_refusals"] = json!(refused);
-            measured["policy_refusals_by_reason"] =
-                json!(role(h, "policy")["counters"].as_object().map(|c| {
-                    c.iter()
-                        .filter(|(k, v)| k.starts_with("refused_") && v.as_u64() != Some(0))
-                        .map(|(k, v)| (k.clone(), v.clone()))
-                        .collect::<serde_json::Map<_, _>>()
-                }));
+            measured["policy_refusals_by_reason"] = Value::Object(by_reason);
             measured["policy_latency_ms_p50"] = role(h, "policy")["latency_ms_p50"].clone();
         }
         // The rows dropped follow the latency: the extra latency over the local policy's,
@@ -497,10 +502,7 @@ fn run_scenario(
         }
     }
     if scenario.cut {
-        let pids: Vec<Value> = ["executor", "remote", "capture", "proprio"]
-            .iter()
-            .map(|r| role(&w.end, r)["pid"].clone())
-            .collect();
+        let pids = role_pids(&w.end);
         let accepted_before = counter(&w.end, "executor", "chunks_accepted");
         let cut_at = Instant::now();
         match set_link(args, false) {
@@ -534,10 +536,7 @@ fn run_scenario(
                         robot.log_tail(20)
                     )),
                     Some(s) => {
-                        let now: Vec<Value> = ["executor", "remote", "capture", "proprio"]
-                            .iter()
-                            .map(|r| role(&s, r)["pid"].clone())
-                            .collect();
+                        let now = role_pids(&s);
                         if now != pids {
                             failures.push(format!("roles restarted: {pids:?} -> {now:?}"));
                         }
@@ -555,10 +554,10 @@ fn run_scenario(
     if let Some(relay) = relay {
         let counts = relay.stop();
         if let Some(link) = scenario.link {
-            let lost = counts["a_to_b"]["lost"].as_u64().unwrap_or(0)
-                + counts["b_to_a"]["lost"].as_u64().unwrap_or(0);
-            let oversize = counts["a_to_b"]["oversize"].as_u64().unwrap_or(0)
-                + counts["b_to_a"]["oversize"].as_u64().unwrap_or(0);
+            let (lost, oversize) = (
+                relay_total(&counts, "lost"),
+                relay_total(&counts, "oversize"),
+            );
             if counts.is_null() {
                 failures.push("eatr-netem printed no counts".into());
             } else if link.loss > 0.0 && lost == 0 {
@@ -573,6 +572,22 @@ fn run_scenario(
         measured["relay"] = counts;
     }
     Outcome { measured, failures }
+}
+
+/// One of eatr-netem's counts, both directions together.
+fn relay_total(counts: &Value, name: &str) -> u64 {
+    ["a_to_b", "b_to_a"]
+        .iter()
+        .map(|d| counts[d][name].as_u64().unwrap_or(0))
+        .sum()
+}
+
+/// The pids of the robot's roles a cut link must not restart.
+fn role_pids(status: &Value) -> Vec<Value> {
+    ["executor", "remote", "capture", "proprio"]
+        .iter()
+        .map(|r| role(status, r)["pid"].clone())
+        .collect()
 }
 
 fn summary(m: &Value) -> String {
@@ -592,17 +607,11 @@ fn summary(m: &Value) -> String {
             f("robot_out_bytes_per_s") / 1000.0
         );
     }
-    if let Some(relay) = m["relay"].as_object() {
-        let sum = |k: &str| {
-            relay
-                .values()
-                .map(|d| d[k].as_u64().unwrap_or(0))
-                .sum::<u64>()
-        };
+    if m["relay"].is_object() {
+        let lost = relay_total(&m["relay"], "lost");
         line += &format!(
-            ", relay lost {} of {} frames",
-            sum("lost"),
-            sum("lost") + sum("delivered")
+            ", relay lost {lost} of {} frames",
+            lost + relay_total(&m["relay"], "delivered")
         );
     }
     if !m["cut_to_hold_s"].is_null() {
