@@ -278,7 +278,12 @@ impl TestSystem {
 impl Drop for TestSystem {
     fn drop(&mut self) {
         self.stop_all();
-        let _ = std::fs::remove_dir_all(&self.dir);
+        // `EATR_TEST_KEEP=1` keeps the config and logs for a look after the test.
+        if std::env::var_os("EATR_TEST_KEEP").is_some_and(|v| v == "1") {
+            eprintln!("kept {}", self.dir.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 

@@ -339,6 +339,11 @@ pub struct RemoteCounters {
     /// Bytes sent and received over the last second.
     pub bytes_sent_per_s: u64,
     pub bytes_received_per_s: u64,
+    /// Robot side: stereo pairs sent, and their bytes on the wire (envelope and both encoded
+    /// views): `stereo_bytes_sent / stereo_sent` is what one pair costs at `remote.views` and
+    /// `remote.jpeg_quality`.
+    pub stereo_sent: u64,
+    pub stereo_bytes_sent: u64,
     /// Samples the peer sent that never arrived (sequence gaps).
     pub messages_lost: u64,
     /// Messages older than one already republished (reordered, duplicated): dropped.

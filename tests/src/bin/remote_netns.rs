@@ -1,10 +1,17 @@
 //! `eatr-remote-netns`: the remote-inference scenarios over real networking (issue 18,
-//! docs/remote.md). tests/remote/run.sh makes three network namespaces — the robot, a relay
-//! and the policy host, the relay joined to each by a veth pair on link-local addresses — and
-//! runs this binary; each scenario here starts the two systems in their namespaces (the robot:
-//! `eatrd up --sim` with the remote role; the policy host: the remote role and the policy),
-//! puts `eatr-netem` in the relay with the scenario's delay, jitter and loss, measures the
-//! robot's executor and link over a window, and checks:
+//! docs/remote.md). tests/remote/run.sh makes the network namespaces and runs this binary;
+//! each scenario here starts the two systems in their namespaces (the robot: `eatrd up --sim`
+//! with the remote role; the policy host: the remote role and the policy), gives the link the
+//! scenario's delay, jitter and loss, measures the robot's executor and link over a window,
+//! and checks what follows. The link is shaped one of two ways (`--shaper`):
+//!
+//! - `relay`: a third namespace between the two hosts, joined to each by a veth pair, where
+//!   `eatr-netem` delays and drops the frames (this host's kernel has no `sch_netem`);
+//! - `tc`: one veth pair between the hosts and the kernel's `netem` qdisc on each end — in
+//!   Debian's kernel under qemu (tests/remote/run.sh --tc-netem boots it), where `--patience`
+//!   stretches every timeout as the CAN HIL does and lightens the simulation.
+//!
+//! The checks:
 //!
 //! - the executor follows the remote chunks the whole window (RUNNING or DRAINING between two
 //!   chunks, never HOLD, SAFE or STARTING), at the policy's rate;
@@ -22,6 +29,7 @@ use eatr_rt_config::{
     REMOTE_FRAME_MARGIN_MS, REMOTE_INFERENCE_MARGIN_MS, REMOTE_SKEW_MARGIN_MS,
     REMOTE_STATE_MARGIN_MS,
 };
+use eatr_tests::can_scenario::replace_once;
 use eatr_tests::certs::TestCa;
 use eatr_tests::{bin_path, wait_for, TestSystem};
 use serde_json::{json, Value};
@@ -39,15 +47,29 @@ struct Args {
     /// The policy host's network namespace.
     #[arg(long)]
     policy_ns: String,
-    /// The relay's network namespace (eatr-netem runs there).
-    #[arg(long)]
-    relay_ns: String,
-    /// The relay's interface towards the robot.
-    #[arg(long)]
-    relay_robot_if: String,
-    /// The relay's interface towards the policy host.
-    #[arg(long)]
-    relay_policy_if: String,
+    /// What delays and drops the link's packets.
+    #[arg(long, value_enum, default_value_t = ShaperKind::Relay)]
+    shaper: ShaperKind,
+    /// `relay`: the relay's network namespace (eatr-netem runs there).
+    #[arg(long, required_if_eq("shaper", "relay"))]
+    relay_ns: Option<String>,
+    /// `relay`: the relay's interface towards the robot.
+    #[arg(long, required_if_eq("shaper", "relay"))]
+    relay_robot_if: Option<String>,
+    /// `relay`: the relay's interface towards the policy host.
+    #[arg(long, required_if_eq("shaper", "relay"))]
+    relay_policy_if: Option<String>,
+    /// `tc`: the robot's end of the veth pair (its netem qdisc delays what the robot sends).
+    #[arg(long, required_if_eq("shaper", "tc"))]
+    robot_if: Option<String>,
+    /// `tc`: the policy host's end of the veth pair.
+    #[arg(long, required_if_eq("shaper", "tc"))]
+    policy_if: Option<String>,
+    /// Every timeout and wait times this, and with more than 1 a lighter simulation (camera,
+    /// physics, IMU and the remote role's loop slower): for an emulated machine (8 under
+    /// qemu's TCG, as the CAN HIL).
+    #[arg(long, default_value_t = 1.0, value_parser = patience_in_range)]
+    patience: f64,
     /// The robot's address (the policy host dials it).
     #[arg(long)]
     robot_addr: String,
@@ -57,7 +79,8 @@ struct Args {
     /// Seconds measured per scenario, after the system runs (5..=600).
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(5..=600))]
     seconds: u64,
-    /// Only these scenarios (repeatable): local, direct, delay-20ms, delay-50ms, delay-100ms.
+    /// Only these scenarios (repeatable): local, direct, direct-q50, direct-q95, direct-png,
+    /// delay-20ms, delay-50ms, delay-100ms.
     #[arg(long)]
     only: Vec<String>,
     /// Seed of the relay's loss and jitter draws.
@@ -68,7 +91,24 @@ struct Args {
     out: Option<std::path::PathBuf>,
 }
 
-/// One link: the relay's one-way delay, jitter and loss, each direction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ShaperKind {
+    /// eatr-netem in a relay namespace.
+    Relay,
+    /// The kernel's netem qdisc on both ends of one veth pair.
+    Tc,
+}
+
+fn patience_in_range(text: &str) -> Result<f64, String> {
+    let k: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if (1.0..=50.0).contains(&k) {
+        Ok(k)
+    } else {
+        Err(format!("{k} is outside 1..=50"))
+    }
+}
+
+/// One scenario: the link (one-way delay, jitter and loss, each direction) and the views.
 #[derive(Clone, Copy, Debug)]
 struct Scenario {
     name: &'static str,
@@ -78,7 +118,34 @@ struct Scenario {
     cut: bool,
     /// `remote.state_hz`: a slow link gets fewer states (docs/remote.md, "Bandwidth").
     state_hz: f64,
+    /// `remote.views` and `remote.jpeg_quality`.
+    views: Views,
 }
+
+#[derive(Clone, Copy, Debug)]
+enum Views {
+    Jpeg(u8),
+    Png,
+}
+
+impl Views {
+    fn table(self) -> String {
+        match self {
+            Views::Jpeg(quality) => format!("views = \"jpeg\"\njpeg_quality = {quality}\n"),
+            Views::Png => "views = \"png\"\n".to_string(),
+        }
+    }
+}
+
+/// The default views (docs/remote.md): JPEG at quality 85.
+const JPEG_85: Views = Views::Jpeg(85);
+/// A link without delay or loss: the quality scenarios' (the bytes of a pair do not depend on
+/// the link).
+const DIRECT: Link = Link {
+    delay_ms: 0.0,
+    jitter_ms: 0.0,
+    loss: 0.0,
+};
 
 #[derive(Clone, Copy, Debug)]
 struct Link {
@@ -104,22 +171,41 @@ impl Link {
     }
 }
 
-const SCENARIOS: [Scenario; 5] = [
+const SCENARIOS: [Scenario; 8] = [
     Scenario {
         name: "local",
         link: None,
         cut: false,
         state_hz: 200.0,
+        views: JPEG_85,
     },
     Scenario {
         name: "direct",
-        link: Some(Link {
-            delay_ms: 0.0,
-            jitter_ms: 0.0,
-            loss: 0.0,
-        }),
+        link: Some(DIRECT),
         cut: false,
         state_hz: 200.0,
+        views: JPEG_85,
+    },
+    Scenario {
+        name: "direct-q50",
+        link: Some(DIRECT),
+        cut: false,
+        state_hz: 200.0,
+        views: Views::Jpeg(50),
+    },
+    Scenario {
+        name: "direct-q95",
+        link: Some(DIRECT),
+        cut: false,
+        state_hz: 200.0,
+        views: Views::Jpeg(95),
+    },
+    Scenario {
+        name: "direct-png",
+        link: Some(DIRECT),
+        cut: false,
+        state_hz: 200.0,
+        views: Views::Png,
     },
     Scenario {
         name: "delay-20ms",
@@ -128,8 +214,9 @@ const SCENARIOS: [Scenario; 5] = [
             jitter_ms: 5.0,
             loss: 0.01,
         }),
-        cut: false,
+        cut: true,
         state_hz: 200.0,
+        views: JPEG_85,
     },
     Scenario {
         name: "delay-50ms",
@@ -140,6 +227,7 @@ const SCENARIOS: [Scenario; 5] = [
         }),
         cut: true,
         state_hz: 200.0,
+        views: JPEG_85,
     },
     Scenario {
         name: "delay-100ms",
@@ -150,13 +238,16 @@ const SCENARIOS: [Scenario; 5] = [
         }),
         cut: false,
         state_hz: 50.0,
+        // A slow link gets the smaller pairs too (docs/remote.md, "Bandwidth").
+        views: Views::Jpeg(50),
     },
 ];
 
 /// The executor's tick and the policy's period, ms (the default config's 10 Hz both).
 const TICK_MS: f64 = 100.0;
-/// The camera's period, ms (the default config's 30 Hz).
-const CAMERA_PERIOD_MS: f64 = 1000.0 / 30.0;
+/// The remote role's loop and its states at most, Hz, with `--patience` above 1: under
+/// emulation a cycle costs ~20x.
+const PATIENT_REMOTE_RATE_HZ: f64 = 50.0;
 
 fn role<'a>(status: &'a Value, name: &str) -> &'a Value {
     &status["roles"][name]
@@ -175,113 +266,260 @@ fn mode(status: &Value) -> String {
         .to_string()
 }
 
-/// The config text of one side: prefixes are the system's own; `[remote]` and the timeouts
-/// docs/remote.md ("Timeouts") asks of a link whose worst one-way delay is `worst_ms`.
-fn edit_config(
-    text: String,
-    remote_table: &str,
+/// How one scenario configures both sides.
+struct Setup {
+    /// The worst one-way delay of the link, ms (0 without one).
     worst_ms: f64,
+    /// `remote.state_hz`.
     state_hz: f64,
-    policy_host: bool,
-) -> String {
-    let text = if policy_host {
-        text.replacen(
-            "state_timeout_ms = 50.0",
-            &format!(
-                "state_timeout_ms = {:.1}",
-                (1000.0 / state_hz + worst_ms + REMOTE_STATE_MARGIN_MS).max(50.0)
-            ),
-            1,
-        )
-        .replacen(
-            "camera_timeout_ms = 200.0",
-            &format!(
-                "camera_timeout_ms = {:.1}",
-                (worst_ms + REMOTE_FRAME_MARGIN_MS).max(200.0)
-            ),
-            1,
-        )
-        .replacen(
-            "max_skew_ms = 100.0",
-            // The longer of the camera's and the policy's periods, the delay, the margin.
-            &format!(
-                "max_skew_ms = {:.1}",
-                CAMERA_PERIOD_MS.max(TICK_MS) + worst_ms + REMOTE_SKEW_MARGIN_MS
-            ),
-            1,
-        )
-    } else {
-        text.replacen(
-            "chunk_deadline_ms = 350.0",
-            &format!("chunk_deadline_ms = {:.1}", chunk_deadline_ms(worst_ms)),
-            1,
-        )
-    };
-    if remote_table.is_empty() {
-        return text;
-    }
-    // `link_delay_ms` first: the table ends with `[remote.tls]`.
-    format!(
-        "{text}\n[remote]\nlink_delay_ms = {worst_ms:.1}\nstate_hz = {state_hz:.1}\n{remote_table}"
-    )
+    /// The camera's rate, Hz.
+    camera_rate_hz: f64,
+    patience: f64,
 }
 
-/// The robot's chunk deadline for a link: the policy's period, the delay both ways and the
-/// inference margin (docs/remote.md, "Timeouts"), never below the default 350.
-fn chunk_deadline_ms(worst_ms: f64) -> f64 {
-    (TICK_MS + 2.0 * worst_ms + REMOTE_INFERENCE_MARGIN_MS).max(350.0)
-}
-
-/// `eatr-netem` in the relay namespace; its counts come back as JSON when it is stopped.
-struct Relay {
-    child: Child,
-}
-
-impl Relay {
-    fn start(args: &Args, link: Link, log: &std::path::Path) -> Result<Self, String> {
-        let log = std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
-        let child = Command::new("ip")
-            .args(["netns", "exec", &args.relay_ns])
-            .arg(bin_path("eatr-netem"))
-            .args(["--a", &args.relay_robot_if, "--b", &args.relay_policy_if])
-            .args(["--delay-ms", &link.delay_ms.to_string()])
-            .args(["--jitter-ms", &link.jitter_ms.to_string()])
-            .args(["--loss", &link.loss.to_string()])
-            .args(["--seed", &args.seed.to_string()])
-            .args(["--duration-s", "900"])
-            .stdout(Stdio::piped())
-            .stderr(log)
-            .spawn()
-            .map_err(|e| format!("start eatr-netem: {e}"))?;
-        Ok(Self { child })
+impl Setup {
+    fn new(scenario: &Scenario, patience: f64) -> Self {
+        let slow = patience > 1.0;
+        Self {
+            worst_ms: scenario.link.map_or(0.0, Link::worst_one_way_ms),
+            state_hz: if slow {
+                scenario.state_hz.min(PATIENT_REMOTE_RATE_HZ)
+            } else {
+                scenario.state_hz
+            },
+            // As the CAN HIL: frames stay younger than the stretched camera timeout.
+            camera_rate_hz: if slow { 15.0 / patience } else { 30.0 },
+            patience,
+        }
     }
 
-    /// Stops the relay and returns its counts.
+    /// The robot's chunk deadline: the policy's period, the delay both ways and the inference
+    /// margin (docs/remote.md, "Timeouts"), never below the default 350, times the patience.
+    fn chunk_deadline_ms(&self) -> f64 {
+        (TICK_MS + 2.0 * self.worst_ms + REMOTE_INFERENCE_MARGIN_MS).max(350.0) * self.patience
+    }
+
+    /// The config text of one side: prefixes are the system's own; `[remote]` and the
+    /// timeouts docs/remote.md ("Timeouts") asks of the link, each times the patience.
+    fn edit(&self, text: String, remote_table: &str) -> String {
+        let (k, worst_ms) = (self.patience, self.worst_ms);
+        let frame_period_ms = 1000.0 / self.camera_rate_hz.min(1000.0 / TICK_MS);
+        // Both sides get every edit: the local scenario's robot runs the policy too, and a key
+        // of a role a side does not run changes nothing there.
+        let edits = [
+            ("chunk_deadline_ms = 350.0", self.chunk_deadline_ms()),
+            ("proprio_timeout_ms = 50.0", 50.0 * k),
+            ("joint_timeout_ms = 50.0", 50.0 * k),
+            ("command_timeout_ms = 300.0", 300.0 * k),
+            (
+                "state_timeout_ms = 50.0",
+                (1000.0 / self.state_hz + worst_ms + REMOTE_STATE_MARGIN_MS).max(50.0) * k,
+            ),
+            (
+                "camera_timeout_ms = 200.0",
+                (worst_ms + REMOTE_FRAME_MARGIN_MS).max(200.0) * k,
+            ),
+            // The newest frame can be a frame period older than the newest state, plus the
+            // delay and the margin.
+            (
+                "max_skew_ms = 100.0",
+                (frame_period_ms + worst_ms + REMOTE_SKEW_MARGIN_MS).max(100.0) * k,
+            ),
+        ];
+        let mut text = text;
+        for (from, value) in edits {
+            let key = from.split(" = ").next().expect("key = value");
+            text = replace_once(&text, from, &format!("{key} = {value:.1}"));
+        }
+        if k > 1.0 {
+            // As the CAN HIL: physics at twice the bus rate, the IMU at the bus rate, so the
+            // emulated CPUs serve the loops that must keep time.
+            for (from, to) in [
+                (
+                    "rate_hz = 30.0",
+                    format!("rate_hz = {:.2}", self.camera_rate_hz),
+                ),
+                ("bus_rate_hz = 200.0", "bus_rate_hz = 100.0".to_string()),
+                (
+                    "physics_rate_hz = 500.0",
+                    "physics_rate_hz = 200.0".to_string(),
+                ),
+                ("imu_rate_hz = 200.0", "imu_rate_hz = 100.0".to_string()),
+                (
+                    "reply_window_ms = 2.0",
+                    format!("reply_window_ms = {:.1}", (2.0 * k).min(8.0)),
+                ),
+                (
+                    "silent_timeout_s = 10.0",
+                    format!("silent_timeout_s = {:.1}", 10.0 * k),
+                ),
+                (
+                    "ready_timeout_s = 20.0",
+                    format!("ready_timeout_s = {:.1}", 20.0 * k),
+                ),
+            ] {
+                text = replace_once(&text, from, &to);
+            }
+        }
+        if remote_table.is_empty() {
+            return text;
+        }
+        let mut remote = format!(
+            "link_delay_ms = {worst_ms:.1}\nstate_hz = {:.1}\npeer_timeout_ms = {:.1}\n",
+            self.state_hz,
+            500.0 * k
+        );
+        if k > 1.0 {
+            remote += &format!("rate_hz = {PATIENT_REMOTE_RATE_HZ:.1}\n");
+        }
+        // Its own keys first: the table ends with `[remote.tls]`.
+        format!("{text}\n[remote]\n{remote}{remote_table}")
+    }
+}
+
+/// What delays and drops the link's packets for one scenario; its counts come back as JSON
+/// (`a_to_b` robot to policy host, `b_to_a` back, each `delivered` and `lost`) when stopped.
+enum Shaper<'a> {
+    /// `eatr-netem` in the relay namespace.
+    Relay { args: &'a Args, child: Child },
+    /// The kernel's netem qdisc on each end of the veth pair.
+    Tc { args: &'a Args, link: Link },
+}
+
+impl<'a> Shaper<'a> {
+    fn start(args: &'a Args, link: Link, log: &std::path::Path) -> Result<Self, String> {
+        match args.shaper {
+            ShaperKind::Relay => {
+                let log =
+                    std::fs::File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+                let child = Command::new("ip")
+                    .args(["netns", "exec", relay_arg(&args.relay_ns)])
+                    .arg(bin_path("eatr-netem"))
+                    .args(["--a", relay_arg(&args.relay_robot_if)])
+                    .args(["--b", relay_arg(&args.relay_policy_if)])
+                    .args(["--delay-ms", &link.delay_ms.to_string()])
+                    .args(["--jitter-ms", &link.jitter_ms.to_string()])
+                    .args(["--loss", &link.loss.to_string()])
+                    .args(["--seed", &args.seed.to_string()])
+                    .args(["--duration-s", "900"])
+                    .stdout(Stdio::piped())
+                    .stderr(log)
+                    .spawn()
+                    .map_err(|e| format!("start eatr-netem: {e}"))?;
+                Ok(Self::Relay { args, child })
+            }
+            ShaperKind::Tc => {
+                let shaper = Self::Tc { args, link };
+                shaper.netem("replace", link.loss)?;
+                Ok(shaper)
+            }
+        }
+    }
+
+    /// Cuts the link (`up` false) or restores it: the relay's interface towards the robot goes
+    /// down; netem drops every packet, both ways (a silent link: nothing tells TCP).
+    fn set_link(&self, up: bool) -> Result<(), String> {
+        match self {
+            Self::Relay { args, .. } => {
+                let state = if up { "up" } else { "down" };
+                let dev = relay_arg(&args.relay_robot_if);
+                run(Command::new("ip").args([
+                    "-n",
+                    relay_arg(&args.relay_ns),
+                    "link",
+                    "set",
+                    "dev",
+                    dev,
+                    state,
+                ]))
+            }
+            Self::Tc { link, .. } => self.netem("change", if up { link.loss } else { 1.0 }),
+        }
+    }
+
+    /// `tc qdisc VERB` of both ends' netem with the link's delay and jitter and `loss`.
+    fn netem(&self, verb: &str, loss: f64) -> Result<(), String> {
+        let Self::Tc { args, link } = self else {
+            return Ok(());
+        };
+        for (ns, dev) in tc_ends(args) {
+            run(Command::new("tc")
+                .args(["-n", ns, "qdisc", verb, "dev", dev, "root", "netem"])
+                .args(["delay", &format!("{}ms", link.delay_ms)])
+                .arg(format!("{}ms", link.jitter_ms))
+                .args(["loss", &format!("{}%", 100.0 * loss)]))?;
+        }
+        Ok(())
+    }
+
+    /// Stops shaping and returns the counts.
     fn stop(self) -> Value {
-        // SAFETY: signalling our own child (`ip netns exec` became eatr-netem).
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        match self.child.wait_with_output() {
-            Ok(out) => serde_json::from_slice(&out.stdout).unwrap_or(Value::Null),
-            Err(_) => Value::Null,
+        match self {
+            Self::Relay { child, .. } => {
+                // SAFETY: signalling our own child (`ip netns exec` became eatr-netem).
+                unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+                match child.wait_with_output() {
+                    Ok(out) => serde_json::from_slice(&out.stdout).unwrap_or(Value::Null),
+                    Err(_) => Value::Null,
+                }
+            }
+            Self::Tc { args, .. } => {
+                let mut counts = json!({});
+                for ((ns, dev), direction) in tc_ends(args).into_iter().zip(["a_to_b", "b_to_a"]) {
+                    counts[direction] = netem_counts(ns, dev);
+                    // The next scenario starts on a clean link.
+                    let _ = run(
+                        Command::new("tc").args(["-n", ns, "qdisc", "del", "dev", dev, "root"])
+                    );
+                }
+                counts
+            }
         }
     }
 }
 
-fn set_link(args: &Args, up: bool) -> Result<(), String> {
-    let state = if up { "up" } else { "down" };
-    let status = Command::new("ip")
-        .args(["-n", &args.relay_ns, "link", "set", "dev"])
-        .arg(&args.relay_robot_if)
-        .arg(state)
-        .status()
-        .map_err(|e| format!("ip link set {state}: {e}"))?;
+/// The robot's end first: its qdisc delays what the robot sends.
+fn tc_ends(args: &Args) -> [(&str, &str); 2] {
+    fn dev(d: &Option<String>) -> &str {
+        d.as_deref().expect("--shaper tc requires the interfaces")
+    }
+    [
+        (args.robot_ns.as_str(), dev(&args.robot_if)),
+        (args.policy_ns.as_str(), dev(&args.policy_if)),
+    ]
+}
+
+fn relay_arg(value: &Option<String>) -> &str {
+    value
+        .as_deref()
+        .expect("--shaper relay requires the relay's namespace and interfaces")
+}
+
+/// The packets a netem qdisc sent and dropped (`tc -s -j qdisc show`).
+fn netem_counts(ns: &str, dev: &str) -> Value {
+    let out = Command::new("tc")
+        .args(["-n", ns, "-s", "-j", "qdisc", "show", "dev", dev])
+        .output();
+    let qdiscs: Value = out
+        .ok()
+        .and_then(|o| serde_json::from_slice(&o.stdout).ok())
+        .unwrap_or(Value::Null);
+    qdiscs
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|q| q["kind"] == "netem")
+        .map(|q| json!({ "delivered": q["packets"], "lost": q["drops"] }))
+        .unwrap_or(Value::Null)
+}
+
+fn run(command: &mut Command) -> Result<(), String> {
+    let what = format!("{command:?}");
+    let status = command.status().map_err(|e| format!("{what}: {e}"))?;
     if status.success() {
         Ok(())
     } else {
-        Err(format!(
-            "ip link set {} {state} failed",
-            args.relay_robot_if
-        ))
+        Err(format!("{what} failed ({status})"))
     }
 }
 
@@ -352,16 +590,18 @@ fn run_scenario(
     // A port of its own per scenario: the last one's may still be in TIME_WAIT.
     let port = 27_000 + (std::process::id() % 1000) as u16 * 8 + index as u16;
     let endpoint = format!("tls/{}:{port}", args.robot_addr);
-    let worst_ms = scenario.link.map_or(0.0, Link::worst_one_way_ms);
+    let setup = Setup::new(scenario, args.patience);
+    let k = args.patience;
     let robot_table = match scenario.link {
         Some(_) => format!(
-            "side = \"robot\"\nlisten = [\"{endpoint}\"]\n{}",
+            "side = \"robot\"\nlisten = [\"{endpoint}\"]\n{}{}",
+            scenario.views.table(),
             ca.issue(certs, "robot", &args.robot_addr)
         ),
         None => String::new(),
     };
-    let relay = match scenario.link {
-        Some(link) => match Relay::start(
+    let shaper = match scenario.link {
+        Some(link) => match Shaper::start(
             args,
             link,
             &certs.join(format!("netem-{}.log", scenario.name)),
@@ -379,26 +619,28 @@ fn run_scenario(
     // The policy host's table after the robot's: [remote.tls] closes each (TOML tables).
     let host_table = match scenario.link {
         Some(_) => format!(
-            "side = \"policy\"\nconnect = [\"{endpoint}\"]\n{}",
+            "side = \"policy\"\nconnect = [\"{endpoint}\"]\n{}{}",
+            scenario.views.table(),
             ca.issue(certs, "policy-host", &args.policy_addr)
         ),
         None => String::new(),
     };
     let mut robot = TestSystem::new(&format!("netns-robot-{}", scenario.name), |t| {
-        edit_config(t, &robot_table, worst_ms, scenario.state_hz, false)
+        setup.edit(t, &robot_table)
     });
     robot.in_netns(&args.robot_ns);
     robot.spawn_eatrd_logged(&["up", "--sim"]);
     let mut host = scenario.link.map(|_| {
         let mut host = TestSystem::new(&format!("netns-policy-{}", scenario.name), |t| {
-            edit_config(t, &host_table, worst_ms, scenario.state_hz, true)
+            setup.edit(t, &host_table)
         });
         host.in_netns(&args.policy_ns);
         host.spawn_eatrd_logged(&["up"]);
         host
     });
     let remote = scenario.link.is_some();
-    let ready = wait_for(Duration::from_secs(90), || {
+    // Under emulation TLS and the first chunks take longer, not 8x longer.
+    let ready = wait_for(Duration::from_secs_f64(90.0 + 15.0 * (k - 1.0)), || {
         let (_, s) = robot.status();
         (mode(&s) == "running"
             && counter(&s, "executor", "chunks_accepted") >= 20
@@ -406,14 +648,18 @@ fn run_scenario(
             .then_some(())
     });
     if ready.is_none() {
+        let (_, s) = robot.status();
         failures.push(format!(
-            "the robot never ran on {} chunks:\nrobot: {}\npolicy host: {}",
+            "the robot never ran on {} chunks (executor {}, {} chunks accepted, policy refusals {}):\nrobot: {}\npolicy host: {}",
             if remote { "remote" } else { "local" },
+            mode(&s),
+            counter(&s, "executor", "chunks_accepted"),
+            role(&s, "policy")["counters"],
             robot.log_tail(20),
             host.as_ref().map(|h| h.log_tail(20)).unwrap_or_default()
         ));
-        if let Some(r) = relay {
-            r.stop();
+        if let Some(shaper) = shaper {
+            shaper.stop();
         }
         return Outcome {
             measured: Value::Null,
@@ -438,6 +684,8 @@ fn run_scenario(
     let (latency_p50, latency_p99) = (latency_ms("p50"), latency_ms("p99"));
     let mut measured = json!({
         "scenario": scenario.name,
+        "shaper": scenario.link.map(|_| format!("{:?}", args.shaper).to_lowercase()),
+        "patience": k,
         "delay_ms": scenario.link.map(|l| l.delay_ms),
         "jitter_ms": scenario.link.map(|l| l.jitter_ms),
         "loss": scenario.link.map(|l| l.loss),
@@ -450,6 +698,14 @@ fn run_scenario(
         "deadline_misses": role(&w.end, "executor")["deadline_misses"].as_u64().unwrap_or(0)
             .saturating_sub(role(&w.start, "executor")["deadline_misses"].as_u64().unwrap_or(0)),
     });
+    // A restarted role would also reset its counters under the deltas above.
+    if role_pids(&w.start) != role_pids(&w.end) {
+        failures.push(format!(
+            "roles restarted during the window: {:?} -> {:?}",
+            role_pids(&w.start),
+            role_pids(&w.end)
+        ));
+    }
     if w.following < w.samples {
         failures.push(format!(
             "the executor left RUNNING/DRAINING for {:?} in {} of {} samples",
@@ -459,7 +715,7 @@ fn run_scenario(
         ));
     }
     // Fewer than one a chunk deadline and the executor drains away: the link must carry that.
-    let deadline_ms = chunk_deadline_ms(worst_ms);
+    let deadline_ms = setup.chunk_deadline_ms();
     if chunks_per_s < 1000.0 / deadline_ms {
         failures.push(format!(
             "{chunks_per_s:.2} chunks/s accepted, fewer than one a chunk deadline ({deadline_ms} ms)"
@@ -472,6 +728,14 @@ fn run_scenario(
             role(robot_end, "remote")["counters"]["clock_offset_us"].clone();
         measured["robot_out_bytes_per_s"] = json!(counter(robot_end, "remote", "bytes_sent_per_s"));
         measured["messages_lost"] = json!(delta(&w, "remote", "messages_lost"));
+        let pairs = delta(&w, "remote", "stereo_sent");
+        measured["stereo_pairs_per_s"] = json!(pairs as f64 / args.seconds as f64);
+        measured["stereo_kb_per_pair"] =
+            json!(delta(&w, "remote", "stereo_bytes_sent") as f64 / pairs.max(1) as f64 / 1000.0);
+        measured["views"] = json!(match scenario.views {
+            Views::Jpeg(quality) => format!("jpeg q{quality}"),
+            Views::Png => "png".to_string(),
+        });
         if let Some(h) = &w.host_end {
             let by_reason: serde_json::Map<String, Value> = role(h, "policy")["counters"]
                 .as_object()
@@ -505,25 +769,27 @@ fn run_scenario(
         let pids = role_pids(&w.end);
         let accepted_before = counter(&w.end, "executor", "chunks_accepted");
         let cut_at = Instant::now();
-        match set_link(args, false) {
+        let shaper = shaper.as_ref().expect("a cut scenario has a link");
+        match shaper.set_link(false) {
             Err(e) => failures.push(e),
             Ok(()) => {
-                let held = wait_for(Duration::from_secs(20), || {
+                let held = wait_for(Duration::from_secs_f64(20.0 * k), || {
                     let (_, s) = robot.status();
                     (mode(&s) == "hold" && counter(&s, "remote", "peer_up") == 0).then_some(())
                 });
                 let hold_s = cut_at.elapsed().as_secs_f64();
                 if held.is_none() {
                     failures.push(format!(
-                        "no HOLD 20 s after the link was cut:\n{}",
+                        "no HOLD {:.0} s after the link was cut:\n{}",
+                        20.0 * k,
                         robot.log_tail(20)
                     ));
                 }
                 let back_at = Instant::now();
-                if let Err(e) = set_link(args, true) {
+                if let Err(e) = shaper.set_link(true) {
                     failures.push(e);
                 }
-                let resumed = wait_for(Duration::from_secs(60), || {
+                let resumed = wait_for(Duration::from_secs_f64(60.0 * k), || {
                     let (_, s) = robot.status();
                     (mode(&s) == "running"
                         && counter(&s, "remote", "reconnects") >= 1
@@ -532,7 +798,8 @@ fn run_scenario(
                 });
                 match resumed {
                     None => failures.push(format!(
-                        "not RUNNING again 60 s after the link came back:\n{}",
+                        "not RUNNING again {:.0} s after the link came back:\n{}",
+                        60.0 * k,
                         robot.log_tail(20)
                     )),
                     Some(s) => {
@@ -551,17 +818,17 @@ fn run_scenario(
     if let Some(h) = host.as_mut() {
         h.stop_all();
     }
-    if let Some(relay) = relay {
-        let counts = relay.stop();
+    if let Some(shaper) = shaper {
+        let counts = shaper.stop();
         if let Some(link) = scenario.link {
             let (lost, oversize) = (
                 relay_total(&counts, "lost"),
                 relay_total(&counts, "oversize"),
             );
             if counts.is_null() {
-                failures.push("eatr-netem printed no counts".into());
+                failures.push("the link's shaper gave no counts".into());
             } else if link.loss > 0.0 && lost == 0 {
-                failures.push("the relay lost no frame: the loss never happened".into());
+                failures.push("the shaper lost no packet: the loss never happened".into());
             }
             if oversize > 0 {
                 failures.push(format!(
@@ -569,7 +836,7 @@ fn run_scenario(
                 ));
             }
         }
-        measured["relay"] = counts;
+        measured["shaper"] = counts;
     }
     Outcome { measured, failures }
 }
@@ -607,11 +874,19 @@ fn summary(m: &Value) -> String {
             f("robot_out_bytes_per_s") / 1000.0
         );
     }
-    if m["relay"].is_object() {
-        let lost = relay_total(&m["relay"], "lost");
+    if !m["stereo_kb_per_pair"].is_null() {
         line += &format!(
-            ", relay lost {lost} of {} frames",
-            lost + relay_total(&m["relay"], "delivered")
+            ", {} {:.1} KB/pair at {:.1} pairs/s",
+            m["views"].as_str().unwrap_or("?"),
+            f("stereo_kb_per_pair"),
+            f("stereo_pairs_per_s")
+        );
+    }
+    if m["shaper"].is_object() {
+        let lost = relay_total(&m["shaper"], "lost");
+        line += &format!(
+            ", shaper lost {lost} of {} packets",
+            lost + relay_total(&m["shaper"], "delivered")
         );
     }
     if !m["cut_to_hold_s"].is_null() {

@@ -163,6 +163,12 @@ fn remote_details(r: &RemoteHealth) -> String {
             c.obs_to_chunk_us_p99 as f64 / 1000.0
         );
     }
+    if c.stereo_sent > 0 {
+        line += &format!(
+            " stereo={:.1}KB/pair",
+            c.stereo_bytes_sent as f64 / c.stereo_sent as f64 / 1000.0
+        );
+    }
     line
 }
 

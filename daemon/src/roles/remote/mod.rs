@@ -137,6 +137,10 @@ impl Tx {
                 self.counters.messages_sent += 1;
                 self.counters.bytes_sent += bytes.len() as u64;
                 self.sent.add(now_ns, bytes.len());
+                if stream == Stream::Stereo {
+                    self.counters.stereo_sent += 1;
+                    self.counters.stereo_bytes_sent += bytes.len() as u64;
+                }
                 if !matches!(stream, Stream::Ping | Stream::Pong | Stream::FrameAck) {
                     self.delivered += 1;
                 }
