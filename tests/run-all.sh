@@ -59,10 +59,12 @@ phase tests cargo test --workspace --release --features eatr-sim/mujoco -- \
 phase "fault injection and soak" cargo test --workspace --release --features eatr-sim/mujoco \
     --test multiprocess -- --nocapture --test-threads 1 fault_injection:: soak::
 # The policy on another host over real networking: network namespaces joined through a
-# user-space relay with delay, jitter and loss (tests/remote/run.sh). JPEG's other qualities
-# only change a number (BENCHMARKS.md measures them); PNG is another codec.
-phase remote tests/remote/run.sh --seconds 10 --only local --only direct --only direct-png \
-    --only delay-20ms --only delay-50ms --only delay-100ms
+# user-space relay with delay, jitter and loss (tests/remote/run.sh). The views at other
+# qualities are measured for BENCHMARKS.md, not gated on (their codecs have unit tests): each
+# window through Zenoh's TLS link is a chance of its data race aborting a role (docs/remote.md,
+# "Known problems"), which the scenario counts as a failure.
+phase remote tests/remote/run.sh --seconds 10 --only local --only direct --only delay-20ms \
+    --only delay-50ms --only delay-100ms
 # The same over the kernel's netem (in the HIL's VM where this kernel has no sch_netem).
 # delay-50ms is too close to the executor's horizon under emulation to gate on (docs/remote.md).
 phase "remote (tc netem)" tests/remote/run.sh --tc-netem --seconds 10 --only local --only delay-20ms

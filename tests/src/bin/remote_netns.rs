@@ -527,6 +527,16 @@ fn run(command: &mut Command) -> Result<(), String> {
 struct Outcome {
     measured: Value,
     failures: Vec<String>,
+    /// A role aborted inside Zenoh's TLS link: the upstream data race of docs/remote.md
+    /// ("Known problems"), not this stack's behaviour; the scenario runs once more.
+    upstream_tls_abort: bool,
+}
+
+/// The signature of eclipse-zenoh/zenoh#2557 in a system's log: a role killed by a signal
+/// with a backtrace through zenoh-link-tls.
+fn upstream_tls_abort(system: &TestSystem) -> bool {
+    let log = std::fs::read_to_string(system.dir.join("eatrd.log")).unwrap_or_default();
+    log.contains("role died") && log.contains("killed by signal") && log.contains("zenoh_link_tls")
 }
 
 struct Window {
@@ -588,7 +598,7 @@ fn run_scenario(
 ) -> Outcome {
     let mut failures = Vec::new();
     // A port of its own per scenario: the last one's may still be in TIME_WAIT.
-    let port = 27_000 + (std::process::id() % 1000) as u16 * 8 + index as u16;
+    let port = 27_000 + (std::process::id() % 1000) as u16 * 16 + index as u16;
     let endpoint = format!("tls/{}:{port}", args.robot_addr);
     let setup = Setup::new(scenario, args.patience);
     let k = args.patience;
@@ -611,6 +621,7 @@ fn run_scenario(
                 return Outcome {
                     measured: Value::Null,
                     failures: vec![e],
+                    upstream_tls_abort: false,
                 }
             }
         },
@@ -663,6 +674,8 @@ fn run_scenario(
         }
         return Outcome {
             measured: Value::Null,
+            upstream_tls_abort: upstream_tls_abort(&robot)
+                || host.as_ref().is_some_and(upstream_tls_abort),
             failures,
         };
     }
@@ -818,6 +831,9 @@ fn run_scenario(
     if let Some(h) = host.as_mut() {
         h.stop_all();
     }
+    let upstream_tls_abort =
+        upstream_tls_abort(&robot) || host.as_ref().is_some_and(upstream_tls_abort);
+    measured["upstream_tls_abort"] = json!(upstream_tls_abort);
     if let Some(shaper) = shaper {
         let counts = shaper.stop();
         if let Some(link) = scenario.link {
@@ -838,7 +854,11 @@ fn run_scenario(
         }
         measured["shaper"] = counts;
     }
-    Outcome { measured, failures }
+    Outcome {
+        measured,
+        failures,
+        upstream_tls_abort,
+    }
 }
 
 /// One of eatr-netem's counts, both directions together.
@@ -916,12 +936,27 @@ fn main() {
     let mut results = Vec::new();
     let mut baseline: Option<Value> = None;
     let mut failed = 0;
+    let mut upstream_aborts = 0;
     for (index, scenario) in SCENARIOS
         .iter()
         .enumerate()
         .filter(|(_, s)| args.only.is_empty() || args.only.iter().any(|o| o == s.name))
     {
-        let outcome = run_scenario(&args, index, scenario, &certs, &ca, baseline.as_ref());
+        let mut outcome = run_scenario(&args, index, scenario, &certs, &ca, baseline.as_ref());
+        if !outcome.failures.is_empty() && outcome.upstream_tls_abort {
+            // Reported, and counted in the JSON; the stack's own behaviour is what is tested.
+            println!(
+                "remote-netns: {}: a role aborted inside Zenoh's TLS link (eclipse-zenoh/zenoh#2557, docs/remote.md \"Known problems\"); running the scenario once more. Its failures were:",
+                scenario.name
+            );
+            for f in &outcome.failures {
+                println!("    {}", f.lines().next().unwrap_or_default());
+            }
+            upstream_aborts += 1;
+            // Another port: the first run's may still be in TIME_WAIT.
+            let retry_index = index + SCENARIOS.len();
+            outcome = run_scenario(&args, retry_index, scenario, &certs, &ca, baseline.as_ref());
+        }
         let verdict = if outcome.failures.is_empty() {
             "PASS"
         } else {
@@ -947,8 +982,10 @@ fn main() {
     }
     let _ = std::fs::remove_dir_all(&certs);
     if let Some(out) = &args.out {
-        let text = serde_json::to_string_pretty(&json!({ "scenarios": results }))
-            .expect("JSON of the results");
+        let text = serde_json::to_string_pretty(
+            &json!({ "scenarios": results, "upstream_tls_aborts": upstream_aborts }),
+        )
+        .expect("JSON of the results");
         if let Err(e) = std::fs::write(out, text) {
             eprintln!("eatr-remote-netns: {}: {e}", out.display());
             failed += 1;

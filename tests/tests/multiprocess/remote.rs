@@ -142,6 +142,70 @@ fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
     assert_eq!(counter(&resumed, "remote", "decode_errors"), 0);
 }
 
+/// The robot's remote role dies (SIGKILL) and the supervisor restarts it: its streams start
+/// again from seq 1 in a new Zenoh session, whose first messages go out before the policy
+/// host has subscribed to it again, so the policy host never sees a 1 — it must still take
+/// the new writer's messages (not refuse them as older than the dead one's) and the robot run
+/// on its chunks again.
+#[test]
+fn a_restarted_robot_remote_role_is_followed_again() {
+    let port = free_port();
+    let mut robot = TestSystem::new("remote-restart-robot", |t| {
+        with_remote(
+            t,
+            &format!("side = \"robot\"\nlisten = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+    });
+    let mut policy_host = TestSystem::new("remote-restart-policy", |t| {
+        with_remote(
+            t,
+            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+    });
+    robot.spawn_eatrd_logged(&["up", "--sim"]);
+    policy_host.spawn_eatrd_logged(&["up"]);
+    let running = wait_for(Duration::from_secs(60), || {
+        let (_, status) = robot.status();
+        (role(&status, "executor")["mode"] == "running"
+            && counter(&status, "executor", "chunks_accepted") >= 10)
+            .then_some(status)
+    })
+    .unwrap_or_else(|| panic!("the robot never ran:\n{}", robot.log_tail(30)));
+    let remote_pid = role(&running, "remote")["pid"]
+        .as_i64()
+        .expect("remote pid") as i32;
+    // SAFETY: a signal to the robot's remote role, a child of the system this test started.
+    assert_eq!(unsafe { libc::kill(remote_pid, libc::SIGKILL) }, 0);
+    let accepted_at_kill = counter(&running, "executor", "chunks_accepted");
+    // The buffer's 3 s pass while the role restarts; what matters is that chunks come again.
+    let resumed = wait_for(Duration::from_secs(30), || {
+        let (_, status) = robot.status();
+        (counter(&status, "supervisor", "restarts.remote") == 1
+            && role(&status, "executor")["mode"] == "running"
+            && counter(&status, "executor", "chunks_accepted") >= accepted_at_kill + 20)
+            .then_some(status)
+    })
+    .unwrap_or_else(|| {
+        let (_, host) = policy_host.status();
+        panic!(
+            "the robot did not run again after its remote role restarted (policy host's remote: {}):\nrobot: {}\npolicy host: {}",
+            role(&host, "remote")["counters"],
+            robot.log_tail(30),
+            policy_host.log_tail(30)
+        )
+    });
+    assert_ne!(
+        role(&resumed, "remote")["pid"].as_i64(),
+        Some(remote_pid as i64)
+    );
+    let (_, host) = policy_host.status();
+    assert!(
+        counter(&host, "remote", "peer_restarts") >= 1,
+        "the policy host saw the robot's writer restart: {}",
+        role(&host, "remote")["counters"]
+    );
+}
+
 #[test]
 fn check_config_refuses_a_link_the_timeouts_cannot_take() {
     let sys = TestSystem::new("remote-config", |t| {

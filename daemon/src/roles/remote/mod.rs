@@ -267,9 +267,9 @@ impl RemoteRole {
     }
 
     /// Whether a data message of `stream` with this envelope is to be republished.
-    fn admit(&mut self, stream: Stream, seq: u64) -> bool {
+    fn admit(&mut self, stream: Stream, seq: u64, t_ns: u64) -> bool {
         let verdict = match self.seqs.iter_mut().find(|(s, _)| *s == stream) {
-            Some((_, seqs)) => seqs.take(seq),
+            Some((_, seqs)) => seqs.take(seq, t_ns),
             None => return false,
         };
         match verdict {
@@ -394,7 +394,7 @@ impl RemoteRole {
             };
             return self.malformed(stream, &e, now_ns);
         }
-        if !self.admit(stream, envelope.seq) {
+        if !self.admit(stream, envelope.seq, envelope.t_ns) {
             return;
         }
         match stream {

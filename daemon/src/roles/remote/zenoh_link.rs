@@ -281,7 +281,7 @@ impl ZenohLink {
                     return;
                 };
                 if let Ok(mut seqs) = answers.seqs.lock() {
-                    if seqs.take(ping.seq) == Verdict::Restarted {
+                    if seqs.take(ping.seq, ping.t_ns) == Verdict::Restarted {
                         answers.peer_restarted.store(true, Ordering::Relaxed);
                     }
                 }
