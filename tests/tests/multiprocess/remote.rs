@@ -39,23 +39,34 @@ fn counter(status: &serde_json::Value, role_name: &str, name: &str) -> u64 {
         .unwrap_or(0)
 }
 
-#[test]
-fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
+/// A policy host that dials the robot's `port` over TCP on loopback.
+fn policy_host_on(tag: &str, port: u16) -> TestSystem {
+    TestSystem::new(tag, |t| {
+        with_remote(
+            t,
+            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+    })
+}
+
+/// A robot listening on a free port and a policy host dialling it, both started; the port.
+fn start_robot_and_policy_host(tag: &str) -> (TestSystem, TestSystem, u16) {
     let port = free_port();
-    let mut robot = TestSystem::new("remote-robot", |t| {
+    let mut robot = TestSystem::new(&format!("{tag}-robot"), |t| {
         with_remote(
             t,
             &format!("side = \"robot\"\nlisten = [\"tcp/127.0.0.1:{port}\"]"),
         )
     });
-    let mut policy_host = TestSystem::new("remote-policy", |t| {
-        with_remote(
-            t,
-            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
-        )
-    });
+    let mut policy_host = policy_host_on(&format!("{tag}-policy"), port);
     robot.spawn_eatrd_logged(&["up", "--sim"]);
     policy_host.spawn_eatrd_logged(&["up"]);
+    (robot, policy_host, port)
+}
+
+#[test]
+fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
+    let (robot, mut policy_host, port) = start_robot_and_policy_host("remote");
 
     // The robot runs on chunks computed on the other host, its clock measured.
     let running = wait_for(Duration::from_secs(60), || {
@@ -116,12 +127,7 @@ fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
     );
 
     // It comes back: the same robot processes run on its chunks again.
-    let mut policy_host = TestSystem::new("remote-policy2", |t| {
-        with_remote(
-            t,
-            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
-        )
-    });
+    let mut policy_host = policy_host_on("remote-policy2", port);
     policy_host.spawn_eatrd_logged(&["up"]);
     let resumed = wait_for(Duration::from_secs(60), || {
         let (_, status) = robot.status();
@@ -149,21 +155,7 @@ fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
 /// on its chunks again.
 #[test]
 fn a_restarted_robot_remote_role_is_followed_again() {
-    let port = free_port();
-    let mut robot = TestSystem::new("remote-restart-robot", |t| {
-        with_remote(
-            t,
-            &format!("side = \"robot\"\nlisten = [\"tcp/127.0.0.1:{port}\"]"),
-        )
-    });
-    let mut policy_host = TestSystem::new("remote-restart-policy", |t| {
-        with_remote(
-            t,
-            &format!("side = \"policy\"\nconnect = [\"tcp/127.0.0.1:{port}\"]"),
-        )
-    });
-    robot.spawn_eatrd_logged(&["up", "--sim"]);
-    policy_host.spawn_eatrd_logged(&["up"]);
+    let (robot, policy_host, _) = start_robot_and_policy_host("remote-restart");
     let running = wait_for(Duration::from_secs(60), || {
         let (_, status) = robot.status();
         (role(&status, "executor")["mode"] == "running"
