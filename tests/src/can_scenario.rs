@@ -111,22 +111,58 @@ pub fn replace_once(text: &str, from: &str, to: &str) -> String {
     text.replacen(from, to, 1)
 }
 
-/// The config edits of `settings`: simulated camera, the chosen bus transport, rates and
-/// timeouts.
-pub fn edit_config(settings: &Settings, text: String) -> String {
-    let k = settings.patience;
-    let cycle_ms = 1000.0 / settings.bus_rate_hz;
-    let mut text = replace_once(&text, "source = \"v4l2\"", "source = \"sim\"");
-    text = replace_once(
-        &text,
+/// The camera rate under a patience of `k` (see [`emulation_rates`]), Hz.
+pub fn emulated_camera_rate_hz(k: f64) -> f64 {
+    if k > 1.0 {
+        15.0 / k
+    } else {
+        30.0
+    }
+}
+
+/// The bus at `bus_rate_hz` with its reply window, and with a patience `k` above 1 (an
+/// emulated machine, where every busy loop costs ~20x) the camera at a fraction of its rate
+/// (frames stay younger than the stretched camera timeout), the simulated physics at twice
+/// the bus rate and the IMU at the bus rate, so the VM's CPUs serve the loops that must keep
+/// time. Shared by the CAN HIL and the remote scenarios in the VM.
+pub fn emulation_rates(text: &str, k: f64, bus_rate_hz: f64) -> String {
+    let cycle_ms = 1000.0 / bus_rate_hz;
+    let mut text = replace_once(
+        text,
         "bus_rate_hz = 200.0",
-        &format!("bus_rate_hz = {:.1}", settings.bus_rate_hz),
+        &format!("bus_rate_hz = {bus_rate_hz:.1}"),
     );
     text = replace_once(
         &text,
         "reply_window_ms = 2.0",
         &format!("reply_window_ms = {:.2}", (2.0 * k).min(0.8 * cycle_ms)),
     );
+    if k > 1.0 {
+        text = replace_once(
+            &text,
+            "rate_hz = 30.0",
+            &format!("rate_hz = {:.2}", emulated_camera_rate_hz(k)),
+        );
+        text = replace_once(
+            &text,
+            "physics_rate_hz = 500.0",
+            &format!("physics_rate_hz = {:.1}", 2.0 * bus_rate_hz),
+        );
+        text = replace_once(
+            &text,
+            "imu_rate_hz = 200.0",
+            &format!("imu_rate_hz = {:.1}", bus_rate_hz),
+        );
+    }
+    text
+}
+
+/// The config edits of `settings`: simulated camera, the chosen bus transport, rates and
+/// timeouts.
+pub fn edit_config(settings: &Settings, text: String) -> String {
+    let k = settings.patience;
+    let mut text = replace_once(&text, "source = \"v4l2\"", "source = \"sim\"");
+    text = emulation_rates(&text, k, settings.bus_rate_hz);
     for (key, value_ms) in [
         ("joint_timeout_ms", 50.0),
         ("proprio_timeout_ms", 50.0),
@@ -149,26 +185,6 @@ pub fn edit_config(settings: &Settings, text: String) -> String {
         "safe_recovery_window_s = 60.0",
         "safe_recovery_window_s = 0.001",
     );
-    if k > 1.0 {
-        // Under emulation every busy loop costs ~20x: the camera renders at a fraction of its
-        // rate (frames stay younger than the stretched camera timeout), the simulated physics
-        // at twice the bus rate and the IMU at the bus rate, so the VM's CPUs serve the bridge.
-        text = replace_once(
-            &text,
-            "rate_hz = 30.0",
-            &format!("rate_hz = {:.2}", 15.0 / k),
-        );
-        text = replace_once(
-            &text,
-            "physics_rate_hz = 500.0",
-            &format!("physics_rate_hz = {:.1}", 2.0 * settings.bus_rate_hz),
-        );
-        text = replace_once(
-            &text,
-            "imu_rate_hz = 200.0",
-            &format!("imu_rate_hz = {:.1}", settings.bus_rate_hz),
-        );
-    }
     match &settings.transport {
         Transport::Sim => {
             text = text.replace("transport = \"socketcan\"", "transport = \"sim\"");

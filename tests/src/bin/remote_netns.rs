@@ -29,7 +29,7 @@ use eatr_rt_config::{
     REMOTE_FRAME_MARGIN_MS, REMOTE_INFERENCE_MARGIN_MS, REMOTE_SKEW_MARGIN_MS,
     REMOTE_STATE_MARGIN_MS,
 };
-use eatr_tests::can_scenario::replace_once;
+use eatr_tests::can_scenario::{emulated_camera_rate_hz, emulation_rates, replace_once};
 use eatr_tests::certs::TestCa;
 use eatr_tests::{bin_path, wait_for, TestSystem};
 use serde_json::{json, Value};
@@ -272,8 +272,6 @@ struct Setup {
     worst_ms: f64,
     /// `remote.state_hz`.
     state_hz: f64,
-    /// The camera's rate, Hz.
-    camera_rate_hz: f64,
     patience: f64,
 }
 
@@ -287,8 +285,6 @@ impl Setup {
             } else {
                 scenario.state_hz
             },
-            // As the CAN HIL: frames stay younger than the stretched camera timeout.
-            camera_rate_hz: if slow { 15.0 / patience } else { 30.0 },
             patience,
         }
     }
@@ -303,7 +299,7 @@ impl Setup {
     /// timeouts docs/remote.md ("Timeouts") asks of the link, each times the patience.
     fn edit(&self, text: String, remote_table: &str) -> String {
         let (k, worst_ms) = (self.patience, self.worst_ms);
-        let frame_period_ms = 1000.0 / self.camera_rate_hz.min(1000.0 / TICK_MS);
+        let frame_period_ms = 1000.0 / emulated_camera_rate_hz(k).min(1000.0 / TICK_MS);
         // Both sides get every edit: the local scenario's robot runs the policy too, and a key
         // of a role a side does not run changes nothing there.
         let edits = [
@@ -331,24 +327,10 @@ impl Setup {
             let key = from.split(" = ").next().expect("key = value");
             text = replace_once(&text, from, &format!("{key} = {value:.1}"));
         }
+        // As the CAN HIL in the VM: the bus at 100 Hz, the camera, physics and IMU slower.
+        text = emulation_rates(&text, k, if k > 1.0 { 100.0 } else { 200.0 });
         if k > 1.0 {
-            // As the CAN HIL: physics at twice the bus rate, the IMU at the bus rate, so the
-            // emulated CPUs serve the loops that must keep time.
             for (from, to) in [
-                (
-                    "rate_hz = 30.0",
-                    format!("rate_hz = {:.2}", self.camera_rate_hz),
-                ),
-                ("bus_rate_hz = 200.0", "bus_rate_hz = 100.0".to_string()),
-                (
-                    "physics_rate_hz = 500.0",
-                    "physics_rate_hz = 200.0".to_string(),
-                ),
-                ("imu_rate_hz = 200.0", "imu_rate_hz = 100.0".to_string()),
-                (
-                    "reply_window_ms = 2.0",
-                    format!("reply_window_ms = {:.1}", (2.0 * k).min(8.0)),
-                ),
                 (
                     "silent_timeout_s = 10.0",
                     format!("silent_timeout_s = {:.1}", 10.0 * k),
@@ -409,9 +391,8 @@ impl<'a> Shaper<'a> {
                 Ok(Self::Relay { args, child })
             }
             ShaperKind::Tc => {
-                let shaper = Self::Tc { args, link };
-                shaper.netem("replace", link.loss)?;
-                Ok(shaper)
+                netem(args, link, "replace", link.loss)?;
+                Ok(Self::Tc { args, link })
             }
         }
     }
@@ -433,23 +414,10 @@ impl<'a> Shaper<'a> {
                     state,
                 ]))
             }
-            Self::Tc { link, .. } => self.netem("change", if up { link.loss } else { 1.0 }),
+            Self::Tc { args, link } => {
+                netem(args, *link, "change", if up { link.loss } else { 1.0 })
+            }
         }
-    }
-
-    /// `tc qdisc VERB` of both ends' netem with the link's delay and jitter and `loss`.
-    fn netem(&self, verb: &str, loss: f64) -> Result<(), String> {
-        let Self::Tc { args, link } = self else {
-            return Ok(());
-        };
-        for (ns, dev) in tc_ends(args) {
-            run(Command::new("tc")
-                .args(["-n", ns, "qdisc", verb, "dev", dev, "root", "netem"])
-                .args(["delay", &format!("{}ms", link.delay_ms)])
-                .arg(format!("{}ms", link.jitter_ms))
-                .args(["loss", &format!("{}%", 100.0 * loss)]))?;
-        }
-        Ok(())
     }
 
     /// Stops shaping and returns the counts.
@@ -476,6 +444,18 @@ impl<'a> Shaper<'a> {
             }
         }
     }
+}
+
+/// `tc qdisc VERB` of both ends' netem with the link's delay and jitter and `loss`.
+fn netem(args: &Args, link: Link, verb: &str, loss: f64) -> Result<(), String> {
+    for (ns, dev) in tc_ends(args) {
+        run(Command::new("tc")
+            .args(["-n", ns, "qdisc", verb, "dev", dev, "root", "netem"])
+            .args(["delay", &format!("{}ms", link.delay_ms)])
+            .arg(format!("{}ms", link.jitter_ms))
+            .args(["loss", &format!("{}%", 100.0 * loss)]))?;
+    }
+    Ok(())
 }
 
 /// The robot's end first: its qdisc delays what the robot sends.
@@ -532,11 +512,15 @@ struct Outcome {
     upstream_tls_abort: bool,
 }
 
-/// The signature of eclipse-zenoh/zenoh#2557 in a system's log: a role killed by a signal
-/// with a backtrace through zenoh-link-tls.
-fn upstream_tls_abort(system: &TestSystem) -> bool {
-    let log = std::fs::read_to_string(system.dir.join("eatrd.log")).unwrap_or_default();
-    log.contains("role died") && log.contains("killed by signal") && log.contains("zenoh_link_tls")
+/// The signature of eclipse-zenoh/zenoh#2557 in the robot's or the policy host's log: a role
+/// killed by a signal with a backtrace through zenoh-link-tls.
+fn upstream_tls_abort(robot: &TestSystem, host: Option<&TestSystem>) -> bool {
+    std::iter::once(robot).chain(host).any(|system| {
+        let log = std::fs::read_to_string(system.dir.join("eatrd.log")).unwrap_or_default();
+        log.contains("role died")
+            && log.contains("killed by signal")
+            && log.contains("zenoh_link_tls")
+    })
 }
 
 struct Window {
@@ -674,8 +658,7 @@ fn run_scenario(
         }
         return Outcome {
             measured: Value::Null,
-            upstream_tls_abort: upstream_tls_abort(&robot)
-                || host.as_ref().is_some_and(upstream_tls_abort),
+            upstream_tls_abort: upstream_tls_abort(&robot, host.as_ref()),
             failures,
         };
     }
@@ -831,16 +814,12 @@ fn run_scenario(
     if let Some(h) = host.as_mut() {
         h.stop_all();
     }
-    let upstream_tls_abort =
-        upstream_tls_abort(&robot) || host.as_ref().is_some_and(upstream_tls_abort);
+    let upstream_tls_abort = upstream_tls_abort(&robot, host.as_ref());
     measured["upstream_tls_abort"] = json!(upstream_tls_abort);
     if let Some(shaper) = shaper {
         let counts = shaper.stop();
         if let Some(link) = scenario.link {
-            let (lost, oversize) = (
-                relay_total(&counts, "lost"),
-                relay_total(&counts, "oversize"),
-            );
+            let (lost, oversize) = (both_ways(&counts, "lost"), both_ways(&counts, "oversize"));
             if counts.is_null() {
                 failures.push("the link's shaper gave no counts".into());
             } else if link.loss > 0.0 && lost == 0 {
@@ -852,7 +831,7 @@ fn run_scenario(
                 ));
             }
         }
-        measured["shaper"] = counts;
+        measured["shaper_counts"] = counts;
     }
     Outcome {
         measured,
@@ -861,8 +840,8 @@ fn run_scenario(
     }
 }
 
-/// One of eatr-netem's counts, both directions together.
-fn relay_total(counts: &Value, name: &str) -> u64 {
+/// One of the shaper's counts, both directions together.
+fn both_ways(counts: &Value, name: &str) -> u64 {
     ["a_to_b", "b_to_a"]
         .iter()
         .map(|d| counts[d][name].as_u64().unwrap_or(0))
@@ -902,11 +881,11 @@ fn summary(m: &Value) -> String {
             f("stereo_pairs_per_s")
         );
     }
-    if m["shaper"].is_object() {
-        let lost = relay_total(&m["shaper"], "lost");
+    if m["shaper_counts"].is_object() {
+        let lost = both_ways(&m["shaper_counts"], "lost");
         line += &format!(
             ", shaper lost {lost} of {} packets",
-            lost + relay_total(&m["shaper"], "delivered")
+            lost + both_ways(&m["shaper_counts"], "delivered")
         );
     }
     if !m["cut_to_hold_s"].is_null() {
