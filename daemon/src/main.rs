@@ -115,7 +115,11 @@ fn main() -> ExitCode {
         Cmd::Executor(args) => run_role(Role::Executor, args),
         Cmd::Simrobot(args) => run_role(Role::Simrobot, args),
         Cmd::Task(args) => run_role(Role::Task, args),
-        Cmd::Remote(args) => run_role(Role::Remote, args),
+        Cmd::Remote(args) => {
+            // Before any thread exists (the environment is the process's).
+            roles::remote::zenoh_on_one_thread();
+            run_role(Role::Remote, args)
+        }
     }
 }
 

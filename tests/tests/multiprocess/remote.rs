@@ -29,6 +29,15 @@ fn with_remote(text: String, table: &str) -> String {
     format!("{text}\n[remote]\n{table}\n")
 }
 
+/// The names of a process's threads (`/proc/PID/task/*/comm`).
+fn thread_names(pid: i64) -> Vec<String> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).expect("the process is alive");
+    tasks
+        .filter_map(|task| std::fs::read_to_string(task.ok()?.path().join("comm")).ok())
+        .map(|name| name.trim().to_string())
+        .collect()
+}
+
 fn role<'a>(status: &'a serde_json::Value, role: &str) -> &'a serde_json::Value {
     &status["roles"][role]
 }
@@ -107,6 +116,19 @@ fn a_remote_policy_drives_the_robot_and_a_lost_link_holds_and_resumes() {
     );
     let executor_pid = role(&running, "executor")["pid"].clone();
     let remote_pid = role(&running, "remote")["pid"].clone();
+    // Zenoh's runtimes on one thread (its TLS link races between an `rx` and a `tx` thread,
+    // eclipse-zenoh/zenoh#2557): both hosts' remote roles have no thread of either.
+    for (side, status) in [("robot", &running), ("policy host", &host)] {
+        let pid = role(status, "remote")["pid"].as_i64().expect("remote pid");
+        let threads = thread_names(pid);
+        assert!(
+            threads.iter().any(|name| name.starts_with("app-"))
+                && !threads
+                    .iter()
+                    .any(|name| name.starts_with("rx-") || name.starts_with("tx-")),
+            "the {side}'s remote role runs Zenoh on threads {threads:?}"
+        );
+    }
 
     // The policy host goes away: no chunk comes, the robot drains its buffer and holds.
     policy_host.stop_all();

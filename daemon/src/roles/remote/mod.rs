@@ -38,7 +38,10 @@ use crate::timing::LatencyStats;
 
 pub mod tls_refusals;
 mod zenoh_link;
-pub use zenoh_link::{key, zenoh_config, LinkError, Stream, ZenohLink};
+pub use zenoh_link::{
+    key, zenoh_config, zenoh_on_one_thread, zenoh_runtime_setting, LinkError, Stream, ZenohLink,
+    ONE_THREAD_ZENOH_RUNTIME,
+};
 
 /// The robot resends the instruction this often, so a policy host that restarted or
 /// reconnected has it without waiting for the next one, in ns.
@@ -59,6 +62,16 @@ pub fn run(ctx: RoleContext) -> Result<(), RoleError> {
             "remote: remote.side is \"off\": set it to \"robot\" or \"policy\" (docs/remote.md)"
                 .into(),
         ));
+    }
+    match zenoh_runtime_setting() {
+        Ok(()) => tracing::info!(
+            "remote: Zenoh on one thread (its TLS link races on two: eclipse-zenoh/zenoh#2557)"
+        ),
+        Err(setting) => tracing::warn!(
+            "remote: ZENOH_RUNTIME is {setting}: with Zenoh's reader and writer on two threads \
+             its TLS link can abort this role (eclipse-zenoh/zenoh#2557; docs/remote.md, \
+             \"Known problems\"); unset it to run Zenoh on one thread"
+        ),
     }
     let link = ZenohLink::open(&remote).map_err(|e| RoleError::Setup(e.to_string()))?;
     let mut role = RemoteRole::new(&ctx, link)?;

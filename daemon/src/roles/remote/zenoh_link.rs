@@ -20,6 +20,36 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::Wait;
 
+/// Every Zenoh runtime (`app`, `acc`, `tx`, `rx`, `net`) on one worker thread, in RON as
+/// Zenoh reads `ZENOH_RUNTIME`. Zenoh's TLS link reads and writes one rustls connection from
+/// its `rx` and `tx` tasks through an `UnsafeCell` (eclipse-zenoh/zenoh#2557): on two threads
+/// the polls race and the role aborts, on one they take turns, each poll leaving the
+/// connection whole. The link carries ~1 MB/s at most, which one thread serves.
+pub const ONE_THREAD_ZENOH_RUNTIME: &str = "(app: (worker_threads: 1), acc: (handover: app), \
+     tx: (handover: app), rx: (handover: app), net: (handover: app))";
+
+/// Sets `ZENOH_RUNTIME` to [`ONE_THREAD_ZENOH_RUNTIME`] unless the environment sets it.
+/// Call it first thing in `main`, before any thread exists: the environment is process-wide
+/// and Zenoh reads it once, at its first use.
+pub fn zenoh_on_one_thread() {
+    if std::env::var_os(ZENOH_RUNTIME_ENV).is_none() {
+        std::env::set_var(ZENOH_RUNTIME_ENV, ONE_THREAD_ZENOH_RUNTIME);
+    }
+}
+
+/// Whether Zenoh's runtimes are [`ONE_THREAD_ZENOH_RUNTIME`] (`Err` with the environment's
+/// own setting otherwise).
+pub fn zenoh_runtime_setting() -> Result<(), String> {
+    match std::env::var(ZENOH_RUNTIME_ENV) {
+        Ok(value) if value == ONE_THREAD_ZENOH_RUNTIME => Ok(()),
+        Ok(value) => Err(value),
+        Err(_) => Err("(Zenoh's default: several threads)".to_string()),
+    }
+}
+
+/// The environment variable Zenoh reads its runtimes' threads from.
+pub const ZENOH_RUNTIME_ENV: &str = "ZENOH_RUNTIME";
+
 /// One kind of message on the link.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stream {
