@@ -60,13 +60,13 @@ phase "fault injection and soak" cargo test --workspace --release --features eat
     --test multiprocess -- --nocapture --test-threads 1 fault_injection:: soak::
 # The policy on another host over real networking: network namespaces joined through a
 # user-space relay with delay, jitter and loss (tests/remote/run.sh). The views at other
-# qualities are measured for BENCHMARKS.md, not gated on (their codecs have unit tests): each
-# window through Zenoh's TLS link is a chance of its data race aborting a role (docs/remote.md,
-# "Known problems"), which the scenario counts as a failure.
+# qualities are measured for BENCHMARKS.md, not gated on (their codecs have unit tests). A role
+# restarted during a window fails its scenario (docs/remote.md, "Known problems": Zenoh's TLS
+# link on one thread).
 phase remote tests/remote/run.sh --seconds 10 --only local --only direct --only delay-20ms \
     --only delay-50ms --only delay-100ms
 # The same over the kernel's netem (in the HIL's VM where this kernel has no sch_netem).
-# delay-50ms is too close to the executor's horizon under emulation to gate on (docs/remote.md).
+# Two scenarios: the VM emulates ~20x slower and each costs ~35 s there.
 phase "remote (tc netem)" tests/remote/run.sh --tc-netem --seconds 10 --only local --only delay-20ms
 # Every parser and decoder under coverage-guided fuzzing for a bounded time, from the
 # repository's seeds and every input that once crashed a target (docs/fuzzing.md); built
