@@ -10,7 +10,11 @@
 # Every step writes its output under a temporary name and renames it when done, and is skipped
 # when its output exists: stop the study at any point (Ctrl-C, a machine's time limit) and the
 # same command goes on where it stopped — a training run resumes from its newest checkpoint
-# with its data order and optimizer state (eatrctl train --resume). `--table T` runs only what
+# with its data order and optimizer state (eatrctl train --resume). Between machines the
+# published study is the memory: evaluations in docs/results/eval made with the same
+# settings (docs/results/study.json) count as done, and a configuration whose evaluations
+# all exist is not trained again, so a fresh clone goes on from the last committed
+# `--publish` (which publishes after every evaluation). `--table T` runs only what
 # table T needs (its configurations, its condition). The report (`eatrctl sim report`) is
 # written from whatever evaluations exist, so a partial study shows dashes where it has none;
 # `--publish` writes it to docs/results.md, its plots to docs/results/ and copies the
@@ -128,6 +132,29 @@ cat >"$dir/study.json.partial" <<EOF
 EOF
 mv "$dir/study.json.partial" "$dir/study.json"
 
+# The published study (docs/results/) is the study's memory between machines: its
+# evaluations were made with the settings in docs/results/study.json, and where those match
+# this run's (every setting but the machine and the training seeds) they count as done here,
+# so a fresh clone goes on where the last published run stopped instead of from the start.
+published=docs/results published_matches=no
+settings() { grep -v -e '"machine"' -e '"train_seeds"' "$1"; }
+if [[ -f $published/study.json ]] && cmp -s <(settings "$published/study.json") <(settings "$dir/study.json"); then
+    published_matches=yes reused=0
+    for file in "$published"/eval/*.json; do
+        [[ -f $file && ! -f $dir/eval/$(basename "$file") ]] || continue
+        cp "$file" "$dir/eval/" && reused=$((reused + 1))
+    done
+    ((reused == 0)) || say "reusing $reused published evaluations from $published/eval (same settings)"
+    # Their wall times too, so that the published wall.tsv keeps every step's.
+    if [[ -f $published/wall.tsv ]]; then
+        touch "$dir/wall.tsv"
+        awk -F'\t' 'FILENAME == ARGV[1] { seen[$1] = 1; next } !($1 in seen)' "$dir/wall.tsv" "$published/wall.tsv" >>"$dir/wall.tsv"
+    fi
+elif [[ -f $published/study.json ]]; then
+    published_matches=no
+    say "the published evaluations in $published were made with other settings: not reused (diff $published/study.json $dir/study.json)"
+fi
+
 # `step NAME CMD...`: runs CMD, and appends NAME and its wall time to wall.tsv.
 step() {
     local name="$1" t0=$SECONDS
@@ -173,6 +200,42 @@ evaluate() {
         args=(--trials "$occ_trials" --seed "$eval_seed" --condition occluded --timeout-s "$occ_timeout_s")
     step "eval $name $condition" "$eatrctl" sim eval "$@" "${args[@]}" --jobs "$jobs" --out "$dir/eval/.$name.$condition.json"
     mv "$dir/eval/.$name.$condition.json" "$out"
+    if [[ $publish == yes ]]; then publish; fi
+}
+
+notes=()
+[[ -f docs/results-notes.md ]] && notes=(--notes docs/results-notes.md)
+# `--publish`: the evaluation files, the settings, the wall times and the report in docs/,
+# after every evaluation, so that what a cut run finished is there to commit.
+publish() {
+    # Evaluations made with other settings do not stand beside this run's.
+    if [[ $published_matches == no ]]; then
+        rm -f "$published"/eval/*.json "$published"/weights/*.safetensors "$published/wall.tsv"
+        published_matches=yes
+    fi
+    mkdir -p "$published/eval"
+    cp "$dir/study.json" "$published/study.json"
+    [[ -f $dir/wall.tsv ]] && cp "$dir/wall.tsv" "$published/wall.tsv"
+    cp "$dir"/eval/*.json "$published/eval/" 2>/dev/null || true
+    # The trained EATR-Stereo networks, for the live check (BENCHMARKS.md): 1.7 MB each; the
+    # other configurations are one command away and not kept.
+    local weights
+    for weights in "$dir"/weights/eatr.seed*.safetensors; do
+        [[ -f $weights ]] || continue
+        mkdir -p "$published/weights"
+        cp "$weights" "$published/weights/"
+    done
+    "$eatrctl" sim report --dir "$published" "${notes[@]}" --plots "$published" --out docs/results.md
+    say "published: docs/results.md, $published/"
+}
+
+# `needs_evaluation NAME`: some condition of this run has no evaluation of NAME yet.
+needs_evaluation() {
+    local condition
+    for condition in "${conditions[@]}"; do
+        [[ -f $dir/eval/$1.$condition.json ]] || return 0
+    done
+    return 1
 }
 
 if [[ $report_only == no ]]; then
@@ -180,12 +243,21 @@ if [[ $report_only == no ]]; then
     for condition in "${conditions[@]}"; do
         evaluate expert "$condition" --policy expert
     done
-    dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
+    # The demonstrations are only needed while some configuration is still to be trained.
+    pending=no
+    for seed in $seeds; do
+        for variant in "${variants[@]}"; do
+            needs_evaluation "$variant.seed$seed" && pending=yes
+        done
+    done
+    [[ $pending == yes ]] || say "every configuration of this run is evaluated: nothing to train"
+    [[ $pending == no ]] || dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
         --occluded-every "$occluded_every"
-    dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
+    [[ $pending == no ]] || dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
     # Seed by seed, so that a partial study has every configuration once before any twice.
     for seed in $seeds; do
         for variant in "${variants[@]}"; do
+            needs_evaluation "$variant.seed$seed" || continue
             train "$variant" "$seed"
             for condition in "${conditions[@]}"; do
                 evaluate "$variant.seed$seed" "$condition" --weights "$dir/weights/$variant.seed$seed.safetensors"
@@ -194,15 +266,8 @@ if [[ $report_only == no ]]; then
     done
 fi
 
-notes=()
-[[ -f docs/results-notes.md ]] && notes=(--notes docs/results-notes.md)
 if [[ $publish == yes ]]; then
-    mkdir -p docs/results/eval
-    cp "$dir/study.json" docs/results/study.json
-    [[ -f $dir/wall.tsv ]] && cp "$dir/wall.tsv" docs/results/wall.tsv
-    cp "$dir"/eval/*.json docs/results/eval/ 2>/dev/null || true
-    "$eatrctl" sim report --dir docs/results "${notes[@]}" --plots docs/results --out docs/results.md
-    say "published: docs/results.md, docs/results/"
+    publish
 else
     "$eatrctl" sim report --dir "$dir" "${notes[@]}" --plots "$dir/plots" --out "$dir/results.md"
     say "report: $dir/results.md (--publish writes docs/results.md)"
