@@ -5,7 +5,13 @@
 #
 #   tools/study/run.sh [--scale local|paper] [--table main|ablation|position|occlusion|all]
 #                      [--backbone pretrained|seeded] [--dir DIR] [--seeds "0 1"] [--jobs J]
-#                      [--report-only] [--publish]
+#                      [--train-jobs T] [--report-only] [--publish]
+#
+# `--jobs J`: trials run at once in an evaluation. `--train-jobs T`: configurations trained
+# at once, each on its share of the CPUs (default: one per CPU, as many as the memory holds
+# at ~10 GiB each). A `tiny` training step does not get faster with a second thread (on
+# 2 Zen 5 vCPUs 9-10 steps/s on one, 5.5-9.6 on two, BENCHMARKS.md), so two runs side by
+# side on two cores do about twice the work of one.
 #
 # Every step writes its output under a temporary name and renames it when done, and is skipped
 # when its output exists: stop the study at any point (Ctrl-C, a machine's time limit) and the
@@ -49,7 +55,7 @@ cd "$(dirname "$0")/../.."
 say() { echo "study: $*" >&2; }
 die() { echo "study: error: $*" >&2; exit 2; }
 
-scale=local table=all backbone=pretrained dir="" seeds="0 1" jobs=2 report_only=no publish=no
+scale=local table=all backbone=pretrained dir="" seeds="0 1" jobs=2 train_jobs="" report_only=no publish=no
 while (($#)); do
     case "$1" in
         --scale) scale="${2:?--scale needs local or paper}"; shift 2 ;;
@@ -58,6 +64,7 @@ while (($#)); do
         --dir) dir="${2:?--dir needs a folder}"; shift 2 ;;
         --seeds) seeds="${2:?--seeds needs training seeds, e.g. \"0 1\"}"; shift 2 ;;
         --jobs) jobs="${2:?--jobs needs a count}"; shift 2 ;;
+        --train-jobs) train_jobs="${2:?--train-jobs needs a count}"; shift 2 ;;
         --report-only) report_only=yes; shift ;;
         --publish) publish=yes; shift ;;
         -h | --help) sed -n '2,/^set -euo/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'; exit 0 ;;
@@ -77,6 +84,16 @@ case "$backbone" in
 esac
 [[ $seeds =~ ^[0-9]+( [0-9]+)*$ ]] || die "--seeds must be training seeds separated by spaces, got \"$seeds\""
 [[ $jobs =~ ^[0-9]+$ ]] && ((jobs >= 1 && jobs <= 64)) || die "--jobs must be in 1..=64, got $jobs"
+cpus="$(nproc)"
+if [[ -z $train_jobs ]]; then
+    mem_gib=$(($(awk '/^MemAvailable:/ { print $2 }' /proc/meminfo) / 1048576))
+    train_jobs=$((mem_gib / 10 < cpus ? mem_gib / 10 : cpus))
+    ((train_jobs >= 1)) || train_jobs=1
+fi
+[[ $train_jobs =~ ^[0-9]+$ ]] && ((train_jobs >= 1 && train_jobs <= 64)) ||
+    die "--train-jobs must be in 1..=64, got $train_jobs"
+# Each run's share of the CPUs, at least one thread.
+train_threads=$((cpus / train_jobs > 0 ? cpus / train_jobs : 1))
 # The seeded study keeps its own folder by default: its weights and evaluations are not the
 # pretrained one's.
 suffix=""
@@ -174,6 +191,25 @@ dataset() {
     mv "$out.partial" "$out"
 }
 
+# `features VARIANT`: the frozen encoder's tokens of the demonstrations and the held-out set
+# as VARIANT encodes its views, into the feature cache (a one-step run whose weights are
+# thrown away; a read when they are there), before the runs that train side by side start,
+# so that they do not each encode the same views.
+features() {
+    local variant="$1"
+    local scratch="$dir/logs/.features-$variant"
+    rm -rf "$scratch"
+    mkdir -p "$scratch"
+    step "features $variant" "$eatrctl" train --dataset "$dir/demos" --val-dataset "$dir/val" \
+        --variant "$variant" --preset "$preset" "${backbone_args[@]}" \
+        --feature-cache "$dir/features" --balance tasks --steps 1 --batch "$batch" --lr "$lr" \
+        --checkpoint-dir "$scratch" --out "$scratch/weights.safetensors" >"$dir/logs/features-$variant.out" 2>&1 ||
+        die "featurising the views of $variant failed: see $dir/logs/features-$variant.out"
+    rm -rf "$scratch"
+}
+
+# `train VARIANT SEED`: one training run on $train_threads threads, its output in
+# $dir/logs/VARIANT.seedSEED.out; resumes from its newest checkpoint.
 train() {
     local variant="$1" seed="$2"
     local out="$dir/weights/$variant.seed$seed.safetensors"
@@ -182,12 +218,43 @@ train() {
     local newest
     newest="$(ls "$checkpoints"/step-*.safetensors 2>/dev/null | sort | tail -n 1 || true)"
     [[ -n $newest ]] && resume=(--resume "$newest") && say "resuming $variant seed $seed from $newest"
-    step "train $variant seed $seed" "$eatrctl" train --dataset "$dir/demos" --val-dataset "$dir/val" \
+    RAYON_NUM_THREADS=$train_threads step "train $variant seed $seed" "$eatrctl" train --dataset "$dir/demos" --val-dataset "$dir/val" \
         --val-every $((steps / 12)) --variant "$variant" --preset "$preset" "${backbone_args[@]}" \
         --feature-cache "$dir/features" --balance tasks --steps "$steps" \
         --batch "$batch" --lr "$lr" --seed "$seed" --checkpoint-every $((steps / 12)) \
         --checkpoint-dir "$checkpoints" --log "$dir/logs/$variant.seed$seed.jsonl" --log-every 50 \
-        "${resume[@]}" --out "$out"
+        "${resume[@]}" --out "$out" 2>"$dir/logs/$variant.seed$seed.out"
+}
+
+# `train_group VARIANT.SEED...`: trains these side by side and waits for all; a failed run
+# is named once the others have ended. Stopping the study stops them (each writes a
+# checkpoint on SIGTERM and resumes from it next time).
+train_pids=()
+stop_training() {
+    ((${#train_pids[@]} == 0)) || kill -TERM "${train_pids[@]}" 2>/dev/null || true
+    wait 2>/dev/null || true
+}
+trap 'stop_training; exit 130' INT TERM
+train_group() {
+    local model variant seed failed=()
+    for model in "$@"; do
+        features "${model%.*}"
+    done
+    train_pids=()
+    local names=()
+    for model in "$@"; do
+        variant="${model%.*}" seed="${model##*.}"
+        say "training $variant seed $seed on $train_threads thread(s) (log: $dir/logs/$variant.seed$seed.out)"
+        train "$variant" "$seed" &
+        train_pids+=($!)
+        names+=("$variant seed $seed")
+    done
+    local k
+    for k in "${!train_pids[@]}"; do
+        wait "${train_pids[k]}" || failed+=("${names[k]}")
+    done
+    train_pids=()
+    ((${#failed[@]} == 0)) || die "training failed: ${failed[*]} (see $dir/logs/*.out)"
 }
 
 evaluate() {
@@ -244,21 +311,25 @@ if [[ $report_only == no ]]; then
         evaluate expert "$condition" --policy expert
     done
     # The demonstrations are only needed while some configuration is still to be trained.
-    pending=no
+    pending=()
     for seed in $seeds; do
         for variant in "${variants[@]}"; do
-            needs_evaluation "$variant.seed$seed" && pending=yes
+            needs_evaluation "$variant.seed$seed" && pending+=("$variant.$seed")
         done
     done
-    [[ $pending == yes ]] || say "every configuration of this run is evaluated: nothing to train"
-    [[ $pending == no ]] || dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
+    ((${#pending[@]} > 0)) || say "every configuration of this run is evaluated: nothing to train"
+    ((${#pending[@]} == 0)) || dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
         --occluded-every "$occluded_every"
-    [[ $pending == no ]] || dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
-    # Seed by seed, so that a partial study has every configuration once before any twice.
-    for seed in $seeds; do
-        for variant in "${variants[@]}"; do
-            needs_evaluation "$variant.seed$seed" || continue
-            train "$variant" "$seed"
+    ((${#pending[@]} == 0)) || dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
+    # Seed by seed, so that a partial study has every configuration once before any twice;
+    # $train_jobs configurations trained side by side, then evaluated one after the other
+    # (each evaluation runs its trials in parallel).
+    ((${#pending[@]} == 0)) || say "${#pending[@]} training runs to go, $train_jobs at a time"
+    for ((first = 0; first < ${#pending[@]}; first += train_jobs)); do
+        group=("${pending[@]:first:train_jobs}")
+        train_group "${group[@]}"
+        for model in "${group[@]}"; do
+            variant="${model%.*}" seed="${model##*.}"
             for condition in "${conditions[@]}"; do
                 evaluate "$variant.seed$seed" "$condition" --weights "$dir/weights/$variant.seed$seed.safetensors"
             done
