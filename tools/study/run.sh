@@ -168,7 +168,6 @@ if [[ -f $published/study.json ]] && cmp -s <(settings "$published/study.json") 
         awk -F'\t' 'FILENAME == ARGV[1] { seen[$1] = 1; next } !($1 in seen)' "$dir/wall.tsv" "$published/wall.tsv" >>"$dir/wall.tsv"
     fi
 elif [[ -f $published/study.json ]]; then
-    published_matches=no
     say "the published evaluations in $published were made with other settings: not reused (diff $published/study.json $dir/study.json)"
 fi
 
@@ -317,14 +316,17 @@ if [[ $report_only == no ]]; then
             needs_evaluation "$variant.seed$seed" && pending+=("$variant.$seed")
         done
     done
-    ((${#pending[@]} > 0)) || say "every configuration of this run is evaluated: nothing to train"
-    ((${#pending[@]} == 0)) || dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
-        --occluded-every "$occluded_every"
-    ((${#pending[@]} == 0)) || dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
+    if ((${#pending[@]} == 0)); then
+        say "every configuration of this run is evaluated: nothing to train"
+    else
+        dataset "$dir/demos" --episodes "$demo_runs" --seed "$demo_seed" --place-instructions both \
+            --occluded-every "$occluded_every"
+        dataset "$dir/val" --episodes "$val_runs" --seed "$val_seed"
+        say "${#pending[@]} training runs to go, $train_jobs at a time"
+    fi
     # Seed by seed, so that a partial study has every configuration once before any twice;
     # $train_jobs configurations trained side by side, then evaluated one after the other
     # (each evaluation runs its trials in parallel).
-    ((${#pending[@]} == 0)) || say "${#pending[@]} training runs to go, $train_jobs at a time"
     for ((first = 0; first < ${#pending[@]}; first += train_jobs)); do
         group=("${pending[@]:first:train_jobs}")
         train_group "${group[@]}"
